@@ -1,0 +1,276 @@
+//! Frontier-based exploration (Yamauchi 1997, nearest-frontier variant as in explore_lite).
+//!
+//! The robot builds its own occupancy grid from its depth frames, picks the nearest
+//! reachable frontier (free cells next to unknown ones, in clusters of at least 0.5 m),
+//! drives there with the greedy geodesic follower planned on *its own* map, and repeats
+//! until no reachable frontier remains. Unreachable or stale goals are blacklisted.
+//!
+//! A run records every camera pose along the way. Rendering is deterministic, so a bag is
+//! stored as its poses and re-rendered on demand: 313 frames are 7.5 kB, not 54 MB.
+
+use crate::camera::{DepthImage, DepthRenderer};
+use crate::expert::Expert;
+use crate::geodesic::DistanceField;
+use crate::grid::Grid;
+use crate::robot::{step, Action, Pose2};
+use crate::world::{distance_transform, NavGrid, World};
+use serde::{Deserialize, Serialize};
+
+pub const UNKNOWN: u8 = 0;
+pub const FREE: u8 = 1;
+pub const OCCUPIED: u8 = 2;
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ExploreConfig {
+    pub max_steps: usize,
+    pub min_frontier_m: f64,
+    /// Replan when the current goal has not been reached after this many steps.
+    pub goal_timeout_steps: usize,
+    /// Heights (m) above the floor that count as obstacles in the robot's map.
+    pub obstacle_min_m: f64,
+    pub obstacle_max_m: f64,
+}
+
+impl Default for ExploreConfig {
+    fn default() -> Self {
+        Self { max_steps: 1200, min_frontier_m: 0.5, goal_timeout_steps: 60, obstacle_min_m: 0.08, obstacle_max_m: 2.0 }
+    }
+}
+
+/// One exploration run (a "bag" of camera poses, one frame per pose).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ExplorationRun {
+    pub world: String,
+    pub start: Pose2,
+    /// Camera pose of every depth frame, in order.
+    pub poses: Vec<Pose2>,
+    pub path_length_m: f64,
+    /// Fraction of the navigable area (start component) that the robot's map marks free.
+    pub coverage: f64,
+    pub collisions: usize,
+}
+
+/// The robot's occupancy map.
+pub struct KnownMap {
+    pub cells: Grid<u8>,
+}
+
+impl KnownMap {
+    pub fn new(world: &World) -> Self {
+        Self { cells: world.height_m.like(UNKNOWN) }
+    }
+
+    /// Integrates one depth frame taken at `pose`.
+    pub fn integrate(&mut self, renderer: &DepthRenderer, frame: &DepthImage, pose: Pose2, cfg: &ExploreConfig) {
+        let k = renderer.config.intrinsics;
+        let cam_h = renderer.config.mount_height_m;
+        let (c, s) = (pose.heading.cos(), pose.heading.sin());
+        let res = self.cells.resolution_m;
+        for u in 0..k.width {
+            let xc = (u as f64 + 0.5 - k.cx) / k.fx;
+            let (dx, dy) = (c + xc * s, s - xc * c);
+            let norm = (dx * dx + dy * dy).sqrt();
+            let mut floor_reach = 0.0f64; // horizontal distance of the furthest floor point
+            let mut obstacle_at = f64::INFINITY;
+            for v in (0..k.height).step_by(2) {
+                let z = frame.at(u, v) as f64;
+                if z <= 0.0 {
+                    continue;
+                }
+                let yc = (v as f64 + 0.5 - k.cy) / k.fy;
+                let hgt = cam_h - yc * z;
+                let r = z * norm;
+                if hgt < cfg.obstacle_min_m {
+                    floor_reach = floor_reach.max(r);
+                } else if hgt < cfg.obstacle_max_m {
+                    obstacle_at = obstacle_at.min(r);
+                    let (px, py) = (pose.x + z * dx, pose.y + z * dy);
+                    let (i, j) = self.cells.cell_of(px, py);
+                    if self.cells.in_bounds(i, j) {
+                        *self.cells.at_mut(i as usize, j as usize) = OCCUPIED;
+                    }
+                }
+            }
+            let reach = floor_reach.min(obstacle_at - res);
+            let n = (reach / (res * 0.5)).floor() as usize;
+            for t in 0..=n {
+                let r = t as f64 * res * 0.5;
+                let (px, py) = (pose.x + r * dx / norm, pose.y + r * dy / norm);
+                let (i, j) = self.cells.cell_of(px, py);
+                if self.cells.in_bounds(i, j) {
+                    let cell = self.cells.at_mut(i as usize, j as usize);
+                    if *cell == UNKNOWN {
+                        *cell = FREE;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The robot's navigability belief: known-free cells clear of known obstacles.
+    pub fn nav_grid(&self, radius_m: f64) -> NavGrid {
+        let g = &self.cells;
+        let d = distance_transform(g.width, g.height, |i, j| *g.at(i, j) == OCCUPIED);
+        let thresh = radius_m / g.resolution_m + 0.5;
+        let mut free = g.like(false);
+        let mut clearance_m = g.like(0.0f32);
+        for k in 0..g.data.len() {
+            free.data[k] = g.data[k] == FREE && d[k] > thresh;
+            clearance_m.data[k] = (d[k] * g.resolution_m) as f32;
+        }
+        let component = g.like(0u32);
+        NavGrid { free, clearance_m, component, component_sizes: vec![], radius_m }
+    }
+
+    fn is_frontier(&self, i: usize, j: usize) -> bool {
+        let g = &self.cells;
+        if *g.at(i, j) != FREE {
+            return false;
+        }
+        [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)]
+            .iter()
+            .any(|&(di, dj)| g.get(i as i64 + di, j as i64 + dj).is_some_and(|&c| c == UNKNOWN))
+    }
+
+    /// Frontier clusters (8-connected) of at least `min_cells` cells.
+    pub fn frontiers(&self, min_cells: usize) -> Vec<Vec<usize>> {
+        let g = &self.cells;
+        let mut seen = vec![false; g.data.len()];
+        let mut out = Vec::new();
+        for j in 0..g.height {
+            for i in 0..g.width {
+                let k = g.idx(i, j);
+                if seen[k] || !self.is_frontier(i, j) {
+                    continue;
+                }
+                let mut cluster = vec![];
+                let mut stack = vec![k];
+                seen[k] = true;
+                while let Some(c) = stack.pop() {
+                    cluster.push(c);
+                    let (ci, cj) = ((c % g.width) as i64, (c / g.width) as i64);
+                    for dj in -1..=1 {
+                        for di in -1..=1 {
+                            let (ni, nj) = (ci + di, cj + dj);
+                            if !g.in_bounds(ni, nj) {
+                                continue;
+                            }
+                            let n = g.idx(ni as usize, nj as usize);
+                            if !seen[n] && self.is_frontier(ni as usize, nj as usize) {
+                                seen[n] = true;
+                                stack.push(n);
+                            }
+                        }
+                    }
+                }
+                if cluster.len() >= min_cells {
+                    out.push(cluster);
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Runs one exploration from `start` in `world` (ground-truth navigability `nav` moves the
+/// robot; the robot plans only on what it has seen).
+pub fn explore(world: &World, nav: &NavGrid, renderer: &DepthRenderer, start: Pose2, cfg: &ExploreConfig) -> ExplorationRun {
+    let mut map = KnownMap::new(world);
+    let mut pose = start;
+    let mut poses = vec![pose];
+    let mut path = 0.0;
+    let mut collisions = 0;
+    let frame = renderer.render(world, pose.x, pose.y, pose.heading, None);
+    map.integrate(renderer, &frame, pose, cfg);
+    let mut steps = 0usize;
+    let mut do_action = |pose: &mut Pose2, a: Action, map: &mut KnownMap, poses: &mut Vec<Pose2>| {
+        let s = step(nav, *pose, a);
+        path += s.moved_m;
+        collisions += s.collided as usize;
+        *pose = s.pose;
+        poses.push(*pose);
+        let f = renderer.render(world, pose.x, pose.y, pose.heading, None);
+        map.integrate(renderer, &f, *pose, cfg);
+    };
+    // Initial sweep: a full turn in place.
+    for _ in 0..11 {
+        do_action(&mut pose, Action::TurnLeft, &mut map, &mut poses);
+        steps += 1;
+    }
+    let res = world.resolution_m();
+    let min_cells = (cfg.min_frontier_m / res).ceil() as usize;
+    let mut blacklist: Vec<(f64, f64)> = Vec::new();
+    'outer: while steps < cfg.max_steps {
+        let known = map.nav_grid(nav.radius_m);
+        let from_robot = DistanceField::compute(&known, (pose.x, pose.y));
+        // Nearest reachable frontier point over all clusters.
+        let mut best: Option<(f64, usize)> = None;
+        for cluster in map.frontiers(min_cells) {
+            for &c in &cluster {
+                let d = from_robot.dist_m[c] as f64;
+                if !d.is_finite() || d < 0.5 {
+                    continue;
+                }
+                let (cx, cy) = map.cells.center_of((c % map.cells.width) as i64, (c / map.cells.width) as i64);
+                if blacklist.iter().any(|b| (b.0 - cx).abs() < 0.5 && (b.1 - cy).abs() < 0.5) {
+                    continue;
+                }
+                if best.map_or(true, |(bd, _)| d < bd) {
+                    best = Some((d, c));
+                }
+            }
+        }
+        let Some((_, target)) = best else { break };
+        let (ti, tj) = ((target % map.cells.width) as i64, (target / map.cells.width) as i64);
+        let goal = map.cells.center_of(ti, tj);
+        let field = DistanceField::compute(&known, goal);
+        let mut expert = Expert::new(&known, &field);
+        let mut goal_steps = 0;
+        loop {
+            if steps >= cfg.max_steps {
+                break 'outer;
+            }
+            // The goal stopped being a frontier: replan from here.
+            if goal_steps > 0 && !map.is_frontier(ti as usize, tj as usize) {
+                break;
+            }
+            if goal_steps >= cfg.goal_timeout_steps {
+                blacklist.push(goal);
+                break;
+            }
+            match expert.next_action(pose) {
+                Some(Action::Stop) | None => {
+                    if goal_steps == 0 {
+                        blacklist.push(goal);
+                    }
+                    break;
+                }
+                Some(a) => {
+                    do_action(&mut pose, a, &mut map, &mut poses);
+                    steps += 1;
+                    goal_steps += 1;
+                }
+            }
+        }
+    }
+    let coverage = coverage(nav, &map, start);
+    ExplorationRun { world: world.name.clone(), start, poses, path_length_m: path, coverage, collisions }
+}
+
+/// Fraction of the start's navigable component that the map marks free.
+pub fn coverage(nav: &NavGrid, map: &KnownMap, start: Pose2) -> f64 {
+    let Some(comp) = nav.component_at(start.x, start.y) else { return 0.0 };
+    let mut total = 0usize;
+    let mut seen = 0usize;
+    for k in 0..nav.free.data.len() {
+        if nav.component.data[k] == comp {
+            total += 1;
+            seen += (map.cells.data[k] == FREE) as usize;
+        }
+    }
+    if total == 0 {
+        0.0
+    } else {
+        seen as f64 / total as f64
+    }
+}
