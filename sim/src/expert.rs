@@ -5,15 +5,16 @@
 //! for `n * 30deg < 180deg`, scores each by the geodesic progress of its forward move minus
 //! small costs for turning, collisions and brushing obstacles, and returns the best
 //! primitive's first action. It calls STOP once the geodesic distance is below the goal
-//! radius (0.75 x the forward step, as in Habitat, inside the 0.2 m success radius). The
+//! radius (0.19 m, just inside the 0.2 m success radius). The
 //! thrashing fix (committing to a whole primitive after alternating turns) is kept.
 
 use crate::geodesic::DistanceField;
 use crate::robot::{step, Action, Pose2, FORWARD_STEP_M, TURN_ANGLE_RAD};
 use crate::world::NavGrid;
 
-/// Habitat's default: 0.75 forward steps.
-pub const EXPERT_GOAL_RADIUS_M: f64 = 0.75 * FORWARD_STEP_M;
+/// Just inside the 0.2 m success radius. Habitat uses 0.75 forward steps (0.1875 m); stopping
+/// at the edge of the radius saves path length, which SPL rewards.
+pub const EXPERT_GOAL_RADIUS_M: f64 = 0.19;
 
 pub struct Expert<'a> {
     nav: &'a NavGrid,

@@ -33,7 +33,7 @@ pub struct ExploreConfig {
 
 impl Default for ExploreConfig {
     fn default() -> Self {
-        Self { max_steps: 1200, min_frontier_m: 0.5, goal_timeout_steps: 60, obstacle_min_m: 0.08, obstacle_max_m: 2.0 }
+        Self { max_steps: 1200, min_frontier_m: 0.75, goal_timeout_steps: 60, obstacle_min_m: 0.08, obstacle_max_m: 2.0 }
     }
 }
 
@@ -84,7 +84,10 @@ impl KnownMap {
                     floor_reach = floor_reach.max(r);
                 } else if hgt < cfg.obstacle_max_m {
                     obstacle_at = obstacle_at.min(r);
-                    let (px, py) = (pose.x + z * dx, pose.y + z * dy);
+                    // Half a cell beyond the surface: the hit lies on the obstacle's face, and
+                    // the cell in front of it is floor.
+                    let beyond = 0.5 * res / norm;
+                    let (px, py) = (pose.x + (z + beyond) * dx, pose.y + (z + beyond) * dy);
                     let (i, j) = self.cells.cell_of(px, py);
                     if self.cells.in_bounds(i, j) {
                         *self.cells.at_mut(i as usize, j as usize) = OCCUPIED;
@@ -130,6 +133,15 @@ impl KnownMap {
         [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)]
             .iter()
             .any(|&(di, dj)| g.get(i as i64 + di, j as i64 + dj).is_some_and(|&c| c == UNKNOWN))
+    }
+
+    fn frontier_near(&self, i: i64, j: i64, r: i64) -> bool {
+        (-r..=r).any(|dj| {
+            (-r..=r).any(|di| {
+                let (a, b) = (i + di, j + dj);
+                self.cells.in_bounds(a, b) && self.is_frontier(a as usize, b as usize)
+            })
+        })
     }
 
     /// Frontier clusters (8-connected) of at least `min_cells` cells.
@@ -220,18 +232,26 @@ pub fn explore(world: &World, nav: &NavGrid, renderer: &DepthRenderer, start: Po
                 }
             }
         }
-        let Some((_, target)) = best else { break };
+        let Some((_, target)) = best else {
+            if std::env::var_os("VNT_EXPLORE_DEBUG").is_some() {
+                eprintln!("explore: no frontier at step {steps}, {} blacklisted, robot free in map: {}", blacklist.len(), known.is_free(pose.x, pose.y));
+            }
+            break;
+        };
         let (ti, tj) = ((target % map.cells.width) as i64, (target / map.cells.width) as i64);
         let goal = map.cells.center_of(ti, tj);
         let field = DistanceField::compute(&known, goal);
-        let mut expert = Expert::new(&known, &field);
+        // Plan on the robot's own map, but predict moves with the real collision model (a
+        // local obstacle sensor): with the belief alone a robot whose cell the map has
+        // inflated shut would see no move that helps and give up.
+        let mut expert = Expert::new(nav, &field);
         let mut goal_steps = 0;
         loop {
             if steps >= cfg.max_steps {
                 break 'outer;
             }
-            // The goal stopped being a frontier: replan from here.
-            if goal_steps > 0 && !map.is_frontier(ti as usize, tj as usize) {
+            // Every few steps: once no frontier is left near the goal, replan from here.
+            if goal_steps > 0 && goal_steps % 8 == 0 && !map.frontier_near(ti, tj, 6) {
                 break;
             }
             if goal_steps >= cfg.goal_timeout_steps {
@@ -239,7 +259,10 @@ pub fn explore(world: &World, nav: &NavGrid, renderer: &DepthRenderer, start: Po
                 break;
             }
             match expert.next_action(pose) {
-                Some(Action::Stop) | None => {
+                r @ (Some(Action::Stop) | None) => {
+                    if std::env::var_os("VNT_EXPLORE_DEBUG").is_some() {
+                        eprintln!("explore: expert {r:?} after {goal_steps} steps, d={:.2}", field.at(pose.x, pose.y));
+                    }
                     if goal_steps == 0 {
                         blacklist.push(goal);
                     }

@@ -45,7 +45,22 @@ impl DistanceField {
         let mut dist = vec![f64::INFINITY; w * h];
         let mut done = vec![false; w * h];
         let mut heap = BinaryHeap::new();
-        let (si, sj) = g.cell_of(source.0, source.1);
+        let (mut si, mut sj) = g.cell_of(source.0, source.1);
+        if !g.get(si, sj).copied().unwrap_or(false) {
+            // Snap a source just off the navigable cells to the nearest free cell nearby.
+            let mut best: Option<(i64, i64, i64)> = None;
+            for dj in -2i64..=2 {
+                for di in -2i64..=2 {
+                    if g.get(si + di, sj + dj).copied().unwrap_or(false) && best.map_or(true, |b| di * di + dj * dj < b.2) {
+                        best = Some((si + di, sj + dj, di * di + dj * dj));
+                    }
+                }
+            }
+            if let Some((bi, bj, _)) = best {
+                si = bi;
+                sj = bj;
+            }
+        }
         if g.get(si, sj).copied().unwrap_or(false) {
             // Exact Euclidean distances in a small disc around the source.
             const SEED: i64 = 2;
@@ -115,7 +130,7 @@ impl DistanceField {
         let (tx, ty) = (fx - i0 as f64, fy - j0 as f64);
         let own = self.at_cell(((x - self.origin_m[0]) / res).floor() as i64, ((y - self.origin_m[1]) / res).floor() as i64);
         if !own.is_finite() {
-            return f64::INFINITY;
+            return self.nearby(x, y);
         }
         let e = ((x - self.source.0).powi(2) + (y - self.source.1).powi(2)).sqrt();
         if e < res * 1.5 {
@@ -135,6 +150,26 @@ impl DistanceField {
         } else {
             (acc / wsum).max(e)
         }
+    }
+
+    /// For a point just off the navigable cells (a robot that a coarser or noisier map
+    /// places inside an inflated obstacle): the best finite cell within two cells, plus the
+    /// distance to it.
+    fn nearby(&self, x: f64, y: f64) -> f64 {
+        let res = self.resolution_m;
+        let (ci, cj) = (((x - self.origin_m[0]) / res).floor() as i64, ((y - self.origin_m[1]) / res).floor() as i64);
+        let mut best = f64::INFINITY;
+        for dj in -2..=2 {
+            for di in -2..=2 {
+                let d = self.at_cell(ci + di, cj + dj) as f64;
+                if d.is_finite() {
+                    let cx = self.origin_m[0] + ((ci + di) as f64 + 0.5) * res;
+                    let cy = self.origin_m[1] + ((cj + dj) as f64 + 0.5) * res;
+                    best = best.min(d + ((cx - x).powi(2) + (cy - y).powi(2)).sqrt());
+                }
+            }
+        }
+        best
     }
 
     /// A path of cell centres from a point down the distance field to the source, up to

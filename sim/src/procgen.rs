@@ -42,7 +42,7 @@ impl Split {
     }
 }
 
-/// Generator parameters; the defaults give buildings of 12-26 m per side.
+/// Generator parameters; the defaults give buildings of 10-20 m per side.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ProcgenConfig {
     pub resolution_m: f64,
@@ -60,8 +60,8 @@ impl Default for ProcgenConfig {
     fn default() -> Self {
         Self {
             resolution_m: 0.05,
-            min_side_m: 12.0,
-            max_side_m: 26.0,
+            min_side_m: 10.0,
+            max_side_m: 20.0,
             min_room_m: 2.6,
             max_room_m: 6.5,
             wall_cells: 2,

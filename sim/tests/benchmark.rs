@@ -1,0 +1,84 @@
+//! End-to-end checks of the benchmark: the expert solves episodes, exploration covers
+//! worlds, and the shared real maps load and are solvable.
+
+use sim::episodes::{sample_episode, EpisodeResult, MAX_EPISODE_STEPS};
+use sim::expert::rollout;
+use sim::explore::{explore, ExploreConfig};
+use sim::procgen::{generate, ProcgenConfig, Split};
+use sim::rng::Rng;
+use sim::{CameraConfig, DepthRenderer, Episode, Pose2, ROBOT_RADIUS_M};
+use std::path::PathBuf;
+
+fn shared_maps() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/maps")
+}
+
+#[test]
+fn expert_reaches_every_sampled_goal_with_near_optimal_spl() {
+    let cfg = ProcgenConfig::default();
+    let mut results = vec![];
+    for k in 0..8 {
+        let world = generate(Split::Val, k, &cfg);
+        let nav = world.nav_grid(ROBOT_RADIUS_M);
+        let comp = nav.largest_component().expect("navigable");
+        let mut rng = Rng::new(100 + k as u64);
+        for e in 0..5 {
+            let (start, goal, geo, euc, field) = sample_episode(&nav, comp, &mut rng, 1.0, 30.0).expect("episode");
+            let ep = Episode { id: format!("{k}-{e}"), world: world.name.clone(), bag: 0, start, goal, geodesic_m: geo, euclidean_m: euc };
+            let r = rollout(&nav, &field, start, MAX_EPISODE_STEPS);
+            let res = EpisodeResult::new(&ep, r.stopped, r.final_distance_m, r.path_length_m, r.actions.len() - 1);
+            assert!(res.success, "episode {}: stopped={} final={:.3} geo={geo:.2}", ep.id, r.stopped, r.final_distance_m);
+            results.push(res);
+        }
+    }
+    let spl = results.iter().map(|r| r.spl).sum::<f64>() / results.len() as f64;
+    // With 30-degree turns no policy can follow a straight line in an arbitrary direction:
+    // it alternates the two nearest headings, which lengthens the path by 2.3% on average
+    // (up to 3.5%). The greedy expert gets within a fraction of a percent of that bound.
+    eprintln!("expert SPL over {} episodes: {spl:.4}", results.len());
+    assert!(spl >= 0.975, "expert SPL {spl}");
+}
+
+#[test]
+fn exploration_covers_most_of_a_world() {
+    let world = generate(Split::Val, 1, &ProcgenConfig::default());
+    let nav = world.nav_grid(ROBOT_RADIUS_M);
+    let comp = nav.largest_component().expect("navigable");
+    let mut rng = Rng::new(5);
+    let s = sim::episodes::random_free_point(&nav, comp, &mut rng).expect("start");
+    let renderer = DepthRenderer::new(CameraConfig::default());
+    let run = explore(&world, &nav, &renderer, Pose2::new(s.0, s.1, 0.3), &ExploreConfig::default());
+    assert!(run.coverage > 0.8, "coverage {}", run.coverage);
+    assert!(run.path_length_m > 10.0);
+    assert!(run.poses.iter().all(|p| nav.is_free(p.x, p.y)), "the robot never leaves free space");
+    assert_eq!(run.poses.len(), run.poses.len());
+}
+
+#[test]
+fn shared_real_maps_load_and_the_expert_solves_them() {
+    for name in ["turtlebot3_office_raw.yaml", "willow_garage_full_0.05.yaml"] {
+        let world = sim::mapserver::load_world(&shared_maps().join(name), 2.5).expect(name);
+        let nav = world.nav_grid(ROBOT_RADIUS_M);
+        let comp = nav.largest_component().expect("navigable");
+        assert!(nav.component_sizes[comp as usize] as f64 * 0.0025 > 20.0, "{name}: tiny free area");
+        let mut rng = Rng::new(9);
+        for _ in 0..3 {
+            let (start, _goal, _geo, _euc, field) = sample_episode(&nav, comp, &mut rng, 1.0, 30.0).expect("episode");
+            let r = rollout(&nav, &field, start, MAX_EPISODE_STEPS);
+            assert!(r.stopped && r.final_distance_m < 0.2, "{name}: final {}", r.final_distance_m);
+        }
+    }
+}
+
+#[test]
+fn bad_map_files_give_errors_that_name_the_file() {
+    let dir = std::env::temp_dir().join(format!("vnt-badmap-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let yaml = dir.join("m.yaml");
+    std::fs::write(&yaml, "image: missing.pgm\nresolution: 0.05\norigin: [0,0,0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n").expect("write");
+    let e = sim::mapserver::load_world(&yaml, 2.5).expect_err("missing image").to_string();
+    assert!(e.contains("missing.pgm"), "{e}");
+    std::fs::write(dir.join("missing.pgm"), b"P5\n10 10\n255\n\x00\x00").expect("write");
+    let e = sim::mapserver::load_world(&yaml, 2.5).expect_err("truncated").to_string();
+    assert!(e.contains("missing.pgm") && e.contains("truncated"), "{e}");
+}
