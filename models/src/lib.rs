@@ -1,1 +1,17 @@
+//! `models`: the learned parts of the stack, in Burn 0.22.
+//!
+//! - [`rope`]: pose RoPE (paper Eq. 2-4) and temporal RoPE;
+//! - [`layers`]: attention with rotary embeddings, pre-norm blocks, a fused GRU cell;
+//! - [`planner`]: VNT-PA itself (summarizer, goal-aware context, query read-out, action decoder);
+//! - [`encoder`]: the project's small frozen depth encoder and its masked-patch pretraining.
+//!
+//! Models never see transport messages: inputs are plain slices and tensors.
 
+pub mod device;
+pub mod encoder;
+pub mod layers;
+pub mod planner;
+pub mod rope;
+
+pub use burn;
+pub use device::{cpu_device, BackendChoice};

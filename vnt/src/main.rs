@@ -1,1 +1,74 @@
-fn main() {}
+//! `vnt`: the project's command line.
+
+mod bench;
+mod cmd_data;
+mod cmd_sim;
+mod cmd_train;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "vnt", version, about = "VNT-PA: Visual Navigation Transformer with Pose Attention")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// The simulator: render, explore, episodes, pictures.
+    Sim {
+        #[command(subcommand)]
+        cmd: cmd_sim::SimCmd,
+    },
+    /// Data generation: keyframes, encoder pretraining, feature cache, training samples.
+    Data {
+        #[command(subcommand)]
+        cmd: cmd_data::DataCmd,
+    },
+    /// Trains a planner on the cached features (resumable).
+    Train(cmd_train::TrainArgs),
+    /// Closed-loop evaluation on the fixed validation episodes.
+    Eval(cmd_train::EvalArgs),
+    /// Benchmarks printing JSON.
+    Bench {
+        #[command(subcommand)]
+        cmd: bench::BenchCmd,
+    },
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into())).with_writer(std::io::stderr).init();
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Sim { cmd } => cmd_sim::run(cmd),
+        Cmd::Data { cmd } => cmd_data::run(cmd),
+        Cmd::Bench { cmd } => bench::run(cmd),
+        Cmd::Train(a) => cmd_train::train(a),
+        Cmd::Eval(a) => cmd_train::eval(a),
+    }
+}
+
+/// A progress bar on stderr.
+pub fn bar(len: u64, what: &str) -> indicatif::ProgressBar {
+    let b = indicatif::ProgressBar::new(len);
+    b.set_style(
+        indicatif::ProgressStyle::with_template("{msg:>12} [{elapsed_precise}] {bar:30} {pos}/{len} ({per_sec}, eta {eta})")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    b.set_message(what.to_string());
+    b
+}
+
+/// Parses `train:3` / `val:12` into a procedural world.
+pub fn parse_world(spec: &str) -> anyhow::Result<sim::World> {
+    if let Some((split, idx)) = spec.split_once(':') {
+        let split = sim::procgen::Split::parse(split).ok_or_else(|| anyhow::anyhow!("world `{spec}`: split must be train or val"))?;
+        let idx: u32 = idx.parse().map_err(|_| anyhow::anyhow!("world `{spec}`: bad index"))?;
+        return Ok(sim::procgen::generate(split, idx, &sim::procgen::ProcgenConfig::default()));
+    }
+    if spec.ends_with(".yaml") {
+        return Ok(sim::mapserver::load_world(std::path::Path::new(spec), 2.5)?);
+    }
+    anyhow::bail!("world `{spec}`: expected train:N, val:N or a map_server .yaml")
+}

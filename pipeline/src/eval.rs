@@ -1,0 +1,131 @@
+//! Closed-loop evaluation on a fixed episode set, exactly as the paper runs it: the robot
+//! executes the first h actions of each decoded chunk in the simulator and queries the
+//! planner again from where it ends up; STOP ends the episode; T = 500 steps. The
+//! goal-aware context is computed once per episode (its context and goal never change).
+
+use crate::bags::{BagSet, EpisodeSet};
+use crate::cache::FeatureCache;
+use models::burn::prelude::*;
+use models::planner::{query_features, ContextInput, QueryInput, VntPa};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use sim::episodes::{EpisodeResult, MAX_EPISODE_STEPS};
+use sim::robot::{step, Action};
+use sim::{DistanceField, Pose2, ROBOT_RADIUS_M};
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EvalOptions {
+    /// Uniform pose noise on context and robot poses at every query (Sec. IV-E).
+    pub pose_noise_m: f64,
+    pub heading_noise_rad: f64,
+    pub seed: u64,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0 }
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EpisodeTrace {
+    pub result: EpisodeResult,
+    pub path: Vec<Pose2>,
+}
+
+/// The context tensors of one bag (B = 1).
+pub fn context_of(cache: &FeatureCache, bag: usize, goal: [f64; 2], dev: &Device, noise: Option<(&mut sim::rng::Rng, f64, f64)>) -> ContextInput {
+    let (first, n) = cache.index.bags[bag];
+    let per = cache.index.tokens * cache.index.dim;
+    let n1 = n.max(1);
+    let mut tokens = vec![0.0f32; n1 * per];
+    let mut poses = vec![0.0f32; n1 * 3];
+    let mut pad = vec![true; n1];
+    let mut order = vec![0.0f32; n1];
+    let mut noise = noise;
+    for j in 0..n {
+        tokens[j * per..(j + 1) * per].copy_from_slice(cache.entry(first + j));
+        let mut p = cache.index.poses[first + j];
+        if let Some((rng, m, r)) = noise.as_mut() {
+            p[0] += rng.range(-*m, *m) as f32;
+            p[1] += rng.range(-*m, *m) as f32;
+            p[2] += rng.range(-*r, *r) as f32;
+        }
+        poses[j * 3..j * 3 + 3].copy_from_slice(&p);
+        pad[j] = false;
+        order[j] = j as f32;
+    }
+    ContextInput {
+        tokens: Tensor::from_data(TensorData::new(tokens, [n1, cache.index.tokens, cache.index.dim]), dev),
+        poses: Tensor::from_data(TensorData::new(poses, [1, n1, 3]), dev),
+        order: Tensor::from_data(TensorData::new(order, [1, n1]), dev),
+        pad: Tensor::from_data(TensorData::new(pad, [1, n1]), dev),
+        goal: Tensor::from_data(TensorData::new(vec![goal[0] as f32, goal[1] as f32], [1, 2]), dev),
+    }
+}
+
+/// Runs every episode closed-loop; returns the results in episode order.
+pub fn evaluate(model: &VntPa, episodes: &EpisodeSet, bags: &BagSet, cache: &FeatureCache, opts: &EvalOptions, dev: &Device, progress: &(dyn Fn(usize) + Sync)) -> Vec<EpisodeTrace> {
+    let h = model.config.execute;
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    // Group by world so each world and its navigability grid are built once.
+    let mut worlds: Vec<String> = episodes.episodes.iter().map(|e| e.world.clone()).collect();
+    worlds.dedup();
+    let mut out: Vec<(usize, EpisodeTrace)> = worlds
+        .par_iter()
+        .flat_map_iter(|wname| {
+            let idx: Vec<usize> = (0..episodes.episodes.len()).filter(|&i| &episodes.episodes[i].world == wname).collect();
+            let bag0 = &bags.bags[episodes.episodes[idx[0]].bag];
+            let world = bags.world(bag0.world_index);
+            let nav = world.nav_grid(ROBOT_RADIUS_M);
+            let mut res = vec![];
+            for i in idx {
+                let ep = &episodes.episodes[i];
+                let mut rng = sim::rng::Rng::derive(opts.seed, i as u64);
+                let field = DistanceField::compute(&nav, (ep.goal[0], ep.goal[1]));
+                let noisy = opts.pose_noise_m > 0.0 || opts.heading_noise_rad > 0.0;
+                let mut gc = model.goal_context(&context_of(cache, ep.bag, ep.goal, dev, None));
+                let mut pose = ep.start;
+                let mut path = vec![pose];
+                let (mut steps, mut len, mut called_stop) = (0usize, 0.0f64, false);
+                'episode: while steps < MAX_EPISODE_STEPS {
+                    let mut qpose = pose;
+                    if noisy {
+                        // The context is re-perturbed at every query, as in the paper.
+                        gc = model.goal_context(&context_of(cache, ep.bag, ep.goal, dev, Some((&mut rng, opts.pose_noise_m, opts.heading_noise_rad))));
+                        qpose = Pose2::new(pose.x + rng.range(-opts.pose_noise_m, opts.pose_noise_m), pose.y + rng.range(-opts.pose_noise_m, opts.pose_noise_m), pose.heading + rng.range(-opts.heading_noise_rad, opts.heading_noise_rad));
+                    }
+                    let f = query_features([qpose.x, qpose.y, qpose.heading], ep.goal);
+                    let q = QueryInput {
+                        robot: Tensor::from_data(TensorData::new(vec![qpose.x as f32, qpose.y as f32, qpose.heading as f32], [1, 1, 3]), dev),
+                        features: Tensor::from_data(TensorData::new(f.to_vec(), [1, 1, 3]), dev),
+                    };
+                    let z = model.read(&gc, &q);
+                    let d = z.dims()[2];
+                    let chunk = model.decode_greedy(z.reshape([1, d]));
+                    for &a in chunk[0].iter().take(h) {
+                        let a = Action::from_index(a).unwrap_or(Action::Stop);
+                        steps += 1;
+                        if a == Action::Stop {
+                            called_stop = true;
+                            break 'episode;
+                        }
+                        let s = step(&nav, pose, a);
+                        len += s.moved_m;
+                        pose = s.pose;
+                        path.push(pose);
+                        if steps >= MAX_EPISODE_STEPS {
+                            break 'episode;
+                        }
+                    }
+                }
+                let result = EpisodeResult::new(ep, called_stop, field.at(pose.x, pose.y), len, steps);
+                res.push((i, EpisodeTrace { result, path }));
+                progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+            }
+            res
+        })
+        .collect();
+    out.sort_by_key(|(i, _)| *i);
+    out.into_iter().map(|(_, t)| t).collect()
+}

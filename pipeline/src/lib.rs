@@ -1,0 +1,44 @@
+//! `pipeline`: the benchmark built from `sim`, `perception` and `models`.
+//!
+//! Exploration bags, the fixed validation episode set, keyframe selection and the feature
+//! cache, training samples, the imitation training loop and closed-loop evaluation. Every
+//! stage is deterministic from its seed and writes plain files under a data directory.
+
+pub mod bags;
+pub mod cache;
+pub mod eval;
+
+pub mod samples;
+pub mod train;
+
+
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("{path}: {msg}")]
+    Format { path: String, msg: String },
+    #[error("{0}")]
+    Other(String),
+}
+
+pub type Result<T> = std::result::Result<T, PipelineError>;
+
+pub(crate) fn io_err(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> PipelineError + '_ {
+    move |source| PipelineError::Io { path: path.display().to_string(), source }
+}
+
+pub(crate) fn write_json<T: serde::Serialize>(path: &std::path::Path, v: &T) -> Result<()> {
+    if let Some(p) = path.parent() {
+        std::fs::create_dir_all(p).map_err(io_err(p))?;
+    }
+    let tmp = path.with_extension("tmp");
+    let s = serde_json::to_string(v).map_err(|e| PipelineError::Format { path: path.display().to_string(), msg: e.to_string() })?;
+    std::fs::write(&tmp, s).map_err(io_err(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io_err(path))
+}
+
+pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Result<T> {
+    let s = std::fs::read_to_string(path).map_err(io_err(path))?;
+    serde_json::from_str(&s).map_err(|e| PipelineError::Format { path: path.display().to_string(), msg: e.to_string() })
+}

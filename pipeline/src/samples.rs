@@ -1,0 +1,119 @@
+//! Training samples: for each bag, goals with several query poses each, labelled with the
+//! expert's next H actions. One goal-aware context then serves all queries of its goal.
+//!
+//! Query poses are the starts of expert episodes (kappa-rejected as in the paper) and poses
+//! along those episodes, so the planner sees the states the expert passes through.
+
+use crate::bags::BagSet;
+use crate::{read_json, write_json, Result};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use sim::episodes::{keep_probability, random_free_point};
+use sim::expert::rollout;
+use sim::rng::Rng;
+use sim::{Action, DistanceField, Pose2, ROBOT_RADIUS_M};
+use std::path::Path;
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Query {
+    pub pose: [f32; 3],
+    pub actions: Vec<u8>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct GoalSample {
+    pub bag: usize,
+    pub goal: [f32; 2],
+    pub queries: Vec<Query>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SampleSet {
+    pub version: u32,
+    pub horizon: usize,
+    pub seed: u64,
+    pub goals: Vec<GoalSample>,
+}
+
+impl SampleSet {
+    pub fn load(path: &Path) -> Result<Self> {
+        read_json(path)
+    }
+    pub fn save(&self, path: &Path) -> Result<()> {
+        write_json(path, self)
+    }
+    pub fn queries(&self) -> usize {
+        self.goals.iter().map(|g| g.queries.len()).sum()
+    }
+}
+
+pub struct SampleConfig {
+    pub goals_per_bag: usize,
+    pub starts_per_goal: usize,
+    pub poses_per_start: usize,
+    pub horizon: usize,
+}
+
+impl Default for SampleConfig {
+    fn default() -> Self {
+        Self { goals_per_bag: 24, starts_per_goal: 4, poses_per_start: 3, horizon: 8 }
+    }
+}
+
+pub fn generate_samples(bags: &BagSet, cfg: &SampleConfig, seed: u64, progress: &(dyn Fn(usize) + Sync)) -> SampleSet {
+    let mut by_world: Vec<Vec<usize>> = vec![vec![]; bags.worlds as usize];
+    for (k, b) in bags.bags.iter().enumerate() {
+        by_world[b.world_index as usize].push(k);
+    }
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let goals: Vec<GoalSample> = by_world
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(wi, ks)| {
+            let mut out = vec![];
+            if ks.is_empty() {
+                return out;
+            }
+            let world = bags.world(wi as u32);
+            let nav = world.nav_grid(ROBOT_RADIUS_M);
+            let mut rng = Rng::derive(seed, wi as u64);
+            for &k in ks {
+                let p0 = bags.bags[k].pose(0);
+                let Some(comp) = nav.component_at(p0.x, p0.y) else { continue };
+                for _ in 0..cfg.goals_per_bag {
+                    let Some(g) = random_free_point(&nav, comp, &mut rng) else { continue };
+                    let field = DistanceField::compute(&nav, g);
+                    let mut queries = vec![];
+                    let mut tries = 0;
+                    while queries.len() < cfg.starts_per_goal * cfg.poses_per_start && tries < 200 {
+                        tries += 1;
+                        let Some(s) = random_free_point(&nav, comp, &mut rng) else { break };
+                        let geo = field.at(s.0, s.1);
+                        let euc = ((s.0 - g.0).powi(2) + (s.1 - g.1).powi(2)).sqrt();
+                        if !geo.is_finite() || !(1.0..=30.0).contains(&geo) || !rng.bool(keep_probability(geo / euc)) {
+                            continue;
+                        }
+                        let start = Pose2::new(s.0, s.1, rng.range(-std::f64::consts::PI, std::f64::consts::PI));
+                        let r = rollout(&nav, &field, start, 500);
+                        if !r.stopped {
+                            continue;
+                        }
+                        for j in 0..cfg.poses_per_start {
+                            // The start itself, then random points along the expert's path.
+                            let t = if j == 0 { 0 } else { rng.below(r.actions.len()) };
+                            let p = r.poses[t.min(r.poses.len() - 1)];
+                            let actions: Vec<u8> = (0..cfg.horizon).map(|l| r.actions.get(t + l).copied().unwrap_or(Action::Stop) as u8).collect();
+                            queries.push(Query { pose: [p.x as f32, p.y as f32, p.heading as f32], actions });
+                        }
+                    }
+                    if !queries.is_empty() {
+                        out.push(GoalSample { bag: k, goal: [g.0 as f32, g.1 as f32], queries });
+                    }
+                }
+            }
+            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+            out
+        })
+        .collect();
+    SampleSet { version: 1, horizon: cfg.horizon, seed, goals }
+}

@@ -1,0 +1,299 @@
+//! Imitation training of VNT-PA (paper Sec. III-E, IV-A), on cached features only.
+//!
+//! Each step draws B (context, goal) samples and Q query poses per goal: the goal-aware
+//! context is computed once and read by all Q queries. Context and robot poses get uniform
+//! noise (+-0.1 m per axis, +-0.2 rad) and the whole world frame a random rotation. AdamW
+//! (0.9, 0.95, weight decay 0.05), linear warm-up, linear decay to 5% over the last 15% of
+//! steps. The batch of step t is a pure function of (seed, t), so a resumed run continues
+//! exactly where it stopped.
+
+use crate::bags::BagSet;
+use crate::cache::FeatureCache;
+use crate::samples::SampleSet;
+use crate::{io_err, read_json, write_json, PipelineError, Result};
+use models::burn::module::Module;
+use models::burn::optim::{AdamWConfig, GradientsParams};
+use models::burn::prelude::*;
+use models::planner::{query_features, ContextInput, PlannerConfig, QueryInput, VntPa};
+use serde::{Deserialize, Serialize};
+use sim::rng::Rng;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub steps: usize,
+    pub contexts_per_batch: usize,
+    pub queries_per_context: usize,
+    pub peak_lr: f64,
+    pub warmup_steps: usize,
+    pub weight_decay: f64,
+    pub pose_noise_m: f64,
+    pub heading_noise_rad: f64,
+    pub rotate_world: bool,
+    pub seed: u64,
+    pub checkpoint_every: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            steps: 6000,
+            contexts_per_batch: 16,
+            queries_per_context: 8,
+            peak_lr: 6e-4,
+            warmup_steps: 300,
+            weight_decay: 0.05,
+            pose_noise_m: 0.1,
+            heading_noise_rad: 0.2,
+            rotate_world: true,
+            seed: 0,
+            checkpoint_every: 250,
+        }
+    }
+}
+
+/// The paper's schedule: warm-up, plateau, then linear decay to 5% over the last 15%.
+pub fn learning_rate(cfg: &TrainConfig, step: usize) -> f64 {
+    let peak = cfg.peak_lr;
+    if step < cfg.warmup_steps {
+        return peak * (step + 1) as f64 / cfg.warmup_steps as f64;
+    }
+    let decay_start = (cfg.steps as f64 * 0.85) as usize;
+    if step < decay_start {
+        return peak;
+    }
+    let t = (step - decay_start) as f64 / (cfg.steps - decay_start).max(1) as f64;
+    peak * (1.0 - 0.95 * t.min(1.0))
+}
+
+/// A batch on the host, ready to become tensors.
+pub struct HostBatch {
+    pub b: usize,
+    pub n: usize,
+    pub q: usize,
+    pub tokens: Vec<f32>,
+    pub poses: Vec<f32>,
+    pub order: Vec<f32>,
+    pub pad: Vec<bool>,
+    pub goal: Vec<f32>,
+    pub robot: Vec<f32>,
+    pub features: Vec<f32>,
+    pub actions: Vec<i64>,
+    pub horizon: usize,
+}
+
+impl HostBatch {
+    pub fn tensors(&self, dev: &Device, tokens: usize, dim: usize) -> (ContextInput, QueryInput, Tensor<2, Int>) {
+        let (b, n, q) = (self.b, self.n, self.q);
+        let ctx = ContextInput {
+            tokens: Tensor::from_data(TensorData::new(self.tokens.clone(), [b * n, tokens, dim]), dev),
+            poses: Tensor::from_data(TensorData::new(self.poses.clone(), [b, n, 3]), dev),
+            order: Tensor::from_data(TensorData::new(self.order.clone(), [b, n]), dev),
+            pad: Tensor::from_data(TensorData::new(self.pad.clone(), [b, n]), dev),
+            goal: Tensor::from_data(TensorData::new(self.goal.clone(), [b, 2]), dev),
+        };
+        let qi = QueryInput {
+            robot: Tensor::from_data(TensorData::new(self.robot.clone(), [b, q, 3]), dev),
+            features: Tensor::from_data(TensorData::new(self.features.clone(), [b, q, 3]), dev),
+        };
+        let actions = Tensor::from_data(TensorData::new(self.actions.clone(), [b * q, self.horizon]), dev);
+        (ctx, qi, actions)
+    }
+}
+
+/// Builds the batch of `step`.
+pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, step: usize) -> HostBatch {
+    let mut rng = Rng::derive(cfg.seed, step as u64 + 1);
+    let b = cfg.contexts_per_batch;
+    let q = cfg.queries_per_context;
+    let h = samples.horizon;
+    let picks: Vec<usize> = (0..b).map(|_| rng.below(samples.goals.len())).collect();
+    let n = picks.iter().map(|&g| cache.index.bags[samples.goals[g].bag].1).max().unwrap_or(1).max(1);
+    let per = cache.index.tokens * cache.index.dim;
+    let mut hb = HostBatch {
+        b,
+        n,
+        q,
+        tokens: vec![0.0; b * n * per],
+        poses: vec![0.0; b * n * 3],
+        order: vec![0.0; b * n],
+        pad: vec![true; b * n],
+        goal: vec![0.0; b * 2],
+        robot: vec![0.0; b * q * 3],
+        features: vec![0.0; b * q * 3],
+        actions: vec![0; b * q * h],
+        horizon: h,
+    };
+    let noise = |rng: &mut Rng, a: f64| rng.range(-a, a);
+    for (bi, &gi) in picks.iter().enumerate() {
+        let gs = &samples.goals[gi];
+        let (first, count) = cache.index.bags[gs.bag];
+        let gamma = if cfg.rotate_world { rng.range(0.0, std::f64::consts::TAU) } else { 0.0 };
+        let (cg, sg) = (gamma.cos(), gamma.sin());
+        let rot = |x: f64, y: f64| (cg * x - sg * y, sg * x + cg * y);
+        for j in 0..count {
+            let e = first + j;
+            let k = bi * n + j;
+            hb.tokens[k * per..(k + 1) * per].copy_from_slice(cache.entry(e));
+            let p = cache.index.poses[e];
+            let (x, y) = (p[0] as f64 + noise(&mut rng, cfg.pose_noise_m), p[1] as f64 + noise(&mut rng, cfg.pose_noise_m));
+            let (rx, ry) = rot(x, y);
+            hb.poses[k * 3..k * 3 + 3].copy_from_slice(&[rx as f32, ry as f32, (p[2] as f64 + gamma + noise(&mut rng, cfg.heading_noise_rad)) as f32]);
+            hb.order[k] = j as f32;
+            hb.pad[k] = false;
+        }
+        let (gx, gy) = rot(gs.goal[0] as f64, gs.goal[1] as f64);
+        hb.goal[bi * 2] = gx as f32;
+        hb.goal[bi * 2 + 1] = gy as f32;
+        for qi in 0..q {
+            let query = &gs.queries[rng.below(gs.queries.len())];
+            let p = query.pose;
+            let (x, y) = (p[0] as f64 + noise(&mut rng, cfg.pose_noise_m), p[1] as f64 + noise(&mut rng, cfg.pose_noise_m));
+            let (rx, ry) = rot(x, y);
+            let heading = p[2] as f64 + gamma + noise(&mut rng, cfg.heading_noise_rad);
+            let k = bi * q + qi;
+            hb.robot[k * 3..k * 3 + 3].copy_from_slice(&[rx as f32, ry as f32, heading as f32]);
+            hb.features[k * 3..k * 3 + 3].copy_from_slice(&query_features([rx, ry, heading], [gx, gy]));
+            for (l, &a) in query.actions.iter().take(h).enumerate() {
+                hb.actions[k * h + l] = a as i64;
+            }
+        }
+    }
+    hb
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainState {
+    pub step: usize,
+    pub planner: PlannerConfig,
+    pub train: TrainConfig,
+    pub elapsed_s: f64,
+}
+
+pub struct Paths {
+    pub dir: PathBuf,
+}
+
+impl Paths {
+    pub fn model(&self) -> PathBuf {
+        self.dir.join("model.bpk")
+    }
+    pub fn optim(&self) -> PathBuf {
+        self.dir.join("optim.bpk")
+    }
+    pub fn state(&self) -> PathBuf {
+        self.dir.join("state.json")
+    }
+    pub fn metrics(&self) -> PathBuf {
+        self.dir.join("metrics.csv")
+    }
+}
+
+/// Trains (or resumes) into `out_dir`. `progress(step, loss, acc, lr)` is called each step.
+#[allow(clippy::too_many_arguments)]
+pub fn train(
+    planner: &PlannerConfig,
+    cfg: &TrainConfig,
+    samples: &SampleSet,
+    cache: &FeatureCache,
+    _bags: &BagSet,
+    out_dir: &Path,
+    dev: &Device,
+    progress: &mut dyn FnMut(usize, f32, f32, f64),
+) -> Result<VntPa> {
+    planner.validate().map_err(PipelineError::Other)?;
+    if cache.index.dim != planner.d_token {
+        return Err(PipelineError::Other(format!("feature cache has {}-dim tokens ({}), config {} expects {}", cache.index.dim, cache.index.encoder, planner.name, planner.d_token)));
+    }
+    std::fs::create_dir_all(out_dir).map_err(io_err(out_dir))?;
+    let paths = Paths { dir: out_dir.to_path_buf() };
+    dev.seed(cfg.seed);
+    let mut model = VntPa::new(planner, dev);
+    let mut optim = AdamWConfig::new().with_beta_1(0.9).with_beta_2(0.95).with_epsilon(1e-8).with_weight_decay(cfg.weight_decay as f32).init();
+    let mut start = 0;
+    let mut elapsed0 = 0.0;
+    if paths.state().exists() {
+        let st: TrainState = read_json(&paths.state())?;
+        if st.planner != *planner {
+            return Err(PipelineError::Other(format!("{} holds a run of another planner config; use a fresh --out", out_dir.display())));
+        }
+        model = model.try_load_file(paths.model()).map_err(|e| PipelineError::Format { path: paths.model().display().to_string(), msg: format!("{e:?}") })?;
+        optim = optim.load(paths.optim()).map_err(|e| PipelineError::Format { path: paths.optim().display().to_string(), msg: format!("{e:?}") })?;
+        start = st.step;
+        elapsed0 = st.elapsed_s;
+    }
+    let mut csv = std::fs::OpenOptions::new().create(true).append(true).open(paths.metrics()).map_err(io_err(&paths.metrics()))?;
+    if start == 0 {
+        writeln!(csv, "step,loss,accuracy,lr,elapsed_s").map_err(io_err(&paths.metrics()))?;
+    }
+    let t0 = std::time::Instant::now();
+    let (tokens, dim) = (cache.index.tokens, cache.index.dim);
+    for step in start..cfg.steps {
+        let hb = make_batch(cfg, samples, cache, step);
+        let (ctx, q, actions) = hb.tensors(dev, tokens, dim);
+        let gc = model.goal_context(&ctx);
+        let z = model.read(&gc, &q);
+        let [b, nq, d] = z.dims();
+        let logits = model.decode_teacher(z.reshape([b * nq, d]), actions.clone());
+        let [n, h, _] = logits.dims();
+        let logp = models::burn::tensor::activation::log_softmax(logits.clone(), 2);
+        let loss = logp.gather(2, actions.clone().reshape([n, h, 1])).mean().neg();
+        let lv = loss.clone().into_scalar::<f32>();
+        let acc = model.accuracy(logits.detach(), actions);
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        let lr = learning_rate(cfg, step);
+        model = optim.step(lr, model, grads);
+        let elapsed = elapsed0 + t0.elapsed().as_secs_f64();
+        writeln!(csv, "{},{lv:.5},{acc:.4},{lr:.3e},{elapsed:.1}", step + 1).map_err(io_err(&paths.metrics()))?;
+        progress(step + 1, lv, acc, lr);
+        if (step + 1) % cfg.checkpoint_every == 0 || step + 1 == cfg.steps {
+            model.clone().save_file(paths.model()).map_err(|e| PipelineError::Format { path: paths.model().display().to_string(), msg: format!("{e:?}") })?;
+            optim.save(paths.optim()).map_err(|e| PipelineError::Format { path: paths.optim().display().to_string(), msg: format!("{e:?}") })?;
+            write_json(&paths.state(), &TrainState { step: step + 1, planner: planner.clone(), train: cfg.clone(), elapsed_s: elapsed })?;
+            csv.flush().map_err(io_err(&paths.metrics()))?;
+        }
+    }
+    Ok(model)
+}
+
+/// Reads `metrics.csv` and draws the loss and accuracy curves as a PNG.
+pub fn plot_curve(metrics: &Path, out: &Path) -> Result<()> {
+    let text = std::fs::read_to_string(metrics).map_err(io_err(metrics))?;
+    let rows: Vec<(f64, f64, f64)> = text
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            Some((f.first()?.parse().ok()?, f.get(1)?.parse().ok()?, f.get(2)?.parse().ok()?))
+        })
+        .collect();
+    if rows.is_empty() {
+        return Err(PipelineError::Format { path: metrics.display().to_string(), msg: "no rows".into() });
+    }
+    let (w, h) = (800u32, 400u32);
+    let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
+    let max_step = rows.last().map(|r| r.0).unwrap_or(1.0).max(1.0);
+    let max_loss = rows.iter().map(|r| r.1).fold(0.0, f64::max).max(1e-6);
+    // Smooth over a window so that the trend is visible.
+    let win = (rows.len() / 100).max(1);
+    for (series, colour) in [(1usize, [200u8, 40, 40]), (2, [40, 90, 200])] {
+        let mut prev: Option<(u32, u32)> = None;
+        for k in (0..rows.len()).step_by(win) {
+            let end = (k + win).min(rows.len());
+            let v = rows[k..end].iter().map(|r| if series == 1 { r.1 / max_loss } else { r.2 }).sum::<f64>() / (end - k) as f64;
+            let x = ((rows[k].0 / max_step) * (w - 20) as f64) as u32 + 10;
+            let y = h - 10 - (v.clamp(0.0, 1.0) * (h - 20) as f64) as u32;
+            if let Some((px, py)) = prev {
+                let n = (px.abs_diff(x)).max(py.abs_diff(y)).max(1);
+                for t in 0..=n {
+                    let xi = px as f64 + (x as f64 - px as f64) * t as f64 / n as f64;
+                    let yi = py as f64 + (y as f64 - py as f64) * t as f64 / n as f64;
+                    img.put_pixel((xi as u32).min(w - 1), (yi as u32).min(h - 1), image::Rgb(colour));
+                }
+            }
+            prev = Some((x, y));
+        }
+    }
+    img.save(out).map_err(|e| PipelineError::Format { path: out.display().to_string(), msg: e.to_string() })
+}

@@ -1,0 +1,150 @@
+use crate::bar;
+use anyhow::Context;
+use clap::Subcommand;
+use pipeline::bags::{stats, BagSet};
+use std::path::PathBuf;
+
+#[derive(Subcommand)]
+pub enum DataCmd {
+    /// Runs the keyframe filter over a bag file (in place) and prints the statistics.
+    /// Pretrains the default depth encoder (masked patches) on random views of train worlds.
+    PretrainEncoder(PretrainArgs),
+    /// Encodes every keyframe of a bag file into a feature cache.
+    Features {
+        #[arg(long)]
+        bags: PathBuf,
+        #[arg(long, default_value = "models/weights/encoder-patch-cnn-v1.bpk")]
+        encoder: PathBuf,
+        /// Output stem: writes STEM.json and STEM.f32.
+        #[arg(long)]
+        out: PathBuf,
+        /// Encode every frame, not only keyframes (context extension).
+        #[arg(long)]
+        all_frames: bool,
+    },
+    /// Training samples: goals, query poses and expert action chunks.
+    Samples {
+        #[arg(long)]
+        bags: PathBuf,
+        #[arg(long, default_value_t = 24)]
+        goals_per_bag: usize,
+        #[arg(long, default_value_t = 3)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    Keyframes {
+        #[arg(long)]
+        bags: PathBuf,
+        #[arg(long, default_value_t = 16)]
+        grid: usize,
+        #[arg(long, default_value_t = 10)]
+        eta: usize,
+    },
+}
+
+#[derive(clap::Args)]
+pub struct PretrainArgs {
+    #[arg(long, default_value_t = 1500)]
+    pub steps: usize,
+    #[arg(long, default_value_t = 32)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 2e-3)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Train worlds to draw random views from.
+    #[arg(long, default_value_t = 100)]
+    pub worlds: u32,
+    #[arg(long, default_value = "models/weights/encoder-patch-cnn-v1.bpk")]
+    pub out: PathBuf,
+    /// Pretraining loss per step.
+    #[arg(long, default_value = "models/weights/encoder-pretrain.csv")]
+    pub metrics: PathBuf,
+}
+
+pub fn run(cmd: DataCmd) -> anyhow::Result<()> {
+    match cmd {
+        DataCmd::PretrainEncoder(a) => pretrain(a)?,
+        DataCmd::Features { bags, encoder, out, all_frames } => {
+            let set = BagSet::load(&bags)?;
+            let enc = models::encoder::PatchEncoder::load(&encoder, models::cpu_device())?;
+            let pb = bar(set.bags.len() as u64, "features");
+            let cache = pipeline::cache::build_cache(&set, &enc, all_frames, &|n| pb.set_position(n as u64))?;
+            pb.finish();
+            cache.save(&out)?;
+            println!("{}", serde_json::json!({"entries": cache.index.poses.len(), "encoder": cache.index.encoder, "bytes": cache.data.len() * 4}));
+        }
+        DataCmd::Samples { bags, goals_per_bag, seed, out } => {
+            let set = BagSet::load(&bags)?;
+            let cfg = pipeline::samples::SampleConfig { goals_per_bag, ..Default::default() };
+            let pb = bar(set.worlds as u64, "samples");
+            let s = pipeline::samples::generate_samples(&set, &cfg, seed, &|n| pb.set_position(n as u64));
+            pb.finish();
+            s.save(&out)?;
+            println!("{}", serde_json::json!({"goals": s.goals.len(), "queries": s.queries()}));
+        }
+        DataCmd::Keyframes { bags, grid, eta } => {
+            let mut set = BagSet::load(&bags)?;
+            let cfg = perception::KeyframeConfig { grid, eta, ..Default::default() };
+            let pb = bar(1, "keyframes");
+            pipeline::cache::select_keyframes(&mut set, &cfg);
+            pb.finish();
+            set.save(&bags).with_context(|| format!("writing {}", bags.display()))?;
+            println!("{}", serde_json::to_string_pretty(&stats(&set, None))?);
+        }
+    }
+    Ok(())
+}
+
+fn pretrain(a: PretrainArgs) -> anyhow::Result<()> {
+    use sim::procgen::{generate, ProcgenConfig, Split};
+    use sim::rng::Rng;
+    use std::io::Write;
+    let worlds: Vec<(sim::World, sim::NavGrid)> = (0..a.worlds.min(40))
+        .map(|i| {
+            let w = generate(Split::Train, i * (a.worlds / a.worlds.min(40)).max(1), &ProcgenConfig::default());
+            let n = w.nav_grid(sim::ROBOT_RADIUS_M);
+            (w, n)
+        })
+        .collect();
+    let renderer = sim::DepthRenderer::new(sim::CameraConfig::default());
+    let dev = models::cpu_device().autodiff();
+    let cfg = models::encoder::PatchEncoderConfig::default();
+    if let Some(p) = a.out.parent() {
+        std::fs::create_dir_all(p)?;
+    }
+    let mut csv = std::fs::File::create(&a.metrics).with_context(|| format!("creating {}", a.metrics.display()))?;
+    writeln!(csv, "step,loss")?;
+    let pb = bar(a.steps as u64, "pretrain");
+    let model = models::encoder::pretrain(
+        &cfg,
+        &dev,
+        a.steps,
+        a.lr,
+        a.seed,
+        |step| {
+            let mut rng = Rng::derive(a.seed, step as u64);
+            (0..a.batch)
+                .map(|_| {
+                    let (w, nav) = &worlds[rng.below(worlds.len())];
+                    let comp = nav.largest_component().unwrap_or(0);
+                    let p = sim::episodes::random_free_point(nav, comp, &mut rng).unwrap_or((0.0, 0.0));
+                    renderer.render(w, p.0, p.1, rng.range(-3.2, 3.2), None).depth_m
+                })
+                .collect()
+        },
+        |step, loss| {
+            let _ = writeln!(csv, "{},{loss:.6}", step + 1);
+            pb.set_position(step as u64 + 1);
+            if step % 50 == 0 {
+                pb.set_message(format!("loss {loss:.4}"));
+            }
+        },
+    );
+    pb.finish();
+    let enc = models::encoder::PatchEncoder::from_model(model, cfg, models::cpu_device());
+    enc.save(&a.out)?;
+    println!("{}", serde_json::json!({"out": a.out, "steps": a.steps}));
+    Ok(())
+}

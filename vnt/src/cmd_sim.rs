@@ -1,0 +1,138 @@
+use crate::{bar, parse_world};
+use anyhow::Context;
+use clap::Subcommand;
+use pipeline::bags::{generate_bags, generate_episodes, stats, BagSet, EpisodeSet};
+use sim::procgen::Split;
+use sim::render::{depth_png, top_down, Overlay};
+use sim::{CameraConfig, DepthRenderer, DistanceField, Pose2, ROBOT_RADIUS_M};
+use std::path::PathBuf;
+
+#[derive(Subcommand)]
+pub enum SimCmd {
+    /// Renders one depth frame to a PNG.
+    Render {
+        #[arg(long, default_value = "val:0")]
+        world: String,
+        #[arg(long)]
+        x: Option<f64>,
+        #[arg(long)]
+        y: Option<f64>,
+        #[arg(long, default_value_t = 0.0)]
+        heading: f64,
+        #[arg(long, default_value = "depth.png")]
+        out: PathBuf,
+    },
+    /// Runs frontier explorations and writes the bags.
+    Explore {
+        #[arg(long, default_value = "val")]
+        split: String,
+        #[arg(long, default_value_t = 50)]
+        worlds: u32,
+        #[arg(long, default_value_t = 5)]
+        bags: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Samples the fixed episode set from a bag file.
+    Episodes {
+        #[arg(long)]
+        bags: PathBuf,
+        #[arg(long, default_value_t = 4)]
+        per_bag: usize,
+        #[arg(long, default_value_t = 2)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write the set's statistics here.
+        #[arg(long)]
+        stats: Option<PathBuf>,
+    },
+    /// Top-down PNG of a world, optionally with a bag and an episode's expert path.
+    Show {
+        #[arg(long, default_value = "val:0")]
+        world: String,
+        #[arg(long)]
+        bags: Option<PathBuf>,
+        #[arg(long)]
+        bag: Option<usize>,
+        #[arg(long)]
+        episodes: Option<PathBuf>,
+        #[arg(long)]
+        episode: Option<String>,
+        #[arg(long, default_value = "topdown.png")]
+        out: PathBuf,
+    },
+}
+
+pub fn run(cmd: SimCmd) -> anyhow::Result<()> {
+    match cmd {
+        SimCmd::Render { world, x, y, heading, out } => {
+            let w = parse_world(&world)?;
+            let nav = w.nav_grid(ROBOT_RADIUS_M);
+            let (px, py) = match (x, y) {
+                (Some(x), Some(y)) => (x, y),
+                _ => {
+                    let comp = nav.largest_component().context("no navigable space")?;
+                    sim::episodes::random_free_point(&nav, comp, &mut sim::rng::Rng::new(0)).context("no free point")?
+                }
+            };
+            let r = DepthRenderer::new(CameraConfig::default());
+            let d = r.render(&w, px, py, heading, None);
+            depth_png(&d, 8.0).save(&out).with_context(|| format!("writing {}", out.display()))?;
+            println!("{}", serde_json::json!({"world": w.name, "x": px, "y": py, "heading": heading, "out": out}));
+        }
+        SimCmd::Explore { split, worlds, bags, seed, out } => {
+            let split = Split::parse(&split).context("--split must be train or val")?;
+            let pb = bar(worlds as u64, "explore");
+            let set = generate_bags(split, worlds, bags, seed, &|n| pb.set_position(n as u64));
+            pb.finish();
+            set.save(&out)?;
+            println!("{}", serde_json::to_string_pretty(&stats(&set, None))?);
+        }
+        SimCmd::Episodes { bags, per_bag, seed, out, stats: stats_out } => {
+            let set = BagSet::load(&bags)?;
+            let eps = generate_episodes(&set, per_bag, seed);
+            eps.save(&out)?;
+            let st = stats(&set, Some(&eps));
+            let s = serde_json::to_string_pretty(&st)?;
+            if let Some(p) = stats_out {
+                std::fs::write(&p, &s).with_context(|| format!("writing {}", p.display()))?;
+            }
+            println!("{s}");
+        }
+        SimCmd::Show { world, bags, bag, episodes, episode, out } => {
+            let w = parse_world(&world)?;
+            let nav = w.nav_grid(ROBOT_RADIUS_M);
+            let set = bags.as_ref().map(|p| BagSet::load(p)).transpose()?;
+            let bag_ref = match (&set, bag) {
+                (Some(s), Some(k)) => Some(s.bags.get(k).with_context(|| format!("bag {k} not in the file"))?),
+                _ => None,
+            };
+            let explo: Vec<Pose2> = bag_ref.map(|b| (0..b.poses.len()).map(|i| b.pose(i)).collect()).unwrap_or_default();
+            let kfs: Vec<Pose2> = bag_ref.map(|b| b.keyframes.iter().map(|&i| b.pose(i)).collect()).unwrap_or_default();
+            let mut expert_path = vec![];
+            let mut start = None;
+            let mut goal = None;
+            if let (Some(ep_file), Some(id)) = (episodes, episode) {
+                let eps = EpisodeSet::load(&ep_file)?;
+                let ep = eps.episodes.iter().find(|e| e.id == id).with_context(|| format!("episode {id} not in {}", ep_file.display()))?;
+                let field = DistanceField::compute(&nav, (ep.goal[0], ep.goal[1]));
+                expert_path = sim::expert::rollout(&nav, &field, ep.start, 500).poses;
+                start = Some(ep.start);
+                goal = Some(ep.goal);
+            }
+            let ov = Overlay {
+                exploration: (!explo.is_empty()).then_some(explo.as_slice()),
+                keyframes: (!kfs.is_empty()).then_some(kfs.as_slice()),
+                paths: if expert_path.is_empty() { vec![] } else { vec![(expert_path.as_slice(), [230, 120, 20])] },
+                start,
+                goal,
+            };
+            top_down(&w, &nav, &ov, 2).save(&out).with_context(|| format!("writing {}", out.display()))?;
+            println!("{}", serde_json::json!({"world": w.name, "out": out}));
+        }
+    }
+    Ok(())
+}
