@@ -106,3 +106,102 @@ impl Rotation {
         x * self.cos.clone() + rotated * self.sin.clone()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::layers::RopeAttention;
+    use proptest::prelude::*;
+
+    fn t3(v: Vec<f32>, s: [usize; 3]) -> Tensor<3> {
+        Tensor::from_data(TensorData::new(v, s), &crate::cpu_device())
+    }
+
+    /// Attention logits `[L, L]` of one head between rotated random q and k.
+    fn logits(cfg: &PoseRopeConfig, poses: &[[f32; 3]], heading: &[f32], seed: u64) -> Vec<f32> {
+        let dev = crate::cpu_device();
+        let l = poses.len();
+        let dh = cfg.head_dim();
+        let mut rng = seed | 1;
+        let mut next = || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng % 2000) as f32 / 1000.0 - 1.0
+        };
+        let q: Vec<f32> = (0..l * dh).map(|_| next()).collect();
+        let k: Vec<f32> = (0..l * dh).map(|_| next()).collect();
+        let q = Tensor::<4>::from_data(TensorData::new(q, [1, 1, l, dh]), &dev);
+        let k = Tensor::<4>::from_data(TensorData::new(k, [1, 1, l, dh]), &dev);
+        let pose = t3(poses.iter().flatten().copied().collect(), [1, l, 3]);
+        let hh = Tensor::<2>::from_data(TensorData::new(heading.to_vec(), [1, l]), &dev);
+        let r = Rotation::pose(cfg, pose, hh);
+        let s = r.apply(q).matmul(r.apply(k).swap_dims(2, 3));
+        s.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(16))]
+        #[test]
+        fn logits_are_invariant_to_translating_the_world(tx in -30.0f32..30.0, ty in -30.0f32..30.0, seed in 1u64..1000) {
+            let cfg = PoseRopeConfig::paper(4);
+            let poses = vec![[0.5, 1.0, 0.3], [3.0, -2.0, 2.0], [-4.0, 6.5, -1.0], [1.0, 1.0, 0.0]];
+            let heading = vec![1.0, 1.0, 1.0, 0.0];
+            let moved: Vec<[f32; 3]> = poses.iter().map(|p| [p[0] + tx, p[1] + ty, p[2]]).collect();
+            let a = logits(&cfg, &poses, &heading, seed);
+            let b = logits(&cfg, &moved, &heading, seed);
+            for (x, y) in a.iter().zip(&b) {
+                prop_assert!((x - y).abs() < 1e-4 * (1.0 + x.abs()) * 10.0, "{} vs {}", x, y);
+            }
+        }
+    }
+
+    #[test]
+    fn heading_is_periodic_and_goal_heading_is_ignored() {
+        let cfg = PoseRopeConfig::paper(4);
+        let two_pi = std::f32::consts::TAU;
+        let poses = vec![[0.5, 1.0, 0.3], [3.0, -2.0, 2.0]];
+        let wrapped = vec![[0.5, 1.0, 0.3 + two_pi], [3.0, -2.0, 2.0 - 2.0 * two_pi]];
+        let a = logits(&cfg, &poses, &[1.0, 1.0], 7);
+        let b = logits(&cfg, &wrapped, &[1.0, 1.0], 7);
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-3, "{x} vs {y}");
+        }
+        // A token without heading: its heading value does not matter.
+        let c = logits(&cfg, &[[0.5, 1.0, 0.3], [3.0, -2.0, 0.0]], &[1.0, 0.0], 7);
+        let d = logits(&cfg, &[[0.5, 1.0, 0.3], [3.0, -2.0, 2.5]], &[1.0, 0.0], 7);
+        for (x, y) in c.iter().zip(&d) {
+            assert!((x - y).abs() < 1e-5);
+        }
+        // Longest wavelength for the paper's n = 16: about 120 m.
+        let w = PoseRopeConfig::paper(16).longest_wavelength_m();
+        assert!((w - 2.0 * std::f64::consts::PI * 0.25 * 100f64.powf(15.0 / 16.0)).abs() < 1e-9 && w > 110.0 && w < 130.0);
+    }
+
+    #[test]
+    fn attention_output_is_invariant_to_context_order() {
+        let dev = crate::cpu_device();
+        dev.seed(3);
+        let cfg = PoseRopeConfig::paper(2);
+        let d = 2 * cfg.head_dim();
+        let att = RopeAttention::new(d, 2, 0.0, &dev);
+        let l = 5;
+        let x: Vec<f32> = (0..l * d).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
+        let poses: Vec<f32> = (0..l * 3).map(|i| ((i * 13 % 17) as f32) * 0.4 - 2.0).collect();
+        let perm = [3usize, 0, 4, 1, 2];
+        let px: Vec<f32> = perm.iter().flat_map(|&j| x[j * d..(j + 1) * d].to_vec()).collect();
+        let pp: Vec<f32> = perm.iter().flat_map(|&j| poses[j * 3..j * 3 + 3].to_vec()).collect();
+        let run = |x: Vec<f32>, p: Vec<f32>| {
+            let xt = t3(x, [1, l, d]);
+            let r = Rotation::pose(&cfg, t3(p, [1, l, 3]), Tensor::ones([1, l], &dev));
+            att.forward(xt.clone(), xt, Some(&r), Some(&r), None).into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default()
+        };
+        let a = run(x, poses);
+        let b = run(px, pp);
+        for (i, &j) in perm.iter().enumerate() {
+            for c in 0..d {
+                assert!((b[i * d + c] - a[j * d + c]).abs() < 1e-4);
+            }
+        }
+    }
+}

@@ -16,9 +16,11 @@ pub struct KeyframeConfig {
     pub grid: usize,
     /// Minimum number of newly observed voxels (paper: 10).
     pub eta: usize,
-    /// Voxel edge (m). 0.25 m: one forward step, about the size of a patch footprint at 2 m.
+    /// Voxel edge (m). The paper does not give it; 1 m with 4 direction bins keeps 20% of
+    /// the frames of our validation explorations, the paper's 21% (0.25 m / 8 bins kept 94%,
+    /// 0.5 m / 4 bins 51%).
     pub voxel_m: f64,
-    /// Viewing-direction bins over 360 degrees (8: 45-degree sectors).
+    /// Viewing-direction bins over 360 degrees (4: 90-degree sectors).
     pub direction_bins: usize,
     /// A patch needs at least this fraction of valid pixels to count.
     pub min_valid_fraction: f64,
@@ -26,7 +28,7 @@ pub struct KeyframeConfig {
 
 impl Default for KeyframeConfig {
     fn default() -> Self {
-        Self { grid: 16, eta: 10, voxel_m: 0.25, direction_bins: 8, min_valid_fraction: 0.5 }
+        Self { grid: 16, eta: 10, voxel_m: 1.0, direction_bins: 4, min_valid_fraction: 0.5 }
     }
 }
 
@@ -204,12 +206,22 @@ mod tests {
         [p.x, p.y, 0.6, p.heading]
     }
 
+    /// A free pose whose view observes at least 25 voxels (not facing a wall up close).
     fn free_pose(world: &sim::World, seed: u64) -> Pose2 {
         let nav = world.nav_grid(ROBOT_RADIUS_M);
         let comp = nav.largest_component().expect("free");
         let mut rng = sim::rng::Rng::new(seed);
-        let p = sim::episodes::random_free_point(&nav, comp, &mut rng).expect("point");
-        Pose2::new(p.0, p.1, 0.0)
+        let r = DepthRenderer::new(CameraConfig::default());
+        for _ in 0..100 {
+            let p = sim::episodes::random_free_point(&nav, comp, &mut rng).expect("point");
+            let pose = Pose2::new(p.0, p.1, rng.range(-3.0, 3.0));
+            let f = r.render(world, pose.x, pose.y, pose.heading, None);
+            let v = frame_voxels(&KeyframeConfig::default(), &r.config.intrinsics, &f.depth_m, pose4(pose)).expect("ok");
+            if v.0.len() >= 25 {
+                return pose;
+            }
+        }
+        panic!("no open view found");
     }
 
     #[test]

@@ -54,6 +54,15 @@ impl BagSet {
     pub fn world(&self, world_index: u32) -> World {
         generate(self.split, world_index, &ProcgenConfig::default())
     }
+
+    /// Bag indices grouped by world index.
+    pub fn by_world(&self) -> Vec<Vec<usize>> {
+        let mut by_world: Vec<Vec<usize>> = vec![vec![]; self.worlds as usize];
+        for (k, b) in self.bags.iter().enumerate() {
+            by_world[b.world_index as usize].push(k);
+        }
+        by_world
+    }
 }
 
 /// Minimum exploration path (m): shorter runs come from trivial layouts and are dropped.
@@ -118,11 +127,8 @@ impl EpisodeSet {
 }
 
 pub fn generate_episodes(bags: &BagSet, per_bag: usize, seed: u64) -> EpisodeSet {
-    let mut by_world: Vec<Vec<usize>> = vec![vec![]; bags.worlds as usize];
-    for (k, b) in bags.bags.iter().enumerate() {
-        by_world[b.world_index as usize].push(k);
-    }
-    let mut episodes: Vec<Episode> = by_world
+    let mut episodes: Vec<Episode> = bags
+        .by_world()
         .par_iter()
         .enumerate()
         .flat_map_iter(|(wi, ks)| {

@@ -61,10 +61,7 @@ impl Default for SampleConfig {
 }
 
 pub fn generate_samples(bags: &BagSet, cfg: &SampleConfig, seed: u64, progress: &(dyn Fn(usize) + Sync)) -> SampleSet {
-    let mut by_world: Vec<Vec<usize>> = vec![vec![]; bags.worlds as usize];
-    for (k, b) in bags.bags.iter().enumerate() {
-        by_world[b.world_index as usize].push(k);
-    }
+    let by_world = bags.by_world();
     let done = std::sync::atomic::AtomicUsize::new(0);
     let goals: Vec<GoalSample> = by_world
         .par_iter()

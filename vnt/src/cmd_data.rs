@@ -40,6 +40,13 @@ pub enum DataCmd {
         grid: usize,
         #[arg(long, default_value_t = 10)]
         eta: usize,
+        #[arg(long)]
+        voxel: Option<f64>,
+        #[arg(long)]
+        dir_bins: Option<usize>,
+        /// Only the first N bags, and do not write the file (for calibration).
+        #[arg(long)]
+        dry_run: Option<usize>,
     },
 }
 
@@ -84,9 +91,21 @@ pub fn run(cmd: DataCmd) -> anyhow::Result<()> {
             s.save(&out)?;
             println!("{}", serde_json::json!({"goals": s.goals.len(), "queries": s.queries()}));
         }
-        DataCmd::Keyframes { bags, grid, eta } => {
+        DataCmd::Keyframes { bags, grid, eta, voxel, dir_bins, dry_run } => {
             let mut set = BagSet::load(&bags)?;
-            let cfg = perception::KeyframeConfig { grid, eta, ..Default::default() };
+            let mut cfg = perception::KeyframeConfig { grid, eta, ..Default::default() };
+            if let Some(v) = voxel {
+                cfg.voxel_m = v;
+            }
+            if let Some(d) = dir_bins {
+                cfg.direction_bins = d;
+            }
+            if let Some(n) = dry_run {
+                set.bags.truncate(n);
+                pipeline::cache::select_keyframes(&mut set, &cfg);
+                println!("{}", serde_json::to_string(&stats(&set, None))?);
+                return Ok(());
+            }
             let pb = bar(1, "keyframes");
             pipeline::cache::select_keyframes(&mut set, &cfg);
             pb.finish();

@@ -32,14 +32,18 @@ pub struct TrainArgs {
     pub positional: String,
 }
 
-pub fn train(a: TrainArgs) -> anyhow::Result<()> {
-    let mut planner = models::planner::PlannerConfig::by_name(&a.config).with_context(|| format!("--config {}: expected cpu or paper", a.config))?;
-    planner.positional = match a.positional.as_str() {
+fn positional(s: &str) -> anyhow::Result<models::planner::Positional> {
+    Ok(match s {
         "pose" => models::planner::Positional::Pose,
         "temporal" => models::planner::Positional::Temporal,
         "feature" => models::planner::Positional::Feature,
         other => anyhow::bail!("--positional {other}: expected pose, temporal or feature"),
-    };
+    })
+}
+
+pub fn train(a: TrainArgs) -> anyhow::Result<()> {
+    let mut planner = models::planner::PlannerConfig::by_name(&a.config).with_context(|| format!("--config {}: expected cpu or paper", a.config))?;
+    planner.positional = positional(&a.positional)?;
     let bags = BagSet::load(&a.bags)?;
     let cache = FeatureCache::load(&a.features)?;
     let samples = pipeline::samples::SampleSet::load(&a.samples)?;
@@ -89,12 +93,7 @@ pub struct EvalArgs {
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     use models::burn::module::Module;
     let mut planner = models::planner::PlannerConfig::by_name(&a.config).with_context(|| format!("--config {}", a.config))?;
-    planner.positional = match a.positional.as_str() {
-        "pose" => models::planner::Positional::Pose,
-        "temporal" => models::planner::Positional::Temporal,
-        "feature" => models::planner::Positional::Feature,
-        other => anyhow::bail!("--positional {other}: expected pose, temporal or feature"),
-    };
+    planner.positional = positional(&a.positional)?;
     let dev = models::cpu_device();
     let model = models::planner::VntPa::new(&planner, &dev)
         .try_load_file(&a.weights)
@@ -117,5 +116,91 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     std::fs::write(a.out.join("table.md"), &md)?;
     std::fs::write(a.out.join("results.json"), serde_json::to_string_pretty(&serde_json::json!({"method": a.method, "table": table, "episodes": results, "wall_s": t.elapsed().as_secs_f64()}))?)?;
     println!("{md}");
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct DemoArgs {
+    /// Number of validation episodes.
+    #[arg(long, default_value_t = 20)]
+    pub episodes: usize,
+    /// Skip this many episodes of the fixed set first.
+    #[arg(long, default_value_t = 0)]
+    pub offset: usize,
+    #[arg(long, default_value = "models/weights/vnt-pa-cpu.bpk")]
+    pub weights: PathBuf,
+    #[arg(long, default_value = "models/weights/encoder-patch-cnn-v1.bpk")]
+    pub encoder: PathBuf,
+    #[arg(long, default_value = "data/val_bags_v1.json")]
+    pub bags: PathBuf,
+    #[arg(long, default_value = "data/val_episodes_v1.json")]
+    pub episode_set: PathBuf,
+    #[arg(long, default_value = "runs/demo")]
+    pub out: PathBuf,
+}
+
+/// Encodes only the bags the chosen episodes use, runs them closed loop, prints each result
+/// and the summary, and draws every path.
+pub fn demo(a: DemoArgs) -> anyhow::Result<()> {
+    use models::burn::module::Module;
+    let dev = models::cpu_device();
+    let planner = models::planner::PlannerConfig::cpu();
+    let model = models::planner::VntPa::new(&planner, &dev)
+        .try_load_file(&a.weights)
+        .map_err(|e| anyhow::anyhow!("weights {}: {e:?}", a.weights.display()))?;
+    let bags = BagSet::load(&a.bags)?;
+    let all = EpisodeSet::load(&a.episode_set)?;
+    let chosen: Vec<_> = all.episodes.iter().skip(a.offset).take(a.episodes).cloned().collect();
+    anyhow::ensure!(!chosen.is_empty(), "no episodes selected from {}", a.episode_set.display());
+    // Only the bags these episodes use.
+    let mut used: Vec<usize> = chosen.iter().map(|e| e.bag).collect();
+    used.sort_unstable();
+    used.dedup();
+    let sub = BagSet { bags: used.iter().map(|&k| bags.bags[k].clone()).collect(), ..bags.clone() };
+    let eps = EpisodeSet {
+        episodes: chosen
+            .iter()
+            .map(|e| {
+                let mut e = e.clone();
+                e.bag = used.iter().position(|&k| k == e.bag).unwrap_or(0);
+                e
+            })
+            .collect(),
+        ..all.clone()
+    };
+    let enc = models::encoder::PatchEncoder::load(&a.encoder, dev.clone())?;
+    eprintln!("encoding {} keyframes of {} bags with {}", sub.bags.iter().map(|b| b.keyframes.len()).sum::<usize>(), sub.bags.len(), a.encoder.display());
+    let cache = pipeline::cache::build_cache(&sub, &enc, false, &|_| {})?;
+    let pb = bar(eps.episodes.len() as u64, "episodes");
+    let traces = pipeline::eval::evaluate(&model, &eps, &sub, &cache, &Default::default(), &dev, &|n| pb.set_position(n as u64));
+    pb.finish_and_clear();
+    std::fs::create_dir_all(&a.out)?;
+    for (ep, t) in eps.episodes.iter().zip(&traces) {
+        let r = &t.result;
+        println!(
+            "{:<28} geodesic {:5.1} m  kappa {:4.2}  {}  SPL {:.2}  steps {:3}  final {:.2} m",
+            ep.id, r.geodesic_m, r.kappa, if r.success { "SUCCESS" } else { "failure" }, r.spl, r.steps, r.final_geodesic_m
+        );
+        let bag = &sub.bags[ep.bag];
+        let world = sub.world(bag.world_index);
+        let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
+        let field = sim::DistanceField::compute(&nav, (ep.goal[0], ep.goal[1]));
+        let expert = sim::expert::rollout(&nav, &field, ep.start, 500).poses;
+        let kfs: Vec<sim::Pose2> = bag.keyframes.iter().map(|&i| bag.pose(i)).collect();
+        let ov = sim::render::Overlay {
+            exploration: None,
+            keyframes: Some(&kfs),
+            paths: vec![(expert.as_slice(), [230, 150, 40]), (t.path.as_slice(), [200, 30, 160])],
+            start: Some(ep.start),
+            goal: Some(ep.goal),
+        };
+        let png = a.out.join(format!("{}.png", ep.id));
+        sim::render::top_down(&world, &nav, &ov, 2).save(&png).with_context(|| format!("writing {}", png.display()))?;
+    }
+    let results: Vec<_> = traces.iter().map(|t| t.result.clone()).collect();
+    let table = sim::episodes::table(&results);
+    let md = sim::episodes::table_markdown("VNT-PA (cpu, shipped)", &table);
+    std::fs::write(a.out.join("table.md"), &md)?;
+    println!("\n{md}\npaths: {}/<episode>.png (orange: expert, magenta: VNT-PA, blue: keyframes)", a.out.display());
     Ok(())
 }

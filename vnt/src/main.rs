@@ -26,6 +26,8 @@ enum Cmd {
         #[command(subcommand)]
         cmd: cmd_data::DataCmd,
     },
+    /// The main job: the shipped planner, closed loop, on validation episodes.
+    Demo(cmd_train::DemoArgs),
     /// Trains a planner on the cached features (resumable).
     Train(cmd_train::TrainArgs),
     /// Closed-loop evaluation on the fixed validation episodes.
@@ -45,6 +47,7 @@ fn main() -> anyhow::Result<()> {
         Cmd::Data { cmd } => cmd_data::run(cmd),
         Cmd::Bench { cmd } => bench::run(cmd),
         Cmd::Train(a) => cmd_train::train(a),
+        Cmd::Demo(a) => cmd_train::demo(a),
         Cmd::Eval(a) => cmd_train::eval(a),
     }
 }
