@@ -1,10 +1,24 @@
 use clap::Subcommand;
 use sim::procgen::{generate, ProcgenConfig, Split};
 use sim::{CameraConfig, DepthRenderer, Pose2, ROBOT_RADIUS_M};
+use models::burn;
 use std::time::Instant;
 
 #[derive(Subcommand)]
 pub enum BenchCmd {
+    /// Keyframe filter (us / frame) and encoder (ms / frame) on one core.
+    Perception {
+        #[arg(long, default_value_t = 200)]
+        frames: usize,
+        #[arg(long, default_value = "models/weights/encoder-patch-cnn-v1.bpk")]
+        encoder: std::path::PathBuf,
+    },
+    /// Planner decision latency at 50 / 100 / 300 / 838 context frames, with and without the
+    /// cached goal-aware context.
+    Planner {
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+    },
     /// Depth frames per second on one core and exploration runs per minute.
     Sim {
         #[arg(long, default_value_t = 3000)]
@@ -16,6 +30,8 @@ pub enum BenchCmd {
 
 pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
     match cmd {
+        BenchCmd::Perception { frames, encoder } => bench_perception(frames, &encoder)?,
+        BenchCmd::Planner { repeats } => bench_planner(repeats)?,
         BenchCmd::Sim { frames, runs } => {
             let world = generate(Split::Val, 0, &ProcgenConfig::default());
             let nav = world.nav_grid(ROBOT_RADIUS_M);
@@ -46,5 +62,92 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+fn bench_perception(frames: usize, encoder: &std::path::Path) -> anyhow::Result<()> {
+    use models::encoder::FrameEncoder;
+    let world = generate(Split::Val, 0, &ProcgenConfig::default());
+    let nav = world.nav_grid(ROBOT_RADIUS_M);
+    let comp = nav.largest_component().ok_or_else(|| anyhow::anyhow!("no free space"))?;
+    let mut rng = sim::rng::Rng::new(2);
+    let r = DepthRenderer::new(CameraConfig::default());
+    let mut imgs: Vec<(Pose2, Vec<f32>)> = vec![];
+    for _ in 0..frames {
+        if let Some(p) = sim::episodes::random_free_point(&nav, comp, &mut rng) {
+            let pose = Pose2::new(p.0, p.1, rng.range(-3.1, 3.1));
+            imgs.push((pose, r.render(&world, pose.x, pose.y, pose.heading, None).depth_m));
+        }
+    }
+    let k = r.config.intrinsics;
+    let mut filt = perception::KeyframeFilter::new(Default::default());
+    let t = Instant::now();
+    let mut kept = 0;
+    for (i, (p, d)) in imgs.iter().enumerate() {
+        kept += filt.offer(i as u64, &k, d, [p.x, p.y, 0.6, p.heading])?.keep as usize;
+    }
+    let filter_us = t.elapsed().as_secs_f64() / imgs.len() as f64 * 1e6;
+    let enc = models::encoder::PatchEncoder::load(encoder, models::cpu_device())?;
+    let t = Instant::now();
+    for (_, d) in &imgs {
+        enc.encode(&[d.as_slice()])?;
+    }
+    let enc_ms = t.elapsed().as_secs_f64() / imgs.len() as f64 * 1e3;
+    let t = Instant::now();
+    for c in imgs.chunks(32) {
+        let refs: Vec<&[f32]> = c.iter().map(|(_, d)| d.as_slice()).collect();
+        enc.encode(&refs)?;
+    }
+    let enc_batched_ms = t.elapsed().as_secs_f64() / imgs.len() as f64 * 1e3;
+    println!(
+        "{}",
+        serde_json::json!({"bench": "perception", "frames": imgs.len(), "keyframe_filter_us_per_frame": filter_us, "kept": kept,
+            "encoder": enc.name(), "encoder_ms_per_frame": enc_ms, "encoder_ms_per_frame_batch32": enc_batched_ms,
+            "rayon_threads": rayon::current_num_threads()})
+    );
+    Ok(())
+}
+
+fn bench_planner(repeats: usize) -> anyhow::Result<()> {
+    use models::burn::prelude::*;
+    use models::planner::{ContextInput, PlannerConfig, QueryInput, VntPa};
+    let dev = models::cpu_device();
+    let mut rows = vec![];
+    for cfg in [PlannerConfig::cpu(), PlannerConfig::paper()] {
+        dev.seed(0);
+        let m = VntPa::new(&cfg, &dev);
+        for n in [50usize, 100, 300, 838] {
+            let ctx = ContextInput {
+                tokens: Tensor::random([n, 256, cfg.d_token], burn::tensor::Distribution::Normal(0.0, 1.0), &dev),
+                poses: Tensor::random([1, n, 3], burn::tensor::Distribution::Uniform(-10.0, 10.0), &dev),
+                order: Tensor::zeros([1, n], &dev),
+                pad: Tensor::from_data(TensorData::new(vec![false; n], [1, n]), &dev),
+                goal: Tensor::zeros([1, 2], &dev),
+            };
+            let q = QueryInput { robot: Tensor::ones([1, 1, 3], &dev), features: Tensor::ones([1, 1, 3], &dev) };
+            let time = |f: &dyn Fn()| {
+                f();
+                let t = Instant::now();
+                for _ in 0..repeats {
+                    f();
+                }
+                t.elapsed().as_secs_f64() / repeats as f64 * 1e3
+            };
+            let full = time(&|| {
+                let gc = m.goal_context(&ctx);
+                let z = m.read(&gc, &q);
+                let d = z.dims()[2];
+                m.decode_greedy(z.reshape([1, d]));
+            });
+            let gc = m.goal_context(&ctx);
+            let cached = time(&|| {
+                let z = m.read(&gc, &q);
+                let d = z.dims()[2];
+                m.decode_greedy(z.reshape([1, d]));
+            });
+            rows.push(serde_json::json!({"config": cfg.name, "context_frames": n, "decision_ms_full": full, "decision_ms_cached_context": cached}));
+        }
+    }
+    println!("{}", serde_json::json!({"bench": "planner", "backend": "flex", "device": "cpu", "rows": rows}));
     Ok(())
 }
