@@ -190,7 +190,8 @@ impl Paths {
     }
 }
 
-/// Trains (or resumes) into `out_dir`. `progress(step, loss, acc, lr)` is called each step.
+/// Trains (or resumes) into `out_dir` up to `cfg.steps`, or only up to `until` in this call
+/// (an interruption, for tests). `progress(step, loss, acc, lr)` is called each step.
 #[allow(clippy::too_many_arguments)]
 pub fn train(
     planner: &PlannerConfig,
@@ -200,6 +201,7 @@ pub fn train(
     _bags: &BagSet,
     out_dir: &Path,
     dev: &Device,
+    until: Option<usize>,
     progress: &mut dyn FnMut(usize, f32, f32, f64),
 ) -> Result<VntPa> {
     planner.validate().map_err(PipelineError::Other)?;
@@ -229,7 +231,8 @@ pub fn train(
     }
     let t0 = std::time::Instant::now();
     let (tokens, dim) = (cache.index.tokens, cache.index.dim);
-    for step in start..cfg.steps {
+    let end = until.map_or(cfg.steps, |u| u.min(cfg.steps));
+    for step in start..end {
         let hb = make_batch(cfg, samples, cache, step);
         let (ctx, q, actions) = hb.tensors(dev, tokens, dim);
         let gc = model.goal_context(&ctx);
@@ -247,7 +250,7 @@ pub fn train(
         let elapsed = elapsed0 + t0.elapsed().as_secs_f64();
         writeln!(csv, "{},{lv:.5},{acc:.4},{lr:.3e},{elapsed:.1}", step + 1).map_err(io_err(&paths.metrics()))?;
         progress(step + 1, lv, acc, lr);
-        if (step + 1) % cfg.checkpoint_every == 0 || step + 1 == cfg.steps {
+        if (step + 1) % cfg.checkpoint_every == 0 || step + 1 == end {
             model.clone().save_file(paths.model()).map_err(|e| PipelineError::Format { path: paths.model().display().to_string(), msg: format!("{e:?}") })?;
             optim.save(paths.optim()).map_err(|e| PipelineError::Format { path: paths.optim().display().to_string(), msg: format!("{e:?}") })?;
             write_json(&paths.state(), &TrainState { step: step + 1, planner: planner.clone(), train: cfg.clone(), elapsed_s: elapsed })?;

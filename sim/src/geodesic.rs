@@ -19,6 +19,8 @@ pub struct DistanceField {
     pub origin_m: [f64; 2],
     pub source: (f64, f64),
     pub dist_m: Vec<f32>,
+    /// Navigability of each cell, to tell blocked cells from unreachable ones.
+    pub free: Vec<bool>,
 }
 
 #[derive(PartialEq)]
@@ -109,6 +111,7 @@ impl DistanceField {
             origin_m: g.origin_m,
             source,
             dist_m: dist.iter().map(|&d| d as f32).collect(),
+            free: g.data.clone(),
         }
     }
 
@@ -130,6 +133,13 @@ impl DistanceField {
         let (tx, ty) = (fx - i0 as f64, fy - j0 as f64);
         let own = self.at_cell(((x - self.origin_m[0]) / res).floor() as i64, ((y - self.origin_m[1]) / res).floor() as i64);
         if !own.is_finite() {
+            let (ci, cj) = (((x - self.origin_m[0]) / res).floor() as i64, ((y - self.origin_m[1]) / res).floor() as i64);
+            let inside = ci >= 0 && cj >= 0 && (ci as usize) < self.width && (cj as usize) < self.height;
+            // Navigable but unreachable stays unreachable; only a blocked cell borrows from
+            // its neighbours.
+            if inside && self.free[cj as usize * self.width + ci as usize] {
+                return f64::INFINITY;
+            }
             return self.nearby(x, y);
         }
         let e = ((x - self.source.0).powi(2) + (y - self.source.1).powi(2)).sqrt();

@@ -116,6 +116,7 @@ fn bench_planner(repeats: usize) -> anyhow::Result<()> {
     for cfg in [PlannerConfig::cpu(), PlannerConfig::paper()] {
         dev.seed(0);
         let m = VntPa::new(&cfg, &dev);
+        let params = burn::module::Module::num_params(&m);
         for n in [50usize, 100, 300, 838] {
             let ctx = ContextInput {
                 tokens: Tensor::random([n, 256, cfg.d_token], burn::tensor::Distribution::Normal(0.0, 1.0), &dev),
@@ -145,7 +146,7 @@ fn bench_planner(repeats: usize) -> anyhow::Result<()> {
                 let d = z.dims()[2];
                 m.decode_greedy(z.reshape([1, d]));
             });
-            rows.push(serde_json::json!({"config": cfg.name, "context_frames": n, "decision_ms_full": full, "decision_ms_cached_context": cached}));
+            rows.push(serde_json::json!({"config": cfg.name, "params": params, "context_frames": n, "decision_ms_full": full, "decision_ms_cached_context": cached}));
         }
     }
     println!("{}", serde_json::json!({"bench": "planner", "backend": "flex", "device": "cpu", "rows": rows}));

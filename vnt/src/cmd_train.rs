@@ -51,7 +51,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
     let dev = models::cpu_device().autodiff();
     let pb = bar(a.steps as u64, "train");
     let mut ema = None::<f32>;
-    pipeline::train::train(&planner, &cfg, &samples, &cache, &bags, &a.out, &dev, &mut |step, loss, acc, lr| {
+    pipeline::train::train(&planner, &cfg, &samples, &cache, &bags, &a.out, &dev, None, &mut |step, loss, acc, lr| {
         let e = ema.map_or(loss, |e| 0.98 * e + 0.02 * loss);
         ema = Some(e);
         pb.set_position(step as u64);
