@@ -1,0 +1,292 @@
+use thiserror::Error;
+
+/// Why a message is rejected.
+#[derive(Debug, Error, PartialEq)]
+pub enum MessageError {
+    #[error("{field}: not finite ({value})")]
+    NotFinite { field: &'static str, value: f64 },
+    #[error("orientation_xyzw: quaternion norm {norm} is not 1 (tolerance 1e-3)")]
+    NotNormalized { norm: f64 },
+    #[error("intrinsics: {0}")]
+    Intrinsics(String),
+    #[error("depth_m: payload has {got} pixels, header says {width} x {height}")]
+    PayloadSize { got: usize, width: u32, height: u32 },
+    #[error("depth_m: pixel {index} is negative ({value} m)")]
+    NegativeDepth { index: usize, value: f32 },
+    #[error("embedding: payload has {got} floats, header says {tokens} x {dim}")]
+    EmbeddingSize { got: usize, tokens: u32, dim: u32 },
+    #[error("action chunk: {0}")]
+    Actions(String),
+}
+
+/// A fixed-size, NUL-padded UTF-8 name (frame ids, encoder names).
+#[repr(C)]
+#[derive(Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Name32(pub [u8; 32]);
+
+impl Name32 {
+    /// Truncates to 32 bytes at a character boundary.
+    pub fn new(s: &str) -> Self {
+        let mut b = [0u8; 32];
+        let mut end = s.len().min(32);
+        while !s.is_char_boundary(end) {
+            end -= 1;
+        }
+        b[..end].copy_from_slice(&s.as_bytes()[..end]);
+        Self(b)
+    }
+
+    pub fn as_str(&self) -> &str {
+        let end = self.0.iter().position(|&c| c == 0).unwrap_or(32);
+        std::str::from_utf8(&self.0[..end]).unwrap_or("")
+    }
+}
+
+impl Default for Name32 {
+    fn default() -> Self {
+        Self([0; 32])
+    }
+}
+
+impl std::fmt::Debug for Name32 {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+/// Sequence number, acquisition time and frame of every message.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Header {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub frame_id: Name32,
+}
+
+/// A rigid transform `parent_from_child`: position (m) and unit quaternion (x, y, z, w).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pose3 {
+    pub position_m: [f64; 3],
+    pub orientation_xyzw: [f64; 4],
+}
+
+impl Default for Pose3 {
+    fn default() -> Self {
+        Self { position_m: [0.0; 3], orientation_xyzw: [0.0, 0.0, 0.0, 1.0] }
+    }
+}
+
+impl Pose3 {
+    /// A level pose at height `z` with heading `yaw` (rad, CCW about z).
+    pub fn planar(x: f64, y: f64, z: f64, yaw: f64) -> Self {
+        Self { position_m: [x, y, z], orientation_xyzw: [0.0, 0.0, (yaw / 2.0).sin(), (yaw / 2.0).cos()] }
+    }
+
+    /// Heading about z (rad).
+    pub fn yaw(&self) -> f64 {
+        let [x, y, z, w] = self.orientation_xyzw;
+        (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+    }
+
+    pub fn validate(&self) -> Result<(), MessageError> {
+        for v in self.position_m {
+            if !v.is_finite() {
+                return Err(MessageError::NotFinite { field: "position_m", value: v });
+            }
+        }
+        for v in self.orientation_xyzw {
+            if !v.is_finite() {
+                return Err(MessageError::NotFinite { field: "orientation_xyzw", value: v });
+            }
+        }
+        let norm = self.orientation_xyzw.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if (norm - 1.0).abs() > 1e-3 {
+            return Err(MessageError::NotNormalized { norm });
+        }
+        Ok(())
+    }
+}
+
+/// Pinhole intrinsics (pixels); pixel (u, v) has its centre at (u + 0.5, v + 0.5).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CameraIntrinsics {
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+}
+
+impl CameraIntrinsics {
+    pub fn validate(&self) -> Result<(), MessageError> {
+        if self.width == 0 || self.height == 0 {
+            return Err(MessageError::Intrinsics(format!("empty image {} x {}", self.width, self.height)));
+        }
+        for (name, v) in [("fx", self.fx), ("fy", self.fy), ("cx", self.cx), ("cy", self.cy)] {
+            if !v.is_finite() || (name.starts_with('f') && v <= 0.0) {
+                return Err(MessageError::Intrinsics(format!("{name} = {v}")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Header of a depth frame; the payload is `width * height` `f32` metres, row-major.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DepthFrameHeader {
+    pub header: Header,
+    pub intrinsics: CameraIntrinsics,
+    /// Pose of the camera's optical centre in the world frame (heading = its forward axis).
+    pub world_from_camera: Pose3,
+}
+
+impl DepthFrameHeader {
+    /// Checks the header against its payload. NaN, 0 and +-Inf pixels are "no reading" (REP
+    /// 117/118) and pass; negative depths are an error. Returns the number of valid pixels.
+    pub fn validate(&self, depth_m: &[f32]) -> Result<usize, MessageError> {
+        self.intrinsics.validate()?;
+        self.world_from_camera.validate()?;
+        let (w, h) = (self.intrinsics.width, self.intrinsics.height);
+        if depth_m.len() != w as usize * h as usize {
+            return Err(MessageError::PayloadSize { got: depth_m.len(), width: w, height: h });
+        }
+        let mut valid = 0;
+        for (index, &value) in depth_m.iter().enumerate() {
+            if value.is_finite() {
+                if value < 0.0 {
+                    return Err(MessageError::NegativeDepth { index, value });
+                }
+                valid += (value > 0.0) as usize;
+            }
+        }
+        Ok(valid)
+    }
+}
+
+/// Planar robot pose from odometry or localization.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RobotPose {
+    pub header: Header,
+    pub world_from_base: Pose3,
+}
+
+/// A point goal in the world frame.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Goal {
+    pub header: Header,
+    pub goal_id: u64,
+    pub position_m: [f64; 2],
+}
+
+impl Goal {
+    pub fn validate(&self) -> Result<(), MessageError> {
+        for v in self.position_m {
+            if !v.is_finite() {
+                return Err(MessageError::NotFinite { field: "position_m", value: v });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Discrete actions, as in the paper.
+pub const ACTION_STOP: u8 = 0;
+pub const ACTION_FORWARD: u8 = 1;
+pub const ACTION_TURN_LEFT: u8 = 2;
+pub const ACTION_TURN_RIGHT: u8 = 3;
+pub const MAX_CHUNK: usize = 16;
+
+/// A chunk of planned actions for one goal.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ActionChunk {
+    pub header: Header,
+    pub goal_id: u64,
+    /// Pose the plan was made from.
+    pub world_from_base: Pose3,
+    pub len: u32,
+    pub actions: [u8; MAX_CHUNK],
+}
+
+impl ActionChunk {
+    pub fn new(header: Header, goal_id: u64, world_from_base: Pose3, actions: &[u8]) -> Result<Self, MessageError> {
+        if actions.len() > MAX_CHUNK {
+            return Err(MessageError::Actions(format!("{} actions, at most {MAX_CHUNK}", actions.len())));
+        }
+        let mut a = [0u8; MAX_CHUNK];
+        a[..actions.len()].copy_from_slice(actions);
+        let c = Self { header, goal_id, world_from_base, len: actions.len() as u32, actions: a };
+        c.validate()?;
+        Ok(c)
+    }
+
+    pub fn actions(&self) -> &[u8] {
+        &self.actions[..(self.len as usize).min(MAX_CHUNK)]
+    }
+
+    pub fn validate(&self) -> Result<(), MessageError> {
+        if self.len as usize > MAX_CHUNK {
+            return Err(MessageError::Actions(format!("len {} > {MAX_CHUNK}", self.len)));
+        }
+        if let Some(bad) = self.actions().iter().find(|&&a| a > ACTION_TURN_RIGHT) {
+            return Err(MessageError::Actions(format!("unknown action {bad}")));
+        }
+        self.world_from_base.validate()
+    }
+}
+
+/// Header of a keyframe embedding; the payload is `tokens * dim` `f32`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct KeyframeEmbeddingHeader {
+    pub header: Header,
+    /// Sequence number of the depth frame it encodes.
+    pub frame_seq: u64,
+    pub world_from_camera: Pose3,
+    pub tokens: u32,
+    pub dim: u32,
+    /// Encoder name and version (`patch-cnn-v1`, `defm-vit-s14`).
+    pub encoder: Name32,
+}
+
+impl KeyframeEmbeddingHeader {
+    pub fn validate(&self, payload: &[f32]) -> Result<(), MessageError> {
+        self.world_from_camera.validate()?;
+        if payload.len() != self.tokens as usize * self.dim as usize {
+            return Err(MessageError::EmbeddingSize { got: payload.len(), tokens: self.tokens, dim: self.dim });
+        }
+        if let Some(v) = payload.iter().find(|v| !v.is_finite()) {
+            return Err(MessageError::NotFinite { field: "embedding", value: *v as f64 });
+        }
+        Ok(())
+    }
+}
+
+#[repr(u8)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum EpisodeEventKind {
+    #[default]
+    Started = 0,
+    Finished = 1,
+    GoalUnreachable = 2,
+}
+
+/// Start and end of an episode, with its score when it ends (from the simulator's ground truth).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EpisodeEvent {
+    pub header: Header,
+    pub goal_id: u64,
+    pub kind: EpisodeEventKind,
+    pub success: bool,
+    pub steps: u32,
+    pub spl: f64,
+    pub path_length_m: f64,
+    pub geodesic_m: f64,
+}
