@@ -17,7 +17,7 @@
 use crate::layers::{CrossBlock, GruCell, SelfBlock};
 use crate::rope::{PoseRopeConfig, Rotation};
 use burn::module::Param;
-use burn::nn::{Embedding, EmbeddingConfig, Initializer, Linear, LinearConfig};
+use burn::nn::{Embedding, EmbeddingConfig, Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{gelu, log_softmax, softmax};
 use serde::{Deserialize, Serialize};
@@ -186,6 +186,8 @@ pub struct VntPa {
     pub query_in: Linear,
     pub query_hidden: Linear,
     pub read_blocks: Vec<CrossBlock>,
+    /// Final norm of the pre-norm residual stream before the decoder.
+    pub read_norm: LayerNorm,
     // Pose as a feature (VNT-PF only).
     pub pose_feature: Option<Linear>,
     // Decoder.
@@ -213,6 +215,7 @@ impl VntPa {
             query_in: LinearConfig::new(3, d).init(dev),
             query_hidden: LinearConfig::new(d, d).init(dev),
             read_blocks: (0..config.l_read).map(|_| CrossBlock::new(d, config.heads, ffn, config.dropout, dev)).collect(),
+            read_norm: LayerNormConfig::new(d).init(dev),
             pose_feature: (config.positional == Positional::Feature).then(|| LinearConfig::new(4, d).init(dev)),
             action_embed: EmbeddingConfig::new(N_ACTIONS + 1, config.d_action).init(dev),
             gru: GruCell::new(config.d_action, d, dev),
@@ -324,7 +327,7 @@ impl VntPa {
         for blk in &self.read_blocks {
             z = blk.forward(z, gc.memory.clone(), rq.as_ref(), gc.rotation.as_ref(), Some(&gc.pad));
         }
-        z
+        self.read_norm.forward(z)
     }
 
     /// Step 4, teacher-forced: logits `[N, H, 4]` for expert actions `[N, H]`.
@@ -397,7 +400,8 @@ mod tests {
         let dev = crate::cpu_device();
         let m = VntPa::new(&PlannerConfig::paper(), &dev);
         let n = m.num_params();
-        // The paper reports 74.3 M trainable parameters.
+        // The paper reports 74.3 M trainable parameters; the model card explains ours.
+        eprintln!("paper config: {n} parameters");
         assert!((70_000_000..80_000_000).contains(&n), "paper config has {n} parameters");
     }
 }

@@ -56,7 +56,7 @@ pub struct SampleConfig {
 
 impl Default for SampleConfig {
     fn default() -> Self {
-        Self { goals_per_bag: 24, starts_per_goal: 4, poses_per_start: 3, horizon: 8 }
+        Self { goals_per_bag: 12, starts_per_goal: 16, poses_per_start: 4, horizon: 8 }
     }
 }
 
@@ -82,7 +82,7 @@ pub fn generate_samples(bags: &BagSet, cfg: &SampleConfig, seed: u64, progress: 
                     let field = DistanceField::compute(&nav, g);
                     let mut queries = vec![];
                     let mut tries = 0;
-                    while queries.len() < cfg.starts_per_goal * cfg.poses_per_start && tries < 200 {
+                    while queries.len() < cfg.starts_per_goal * cfg.poses_per_start && tries < 40 * cfg.starts_per_goal {
                         tries += 1;
                         let Some(s) = random_free_point(&nav, comp, &mut rng) else { break };
                         let geo = field.at(s.0, s.1);

@@ -39,9 +39,9 @@ impl Default for TrainConfig {
     fn default() -> Self {
         Self {
             steps: 6000,
-            contexts_per_batch: 16,
-            queries_per_context: 8,
-            peak_lr: 6e-4,
+            contexts_per_batch: 8,
+            queries_per_context: 64,
+            peak_lr: 8e-4,
             warmup_steps: 300,
             weight_decay: 0.05,
             pose_noise_m: 0.1,
@@ -146,8 +146,11 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
         let (gx, gy) = rot(gs.goal[0] as f64, gs.goal[1] as f64);
         hb.goal[bi * 2] = gx as f32;
         hb.goal[bi * 2 + 1] = gy as f32;
+        // Distinct queries of this goal (cycling only if the goal has fewer than q).
+        let mut order: Vec<usize> = (0..gs.queries.len()).collect();
+        rng.shuffle(&mut order);
         for qi in 0..q {
-            let query = &gs.queries[rng.below(gs.queries.len())];
+            let query = &gs.queries[order[qi % order.len()]];
             let p = query.pose;
             let (x, y) = (p[0] as f64 + noise(&mut rng, cfg.pose_noise_m), p[1] as f64 + noise(&mut rng, cfg.pose_noise_m));
             let (rx, ry) = rot(x, y);

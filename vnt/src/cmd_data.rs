@@ -26,8 +26,13 @@ pub enum DataCmd {
     Samples {
         #[arg(long)]
         bags: PathBuf,
-        #[arg(long, default_value_t = 24)]
+        #[arg(long, default_value_t = 12)]
         goals_per_bag: usize,
+        /// Expert episodes per goal, and query poses taken along each.
+        #[arg(long, default_value_t = 16)]
+        starts_per_goal: usize,
+        #[arg(long, default_value_t = 4)]
+        poses_per_start: usize,
         #[arg(long, default_value_t = 3)]
         seed: u64,
         #[arg(long)]
@@ -82,9 +87,9 @@ pub fn run(cmd: DataCmd) -> anyhow::Result<()> {
             cache.save(&out)?;
             println!("{}", serde_json::json!({"entries": cache.index.poses.len(), "encoder": cache.index.encoder, "bytes": cache.data.len() * 4}));
         }
-        DataCmd::Samples { bags, goals_per_bag, seed, out } => {
+        DataCmd::Samples { bags, goals_per_bag, starts_per_goal, poses_per_start, seed, out } => {
             let set = BagSet::load(&bags)?;
-            let cfg = pipeline::samples::SampleConfig { goals_per_bag, ..Default::default() };
+            let cfg = pipeline::samples::SampleConfig { goals_per_bag, starts_per_goal, poses_per_start, ..Default::default() };
             let pb = bar(set.worlds as u64, "samples");
             let s = pipeline::samples::generate_samples(&set, &cfg, seed, &|n| pb.set_position(n as u64));
             pb.finish();

@@ -21,11 +21,12 @@ pub struct TrainArgs {
     pub steps: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    #[arg(long, default_value_t = 16)]
-    pub contexts: usize,
     #[arg(long, default_value_t = 8)]
+    pub contexts: usize,
+    /// Query poses per goal-aware context (they share its computation).
+    #[arg(long, default_value_t = 64)]
     pub queries: usize,
-    #[arg(long, default_value_t = 6e-4)]
+    #[arg(long, default_value_t = 8e-4)]
     pub lr: f64,
     /// Positional scheme: pose (VNT-PA), temporal (VNT-TA) or feature (VNT-PF).
     #[arg(long, default_value = "pose")]
