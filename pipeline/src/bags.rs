@@ -55,6 +55,24 @@ impl BagSet {
         generate(self.split, world_index, &ProcgenConfig::default())
     }
 
+    /// Runs `f(world, nav, rng, bag indices)` for every world that has bags, in parallel, and
+    /// concatenates the results in world order. Each world gets its own RNG stream.
+    pub fn par_map_worlds<T: Send>(&self, seed: u64, f: impl Fn(&World, &sim::NavGrid, &mut Rng, &[usize]) -> Vec<T> + Sync) -> Vec<T> {
+        self.by_world()
+            .par_iter()
+            .enumerate()
+            .flat_map_iter(|(wi, ks)| {
+                if ks.is_empty() {
+                    return vec![];
+                }
+                let world = self.world(wi as u32);
+                let nav = world.nav_grid(ROBOT_RADIUS_M);
+                let mut rng = Rng::derive(seed, wi as u64);
+                f(&world, &nav, &mut rng, ks)
+            })
+            .collect()
+    }
+
     /// Bag indices grouped by world index.
     pub fn by_world(&self) -> Vec<Vec<usize>> {
         let mut by_world: Vec<Vec<usize>> = vec![vec![]; self.worlds as usize];
@@ -127,31 +145,20 @@ impl EpisodeSet {
 }
 
 pub fn generate_episodes(bags: &BagSet, per_bag: usize, seed: u64) -> EpisodeSet {
-    let mut episodes: Vec<Episode> = bags
-        .by_world()
-        .par_iter()
-        .enumerate()
-        .flat_map_iter(|(wi, ks)| {
+    let mut episodes: Vec<Episode> = bags.par_map_worlds(seed, |world, nav, rng, ks| {
             let mut out = vec![];
-            if ks.is_empty() {
-                return out;
-            }
-            let world = bags.world(wi as u32);
-            let nav = world.nav_grid(ROBOT_RADIUS_M);
-            let mut rng = Rng::derive(seed, wi as u64);
             for &k in ks {
                 let bag = &bags.bags[k];
                 let p0 = bag.pose(0);
                 let Some(comp) = nav.component_at(p0.x, p0.y) else { continue };
                 for e in 0..per_bag {
-                    if let Some((start, goal, geo, euc, _)) = sample_episode(&nav, comp, &mut rng, 1.0, 30.0) {
+                    if let Some((start, goal, geo, euc, _)) = sample_episode(nav, comp, rng, 1.0, 30.0) {
                         out.push(Episode { id: format!("{}-b{}-e{e}", world.name, bag.bag), world: world.name.clone(), bag: k, start, goal, geodesic_m: geo, euclidean_m: euc });
                     }
                 }
             }
             out
-        })
-        .collect();
+        });
     episodes.sort_by(|a, b| a.id.cmp(&b.id));
     EpisodeSet { version: 1, split: bags.split, seed, episodes }
 }

@@ -6,12 +6,10 @@
 
 use crate::bags::BagSet;
 use crate::{read_json, write_json, Result};
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use sim::episodes::{keep_probability, random_free_point};
 use sim::expert::rollout;
-use sim::rng::Rng;
-use sim::{Action, DistanceField, Pose2, ROBOT_RADIUS_M};
+use sim::{Action, DistanceField, Pose2};
 use std::path::Path;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -61,37 +59,27 @@ impl Default for SampleConfig {
 }
 
 pub fn generate_samples(bags: &BagSet, cfg: &SampleConfig, seed: u64, progress: &(dyn Fn(usize) + Sync)) -> SampleSet {
-    let by_world = bags.by_world();
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let goals: Vec<GoalSample> = by_world
-        .par_iter()
-        .enumerate()
-        .flat_map_iter(|(wi, ks)| {
+    let goals: Vec<GoalSample> = bags.par_map_worlds(seed, |_world, nav, rng, ks| {
             let mut out = vec![];
-            if ks.is_empty() {
-                return out;
-            }
-            let world = bags.world(wi as u32);
-            let nav = world.nav_grid(ROBOT_RADIUS_M);
-            let mut rng = Rng::derive(seed, wi as u64);
             for &k in ks {
                 let p0 = bags.bags[k].pose(0);
                 let Some(comp) = nav.component_at(p0.x, p0.y) else { continue };
                 for _ in 0..cfg.goals_per_bag {
-                    let Some(g) = random_free_point(&nav, comp, &mut rng) else { continue };
-                    let field = DistanceField::compute(&nav, g);
+                    let Some(g) = random_free_point(nav, comp, rng) else { continue };
+                    let field = DistanceField::compute(nav, g);
                     let mut queries = vec![];
                     let mut tries = 0;
                     while queries.len() < cfg.starts_per_goal * cfg.poses_per_start && tries < 40 * cfg.starts_per_goal {
                         tries += 1;
-                        let Some(s) = random_free_point(&nav, comp, &mut rng) else { break };
+                        let Some(s) = random_free_point(nav, comp, rng) else { break };
                         let geo = field.at(s.0, s.1);
                         let euc = ((s.0 - g.0).powi(2) + (s.1 - g.1).powi(2)).sqrt();
                         if !geo.is_finite() || !(1.0..=30.0).contains(&geo) || !rng.bool(keep_probability(geo / euc)) {
                             continue;
                         }
                         let start = Pose2::new(s.0, s.1, rng.range(-std::f64::consts::PI, std::f64::consts::PI));
-                        let r = rollout(&nav, &field, start, 500);
+                        let r = rollout(nav, &field, start, 500);
                         if !r.stopped {
                             continue;
                         }
@@ -110,7 +98,6 @@ pub fn generate_samples(bags: &BagSet, cfg: &SampleConfig, seed: u64, progress: 
             }
             progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
             out
-        })
-        .collect();
+        });
     SampleSet { version: 1, horizon: cfg.horizon, seed, goals }
 }
