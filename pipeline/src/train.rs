@@ -7,7 +7,6 @@
 //! steps. The batch of step t is a pure function of (seed, t), so a resumed run continues
 //! exactly where it stopped.
 
-use crate::bags::BagSet;
 use crate::cache::FeatureCache;
 use crate::samples::SampleSet;
 use crate::{io_err, read_json, write_json, PipelineError, Result};
@@ -84,20 +83,21 @@ pub struct HostBatch {
 }
 
 impl HostBatch {
-    pub fn tensors(&self, dev: &Device, tokens: usize, dim: usize) -> (ContextInput, QueryInput, Tensor<2, Int>) {
+    /// Consumes the batch: its buffers move into the tensors instead of being copied.
+    pub fn tensors(self, dev: &Device, tokens: usize, dim: usize) -> (ContextInput, QueryInput, Tensor<2, Int>) {
         let (b, n, q) = (self.b, self.n, self.q);
         let ctx = ContextInput {
-            tokens: Tensor::from_data(TensorData::new(self.tokens.clone(), [b * n, tokens, dim]), dev),
-            poses: Tensor::from_data(TensorData::new(self.poses.clone(), [b, n, 3]), dev),
-            order: Tensor::from_data(TensorData::new(self.order.clone(), [b, n]), dev),
-            pad: Tensor::from_data(TensorData::new(self.pad.clone(), [b, n]), dev),
-            goal: Tensor::from_data(TensorData::new(self.goal.clone(), [b, 2]), dev),
+            tokens: Tensor::from_data(TensorData::new(self.tokens, [b * n, tokens, dim]), dev),
+            poses: Tensor::from_data(TensorData::new(self.poses, [b, n, 3]), dev),
+            order: Tensor::from_data(TensorData::new(self.order, [b, n]), dev),
+            pad: Tensor::from_data(TensorData::new(self.pad, [b, n]), dev),
+            goal: Tensor::from_data(TensorData::new(self.goal, [b, 2]), dev),
         };
         let qi = QueryInput {
-            robot: Tensor::from_data(TensorData::new(self.robot.clone(), [b, q, 3]), dev),
-            features: Tensor::from_data(TensorData::new(self.features.clone(), [b, q, 3]), dev),
+            robot: Tensor::from_data(TensorData::new(self.robot, [b, q, 3]), dev),
+            features: Tensor::from_data(TensorData::new(self.features, [b, q, 3]), dev),
         };
-        let actions = Tensor::from_data(TensorData::new(self.actions.clone(), [b * q, self.horizon]), dev);
+        let actions = Tensor::from_data(TensorData::new(self.actions, [b * q, self.horizon]), dev);
         (ctx, qi, actions)
     }
 }
@@ -201,7 +201,6 @@ pub fn train(
     cfg: &TrainConfig,
     samples: &SampleSet,
     cache: &FeatureCache,
-    _bags: &BagSet,
     out_dir: &Path,
     dev: &Device,
     until: Option<usize>,

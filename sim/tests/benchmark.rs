@@ -51,7 +51,6 @@ fn exploration_covers_most_of_a_world() {
     assert!(run.coverage > 0.8, "coverage {}", run.coverage);
     assert!(run.path_length_m > 10.0);
     assert!(run.poses.iter().all(|p| nav.is_free(p.x, p.y)), "the robot never leaves free space");
-    assert_eq!(run.poses.len(), run.poses.len());
 }
 
 #[test]

@@ -32,16 +32,16 @@ fn training_learns_resumes_exactly_and_evaluation_is_deterministic() {
     let tmp = std::env::temp_dir().join(format!("vnt-train-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     let mut losses = vec![];
-    train(&planner, &cfg, &samples, &cache, &bags, &tmp.join("full"), &dev, None, &mut |_, l, _, _| losses.push(l)).expect("train");
+    train(&planner, &cfg, &samples, &cache, &tmp.join("full"), &dev, None, &mut |_, l, _, _| losses.push(l)).expect("train");
     let first: f32 = losses[..5].iter().sum::<f32>() / 5.0;
     let last: f32 = losses[losses.len() - 5..].iter().sum::<f32>() / 5.0;
     assert!(last < first - 0.2, "loss did not drop: {first} -> {last}");
 
     // Stop at step 20, resume to 40: the same losses as the uninterrupted run.
     let mut l1 = vec![];
-    train(&planner, &cfg, &samples, &cache, &bags, &tmp.join("resumed"), &dev, Some(20), &mut |_, l, _, _| l1.push(l)).expect("first half");
+    train(&planner, &cfg, &samples, &cache, &tmp.join("resumed"), &dev, Some(20), &mut |_, l, _, _| l1.push(l)).expect("first half");
     let mut l2 = vec![];
-    let model = train(&planner, &cfg, &samples, &cache, &bags, &tmp.join("resumed"), &dev, None, &mut |_, l, _, _| l2.push(l)).expect("resume");
+    let model = train(&planner, &cfg, &samples, &cache, &tmp.join("resumed"), &dev, None, &mut |_, l, _, _| l2.push(l)).expect("resume");
     assert_eq!(l1.len() + l2.len(), losses.len());
     for (a, b) in l1.iter().chain(&l2).zip(&losses) {
         assert!((a - b).abs() < 1e-4, "resumed {a} vs uninterrupted {b}");

@@ -9,8 +9,6 @@ pub struct TrainArgs {
     /// Planner config: `cpu` (scaled) or `paper`.
     #[arg(long, default_value = "cpu")]
     pub config: String,
-    #[arg(long, default_value = "data/cache/train_bags.json")]
-    pub bags: PathBuf,
     #[arg(long, default_value = "data/cache/features-train")]
     pub features: PathBuf,
     #[arg(long, default_value = "data/cache/samples-train.json")]
@@ -45,14 +43,13 @@ fn positional(s: &str) -> anyhow::Result<models::planner::Positional> {
 pub fn train(a: TrainArgs) -> anyhow::Result<()> {
     let mut planner = models::planner::PlannerConfig::by_name(&a.config).with_context(|| format!("--config {}: expected cpu or paper", a.config))?;
     planner.positional = positional(&a.positional)?;
-    let bags = BagSet::load(&a.bags)?;
     let cache = FeatureCache::load(&a.features)?;
     let samples = pipeline::samples::SampleSet::load(&a.samples)?;
     let cfg = pipeline::train::TrainConfig { steps: a.steps, seed: a.seed, contexts_per_batch: a.contexts, queries_per_context: a.queries, peak_lr: a.lr, ..Default::default() };
     let dev = models::cpu_device().autodiff();
     let pb = bar(a.steps as u64, "train");
     let mut ema = None::<f32>;
-    pipeline::train::train(&planner, &cfg, &samples, &cache, &bags, &a.out, &dev, None, &mut |step, loss, acc, lr| {
+    pipeline::train::train(&planner, &cfg, &samples, &cache, &a.out, &dev, None, &mut |step, loss, acc, lr| {
         let e = ema.map_or(loss, |e| 0.98 * e + 0.02 * loss);
         ema = Some(e);
         pb.set_position(step as u64);
