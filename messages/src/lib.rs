@@ -8,21 +8,41 @@
 
 pub mod codec;
 mod types;
+#[cfg(feature = "zero-copy")]
+mod zero_copy;
 
 pub use codec::{decode, encode, WireError, WireMessage};
 pub use types::*;
 
 use std::marker::PhantomData;
 
+/// How a topic treats a slow subscriber.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Qos {
+    /// Sensor streams: the newest sample wins, old ones are dropped (depth, pose).
+    Stream,
+    /// Commands and events: a deep queue, nothing dropped while the subscriber keeps up
+    /// within it (goals, action chunks, episode events).
+    Command,
+}
+
 /// A typed topic: publisher and subscriber of `Topic<T>` cannot disagree on `T`.
 pub struct Topic<T: ?Sized> {
     pub name: &'static str,
+    pub qos: Qos,
     _t: PhantomData<fn() -> T>,
 }
 
 impl<T: ?Sized> Topic<T> {
-    pub const fn new(name: &'static str) -> Self {
-        Self { name, _t: PhantomData }
+    pub const fn stream(name: &'static str) -> Self {
+        Self { name, qos: Qos::Stream, _t: PhantomData }
+    }
+    pub const fn command(name: &'static str) -> Self {
+        Self { name, qos: Qos::Command, _t: PhantomData }
+    }
+    /// The same type and QoS under another name (a remapped or namespaced topic).
+    pub fn renamed(self, name: &'static str) -> Self {
+        Self { name, ..self }
     }
 }
 
@@ -35,18 +55,30 @@ impl<T: ?Sized> Copy for Topic<T> {}
 
 impl<T: ?Sized> std::fmt::Debug for Topic<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "Topic({})", self.name)
+        write!(f, "Topic({}, {:?})", self.name, self.qos)
     }
 }
 
 /// The stack's topics.
 pub mod topics {
     use super::*;
-    pub const DEPTH: Topic<DepthFrameHeader> = Topic::new("camera/depth");
-    pub const KEYFRAMES: Topic<DepthFrameHeader> = Topic::new("perception/keyframes");
-    pub const EMBEDDINGS: Topic<KeyframeEmbeddingHeader> = Topic::new("perception/embeddings");
-    pub const ROBOT_POSE: Topic<RobotPose> = Topic::new("robot/pose");
-    pub const GOAL: Topic<Goal> = Topic::new("planner/goal");
-    pub const ACTIONS: Topic<ActionChunk> = Topic::new("planner/actions");
-    pub const EPISODE_EVENTS: Topic<EpisodeEvent> = Topic::new("controller/episodes");
+    pub const DEPTH: Topic<DepthFrameHeader> = Topic::stream("camera/depth");
+    /// Keyframes are a set the planner accumulates: none may be dropped.
+    pub const KEYFRAMES: Topic<DepthFrameHeader> = Topic::command("perception/keyframes");
+    pub const EMBEDDINGS: Topic<KeyframeEmbeddingHeader> = Topic::command("perception/embeddings");
+    pub const ROBOT_POSE: Topic<RobotPose> = Topic::stream("robot/pose");
+    pub const GOAL: Topic<Goal> = Topic::command("planner/goal");
+    pub const ACTIONS: Topic<ActionChunk> = Topic::command("planner/actions");
+    pub const EPISODE_EVENTS: Topic<EpisodeEvent> = Topic::command("controller/episodes");
+
+    /// Every topic of the stack: name, message type name and QoS (for manifests and tools).
+    pub const ALL: &[(&str, &str, Qos)] = &[
+        (DEPTH.name, "DepthFrame", Qos::Stream),
+        (KEYFRAMES.name, "DepthFrame", Qos::Command),
+        (EMBEDDINGS.name, "KeyframeEmbedding", Qos::Command),
+        (ROBOT_POSE.name, "RobotPose", Qos::Stream),
+        (GOAL.name, "Goal", Qos::Command),
+        (ACTIONS.name, "ActionChunk", Qos::Command),
+        (EPISODE_EVENTS.name, "EpisodeEvent", Qos::Command),
+    ];
 }

@@ -58,6 +58,12 @@ pub struct PlannerConfig {
     /// Zero every keyframe feature (the paper's "poses only" ablation).
     #[serde(default)]
     pub poses_only: bool,
+    /// Learned positional embeddings for the patch tokens before pooling (CLIP's attention
+    /// pool does the same). DeFM's ViT tokens already carry their image position; the small
+    /// CNN tokens of `patch-cnn-v1` carry little, so without this the pooled summary cannot
+    /// say on which side of the frame an obstacle is.
+    #[serde(default)]
+    pub summarizer_pos: bool,
 }
 
 impl PlannerConfig {
@@ -79,6 +85,7 @@ impl PlannerConfig {
             positional: Positional::Pose,
             dropout: 0.0,
             poses_only: false,
+            summarizer_pos: false,
         }
     }
 
@@ -93,7 +100,7 @@ impl PlannerConfig {
             l_map: 4,
             l_read: 2,
             ffn_mult: 4,
-            summarizer_heads: 3,
+            summarizer_heads: 6,
             d_action: 32,
             horizon: 8,
             execute: 4,
@@ -101,6 +108,7 @@ impl PlannerConfig {
             positional: Positional::Pose,
             dropout: 0.0,
             poses_only: false,
+            summarizer_pos: true,
         }
     }
 
@@ -179,6 +187,8 @@ pub struct VntPa {
     pub pool_wv: Param<Tensor<2>>,
     pub pool_bv: Param<Tensor<1>>,
     pub pool_out: Linear,
+    /// `[T, d_token]`, present when `summarizer_pos`.
+    pub pool_pos: Option<Param<Tensor<2>>>,
     // Goal-aware context.
     pub goal_token: Param<Tensor<1>>,
     pub map_blocks: Vec<SelfBlock>,
@@ -210,6 +220,9 @@ impl VntPa {
             pool_wv: Initializer::Normal { mean: 0.0, std: std_tok }.init([config.d_token, d], dev),
             pool_bv: Initializer::Zeros.init([d], dev),
             pool_out: LinearConfig::new(d, d).init(dev),
+            pool_pos: config
+                .summarizer_pos
+                .then(|| Initializer::Normal { mean: 0.0, std: 0.02 }.init([crate::encoder::GRID * crate::encoder::GRID, config.d_token], dev)),
             goal_token: Initializer::Normal { mean: 0.0, std: 1.0 }.init([d], dev),
             map_blocks: (0..config.l_map).map(|_| SelfBlock::new(d, config.heads, ffn, config.dropout, dev)).collect(),
             query_in: LinearConfig::new(3, d).init(dev),
@@ -238,6 +251,10 @@ impl VntPa {
         let d = self.config.d_model;
         let hs = self.config.summarizer_heads;
         let dhs = d / hs;
+        let tokens = match &self.pool_pos {
+            Some(pos) => tokens + pos.val().unsqueeze_dim::<3>(0),
+            None => tokens,
+        };
         let u = (self.pool_wk.val().reshape([de, hs, dhs]) * self.pool_query.val().reshape([1, hs, dhs]))
             .sum_dim(2)
             .reshape([de, hs])

@@ -29,6 +29,18 @@ pub struct TrainArgs {
     /// Positional scheme: pose (VNT-PA), temporal (VNT-TA) or feature (VNT-PF).
     #[arg(long, default_value = "pose")]
     pub positional: String,
+    /// Uniform pose noise on context and robot poses, metres per axis (paper: 0.1).
+    #[arg(long, default_value_t = 0.1)]
+    pub pose_noise: f64,
+    /// Uniform heading noise, radians (paper: 0.2).
+    #[arg(long, default_value_t = 0.2)]
+    pub heading_noise: f64,
+    /// Disable the random rotation of the world frame.
+    #[arg(long)]
+    pub no_rotate: bool,
+    /// Zero the keyframe features (the "poses only" ablation).
+    #[arg(long)]
+    pub poses_only: bool,
 }
 
 fn positional(s: &str) -> anyhow::Result<models::planner::Positional> {
@@ -43,9 +55,20 @@ fn positional(s: &str) -> anyhow::Result<models::planner::Positional> {
 pub fn train(a: TrainArgs) -> anyhow::Result<()> {
     let mut planner = models::planner::PlannerConfig::by_name(&a.config).with_context(|| format!("--config {}: expected cpu or paper", a.config))?;
     planner.positional = positional(&a.positional)?;
+    planner.poses_only = a.poses_only;
     let cache = FeatureCache::load(&a.features)?;
     let samples = pipeline::samples::SampleSet::load(&a.samples)?;
-    let cfg = pipeline::train::TrainConfig { steps: a.steps, seed: a.seed, contexts_per_batch: a.contexts, queries_per_context: a.queries, peak_lr: a.lr, ..Default::default() };
+    let cfg = pipeline::train::TrainConfig {
+        steps: a.steps,
+        seed: a.seed,
+        contexts_per_batch: a.contexts,
+        queries_per_context: a.queries,
+        peak_lr: a.lr,
+        pose_noise_m: a.pose_noise,
+        heading_noise_rad: a.heading_noise,
+        rotate_world: !a.no_rotate,
+        ..Default::default()
+    };
     let dev = models::cpu_device().autodiff();
     let pb = bar(a.steps as u64, "train");
     let mut ema = None::<f32>;

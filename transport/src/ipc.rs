@@ -1,0 +1,243 @@
+//! The iceoryx2 backend: shared-memory publish-subscribe plus a paired event service per
+//! topic for blocking waits.
+
+use crate::{ipc_err, Message, Received, RecvInner, Result, TransportError};
+use iceoryx2::node::NodeView;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use iceoryx2::waitset::WaitSetRunResult;
+use iceoryx2_bb_system_types::file_name::FileName;
+use messages::{Qos, Topic};
+use std::cell::RefCell;
+use std::rc::Rc;
+use std::time::Duration;
+
+pub(crate) type IpcSample<T> = Sample<ipc::Service, [f32], T>;
+
+/// Per-QoS service attributes. Every opener must agree with the creator, so these are fixed
+/// per QoS rather than per caller.
+fn buffer_of(qos: Qos) -> usize {
+    match qos {
+        Qos::Stream => 2,
+        Qos::Command => 256,
+    }
+}
+
+const MAX_PUBLISHERS: usize = 4;
+const MAX_SUBSCRIBERS: usize = 16;
+const MAX_NODES: usize = 32;
+
+pub(crate) fn config_for(stack: &str) -> Result<Config> {
+    let mut cfg = Config::global_config().clone();
+    // One prefix per stack: two stacks (or two test runs) share no resource.
+    let prefix = format!("vnt_{stack}_");
+    cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| TransportError::StackName(format!("{stack} ({e:?})")))?;
+    Ok(cfg)
+}
+
+pub(crate) struct IpcContext {
+    node: Node<ipc::Service>,
+    listeners: RefCell<Vec<Rc<Listener<ipc::Service>>>>,
+}
+
+fn service_name(topic: &str) -> Result<ServiceName> {
+    ServiceName::new(topic).map_err(|e| TransportError::Topic { topic: topic.to_string(), msg: format!("not a valid service name: {e:?}") })
+}
+
+impl IpcContext {
+    pub fn new(stack: &str, node: &str) -> Result<Self> {
+        let cfg = config_for(stack)?;
+        let name = NodeName::new(node).map_err(|e| TransportError::NodeName(node.to_string(), format!("{e:?}")))?;
+        let node = NodeBuilder::new().name(&name).config(&cfg).create::<ipc::Service>().map_err(|e| ipc_err("node")(&e))?;
+        Ok(Self { node, listeners: RefCell::new(Vec::new()) })
+    }
+
+    fn pubsub<T: Message>(
+        &self,
+        topic: Topic<T>,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f32], T>> {
+        let name = service_name(topic.name)?;
+        let buffer = buffer_of(topic.qos);
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<[f32]>()
+            .user_header::<T>()
+            .history_size(match topic.qos {
+                // Late joiners get the latest sensor sample; commands are never replayed.
+                Qos::Stream => 1,
+                Qos::Command => 0,
+            })
+            .subscriber_max_buffer_size(buffer)
+            .subscriber_max_borrowed_samples(buffer.min(16))
+            .enable_safe_overflow(true)
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("iceoryx2 service: {e:?}") })
+    }
+
+    fn event<T: Message>(&self, topic: Topic<T>) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>> {
+        let name = service_name(topic.name)?;
+        self.node
+            .service_builder(&name)
+            .event()
+            .max_notifiers(MAX_PUBLISHERS)
+            .max_listeners(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("iceoryx2 event service: {e:?}") })
+    }
+
+    pub fn publisher<T: Message>(&self, topic: Topic<T>, opts: crate::PublisherOptions) -> Result<IpcPublisher<T>> {
+        let svc = self.pubsub(topic)?;
+        let publisher = svc
+            .publisher_builder()
+            .initial_max_slice_len(opts.max_payload.max(1))
+            // Sized once: a reallocating publisher can lose samples (iceoryx2 #655).
+            .allocation_strategy(AllocationStrategy::Static)
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("iceoryx2 publisher: {e:?}") })?;
+        let notifier = self
+            .event(topic)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("iceoryx2 notifier: {e:?}") })?;
+        Ok(IpcPublisher { publisher, notifier, topic: topic.name })
+    }
+
+    pub fn subscriber<T: Message>(&self, topic: Topic<T>) -> Result<IpcSubscriber<T>> {
+        let svc = self.pubsub(topic)?;
+        let subscriber = svc
+            .subscriber_builder()
+            .create()
+            .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("iceoryx2 subscriber: {e:?}") })?;
+        let listener = Rc::new(
+            self.event(topic)?
+                .listener_builder()
+                .create()
+                .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("iceoryx2 listener: {e:?}") })?,
+        );
+        self.listeners.borrow_mut().push(listener.clone());
+        Ok(IpcSubscriber { subscriber, listener, topic: topic.name })
+    }
+
+    pub fn wait(&self, timeout: Duration) -> Result<bool> {
+        let listeners = self.listeners.borrow();
+        if listeners.is_empty() {
+            self.sleep(timeout)?;
+            return Ok(false);
+        }
+        let ws = WaitSetBuilder::new().create::<ipc::Service>().map_err(|e| ipc_err("waitset")(&e))?;
+        let mut guards = Vec::with_capacity(listeners.len());
+        for l in listeners.iter() {
+            guards.push(ws.attach_notification(l.as_ref()).map_err(|e| ipc_err("waitset attach")(&e))?);
+        }
+        let mut woke = false;
+        let r = ws
+            .wait_and_process_once_with_timeout(
+                |_| {
+                    woke = true;
+                    CallbackProgression::Continue
+                },
+                timeout,
+            )
+            .map_err(|e| ipc_err("waitset wait")(&e))?;
+        drop(guards);
+        // Consume the notifications so the next wait blocks again.
+        for l in listeners.iter() {
+            let _ = l.try_wait(|_| {});
+        }
+        match r {
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Err(TransportError::Terminated),
+            _ => Ok(woke),
+        }
+    }
+
+    pub fn sleep(&self, d: Duration) -> Result<()> {
+        self.node.wait(d).map_err(|_| TransportError::Terminated)
+    }
+}
+
+pub(crate) struct IpcPublisher<T: Message> {
+    publisher: Publisher<ipc::Service, [f32], T>,
+    notifier: Notifier<ipc::Service>,
+    topic: &'static str,
+}
+
+impl<T: Message> IpcPublisher<T> {
+    pub fn publish_with(&mut self, header: &T, len: usize, fill: impl FnOnce(&mut [f32])) -> Result<usize> {
+        let topic = self.topic;
+        let err = |what: &str, e: &dyn std::fmt::Debug| TransportError::Topic { topic: topic.to_string(), msg: format!("{what}: {e:?}") };
+        let mut sample = self.publisher.loan_slice_uninit(len).map_err(|e| err("loan", &e))?;
+        *sample.user_header_mut() = *header;
+        for x in sample.payload_mut() {
+            x.write(0.0);
+        }
+        // SAFETY: every element was initialised just above.
+        let mut sample = unsafe { sample.assume_init() };
+        fill(sample.payload_mut());
+        let n = sample.send().map_err(|e| err("send", &e))?;
+        self.notifier.notify().map_err(|e| err("notify", &e))?;
+        Ok(n)
+    }
+}
+
+pub(crate) struct IpcSubscriber<T: Message> {
+    subscriber: Subscriber<ipc::Service, [f32], T>,
+    listener: Rc<Listener<ipc::Service>>,
+    topic: &'static str,
+}
+
+impl<T: Message> IpcSubscriber<T> {
+    pub fn try_recv(&self) -> Result<Option<Received<T>>> {
+        let s = self
+            .subscriber
+            .receive()
+            .map_err(|e| TransportError::Topic { topic: self.topic.to_string(), msg: format!("receive: {e:?}") })?;
+        Ok(s.map(|s| Received { inner: RecvInner::Ipc(s) }))
+    }
+
+    pub fn wait(&self, timeout: Duration) -> Result<()> {
+        self.listener
+            .timed_wait(|_| {}, timeout)
+            .map(|_| ())
+            .map_err(|e| TransportError::Topic { topic: self.topic.to_string(), msg: format!("wait: {e:?}") })
+    }
+}
+
+pub(crate) fn cleanup_dead_nodes(stack: &str) -> Result<usize> {
+    let cfg = config_for(stack)?;
+    let mut cleaned = 0;
+    Node::<ipc::Service>::list(&cfg, |state| {
+        if let NodeState::Dead(view) = state {
+            if view.try_remove_stale_resources().is_ok() {
+                cleaned += 1;
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ipc_err("node list")(&e))?;
+    Ok(cleaned)
+}
+
+pub(crate) fn alive_nodes(stack: &str) -> Result<Vec<String>> {
+    let cfg = config_for(stack)?;
+    let mut names = vec![];
+    Node::<ipc::Service>::list(&cfg, |state| {
+        if let NodeState::Alive(view) = state {
+            if let Some(d) = view.details() {
+                names.push(d.name().as_str().to_string());
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ipc_err("node list")(&e))?;
+    names.sort();
+    Ok(names)
+}

@@ -1,0 +1,288 @@
+//! `transport`: typed publishers and subscribers over two backends.
+//!
+//! * **iceoryx2** (one host): every topic is a publish-subscribe service whose user header
+//!   is the message header and whose payload is an `f32` slice (depth pixels, embedding
+//!   floats, empty for small messages). Publishers loan the slice in shared memory and write
+//!   it in place, so a frame is never copied between processes. Each topic is paired with an
+//!   event service of the same name: publishers notify after sending and subscribers block
+//!   in a WaitSet instead of polling.
+//! * **zenoh** (across hosts): the same API over a zenoh session; messages travel in the
+//!   `messages::codec` wire format under the key `vnt/<stack>/<topic>`.
+//!
+//! Both backends are scoped by a stack name: iceoryx2 uses it as the resource prefix and
+//! zenoh as a key prefix, so two stacks (or two test runs) on one machine never see each
+//! other. A conformance suite in `tests/` runs the same tests on both.
+
+mod clock;
+mod ipc;
+mod remote;
+
+pub use clock::Clock;
+pub use messages::{Qos, Topic};
+pub use remote::ZenohConfig;
+
+use messages::WireMessage;
+use std::time::Duration;
+
+/// What a message type needs to travel on either backend.
+pub trait Message: WireMessage + iceoryx2::prelude::ZeroCopySend + Copy + Default + std::fmt::Debug + Send + 'static {}
+impl<T> Message for T where T: WireMessage + iceoryx2::prelude::ZeroCopySend + Copy + Default + std::fmt::Debug + Send + 'static {}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    #[error("stack name {0:?}: use 1-32 characters from [A-Za-z0-9_-]")]
+    StackName(String),
+    #[error("node name {0:?}: {1}")]
+    NodeName(String, String),
+    #[error("topic {topic}: {msg}")]
+    Topic { topic: String, msg: String },
+    #[error("topic {topic}: payload of {len} floats exceeds the publisher's maximum of {max}")]
+    PayloadTooLarge { topic: String, len: usize, max: usize },
+    #[error("topic {topic}: malformed message: {source}")]
+    Decode { topic: String, source: messages::WireError },
+    #[error("iceoryx2 {what}: {msg}")]
+    Ipc { what: &'static str, msg: String },
+    #[error("zenoh {what}: {msg}")]
+    Zenoh { what: &'static str, msg: String },
+    #[error("termination requested")]
+    Terminated,
+}
+
+pub type Result<T, E = TransportError> = std::result::Result<T, E>;
+
+pub(crate) fn ipc_err(what: &'static str) -> impl FnOnce(&dyn std::fmt::Debug) -> TransportError {
+    move |e| TransportError::Ipc { what, msg: format!("{e:?}") }
+}
+
+/// Checks a stack name (it becomes a file-name prefix and a key-expression chunk).
+pub fn validate_stack_name(stack: &str) -> Result<()> {
+    let ok = !stack.is_empty() && stack.len() <= 32 && stack.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+    if ok {
+        Ok(())
+    } else {
+        Err(TransportError::StackName(stack.to_string()))
+    }
+}
+
+/// Which backend a [`Context`] talks to.
+#[derive(Clone, Debug)]
+pub enum Backend {
+    /// Shared memory on this host.
+    Iceoryx2,
+    /// A zenoh session (peer or client) with explicit endpoints.
+    Zenoh(ZenohConfig),
+}
+
+/// Per-topic publisher options.
+#[derive(Clone, Copy, Debug)]
+pub struct PublisherOptions {
+    /// Largest payload in floats (a depth frame is width x height). iceoryx2 sizes its
+    /// shared-memory chunks from this once; a larger payload is an error, never a silent
+    /// reallocation.
+    pub max_payload: usize,
+}
+
+impl Default for PublisherOptions {
+    fn default() -> Self {
+        Self { max_payload: 0 }
+    }
+}
+
+/// One process's (or one thread's) connection to a stack.
+pub struct Context {
+    stack: String,
+    node: String,
+    inner: Inner,
+}
+
+enum Inner {
+    Ipc(ipc::IpcContext),
+    Zenoh(remote::ZenohContext),
+}
+
+impl Context {
+    /// Joins stack `stack` as node `node` over `backend`.
+    pub fn new(backend: &Backend, stack: &str, node: &str) -> Result<Self> {
+        validate_stack_name(stack)?;
+        let inner = match backend {
+            Backend::Iceoryx2 => Inner::Ipc(ipc::IpcContext::new(stack, node)?),
+            Backend::Zenoh(cfg) => Inner::Zenoh(remote::ZenohContext::new(cfg, stack, node)?),
+        };
+        Ok(Self { stack: stack.to_string(), node: node.to_string(), inner })
+    }
+
+    pub fn stack(&self) -> &str {
+        &self.stack
+    }
+    pub fn node(&self) -> &str {
+        &self.node
+    }
+
+    pub fn publisher<T: Message>(&self, topic: Topic<T>, opts: PublisherOptions) -> Result<Publisher<T>> {
+        Ok(Publisher {
+            topic: topic.name.to_string(),
+            max_payload: opts.max_payload,
+            inner: match &self.inner {
+                Inner::Ipc(c) => PubInner::Ipc(c.publisher(topic, opts)?),
+                Inner::Zenoh(c) => PubInner::Zenoh(c.publisher(topic)?),
+            },
+        })
+    }
+
+    pub fn subscriber<T: Message>(&self, topic: Topic<T>) -> Result<Subscriber<T>> {
+        Ok(Subscriber {
+            topic: topic.name.to_string(),
+            inner: match &self.inner {
+                Inner::Ipc(c) => SubInner::Ipc(c.subscriber(topic)?),
+                Inner::Zenoh(c) => SubInner::Zenoh(c.subscriber(topic)?),
+            },
+        })
+    }
+
+    /// Blocks until any subscriber of this context may have data, `timeout` passes, or the
+    /// process is asked to terminate (SIGINT / SIGTERM): `Err(Terminated)`. Returns `true`
+    /// when woken by data. Spurious wake-ups are possible; drain with `try_recv`.
+    pub fn wait(&self, timeout: Duration) -> Result<bool> {
+        match &self.inner {
+            Inner::Ipc(c) => c.wait(timeout),
+            Inner::Zenoh(c) => c.wait(timeout),
+        }
+    }
+
+    /// Sleeps for `d`, returning `Err(Terminated)` once termination was requested.
+    pub fn sleep(&self, d: Duration) -> Result<()> {
+        match &self.inner {
+            Inner::Ipc(c) => c.sleep(d),
+            Inner::Zenoh(c) => c.sleep(d),
+        }
+    }
+}
+
+pub struct Publisher<T: Message> {
+    topic: String,
+    max_payload: usize,
+    inner: PubInner<T>,
+}
+
+enum PubInner<T: Message> {
+    Ipc(ipc::IpcPublisher<T>),
+    Zenoh(remote::ZenohPublisher<T>),
+}
+
+impl<T: Message> Publisher<T> {
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    /// Loans `len` floats (in shared memory on iceoryx2, zero-filled), lets `fill` write them
+    /// in place, and sends them behind `header`. Returns the number of local subscribers
+    /// reached (iceoryx2) or 1 (zenoh, which does not count).
+    pub fn publish_with(&mut self, header: &T, len: usize, fill: impl FnOnce(&mut [f32])) -> Result<usize> {
+        if len > self.max_payload {
+            return Err(TransportError::PayloadTooLarge { topic: self.topic.clone(), len, max: self.max_payload });
+        }
+        match &mut self.inner {
+            PubInner::Ipc(p) => p.publish_with(header, len, fill),
+            PubInner::Zenoh(p) => p.publish_with(header, len, fill),
+        }
+    }
+
+    /// Sends `header` and a copy of `payload`.
+    pub fn publish(&mut self, header: &T, payload: &[f32]) -> Result<usize> {
+        self.publish_with(header, payload.len(), |dst| dst.copy_from_slice(payload))
+    }
+}
+
+pub struct Subscriber<T: Message> {
+    topic: String,
+    inner: SubInner<T>,
+}
+
+enum SubInner<T: Message> {
+    Ipc(ipc::IpcSubscriber<T>),
+    Zenoh(remote::ZenohSubscriber<T>),
+}
+
+/// A received message. On iceoryx2 the payload is a view into shared memory, held until this
+/// value is dropped.
+pub struct Received<T: Message> {
+    inner: RecvInner<T>,
+}
+
+enum RecvInner<T: Message> {
+    Ipc(ipc::IpcSample<T>),
+    Owned(T, Vec<f32>),
+}
+
+impl<T: Message> Received<T> {
+    pub fn header(&self) -> &T {
+        match &self.inner {
+            RecvInner::Ipc(s) => s.user_header(),
+            RecvInner::Owned(h, _) => h,
+        }
+    }
+    pub fn payload(&self) -> &[f32] {
+        match &self.inner {
+            RecvInner::Ipc(s) => s.payload(),
+            RecvInner::Owned(_, p) => p,
+        }
+    }
+    /// Whether the payload is read in place from shared memory.
+    pub fn is_zero_copy(&self) -> bool {
+        matches!(self.inner, RecvInner::Ipc(_))
+    }
+}
+
+impl<T: Message> Subscriber<T> {
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    /// The next queued message, if any; never blocks.
+    pub fn try_recv(&self) -> Result<Option<Received<T>>> {
+        match &self.inner {
+            SubInner::Ipc(s) => s.try_recv(),
+            SubInner::Zenoh(s) => s.try_recv(),
+        }
+    }
+
+    /// The next message, waiting up to `timeout` for one.
+    pub fn recv_timeout(&self, timeout: Duration) -> Result<Option<Received<T>>> {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            if let Some(m) = self.try_recv()? {
+                return Ok(Some(m));
+            }
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            match &self.inner {
+                SubInner::Ipc(s) => s.wait(left)?,
+                SubInner::Zenoh(s) => s.wait(left)?,
+            }
+        }
+    }
+
+    /// Drains the queue and returns only the newest message (for streams).
+    pub fn latest(&self) -> Result<Option<Received<T>>> {
+        let mut last = None;
+        while let Some(m) = self.try_recv()? {
+            last = Some(m);
+        }
+        Ok(last)
+    }
+}
+
+/// Removes the shared-memory resources of dead iceoryx2 nodes of `stack` (crashed or killed
+/// processes), so that a restarted node can reconnect. Returns how many were cleaned.
+pub fn cleanup_dead_nodes(stack: &str) -> Result<usize> {
+    validate_stack_name(stack)?;
+    ipc::cleanup_dead_nodes(stack)
+}
+
+/// Names of the iceoryx2 nodes of `stack` that are alive.
+pub fn alive_nodes(stack: &str) -> Result<Vec<String>> {
+    validate_stack_name(stack)?;
+    ipc::alive_nodes(stack)
+}

@@ -1,0 +1,239 @@
+//! The zenoh backend: the same typed API over a zenoh session, with messages in the
+//! `messages::codec` wire format under `vnt/<stack>/<topic>`.
+
+use crate::{Message, Received, RecvInner, Result, TransportError};
+use messages::{Qos, Topic};
+use std::collections::VecDeque;
+use std::marker::PhantomData;
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::Wait;
+
+/// Explicit endpoints; multicast scouting is always off (robot networks rarely allow it,
+/// and it makes tests see each other).
+#[derive(Clone, Debug, Default)]
+pub struct ZenohConfig {
+    /// `peer` or `client`.
+    pub mode: String,
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+}
+
+impl ZenohConfig {
+    pub fn peer(listen: &[&str], connect: &[&str]) -> Self {
+        Self { mode: "peer".into(), listen: listen.iter().map(|s| s.to_string()).collect(), connect: connect.iter().map(|s| s.to_string()).collect() }
+    }
+    pub fn client(connect: &[&str]) -> Self {
+        Self { mode: "client".into(), listen: vec![], connect: connect.iter().map(|s| s.to_string()).collect() }
+    }
+
+    pub fn to_zenoh(&self) -> Result<zenoh::Config> {
+        let zerr = |e: &dyn std::fmt::Display| TransportError::Zenoh { what: "config", msg: e.to_string() };
+        let mut cfg = zenoh::Config::default();
+        let mode = if self.mode.is_empty() { "peer" } else { self.mode.as_str() };
+        if mode != "peer" && mode != "client" {
+            return Err(TransportError::Zenoh { what: "config", msg: format!("mode {mode:?}: use peer or client") });
+        }
+        cfg.insert_json5("mode", &format!("{mode:?}")).map_err(|e| zerr(&e))?;
+        cfg.insert_json5("scouting/multicast/enabled", "false").map_err(|e| zerr(&e))?;
+        let list = |v: &[String]| format!("[{}]", v.iter().map(|s| format!("{s:?}")).collect::<Vec<_>>().join(","));
+        if !self.listen.is_empty() {
+            cfg.insert_json5("listen/endpoints", &list(&self.listen)).map_err(|e| zerr(&e))?;
+        }
+        if !self.connect.is_empty() {
+            cfg.insert_json5("connect/endpoints", &list(&self.connect)).map_err(|e| zerr(&e))?;
+            // Keep retrying peers that start later (launch order is not connection order).
+            cfg.insert_json5("connect/timeout_ms", "-1").map_err(|e| zerr(&e))?;
+            cfg.insert_json5("connect/exit_on_failure", "false").map_err(|e| zerr(&e))?;
+        }
+        Ok(cfg)
+    }
+}
+
+/// The zenoh key of a topic.
+pub fn key_of(stack: &str, topic: &str) -> String {
+    format!("vnt/{stack}/{topic}")
+}
+
+/// Wakes `wait` when any subscriber of the context receives something.
+#[derive(Default)]
+struct Doorbell {
+    rung: Mutex<bool>,
+    cv: Condvar,
+}
+
+impl Doorbell {
+    fn ring(&self) {
+        if let Ok(mut r) = self.rung.lock() {
+            *r = true;
+            self.cv.notify_all();
+        }
+    }
+    fn wait(&self, timeout: Duration) -> bool {
+        let Ok(guard) = self.rung.lock() else { return false };
+        let Ok((mut guard, _)) = self.cv.wait_timeout_while(guard, timeout, |r| !*r) else { return false };
+        let woke = *guard;
+        *guard = false;
+        woke
+    }
+}
+
+pub(crate) struct ZenohContext {
+    session: zenoh::Session,
+    stack: String,
+    doorbell: Arc<Doorbell>,
+    terminate: Arc<std::sync::atomic::AtomicBool>,
+    _token: Option<zenoh::liveliness::LivelinessToken>,
+}
+
+impl ZenohContext {
+    pub fn new(cfg: &ZenohConfig, stack: &str, node: &str) -> Result<Self> {
+        let session = zenoh::open(cfg.to_zenoh()?).wait().map_err(|e| TransportError::Zenoh { what: "open", msg: e.to_string() })?;
+        // Remote monitors see which nodes are up through liveliness tokens.
+        let token = session.liveliness().declare_token(format!("vnt/{stack}/@nodes/{node}")).wait().ok();
+        Ok(Self { session, stack: stack.to_string(), doorbell: Arc::new(Doorbell::default()), terminate: crate::remote::termination_flag(), _token: token })
+    }
+
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    pub fn publisher<T: Message>(&self, topic: Topic<T>) -> Result<ZenohPublisher<T>> {
+        let (cc, prio) = match topic.qos {
+            Qos::Stream => (CongestionControl::Drop, Priority::DataHigh),
+            Qos::Command => (CongestionControl::Block, Priority::InteractiveHigh),
+        };
+        let publisher = self
+            .session
+            .declare_publisher(key_of(&self.stack, topic.name))
+            .congestion_control(cc)
+            .priority(prio)
+            .express(true)
+            .wait()
+            .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("zenoh publisher: {e}") })?;
+        Ok(ZenohPublisher { publisher, buf: Vec::new(), scratch: Vec::new(), _t: PhantomData })
+    }
+
+    pub fn subscriber<T: Message>(&self, topic: Topic<T>) -> Result<ZenohSubscriber<T>> {
+        let queue: Arc<(Mutex<VecDeque<Vec<u8>>>, Condvar)> = Arc::new((Mutex::new(VecDeque::new()), Condvar::new()));
+        let cap = match topic.qos {
+            Qos::Stream => 2,
+            Qos::Command => 4096,
+        };
+        let (q, bell) = (queue.clone(), self.doorbell.clone());
+        let subscriber = self
+            .session
+            .declare_subscriber(key_of(&self.stack, topic.name))
+            .callback(move |sample| {
+                let bytes = sample.payload().to_bytes().into_owned();
+                if let Ok(mut g) = q.0.lock() {
+                    if g.len() >= cap {
+                        g.pop_front();
+                    }
+                    g.push_back(bytes);
+                    q.1.notify_all();
+                }
+                bell.ring();
+            })
+            .wait()
+            .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("zenoh subscriber: {e}") })?;
+        Ok(ZenohSubscriber { _subscriber: subscriber, queue, topic: topic.name, _t: PhantomData })
+    }
+
+    pub fn wait(&self, timeout: Duration) -> Result<bool> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            self.check_terminate()?;
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(false);
+            }
+            // Wake at least every 100 ms to notice termination requests.
+            if self.doorbell.wait(left.min(Duration::from_millis(100))) {
+                return Ok(true);
+            }
+        }
+    }
+
+    pub fn sleep(&self, d: Duration) -> Result<()> {
+        let deadline = Instant::now() + d;
+        loop {
+            self.check_terminate()?;
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(());
+            }
+            std::thread::sleep(left.min(Duration::from_millis(50)));
+        }
+    }
+
+    fn check_terminate(&self) -> Result<()> {
+        if self.terminate.load(std::sync::atomic::Ordering::Acquire) {
+            Err(TransportError::Terminated)
+        } else {
+            Ok(())
+        }
+    }
+}
+
+/// One process-wide SIGINT/SIGTERM flag for zenoh-only processes (iceoryx2 nodes get theirs
+/// from iceoryx2's own handler). Installing it twice is harmless.
+pub(crate) fn termination_flag() -> Arc<std::sync::atomic::AtomicBool> {
+    static FLAG: std::sync::OnceLock<Arc<std::sync::atomic::AtomicBool>> = std::sync::OnceLock::new();
+    FLAG.get_or_init(|| {
+        let f = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let g = f.clone();
+        // Another handler may already be installed by the binary; then it owns shutdown.
+        let _ = ctrlc::set_handler(move || g.store(true, std::sync::atomic::Ordering::Release));
+        f
+    })
+    .clone()
+}
+
+pub(crate) struct ZenohPublisher<T: Message> {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    buf: Vec<u8>,
+    scratch: Vec<f32>,
+    _t: PhantomData<T>,
+}
+
+impl<T: Message> ZenohPublisher<T> {
+    pub fn publish_with(&mut self, header: &T, len: usize, fill: impl FnOnce(&mut [f32])) -> Result<usize> {
+        self.scratch.clear();
+        self.scratch.resize(len, 0.0);
+        fill(&mut self.scratch);
+        self.buf.clear();
+        header.write(&self.scratch, &mut self.buf);
+        self.publisher
+            .put(self.buf.clone())
+            .wait()
+            .map_err(|e| TransportError::Zenoh { what: "put", msg: e.to_string() })?;
+        Ok(1)
+    }
+}
+
+pub(crate) struct ZenohSubscriber<T: Message> {
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+    queue: Arc<(Mutex<VecDeque<Vec<u8>>>, Condvar)>,
+    topic: &'static str,
+    _t: PhantomData<T>,
+}
+
+impl<T: Message> ZenohSubscriber<T> {
+    pub fn try_recv(&self) -> Result<Option<Received<T>>> {
+        let bytes = match self.queue.0.lock() {
+            Ok(mut g) => g.pop_front(),
+            Err(_) => None,
+        };
+        let Some(bytes) = bytes else { return Ok(None) };
+        let (h, p) = T::read(&bytes).map_err(|source| TransportError::Decode { topic: self.topic.to_string(), source })?;
+        Ok(Some(Received { inner: RecvInner::Owned(h, p) }))
+    }
+
+    pub fn wait(&self, timeout: Duration) -> Result<()> {
+        let Ok(g) = self.queue.0.lock() else { return Ok(()) };
+        let _ = self.queue.1.wait_timeout_while(g, timeout, |q| q.is_empty());
+        Ok(())
+    }
+}
