@@ -298,6 +298,8 @@ impl WireMessage for EpisodeEvent {
             0 => EpisodeEventKind::Started,
             1 => EpisodeEventKind::Finished,
             2 => EpisodeEventKind::GoalUnreachable,
+            3 => EpisodeEventKind::ContextReady,
+            4 => EpisodeEventKind::Aborted,
             k => return Err(WireError::Kind(k)),
         };
         let success = r.u8()? != 0;

@@ -70,6 +70,10 @@ pub mod topics {
     pub const GOAL: Topic<Goal> = Topic::command("planner/goal");
     pub const ACTIONS: Topic<ActionChunk> = Topic::command("planner/actions");
     pub const EPISODE_EVENTS: Topic<EpisodeEvent> = Topic::command("controller/episodes");
+    /// Discrete actions for the robot base, executed in order (`len` >= 1).
+    pub const ROBOT_ACTION: Topic<ActionChunk> = Topic::command("robot/action");
+    /// Simulation only: teleport the robot (start of an episode).
+    pub const ROBOT_RESET: Topic<RobotPose> = Topic::command("robot/reset");
 
     /// Every topic of the stack: name, message type name and QoS (for manifests and tools).
     pub const ALL: &[(&str, &str, Qos)] = &[
@@ -80,5 +84,7 @@ pub mod topics {
         (GOAL.name, "Goal", Qos::Command),
         (ACTIONS.name, "ActionChunk", Qos::Command),
         (EPISODE_EVENTS.name, "EpisodeEvent", Qos::Command),
+        (ROBOT_ACTION.name, "ActionChunk", Qos::Command),
+        (ROBOT_RESET.name, "RobotPose", Qos::Command),
     ];
 }

@@ -275,6 +275,10 @@ pub enum EpisodeEventKind {
     Started = 0,
     Finished = 1,
     GoalUnreachable = 2,
+    /// The exploration that builds the spatial context has been played out.
+    ContextReady = 3,
+    /// The episode ran out of steps or its controller gave up.
+    Aborted = 4,
 }
 
 /// Start and end of an episode, with its score when it ends (from the simulator's ground truth).

@@ -64,6 +64,11 @@ pub struct PlannerConfig {
     /// say on which side of the frame an obstacle is.
     #[serde(default)]
     pub summarizer_pos: bool,
+    /// Training-only heads that regress the geodesic distance to the goal from every
+    /// goal-aware context token and from the query's read-out (our addition for CPU-scale
+    /// training, see the model card). Inference never uses them.
+    #[serde(default)]
+    pub aux_geodesic: bool,
 }
 
 impl PlannerConfig {
@@ -86,6 +91,7 @@ impl PlannerConfig {
             dropout: 0.0,
             poses_only: false,
             summarizer_pos: false,
+            aux_geodesic: false,
         }
     }
 
@@ -109,6 +115,7 @@ impl PlannerConfig {
             dropout: 0.0,
             poses_only: false,
             summarizer_pos: true,
+            aux_geodesic: true,
         }
     }
 
@@ -150,6 +157,15 @@ pub struct ContextInput {
     pub pad: Tensor<2, Bool>,
     /// Goal positions `[B, 2]`.
     pub goal: Tensor<2>,
+}
+
+/// Targets of [`VntPa::aux_loss`], already divided by 10 m.
+#[derive(Clone, Debug)]
+pub struct AuxTargets {
+    pub map: Tensor<2>,
+    pub map_weight: Tensor<2>,
+    pub query: Tensor<2>,
+    pub query_weight: Tensor<2>,
 }
 
 /// The goal-aware context, reusable for every query of the same (context, goal).
@@ -204,6 +220,9 @@ pub struct VntPa {
     pub action_embed: Embedding,
     pub gru: GruCell,
     pub head: Linear,
+    // Auxiliary geodesic heads (training only).
+    pub aux_map: Option<Linear>,
+    pub aux_query: Option<Linear>,
     #[module(skip)]
     pub config: PlannerConfig,
 }
@@ -233,6 +252,8 @@ impl VntPa {
             action_embed: EmbeddingConfig::new(N_ACTIONS + 1, config.d_action).init(dev),
             gru: GruCell::new(config.d_action, d, dev),
             head: LinearConfig::new(d, N_ACTIONS).init(dev),
+            aux_map: config.aux_geodesic.then(|| LinearConfig::new(d, 1).init(dev)),
+            aux_query: config.aux_geodesic.then(|| LinearConfig::new(d, 1).init(dev)),
             config: config.clone(),
         }
     }
@@ -397,11 +418,59 @@ impl VntPa {
         picked.mean().neg()
     }
 
+    /// The auxiliary geodesic loss: mean squared error of `geodesic / 10 m` predicted from
+    /// every context token (`targets_map` `[B, N]`, weights 0 for padding and unreachable
+    /// keyframes) and from every query read-out (`targets_query` `[B, Q]`). `None` without
+    /// the heads.
+    pub fn aux_loss(&self, gc: &GoalContext, z: &Tensor<3>, aux: &AuxTargets) -> Option<Tensor<1>> {
+        let (am, aq) = (self.aux_map.as_ref()?, self.aux_query.as_ref()?);
+        let [b, n1, _] = gc.memory.dims();
+        let pm = am.forward(gc.memory.clone()).reshape([b, n1]).narrow(1, 1, n1 - 1);
+        let map = ((pm - aux.map.clone()).square() * aux.map_weight.clone()).sum() / aux.map_weight.clone().sum().clamp_min(1.0);
+        let [bq, nq, _] = z.dims();
+        let pq = aq.forward(z.clone()).reshape([bq, nq]);
+        let query = ((pq - aux.query.clone()).square() * aux.query_weight.clone()).sum() / aux.query_weight.clone().sum().clamp_min(1.0);
+        Some(map + query)
+    }
+
     /// Per-action accuracy of the teacher-forced predictions (for logging).
     pub fn accuracy(&self, logits: Tensor<3>, actions: Tensor<2, Int>) -> f32 {
         let [n, h, _] = logits.dims();
         let pred = logits.argmax(2).reshape([n, h]);
         pred.equal(actions).float().mean().into_scalar::<f32>()
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    #[error("{path}: {msg}")]
+    Config { path: String, msg: String },
+    #[error("weights {path}: {msg}")]
+    Weights { path: String, msg: String },
+}
+
+/// The config a weights file was trained with: `NAME.json` next to `NAME.bpk` (shipped
+/// weights) or `state.json` in a training run directory (`model.bpk`); its `planner` field.
+pub fn config_for_weights(weights: &std::path::Path) -> Result<PlannerConfig, LoadError> {
+    let sidecar = weights.with_extension("json");
+    let path = if sidecar.exists() { sidecar } else { weights.with_file_name("state.json") };
+    let shown = path.display().to_string();
+    let text = std::fs::read_to_string(&path).map_err(|e| LoadError::Config { path: shown.clone(), msg: format!("cannot read the config of {}: {e}", weights.display()) })?;
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| LoadError::Config { path: shown.clone(), msg: e.to_string() })?;
+    let planner = v.get("planner").ok_or_else(|| LoadError::Config { path: shown.clone(), msg: "no `planner` field".into() })?;
+    let cfg: PlannerConfig = serde_json::from_value(planner.clone()).map_err(|e| LoadError::Config { path: shown.clone(), msg: format!("field `planner`: {e}") })?;
+    cfg.validate().map_err(|msg| LoadError::Config { path: shown, msg: format!("field `planner`: {msg}") })?;
+    Ok(cfg)
+}
+
+impl VntPa {
+    /// Loads weights with the config they were trained with (see [`config_for_weights`]).
+    pub fn load(weights: &std::path::Path, dev: &Device) -> Result<Self, LoadError> {
+        use burn::module::Module;
+        let cfg = config_for_weights(weights)?;
+        VntPa::new(&cfg, dev)
+            .try_load_file(weights)
+            .map_err(|e| LoadError::Weights { path: weights.display().to_string(), msg: format!("{e:?}") })
     }
 }
 

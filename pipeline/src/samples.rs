@@ -16,6 +16,13 @@ use std::path::Path;
 pub struct Query {
     pub pose: [f32; 3],
     pub actions: Vec<u8>,
+    /// Geodesic distance from `pose` to the goal (m); negative when unknown.
+    #[serde(default = "unknown")]
+    pub geodesic_m: f32,
+}
+
+fn unknown() -> f32 {
+    -1.0
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -23,6 +30,10 @@ pub struct GoalSample {
     pub bag: usize,
     pub goal: [f32; 2],
     pub queries: Vec<Query>,
+    /// Geodesic distance from each keyframe of the bag (in keyframe order) to the goal (m),
+    /// negative where unreachable: the target of the auxiliary map loss.
+    #[serde(default)]
+    pub keyframe_geodesic_m: Vec<f32>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -88,16 +99,28 @@ pub fn generate_samples(bags: &BagSet, cfg: &SampleConfig, seed: u64, progress: 
                             let t = if j == 0 { 0 } else { rng.below(r.actions.len()) };
                             let p = r.poses[t.min(r.poses.len() - 1)];
                             let actions: Vec<u8> = (0..cfg.horizon).map(|l| r.actions.get(t + l).copied().unwrap_or(Action::Stop) as u8).collect();
-                            queries.push(Query { pose: [p.x as f32, p.y as f32, p.heading as f32], actions });
+                            let geo = field.at(p.x, p.y);
+                            let geodesic_m = if geo.is_finite() { geo as f32 } else { -1.0 };
+                            queries.push(Query { pose: [p.x as f32, p.y as f32, p.heading as f32], actions, geodesic_m });
                         }
                     }
                     if !queries.is_empty() {
-                        out.push(GoalSample { bag: k, goal: [g.0 as f32, g.1 as f32], queries });
+                        let bag = &bags.bags[k];
+                        let keyframe_geodesic_m = bag
+                            .keyframes
+                            .iter()
+                            .map(|&i| {
+                                let p = bag.pose(i);
+                                let d = field.at(p.x, p.y);
+                                if d.is_finite() { d as f32 } else { -1.0 }
+                            })
+                            .collect();
+                        out.push(GoalSample { bag: k, goal: [g.0 as f32, g.1 as f32], queries, keyframe_geodesic_m });
                     }
                 }
             }
             progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
             out
         });
-    SampleSet { version: 1, horizon: cfg.horizon, seed, goals }
+    SampleSet { version: 2, horizon: cfg.horizon, seed, goals }
 }

@@ -13,7 +13,7 @@ use crate::{io_err, read_json, write_json, PipelineError, Result};
 use models::burn::module::Module;
 use models::burn::optim::{AdamWConfig, GradientsParams};
 use models::burn::prelude::*;
-use models::planner::{query_features, ContextInput, PlannerConfig, QueryInput, VntPa};
+use models::planner::{query_features, AuxTargets, ContextInput, PlannerConfig, QueryInput, VntPa};
 use serde::{Deserialize, Serialize};
 use sim::rng::Rng;
 use std::io::Write;
@@ -32,6 +32,13 @@ pub struct TrainConfig {
     pub rotate_world: bool,
     pub seed: u64,
     pub checkpoint_every: usize,
+    /// Weight of the auxiliary geodesic loss (when the planner has the heads).
+    #[serde(default = "default_aux_weight")]
+    pub aux_weight: f64,
+}
+
+fn default_aux_weight() -> f64 {
+    1.0
 }
 
 impl Default for TrainConfig {
@@ -48,6 +55,7 @@ impl Default for TrainConfig {
             rotate_world: true,
             seed: 0,
             checkpoint_every: 250,
+            aux_weight: 1.0,
         }
     }
 }
@@ -80,11 +88,16 @@ pub struct HostBatch {
     pub features: Vec<f32>,
     pub actions: Vec<i64>,
     pub horizon: usize,
+    /// Auxiliary targets (geodesic / 10 m) and weights, `[B, N]` and `[B, Q]`.
+    pub kf_geo: Vec<f32>,
+    pub kf_w: Vec<f32>,
+    pub q_geo: Vec<f32>,
+    pub q_w: Vec<f32>,
 }
 
 impl HostBatch {
     /// Consumes the batch: its buffers move into the tensors instead of being copied.
-    pub fn tensors(self, dev: &Device, tokens: usize, dim: usize) -> (ContextInput, QueryInput, Tensor<2, Int>) {
+    pub fn tensors(self, dev: &Device, tokens: usize, dim: usize) -> (ContextInput, QueryInput, Tensor<2, Int>, AuxTargets) {
         let (b, n, q) = (self.b, self.n, self.q);
         let ctx = ContextInput {
             tokens: Tensor::from_data(TensorData::new(self.tokens, [b * n, tokens, dim]), dev),
@@ -98,7 +111,13 @@ impl HostBatch {
             features: Tensor::from_data(TensorData::new(self.features, [b, q, 3]), dev),
         };
         let actions = Tensor::from_data(TensorData::new(self.actions, [b * q, self.horizon]), dev);
-        (ctx, qi, actions)
+        let aux = AuxTargets {
+            map: Tensor::from_data(TensorData::new(self.kf_geo, [b, n]), dev),
+            map_weight: Tensor::from_data(TensorData::new(self.kf_w, [b, n]), dev),
+            query: Tensor::from_data(TensorData::new(self.q_geo, [b, q]), dev),
+            query_weight: Tensor::from_data(TensorData::new(self.q_w, [b, q]), dev),
+        };
+        (ctx, qi, actions, aux)
     }
 }
 
@@ -124,6 +143,10 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
         features: vec![0.0; b * q * 3],
         actions: vec![0; b * q * h],
         horizon: h,
+        kf_geo: vec![0.0; b * n],
+        kf_w: vec![0.0; b * n],
+        q_geo: vec![0.0; b * q],
+        q_w: vec![0.0; b * q],
     };
     let noise = |rng: &mut Rng, a: f64| rng.range(-a, a);
     for (bi, &gi) in picks.iter().enumerate() {
@@ -142,6 +165,14 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
             hb.poses[k * 3..k * 3 + 3].copy_from_slice(&[rx as f32, ry as f32, (p[2] as f64 + gamma + noise(&mut rng, cfg.heading_noise_rad)) as f32]);
             hb.order[k] = j as f32;
             hb.pad[k] = false;
+            // Only when the sample's keyframes are the cache's keyframes of this bag.
+            if gs.keyframe_geodesic_m.len() == count {
+                let g = gs.keyframe_geodesic_m[j];
+                if g >= 0.0 {
+                    hb.kf_geo[k] = g / 10.0;
+                    hb.kf_w[k] = 1.0;
+                }
+            }
         }
         let (gx, gy) = rot(gs.goal[0] as f64, gs.goal[1] as f64);
         hb.goal[bi * 2] = gx as f32;
@@ -160,6 +191,10 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
             hb.features[k * 3..k * 3 + 3].copy_from_slice(&query_features([rx, ry, heading], [gx, gy]));
             for (l, &a) in query.actions.iter().take(h).enumerate() {
                 hb.actions[k * h + l] = a as i64;
+            }
+            if query.geodesic_m >= 0.0 {
+                hb.q_geo[k] = query.geodesic_m / 10.0;
+                hb.q_w[k] = 1.0;
             }
         }
     }
@@ -229,28 +264,37 @@ pub fn train(
     }
     let mut csv = std::fs::OpenOptions::new().create(true).append(true).open(paths.metrics()).map_err(io_err(&paths.metrics()))?;
     if start == 0 {
-        writeln!(csv, "step,loss,accuracy,lr,elapsed_s").map_err(io_err(&paths.metrics()))?;
+        writeln!(csv, "step,loss,accuracy,lr,elapsed_s,aux_loss").map_err(io_err(&paths.metrics()))?;
     }
     let t0 = std::time::Instant::now();
     let (tokens, dim) = (cache.index.tokens, cache.index.dim);
     let end = until.map_or(cfg.steps, |u| u.min(cfg.steps));
     for step in start..end {
         let hb = make_batch(cfg, samples, cache, step);
-        let (ctx, q, actions) = hb.tensors(dev, tokens, dim);
+        let (ctx, q, actions, aux) = hb.tensors(dev, tokens, dim);
         let gc = model.goal_context(&ctx);
         let z = model.read(&gc, &q);
         let [b, nq, d] = z.dims();
+        let aux_loss = model.aux_loss(&gc, &z, &aux);
         let logits = model.decode_teacher(z.reshape([b * nq, d]), actions.clone());
         let [n, h, _] = logits.dims();
         let logp = models::burn::tensor::activation::log_softmax(logits.clone(), 2);
-        let loss = logp.gather(2, actions.clone().reshape([n, h, 1])).mean().neg();
-        let lv = loss.clone().into_scalar::<f32>();
+        let ce = logp.gather(2, actions.clone().reshape([n, h, 1])).mean().neg();
+        // The logged loss stays Eq. 6 (comparable across runs); the aux term is logged apart.
+        let lv = ce.clone().into_scalar::<f32>();
+        let (loss, av) = match aux_loss {
+            Some(a) => {
+                let av = a.clone().into_scalar::<f32>();
+                (ce + a.mul_scalar(cfg.aux_weight), av)
+            }
+            None => (ce, 0.0),
+        };
         let acc = model.accuracy(logits.detach(), actions);
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         let lr = learning_rate(cfg, step);
         model = optim.step(lr, model, grads);
         let elapsed = elapsed0 + t0.elapsed().as_secs_f64();
-        writeln!(csv, "{},{lv:.5},{acc:.4},{lr:.3e},{elapsed:.1}", step + 1).map_err(io_err(&paths.metrics()))?;
+        writeln!(csv, "{},{lv:.5},{acc:.4},{lr:.3e},{elapsed:.1},{av:.5}", step + 1).map_err(io_err(&paths.metrics()))?;
         progress(step + 1, lv, acc, lr);
         if (step + 1) % cfg.checkpoint_every == 0 || step + 1 == end {
             model.clone().save_file(paths.model()).map_err(|e| PipelineError::Format { path: paths.model().display().to_string(), msg: format!("{e:?}") })?;

@@ -28,7 +28,7 @@ fn shipped_encoder_and_planner_load_and_act() {
     let dev = models::cpu_device();
     let enc = models::encoder::PatchEncoder::load(&tests::weights_dir().join("encoder-patch-cnn-v1.bpk"), dev.clone()).expect("encoder");
     let planner_path = tests::weights_dir().join("vnt-pa-cpu.bpk");
-    let planner = models::planner::VntPa::new(&models::planner::PlannerConfig::cpu(), &dev).try_load_file(&planner_path).expect("planner weights");
+    let planner = models::planner::VntPa::load(&planner_path, &dev).expect("planner weights");
     // One validation episode, closed loop, with features computed here.
     let bags = BagSet::load(&repo().join("data/val_bags_v1.json")).expect("val bags");
     let eps = EpisodeSet::load(&repo().join("data/val_episodes_v1.json")).expect("val episodes");

@@ -32,6 +32,8 @@ const MAX_SUBSCRIBERS: usize = 16;
 const MAX_NODES: usize = 32;
 
 pub(crate) fn config_for(stack: &str) -> Result<Config> {
+    // iceoryx2 warns on every start that no config file exists; the defaults are intended.
+    set_log_level_from_env_or(LogLevel::Error);
     let mut cfg = Config::global_config().clone();
     // One prefix per stack: two stacks (or two test runs) share no resource.
     let prefix = format!("vnt_{stack}_");
@@ -42,7 +44,11 @@ pub(crate) fn config_for(stack: &str) -> Result<Config> {
 pub(crate) struct IpcContext {
     node: Node<ipc::Service>,
     listeners: RefCell<Vec<Rc<Listener<ipc::Service>>>>,
+    terminate: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
+
+/// Waits are cut into slices this long so that a termination request is seen promptly.
+const SLICE: Duration = Duration::from_millis(100);
 
 fn service_name(topic: &str) -> Result<ServiceName> {
     ServiceName::new(topic).map_err(|e| TransportError::Topic { topic: topic.to_string(), msg: format!("not a valid service name: {e:?}") })
@@ -52,8 +58,16 @@ impl IpcContext {
     pub fn new(stack: &str, node: &str) -> Result<Self> {
         let cfg = config_for(stack)?;
         let name = NodeName::new(node).map_err(|e| TransportError::NodeName(node.to_string(), format!("{e:?}")))?;
-        let node = NodeBuilder::new().name(&name).config(&cfg).create::<ipc::Service>().map_err(|e| ipc_err("node")(&e))?;
-        Ok(Self { node, listeners: RefCell::new(Vec::new()) })
+        // One SIGINT/SIGTERM handler per process, shared with the zenoh backend (two handlers
+        // would replace each other).
+        let terminate = crate::termination_flag();
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&cfg)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| ipc_err("node")(&e))?;
+        Ok(Self { node, listeners: RefCell::new(Vec::new()), terminate })
     }
 
     fn pubsub<T: Message>(
@@ -127,40 +141,65 @@ impl IpcContext {
         Ok(IpcSubscriber { subscriber, listener, topic: topic.name })
     }
 
+    fn check_terminate(&self) -> Result<()> {
+        if self.terminate.load(std::sync::atomic::Ordering::Acquire) {
+            Err(TransportError::Terminated)
+        } else {
+            Ok(())
+        }
+    }
+
     pub fn wait(&self, timeout: Duration) -> Result<bool> {
         let listeners = self.listeners.borrow();
         if listeners.is_empty() {
             self.sleep(timeout)?;
             return Ok(false);
         }
-        let ws = WaitSetBuilder::new().create::<ipc::Service>().map_err(|e| ipc_err("waitset")(&e))?;
+        let ws = WaitSetBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().map_err(|e| ipc_err("waitset")(&e))?;
         let mut guards = Vec::with_capacity(listeners.len());
         for l in listeners.iter() {
             guards.push(ws.attach_notification(l.as_ref()).map_err(|e| ipc_err("waitset attach")(&e))?);
         }
+        let deadline = std::time::Instant::now() + timeout;
         let mut woke = false;
-        let r = ws
-            .wait_and_process_once_with_timeout(
-                |_| {
-                    woke = true;
-                    CallbackProgression::Continue
-                },
-                timeout,
-            )
-            .map_err(|e| ipc_err("waitset wait")(&e))?;
+        loop {
+            self.check_terminate()?;
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            let r = ws
+                .wait_and_process_once_with_timeout(
+                    |_| {
+                        woke = true;
+                        CallbackProgression::Continue
+                    },
+                    left.min(SLICE),
+                )
+                .map_err(|e| ipc_err("waitset wait")(&e))?;
+            if woke || matches!(r, WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) {
+                break;
+            }
+        }
         drop(guards);
         // Consume the notifications so the next wait blocks again.
         for l in listeners.iter() {
             let _ = l.try_wait(|_| {});
         }
-        match r {
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Err(TransportError::Terminated),
-            _ => Ok(woke),
-        }
+        self.check_terminate()?;
+        Ok(woke)
     }
 
     pub fn sleep(&self, d: Duration) -> Result<()> {
-        self.node.wait(d).map_err(|_| TransportError::Terminated)
+        let deadline = std::time::Instant::now() + d;
+        loop {
+            self.check_terminate()?;
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                return Ok(());
+            }
+            let _ = self.node.wait(left.min(SLICE));
+        }
     }
 }
 

@@ -274,6 +274,22 @@ impl<T: Message> Subscriber<T> {
     }
 }
 
+/// The process-wide SIGINT/SIGTERM flag every context checks: the first context installs
+/// the handler (with `ctrlc`). A binary that installed its own handler before keeps it, and
+/// then owns its shutdown.
+pub fn termination_flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, OnceLock};
+    static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+    FLAG.get_or_init(|| {
+        let f = Arc::new(AtomicBool::new(false));
+        let g = f.clone();
+        let _ = ctrlc::set_handler(move || g.store(true, Ordering::Release));
+        f
+    })
+    .clone()
+}
+
 /// Removes the shared-memory resources of dead iceoryx2 nodes of `stack` (crashed or killed
 /// processes), so that a restarted node can reconnect. Returns how many were cleaned.
 pub fn cleanup_dead_nodes(stack: &str) -> Result<usize> {

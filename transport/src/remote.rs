@@ -92,11 +92,7 @@ impl ZenohContext {
         let session = zenoh::open(cfg.to_zenoh()?).wait().map_err(|e| TransportError::Zenoh { what: "open", msg: e.to_string() })?;
         // Remote monitors see which nodes are up through liveliness tokens.
         let token = session.liveliness().declare_token(format!("vnt/{stack}/@nodes/{node}")).wait().ok();
-        Ok(Self { session, stack: stack.to_string(), doorbell: Arc::new(Doorbell::default()), terminate: crate::remote::termination_flag(), _token: token })
-    }
-
-    pub fn session(&self) -> &zenoh::Session {
-        &self.session
+        Ok(Self { session, stack: stack.to_string(), doorbell: Arc::new(Doorbell::default()), terminate: crate::termination_flag(), _token: token })
     }
 
     pub fn publisher<T: Message>(&self, topic: Topic<T>) -> Result<ZenohPublisher<T>> {
@@ -175,20 +171,6 @@ impl ZenohContext {
             Ok(())
         }
     }
-}
-
-/// One process-wide SIGINT/SIGTERM flag for zenoh-only processes (iceoryx2 nodes get theirs
-/// from iceoryx2's own handler). Installing it twice is harmless.
-pub(crate) fn termination_flag() -> Arc<std::sync::atomic::AtomicBool> {
-    static FLAG: std::sync::OnceLock<Arc<std::sync::atomic::AtomicBool>> = std::sync::OnceLock::new();
-    FLAG.get_or_init(|| {
-        let f = Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let g = f.clone();
-        // Another handler may already be installed by the binary; then it owns shutdown.
-        let _ = ctrlc::set_handler(move || g.store(true, std::sync::atomic::Ordering::Release));
-        f
-    })
-    .clone()
 }
 
 pub(crate) struct ZenohPublisher<T: Message> {

@@ -41,6 +41,12 @@ pub struct TrainArgs {
     /// Zero the keyframe features (the "poses only" ablation).
     #[arg(long)]
     pub poses_only: bool,
+    /// Train with Eq. 6 alone: no auxiliary geodesic heads.
+    #[arg(long)]
+    pub no_aux: bool,
+    /// Weight of the auxiliary geodesic loss.
+    #[arg(long, default_value_t = 1.0)]
+    pub aux_weight: f64,
 }
 
 fn positional(s: &str) -> anyhow::Result<models::planner::Positional> {
@@ -56,6 +62,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
     let mut planner = models::planner::PlannerConfig::by_name(&a.config).with_context(|| format!("--config {}: expected cpu or paper", a.config))?;
     planner.positional = positional(&a.positional)?;
     planner.poses_only = a.poses_only;
+    planner.aux_geodesic = !a.no_aux;
     let cache = FeatureCache::load(&a.features)?;
     let samples = pipeline::samples::SampleSet::load(&a.samples)?;
     let cfg = pipeline::train::TrainConfig {
@@ -67,6 +74,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         pose_noise_m: a.pose_noise,
         heading_noise_rad: a.heading_noise,
         rotate_world: !a.no_rotate,
+        aux_weight: a.aux_weight,
         ..Default::default()
     };
     let dev = models::cpu_device().autodiff();
@@ -86,12 +94,9 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
 
 #[derive(clap::Args)]
 pub struct EvalArgs {
+    /// Weights; their config is read from `NAME.json` beside them or `state.json` of a run.
     #[arg(long, default_value = "models/weights/vnt-pa-cpu.bpk")]
     pub weights: PathBuf,
-    #[arg(long, default_value = "cpu")]
-    pub config: String,
-    #[arg(long, default_value = "pose")]
-    pub positional: String,
     #[arg(long, default_value = "data/val_bags_v1.json")]
     pub bags: PathBuf,
     #[arg(long, default_value = "data/val_episodes_v1.json")]
@@ -112,13 +117,8 @@ pub struct EvalArgs {
 }
 
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
-    use models::burn::module::Module;
-    let mut planner = models::planner::PlannerConfig::by_name(&a.config).with_context(|| format!("--config {}", a.config))?;
-    planner.positional = positional(&a.positional)?;
     let dev = models::cpu_device();
-    let model = models::planner::VntPa::new(&planner, &dev)
-        .try_load_file(&a.weights)
-        .map_err(|e| anyhow::anyhow!("weights {}: {e:?}", a.weights.display()))?;
+    let model = models::planner::VntPa::load(&a.weights, &dev)?;
     let bags = BagSet::load(&a.bags)?;
     let mut eps = EpisodeSet::load(&a.episodes)?;
     if let Some(n) = a.limit {
@@ -142,6 +142,9 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
 
 #[derive(clap::Args)]
 pub struct DemoArgs {
+    /// Run the episodes in this process instead of as the multi-process stack (and draw them).
+    #[arg(long)]
+    pub in_process: bool,
     /// Number of validation episodes.
     #[arg(long, default_value_t = 20)]
     pub episodes: usize,
@@ -163,12 +166,8 @@ pub struct DemoArgs {
 /// Encodes only the bags the chosen episodes use, runs them closed loop, prints each result
 /// and the summary, and draws every path.
 pub fn demo(a: DemoArgs) -> anyhow::Result<()> {
-    use models::burn::module::Module;
     let dev = models::cpu_device();
-    let planner = models::planner::PlannerConfig::cpu();
-    let model = models::planner::VntPa::new(&planner, &dev)
-        .try_load_file(&a.weights)
-        .map_err(|e| anyhow::anyhow!("weights {}: {e:?}", a.weights.display()))?;
+    let model = models::planner::VntPa::load(&a.weights, &dev)?;
     let bags = BagSet::load(&a.bags)?;
     let all = EpisodeSet::load(&a.episode_set)?;
     let chosen: Vec<_> = all.episodes.iter().skip(a.offset).take(a.episodes).cloned().collect();

@@ -3,6 +3,7 @@
 mod bench;
 mod cmd_data;
 mod cmd_sim;
+mod cmd_stack;
 mod cmd_train;
 
 use clap::{Parser, Subcommand};
@@ -26,8 +27,25 @@ enum Cmd {
         #[command(subcommand)]
         cmd: cmd_data::DataCmd,
     },
-    /// The main job: the shipped planner, closed loop, on validation episodes.
+    /// The main job: the demo stack (sim camera, keyframe filter, encoder, VNT-PA planner,
+    /// controller, logger, bridge) as separate processes, with the shipped weights.
     Demo(cmd_train::DemoArgs),
+    /// Starts a stack from a manifest and supervises it.
+    Launch(cmd_stack::LaunchArgs),
+    /// Runs one node of the stack (what manifests start).
+    Node {
+        /// sim_camera, keyframe_filter, encoder, planner, controller, logger or bridge.
+        name: String,
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
+    /// MCAP logs.
+    Log {
+        #[command(subcommand)]
+        cmd: cmd_stack::LogCmd,
+    },
+    /// Watches a running stack remotely through its zenoh bridge.
+    Monitor(cmd_stack::MonitorArgs),
     /// Trains a planner on the cached features (resumable).
     Train(cmd_train::TrainArgs),
     /// Closed-loop evaluation on the fixed validation episodes.
@@ -40,14 +58,23 @@ enum Cmd {
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into())).with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into())).with_writer(std::io::stderr).init();
     let cli = Cli::parse();
     match cli.cmd {
         Cmd::Sim { cmd } => cmd_sim::run(cmd),
         Cmd::Data { cmd } => cmd_data::run(cmd),
         Cmd::Bench { cmd } => bench::run(cmd),
         Cmd::Train(a) => cmd_train::train(a),
-        Cmd::Demo(a) => cmd_train::demo(a),
+        Cmd::Demo(a) if a.in_process => cmd_train::demo(a),
+        Cmd::Demo(_) => cmd_stack::demo_stack(),
+        Cmd::Launch(a) => cmd_stack::launch(a),
+        Cmd::Node { name, args } => {
+            let mut argv = vec![std::ffi::OsString::from(format!("vnt node {name}"))];
+            argv.extend(args);
+            nodes::cli::run(&name, argv)
+        }
+        Cmd::Log { cmd } => cmd_stack::log(cmd),
+        Cmd::Monitor(a) => cmd_stack::monitor(a),
         Cmd::Eval(a) => cmd_train::eval(a),
     }
 }

@@ -1,0 +1,197 @@
+//! `launch`: starts a stack from a manifest and supervises it.
+//!
+//! Every node is its own process (in its own process group, so a terminal's Ctrl-C reaches
+//! only the launcher, which then shuts the stack down in order). Children are always reaped;
+//! before a restart the shared-memory resources of dead iceoryx2 nodes are removed so the
+//! new process can reconnect. Shutdown: SIGTERM in reverse start order, wait up to the grace
+//! period, then SIGKILL.
+//!
+//! Exit codes of `vnt launch`: 0 when a `on_exit = "shutdown"` node finished cleanly, 130
+//! when stopped by SIGINT/SIGTERM, 1 when a node failed beyond its restart budget.
+
+pub mod manifest;
+
+pub use manifest::{load, parse, ManifestError, OnExit, Plan, PlannedNode, Restart};
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Outcome {
+    /// A shutdown node finished cleanly.
+    Completed(String),
+    /// SIGINT / SIGTERM.
+    Stopped,
+    /// A node failed beyond its restart budget.
+    Failed(String),
+    /// Every node exited and none is to be restarted.
+    AllExited,
+}
+
+impl Outcome {
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            Outcome::Completed(_) | Outcome::AllExited => 0,
+            Outcome::Stopped => 130,
+            Outcome::Failed(_) => 1,
+        }
+    }
+}
+
+struct Running {
+    spec: PlannedNode,
+    child: Option<Child>,
+    restarts: u32,
+    restart_at: Option<Instant>,
+}
+
+fn spawn(spec: &PlannedNode) -> std::io::Result<Child> {
+    use std::os::unix::process::CommandExt;
+    let mut cmd = Command::new(&spec.program);
+    cmd.args(&spec.args).envs(spec.env.iter().cloned()).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped()).process_group(0);
+    let mut child = cmd.spawn()?;
+    // Prefix every line with the node's name.
+    for (pipe, is_err) in [(child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), false), (child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), true)] {
+        if let Some(p) = pipe {
+            let name = spec.name.clone();
+            std::thread::spawn(move || {
+                for line in BufReader::new(p).lines().map_while(Result::ok) {
+                    if is_err {
+                        eprintln!("[{name}] {line}");
+                    } else {
+                        println!("[{name}] {line}");
+                    }
+                }
+            });
+        }
+    }
+    Ok(child)
+}
+
+fn signal(child: &Child, sig: i32) {
+    // SAFETY: kill(2) on our own child's pid; no memory is touched.
+    unsafe {
+        libc::kill(child.id() as i32, sig);
+    }
+}
+
+fn describe(s: &ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (s.code(), s.signal()) {
+        (Some(c), _) => format!("exit code {c}"),
+        (None, Some(sig)) => format!("signal {sig}"),
+        _ => "unknown status".into(),
+    }
+}
+
+/// Installs the SIGINT/SIGTERM handler; the flag turns true on the first signal.
+pub fn termination_flag() -> Result<Arc<AtomicBool>, ctrlc::Error> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let f = flag.clone();
+    ctrlc::set_handler(move || f.store(true, Ordering::SeqCst))?;
+    Ok(flag)
+}
+
+/// Runs the plan until it completes, fails, or `stop` turns true.
+pub fn supervise(plan: &Plan, stop: &AtomicBool, log: &mut dyn FnMut(&str)) -> std::io::Result<Outcome> {
+    let _ = transport::cleanup_dead_nodes(&plan.stack);
+    let mut nodes: Vec<Running> = vec![];
+    for spec in &plan.nodes {
+        let child = spawn(spec).map_err(|e| std::io::Error::new(e.kind(), format!("node {}: starting {}: {e}", spec.name, spec.program.display())))?;
+        log(&format!("started {} (pid {})", spec.name, child.id()));
+        nodes.push(Running { spec: spec.clone(), child: Some(child), restarts: 0, restart_at: None });
+    }
+    let outcome = loop {
+        if stop.load(Ordering::SeqCst) {
+            break Outcome::Stopped;
+        }
+        let mut decided = None;
+        for n in nodes.iter_mut() {
+            if let Some(c) = n.child.as_mut() {
+                if let Some(status) = c.try_wait()? {
+                    n.child = None;
+                    log(&format!("{} exited: {}", n.spec.name, describe(&status)));
+                    if status.success() && n.spec.on_exit == OnExit::Shutdown {
+                        decided = Some(Outcome::Completed(n.spec.name.clone()));
+                        break;
+                    }
+                    let again = match n.spec.restart {
+                        Restart::Never => false,
+                        Restart::OnFailure => !status.success(),
+                        Restart::Always => true,
+                    };
+                    if again {
+                        if n.restarts >= n.spec.max_restarts {
+                            log(&format!("{} exceeded {} restarts", n.spec.name, n.spec.max_restarts));
+                            decided = Some(Outcome::Failed(n.spec.name.clone()));
+                            break;
+                        }
+                        let delay = (n.spec.backoff_s * 2f64.powi(n.restarts as i32)).min(10.0);
+                        n.restart_at = Some(Instant::now() + Duration::from_secs_f64(delay));
+                        log(&format!("restarting {} in {delay:.1} s ({}/{})", n.spec.name, n.restarts + 1, n.spec.max_restarts));
+                    }
+                }
+            } else if let Some(t) = n.restart_at {
+                if Instant::now() >= t {
+                    // The dead process's shared memory would block the new one's services.
+                    let cleaned = transport::cleanup_dead_nodes(&plan.stack).unwrap_or(0);
+                    let child = spawn(&n.spec)?;
+                    n.restarts += 1;
+                    n.restart_at = None;
+                    log(&format!("restarted {} (pid {}, cleaned {cleaned} dead iceoryx2 nodes)", n.spec.name, child.id()));
+                    n.child = Some(child);
+                }
+            }
+        }
+        if let Some(o) = decided {
+            break o;
+        }
+        if nodes.iter().all(|n| n.child.is_none() && n.restart_at.is_none()) {
+            break Outcome::AllExited;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    shutdown(&mut nodes, Duration::from_secs_f64(plan.grace_period_s.max(0.0)), log)?;
+    let _ = transport::cleanup_dead_nodes(&plan.stack);
+    Ok(outcome)
+}
+
+fn shutdown(nodes: &mut [Running], grace: Duration, log: &mut dyn FnMut(&str)) -> std::io::Result<()> {
+    for n in nodes.iter().rev() {
+        if let Some(c) = &n.child {
+            signal(c, libc::SIGTERM);
+        }
+    }
+    let t0 = Instant::now();
+    loop {
+        let mut alive = 0;
+        for n in nodes.iter_mut() {
+            if let Some(c) = n.child.as_mut() {
+                match c.try_wait()? {
+                    Some(s) => {
+                        log(&format!("{} stopped: {}", n.spec.name, describe(&s)));
+                        n.child = None;
+                    }
+                    None => alive += 1,
+                }
+            }
+        }
+        if alive == 0 {
+            return Ok(());
+        }
+        if t0.elapsed() >= grace {
+            for n in nodes.iter_mut() {
+                if let Some(mut c) = n.child.take() {
+                    log(&format!("{} ignored SIGTERM for {:.1} s: killing it", n.spec.name, grace.as_secs_f64()));
+                    signal(&c, libc::SIGKILL);
+                    c.wait()?;
+                }
+            }
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}

@@ -1,0 +1,303 @@
+//! The stack manifest (TOML), parsed strictly and checked as a graph before anything starts.
+
+use serde::Deserialize;
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::path::{Path, PathBuf};
+use toml::Spanned;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    pub stack: StackSection,
+    #[serde(rename = "node", default)]
+    pub nodes: Vec<NodeSpec>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StackSection {
+    /// Scopes iceoryx2 resources and zenoh keys: two stacks never see each other.
+    pub name: Spanned<String>,
+    #[serde(default = "default_transport")]
+    pub transport: Spanned<String>,
+    /// Seconds between SIGTERM and SIGKILL at shutdown.
+    #[serde(default = "default_grace")]
+    pub grace_period_s: f64,
+    /// Topics fed from outside the manifest (a bridge, a user's tool): subscriptions to them
+    /// are not dangling.
+    #[serde(default)]
+    pub external: Vec<Spanned<String>>,
+}
+
+fn default_transport() -> Spanned<String> {
+    Spanned::new(0..0, "iceoryx2".to_string())
+}
+fn default_grace() -> f64 {
+    5.0
+}
+
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum Restart {
+    Never,
+    OnFailure,
+    Always,
+}
+
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum OnExit {
+    /// Apply the restart policy.
+    Restart,
+    /// A clean exit of this node stops the whole stack (a controller that finished its
+    /// episodes); a failed exit still follows the restart policy.
+    Shutdown,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeSpec {
+    pub name: Spanned<String>,
+    /// A binary name (looked up next to `vnt`, then on PATH) or a path relative to the
+    /// manifest's directory.
+    pub cmd: Spanned<String>,
+    #[serde(default)]
+    pub args: Vec<String>,
+    #[serde(default)]
+    pub env: BTreeMap<String, String>,
+    /// Topics as `NAME` (a standard topic) or `NAME:TYPE`.
+    #[serde(default)]
+    pub publishes: Vec<Spanned<String>>,
+    #[serde(default)]
+    pub subscribes: Vec<Spanned<String>>,
+    /// `FROM = "TO"`: the node's topic FROM is called TO in this stack.
+    #[serde(default)]
+    pub remap: BTreeMap<String, String>,
+    /// Nodes started before this one.
+    #[serde(default)]
+    pub after: Vec<Spanned<String>>,
+    #[serde(default = "default_restart")]
+    pub restart: Restart,
+    #[serde(default = "default_max_restarts")]
+    pub max_restarts: u32,
+    /// First restart delay; it doubles with every restart (at most 10 s).
+    #[serde(default = "default_backoff")]
+    pub backoff_s: f64,
+    #[serde(default = "default_on_exit")]
+    pub on_exit: OnExit,
+    /// Transport for this node (default: the stack's).
+    pub transport: Option<Spanned<String>>,
+}
+
+fn default_restart() -> Restart {
+    Restart::OnFailure
+}
+fn default_max_restarts() -> u32 {
+    5
+}
+fn default_backoff() -> f64 {
+    0.5
+}
+fn default_on_exit() -> OnExit {
+    OnExit::Restart
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("{file}:{line}: {msg}")]
+pub struct ManifestError {
+    pub file: String,
+    pub line: usize,
+    pub msg: String,
+}
+
+/// A node ready to start.
+#[derive(Debug, Clone)]
+pub struct PlannedNode {
+    pub name: String,
+    pub program: PathBuf,
+    pub args: Vec<String>,
+    pub env: Vec<(String, String)>,
+    pub restart: Restart,
+    pub max_restarts: u32,
+    pub backoff_s: f64,
+    pub on_exit: OnExit,
+}
+
+/// A checked manifest: nodes in start order.
+#[derive(Debug)]
+pub struct Plan {
+    pub stack: String,
+    pub grace_period_s: f64,
+    pub nodes: Vec<PlannedNode>,
+}
+
+struct Ctx<'a> {
+    file: String,
+    text: &'a str,
+}
+
+impl Ctx<'_> {
+    fn line_of(&self, span: std::ops::Range<usize>) -> usize {
+        self.text[..span.start.min(self.text.len())].matches('\n').count() + 1
+    }
+    fn err<T>(&self, s: &Spanned<T>, msg: String) -> ManifestError {
+        ManifestError { file: self.file.clone(), line: self.line_of(s.span()), msg }
+    }
+}
+
+/// Splits `NAME[:TYPE]`, resolving the type of standard topics.
+fn topic_type(name: &str, declared: Option<&str>) -> Result<String, String> {
+    let known = messages::topics::ALL.iter().find(|(n, _, _)| *n == name).map(|(_, t, _)| *t);
+    const TYPES: &[&str] = &["DepthFrame", "RobotPose", "Goal", "ActionChunk", "KeyframeEmbedding", "EpisodeEvent"];
+    match (declared, known) {
+        (Some(d), Some(k)) if d != k => Err(format!("topic {name} carries {k}, not {d}")),
+        (Some(d), None) if !TYPES.contains(&d) => Err(format!("topic {name}: unknown message type {d} (known: {})", TYPES.join(", "))),
+        (Some(d), _) => Ok(d.to_string()),
+        (None, Some(k)) => Ok(k.to_string()),
+        (None, None) => Err(format!("topic {name} is not a standard topic: declare its type as \"{name}:TYPE\"")),
+    }
+}
+
+fn valid_stack_name(s: &str) -> bool {
+    transport::validate_stack_name(s).is_ok()
+}
+
+/// Looks a binary up: a path relative to the manifest directory, or next to the running
+/// executable, or on PATH.
+pub fn resolve_program(cmd: &str, manifest_dir: &Path) -> Option<PathBuf> {
+    if cmd.contains('/') {
+        let p = manifest_dir.join(cmd);
+        return p.is_file().then_some(p);
+    }
+    let mut dirs = vec![];
+    if let Some(d) = std::env::current_exe().ok().and_then(|e| e.parent().map(|p| p.to_path_buf())) {
+        dirs.push(d);
+    }
+    if let Some(path) = std::env::var_os("PATH") {
+        dirs.extend(std::env::split_paths(&path));
+    }
+    dirs.into_iter().map(|d| d.join(cmd)).find(|p| p.is_file())
+}
+
+/// Parses and checks a manifest.
+pub fn load(path: &Path) -> Result<Plan, ManifestError> {
+    let text = std::fs::read_to_string(path).map_err(|e| ManifestError { file: path.display().to_string(), line: 0, msg: format!("cannot read: {e}") })?;
+    parse(&text, &path.display().to_string(), path.parent().unwrap_or(Path::new(".")), &resolve_program)
+}
+
+/// Parses and checks manifest `text` (named `file` in errors); `resolve` finds binaries.
+pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -> Option<PathBuf>) -> Result<Plan, ManifestError> {
+    let cx = Ctx { file: file.to_string(), text };
+    let m: Manifest = toml::from_str(text).map_err(|e| {
+        let line = e.span().map(|s| cx.line_of(s)).unwrap_or(0);
+        ManifestError { file: file.to_string(), line, msg: e.message().to_string() }
+    })?;
+    let stack = m.stack.name.get_ref().clone();
+    if !valid_stack_name(&stack) {
+        return Err(cx.err(&m.stack.name, format!("field `stack.name`: {stack:?}: use 1-32 characters from [A-Za-z0-9_-]")));
+    }
+    let check_transport = |t: &Spanned<String>, field: &str| -> Result<(), ManifestError> {
+        match t.get_ref().as_str() {
+            "iceoryx2" | "zenoh" => Ok(()),
+            other => Err(cx.err(t, format!("field `{field}`: transport {other:?}: expected iceoryx2 or zenoh"))),
+        }
+    };
+    check_transport(&m.stack.transport, "stack.transport")?;
+    if m.nodes.is_empty() {
+        return Err(ManifestError { file: file.to_string(), line: 0, msg: "no [[node]]".into() });
+    }
+    let mut seen: HashMap<String, usize> = HashMap::new();
+    for (i, n) in m.nodes.iter().enumerate() {
+        if let Some(&j) = seen.get(n.name.get_ref()) {
+            return Err(cx.err(&n.name, format!("node {:?} is defined twice (first on line {})", n.name.get_ref(), cx.line_of(m.nodes[j].name.span()))));
+        }
+        if n.name.get_ref().is_empty() || !n.name.get_ref().chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+            return Err(cx.err(&n.name, format!("field `name`: {:?}: use [A-Za-z0-9_-]", n.name.get_ref())));
+        }
+        seen.insert(n.name.get_ref().clone(), i);
+        if let Some(t) = &n.transport {
+            check_transport(t, "transport")?;
+        }
+        if !(n.backoff_s.is_finite() && n.backoff_s >= 0.0) {
+            return Err(cx.err(&n.name, format!("node {:?}: field `backoff_s` must be >= 0", n.name.get_ref())));
+        }
+    }
+    // The topic graph: every topic has one type; every subscription has a publisher.
+    let mut types: HashMap<String, (String, usize)> = HashMap::new();
+    let mut published: HashSet<String> = HashSet::new();
+    let external: HashSet<String> = m.stack.external.iter().map(|t| t.get_ref().split(':').next().unwrap_or_default().to_string()).collect();
+    for n in &m.nodes {
+        for (list, field) in [(&n.publishes, "publishes"), (&n.subscribes, "subscribes")] {
+            for t in list {
+                let (name, decl) = match t.get_ref().split_once(':') {
+                    Some((a, b)) => (a, Some(b)),
+                    None => (t.get_ref().as_str(), None),
+                };
+                let ty = topic_type(name, decl).map_err(|msg| cx.err(t, format!("node {:?}: field `{field}`: {msg}", n.name.get_ref())))?;
+                let stack_name = n.remap.get(name).cloned().unwrap_or_else(|| name.to_string());
+                if let Some((other, line)) = types.get(&stack_name) {
+                    if *other != ty {
+                        return Err(cx.err(t, format!("node {:?}: topic {stack_name} is {ty} here but {other} on line {line}", n.name.get_ref())));
+                    }
+                } else {
+                    types.insert(stack_name.clone(), (ty, cx.line_of(t.span())));
+                }
+                if field == "publishes" {
+                    published.insert(stack_name);
+                }
+            }
+        }
+    }
+    for n in &m.nodes {
+        for t in &n.subscribes {
+            let name = t.get_ref().split(':').next().unwrap_or_default();
+            let stack_name = n.remap.get(name).cloned().unwrap_or_else(|| name.to_string());
+            if !published.contains(&stack_name) && !external.contains(&stack_name) {
+                return Err(cx.err(t, format!("node {:?}: subscribes to {stack_name}, which no node publishes (list it in stack.external if it comes from outside)", n.name.get_ref())));
+            }
+        }
+    }
+    // Start order: `after` edges, then manifest order.
+    let mut order: Vec<usize> = vec![];
+    let mut state = vec![0u8; m.nodes.len()]; // 0 new, 1 visiting, 2 done
+    fn visit(i: usize, m: &Manifest, seen: &HashMap<String, usize>, state: &mut [u8], order: &mut Vec<usize>, cx: &Ctx) -> Result<(), ManifestError> {
+        match state[i] {
+            2 => return Ok(()),
+            1 => return Err(cx.err(&m.nodes[i].name, format!("node {:?}: its `after` dependencies form a cycle", m.nodes[i].name.get_ref()))),
+            _ => {}
+        }
+        state[i] = 1;
+        for a in &m.nodes[i].after {
+            let j = *seen.get(a.get_ref()).ok_or_else(|| cx.err(a, format!("node {:?}: field `after`: no node named {:?}", m.nodes[i].name.get_ref(), a.get_ref())))?;
+            visit(j, m, seen, state, order, cx)?;
+        }
+        state[i] = 2;
+        order.push(i);
+        Ok(())
+    }
+    for i in 0..m.nodes.len() {
+        visit(i, &m, &seen, &mut state, &mut order, &cx)?;
+    }
+    let mut nodes = vec![];
+    for i in order {
+        let n = &m.nodes[i];
+        let program = resolve(n.cmd.get_ref(), dir).ok_or_else(|| cx.err(&n.cmd, format!("node {:?}: field `cmd`: binary {:?} not found (next to vnt, on PATH, or relative to {})", n.name.get_ref(), n.cmd.get_ref(), dir.display())))?;
+        let transport = n.transport.as_ref().unwrap_or(&m.stack.transport).get_ref().clone();
+        let mut env: Vec<(String, String)> = vec![("VNT_STACK".into(), stack.clone()), ("VNT_NODE".into(), n.name.get_ref().clone()), ("VNT_TRANSPORT".into(), transport)];
+        if !n.remap.is_empty() {
+            env.push(("VNT_REMAP".into(), n.remap.iter().map(|(a, b)| format!("{a}={b}")).collect::<Vec<_>>().join(",")));
+        }
+        env.extend(n.env.iter().map(|(k, v)| (k.clone(), v.clone())));
+        nodes.push(PlannedNode {
+            name: n.name.get_ref().clone(),
+            program,
+            args: n.args.clone(),
+            env,
+            restart: n.restart,
+            max_restarts: n.max_restarts,
+            backoff_s: n.backoff_s,
+            on_exit: n.on_exit,
+        });
+    }
+    Ok(Plan { stack, grace_period_s: m.stack.grace_period_s, nodes })
+}

@@ -1,0 +1,100 @@
+//! The table of malformed manifests and the error each produces (file, line, field).
+
+use launch::parse;
+use std::path::{Path, PathBuf};
+
+/// Binaries "exist" unless they are called `missing`.
+fn resolve(cmd: &str, _: &Path) -> Option<PathBuf> {
+    (cmd != "missing").then(|| PathBuf::from(format!("/bin/{cmd}")))
+}
+
+const GOOD: &str = r#"
+[stack]
+name = "demo"
+
+[[node]]
+name = "cam"
+cmd = "sim_camera"
+publishes = ["camera/depth", "robot/pose"]
+subscribes = ["robot/action"]
+
+[[node]]
+name = "ctl"
+cmd = "controller"
+publishes = ["robot/action"]
+subscribes = ["robot/pose"]
+after = ["cam"]
+on_exit = "shutdown"
+"#;
+
+#[test]
+fn the_good_manifest_plans_in_dependency_order_with_the_stack_environment() {
+    let plan = parse(GOOD, "good.toml", Path::new("."), &resolve).expect("valid");
+    assert_eq!(plan.stack, "demo");
+    let names: Vec<&str> = plan.nodes.iter().map(|n| n.name.as_str()).collect();
+    assert_eq!(names, ["cam", "ctl"]);
+    let env = &plan.nodes[1].env;
+    assert!(env.contains(&("VNT_STACK".into(), "demo".into())));
+    assert!(env.contains(&("VNT_NODE".into(), "ctl".into())));
+    assert_eq!(plan.nodes[1].on_exit, launch::OnExit::Shutdown);
+    assert_eq!(plan.nodes[0].restart, launch::Restart::OnFailure);
+}
+
+#[test]
+fn malformed_manifests_name_file_line_and_field() {
+    let node = |extra: &str| format!("[stack]\nname = \"s\"\n\n[[node]]\nname = \"a\"\ncmd = \"x\"\n{extra}\n");
+    let cases: Vec<(String, usize, &str)> = vec![
+        // (manifest, line, expected fragment)
+        (node("colour = \"red\""), 7, "unknown field `colour`"),
+        (node("restart = \"sometimes\""), 7, "unknown variant `sometimes`"),
+        (node("max_restarts = -1"), 7, "invalid value"),
+        ("[stack]\nname = \"s\"\n[[node]]\nname = \"a\"\ncmd = \"x\"\n[[node]]\nname = \"a\"\ncmd = \"y\"\n".into(), 7, "node \"a\" is defined twice (first on line 4)"),
+        (node("").replace("cmd = \"x\"", "cmd = \"missing\""), 6, "field `cmd`: binary \"missing\" not found"),
+        (node("publishes = [\"camera/depth:RobotPose\"]"), 7, "topic camera/depth carries DepthFrame, not RobotPose"),
+        (node("publishes = [\"my/topic\"]"), 7, "declare its type as \"my/topic:TYPE\""),
+        (node("publishes = [\"my/topic:Banana\"]"), 7, "unknown message type Banana"),
+        (node("subscribes = [\"robot/pose\"]"), 7, "subscribes to robot/pose, which no node publishes"),
+        (node("after = [\"ghost\"]"), 7, "field `after`: no node named \"ghost\""),
+        ("[stack]\nname = \"bad name\"\n[[node]]\nname = \"a\"\ncmd = \"x\"\n".into(), 2, "field `stack.name`"),
+        ("[stack]\nname = \"s\"\ntransport = \"carrier-pigeon\"\n[[node]]\nname = \"a\"\ncmd = \"x\"\n".into(), 3, "transport \"carrier-pigeon\""),
+        ("[stack]\nname = \"s\"\n".into(), 0, "no [[node]]"),
+        ("[stack]\nname = \"s\"\n[[node]]\nname = \"a\"\ncmd = \"x\"\nafter = [\"b\"]\n[[node]]\nname = \"b\"\ncmd = \"x\"\nafter = [\"a\"]\n".into(), 4, "form a cycle"),
+        (
+            "[stack]\nname = \"s\"\n[[node]]\nname = \"a\"\ncmd = \"x\"\npublishes = [\"t:Goal\"]\n[[node]]\nname = \"b\"\ncmd = \"x\"\nsubscribes = [\"t:RobotPose\"]\n".into(),
+            10,
+            "topic t is RobotPose here but Goal on line 6",
+        ),
+        ("[stack\nname = \"s\"\n".into(), 1, "invalid table header"),
+    ];
+    let mut table = String::new();
+    for (text, line, fragment) in &cases {
+        let e = parse(text, "bad.toml", Path::new("."), &resolve).err().unwrap_or_else(|| panic!("accepted:\n{text}"));
+        table.push_str(&format!("{e}\n"));
+        assert_eq!(e.file, "bad.toml");
+        assert!(e.msg.contains(fragment), "expected {fragment:?} in {e}");
+        assert_eq!(e.line, *line, "line of {e}");
+    }
+    eprintln!("{table}");
+}
+
+#[test]
+fn remapped_topics_join_the_graph_under_their_new_name() {
+    let text = r#"
+[stack]
+name = "s"
+[[node]]
+name = "driver"
+cmd = "x"
+publishes = ["camera/depth"]
+remap = { "camera/depth" = "front/depth" }
+[[node]]
+name = "filter"
+cmd = "x"
+subscribes = ["camera/depth"]
+"#;
+    let e = parse(text, "m.toml", Path::new("."), &resolve).err().expect("camera/depth has no publisher after the remap");
+    assert!(e.msg.contains("subscribes to camera/depth"), "{e}");
+    let ok = text.replace("subscribes = [\"camera/depth\"]", "subscribes = [\"camera/depth\"]\nremap = { \"camera/depth\" = \"front/depth\" }");
+    let plan = parse(&ok, "m.toml", Path::new("."), &resolve).expect("valid");
+    assert!(plan.nodes[0].env.contains(&("VNT_REMAP".into(), "camera/depth=front/depth".into())));
+}

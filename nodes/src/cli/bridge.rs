@@ -1,0 +1,97 @@
+//! iceoryx2 <-> zenoh bridge node. See `crate::bridge`.
+
+use clap::Parser;
+use messages::DepthFrameHeader;
+use crate::bridge::Preview;
+use crate::Common;
+use std::time::Duration;
+use transport::{Backend, Clock, Context, Message, PublisherOptions, ZenohConfig};
+
+#[derive(Parser)]
+#[command(about = "Forwards topics between the local iceoryx2 stack and zenoh")]
+struct Args {
+    #[command(flatten)]
+    common: Common,
+    /// zenoh endpoints to listen on (remote monitors connect here).
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    listen: Vec<String>,
+    /// zenoh endpoints to connect to (another robot, a router).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Topics forwarded from the stack to zenoh: NAME or NAME:TYPE (repeatable).
+    #[arg(long, default_values_t = ["robot/pose".to_string(), "controller/episodes".to_string(), "planner/actions".to_string(), "planner/goal".to_string()])]
+    out: Vec<String>,
+    /// Topics accepted from zenoh into the stack (none by default: remote access is read-only).
+    #[arg(long = "allow-in")]
+    allow_in: Vec<String>,
+    /// Publish a down-sampled depth preview on `camera/depth/preview` at most this often (0: off).
+    #[arg(long, default_value_t = 2.0)]
+    preview_hz: f64,
+    #[arg(long, default_value_t = 4)]
+    preview_factor: usize,
+}
+
+type Pump = Box<dyn FnMut() -> anyhow::Result<usize>>;
+
+fn pump<T: Message>(from: &Context, to: &Context, name: &'static str, ty: &str) -> anyhow::Result<Pump> {
+    let topic = crate::topic_of::<T>(name, ty);
+    let sub = from.subscriber(topic)?;
+    // Depth frames and embeddings need room for their payload.
+    let mut publ = to.publisher(topic, PublisherOptions { max_payload: 1 << 22 })?;
+    Ok(Box::new(move || {
+        let mut n = 0;
+        while let Some(m) = sub.try_recv()? {
+            publ.publish(m.header(), m.payload())?;
+            n += 1;
+        }
+        Ok(n)
+    }))
+}
+
+/// Runs the node with command-line `args` (the first is the program name).
+pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow::Result<()> {
+    let a = Args::parse_from(args);
+    crate::run_until_terminated(|| run(a))
+}
+
+fn run(a: Args) -> anyhow::Result<()> {
+    let local = a.common.context("bridge")?;
+    let z = ZenohConfig { mode: "peer".into(), listen: a.listen.clone(), connect: a.connect.clone() };
+    let remote = Context::new(&Backend::Zenoh(z), &a.common.stack, "bridge")?;
+    let mut pumps = vec![];
+    let outs: Vec<(&str, &str)> = a.out.iter().map(|s| crate::parse_topic(s)).collect::<anyhow::Result<_>>()?;
+    let ins: Vec<(&str, &str)> = a.allow_in.iter().map(|s| crate::parse_topic(s)).collect::<anyhow::Result<_>>()?;
+    for (name, _) in &ins {
+        if outs.iter().any(|(o, _)| o == name) {
+            anyhow::bail!("topic {name} is both forwarded out and allowed in: it would echo forever");
+        }
+    }
+    for &(name, ty) in &outs {
+        pumps.push(crate::dispatch!(ty, pump(&local, &remote, name, ty))?);
+    }
+    for &(name, ty) in &ins {
+        pumps.push(crate::dispatch!(ty, pump(&remote, &local, name, ty))?);
+    }
+    let mut preview = (a.preview_hz > 0.0).then(|| Preview::new(a.preview_factor, a.preview_hz));
+    let depth = match preview {
+        Some(_) => Some(local.subscriber::<DepthFrameHeader>(a.common.topic(messages::topics::DEPTH)?)?),
+        None => None,
+    };
+    let mut preview_pub = remote.publisher(messages::Topic::<DepthFrameHeader>::stream("camera/depth/preview"), PublisherOptions { max_payload: 1 << 20 })?;
+    let clock = Clock::Wall;
+    eprintln!("bridge: stack {} -> zenoh {:?}: out {:?}, in {:?}", a.common.stack, a.listen, a.out, a.allow_in);
+    loop {
+        // zenoh arrivals cannot wake the iceoryx2 wait set: bound the wait.
+        local.wait(Duration::from_millis(20))?;
+        for p in pumps.iter_mut() {
+            p()?;
+        }
+        if let (Some(pv), Some(sub)) = (preview.as_mut(), depth.as_ref()) {
+            if let Some(m) = sub.latest()? {
+                if let Some((h, d)) = pv.offer(m.header(), m.payload(), clock.now_ns()) {
+                    preview_pub.publish(&h, &d)?;
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,168 @@
+//! Episode controller node. See `crate::controller`.
+
+use anyhow::Context as _;
+use clap::Parser;
+use messages::{topics, ActionChunk, EpisodeEvent, EpisodeEventKind, Goal, Header, RobotPose};
+use crate::controller::EpisodeTracker;
+use crate::{pose2, pose3, Common};
+use std::time::{Duration, Instant};
+use transport::{Clock, PublisherOptions, Subscriber};
+
+#[derive(Parser)]
+#[command(about = "Runs PointNav episodes through the stack and scores them")]
+struct Args {
+    #[command(flatten)]
+    common: Common,
+    #[arg(long, default_value = "data/val_bags_v1.json")]
+    bags: std::path::PathBuf,
+    #[arg(long, default_value = "data/val_episodes_v1.json")]
+    episodes: std::path::PathBuf,
+    /// The bag (index in --bags) whose exploration forms the context; its episodes are run.
+    #[arg(long, default_value_t = 0)]
+    bag: usize,
+    /// Run at most this many episodes.
+    #[arg(long, default_value_t = 4)]
+    limit: usize,
+    /// Actions executed per planner query (paper: h = 4).
+    #[arg(long, default_value_t = 4)]
+    execute: usize,
+    /// Wait for the camera's "context ready" event before the first episode.
+    #[arg(long)]
+    wait_context: bool,
+    /// Quiet time on the embeddings topic that counts as "context complete" (s).
+    #[arg(long, default_value_t = 1.0)]
+    settle_s: f64,
+    /// Write the results (JSON) here.
+    #[arg(long)]
+    results: Option<std::path::PathBuf>,
+}
+
+/// Runs the node with command-line `args` (the first is the program name).
+pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow::Result<()> {
+    let a = Args::parse_from(args);
+    crate::run_until_terminated(|| run(a))
+}
+
+fn wait_pose(sub: &Subscriber<RobotPose>, after_seq: u64, timeout: Duration) -> anyhow::Result<RobotPose> {
+    let t0 = Instant::now();
+    while t0.elapsed() < timeout {
+        if let Some(m) = sub.recv_timeout(Duration::from_millis(200))? {
+            if m.header().header.seq > after_seq {
+                return Ok(*m.header());
+            }
+        }
+    }
+    anyhow::bail!("no robot pose newer than #{after_seq} on {} within {:?}", sub.topic(), timeout)
+}
+
+fn run(a: Args) -> anyhow::Result<()> {
+    let bags = pipeline::bags::BagSet::load(&a.bags)?;
+    let eps = pipeline::bags::EpisodeSet::load(&a.episodes)?;
+    let bag = bags.bags.get(a.bag).with_context(|| format!("{}: no bag {}", a.bags.display(), a.bag))?;
+    let episodes: Vec<&sim::Episode> = eps.episodes.iter().filter(|e| e.bag == a.bag).take(a.limit).collect();
+    if episodes.is_empty() {
+        anyhow::bail!("{}: no episode uses bag {}", a.episodes.display(), a.bag);
+    }
+    let world = bags.world(bag.world_index);
+    let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
+    let ctx = a.common.context("controller")?;
+    let c = &a.common;
+    let mut goal_pub = ctx.publisher(c.topic(topics::GOAL)?, PublisherOptions::default())?;
+    let mut act_pub = ctx.publisher(c.topic(topics::ROBOT_ACTION)?, PublisherOptions::default())?;
+    let mut reset_pub = ctx.publisher(c.topic(topics::ROBOT_RESET)?, PublisherOptions::default())?;
+    let mut ev_pub = ctx.publisher(c.topic(topics::EPISODE_EVENTS)?, PublisherOptions::default())?;
+    let chunks = ctx.subscriber::<ActionChunk>(c.topic(topics::ACTIONS)?)?;
+    let poses = ctx.subscriber::<RobotPose>(c.topic(topics::ROBOT_POSE)?)?;
+    let events = ctx.subscriber::<EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
+    let embeddings = ctx.subscriber::<messages::KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
+    let clock = Clock::Wall;
+    if a.wait_context {
+        let t0 = Instant::now();
+        loop {
+            anyhow::ensure!(t0.elapsed() < Duration::from_secs(600), "no context-ready event on {} within 600 s", events.topic());
+            if let Some(m) = events.recv_timeout(Duration::from_millis(500))? {
+                if m.header().kind == EpisodeEventKind::ContextReady {
+                    break;
+                }
+            }
+        }
+    }
+    // The context is complete once the embeddings stop arriving.
+    let mut quiet = Instant::now();
+    let mut n_emb = 0usize;
+    while quiet.elapsed() < Duration::from_secs_f64(a.settle_s) {
+        if embeddings.recv_timeout(Duration::from_millis(100))?.is_some() {
+            n_emb += 1;
+            quiet = Instant::now();
+        }
+    }
+    eprintln!("controller: context settled ({n_emb} embeddings seen here); running {} episodes of bag {}", episodes.len(), a.bag);
+    let mut last_pose_seq = 0u64;
+    let mut goal_seq = 0u64;
+    let mut results = vec![];
+    for (k, ep) in episodes.iter().enumerate() {
+        let goal_id = k as u64 + 1;
+        let h = Header { seq: goal_id, stamp_ns: clock.now_ns(), frame_id: messages::Name32::new("map") };
+        reset_pub.publish(&RobotPose { header: h, world_from_base: pose3(ep.start, 0.0) }, &[])?;
+        // The first pose after the reset is the start.
+        let mut pose = loop {
+            let p = wait_pose(&poses, last_pose_seq, Duration::from_secs(10))?;
+            last_pose_seq = p.header.seq;
+            let q = pose2(&p.world_from_base);
+            if (q.x - ep.start.x).abs() < 1e-6 && (q.y - ep.start.y).abs() < 1e-6 {
+                break p;
+            }
+        };
+        ev_pub.publish(&EpisodeEvent { header: h, goal_id, kind: EpisodeEventKind::Started, geodesic_m: ep.geodesic_m, ..Default::default() }, &[])?;
+        let mut tracker = EpisodeTracker::new(&nav, ep);
+        let mut called_stop = false;
+        let mut aborted = false;
+        'episode: while !tracker.out_of_steps() {
+            goal_seq += 1;
+            let g = Goal { header: Header { seq: goal_seq, stamp_ns: clock.now_ns(), frame_id: messages::Name32::new("map") }, goal_id, position_m: ep.goal };
+            goal_pub.publish(&g, &[])?;
+            let t0 = Instant::now();
+            let chunk = loop {
+                if t0.elapsed() > Duration::from_secs(20) {
+                    eprintln!("controller: episode {}: no plan on {} within 20 s", ep.id, chunks.topic());
+                    aborted = true;
+                    break 'episode;
+                }
+                if let Some(m) = chunks.recv_timeout(Duration::from_millis(200))? {
+                    let ch = *m.header();
+                    if ch.goal_id == goal_id && ch.header.seq == goal_seq {
+                        break ch;
+                    }
+                }
+            };
+            for &act in chunk.actions().iter().take(a.execute) {
+                if act == messages::ACTION_STOP {
+                    called_stop = true;
+                    break 'episode;
+                }
+                let cmd = ActionChunk::new(Header { seq: tracker.steps as u64, stamp_ns: clock.now_ns(), ..g.header }, goal_id, pose.world_from_base, &[act])?;
+                act_pub.publish(&cmd, &[])?;
+                pose = wait_pose(&poses, last_pose_seq, Duration::from_secs(10))?;
+                last_pose_seq = pose.header.seq;
+                tracker.moved_to(pose2(&pose.world_from_base));
+                if tracker.out_of_steps() {
+                    break 'episode;
+                }
+            }
+        }
+        let r = tracker.finish(called_stop);
+        let kind = if aborted { EpisodeEventKind::Aborted } else { EpisodeEventKind::Finished };
+        ev_pub.publish(
+            &EpisodeEvent { header: h, goal_id, kind, success: r.success, steps: r.steps as u32, spl: r.spl, path_length_m: r.path_length_m, geodesic_m: r.geodesic_m },
+            &[],
+        )?;
+        eprintln!("controller: {} {} in {} steps, SPL {:.3}, {:.2} m from the goal", ep.id, if r.success { "SUCCESS" } else { "failure" }, r.steps, r.spl, r.final_geodesic_m);
+        results.push(r);
+    }
+    let table = sim::episodes::table(&results);
+    println!("{}", sim::episodes::table_markdown("VNT-PA (stack)", &table));
+    if let Some(p) = &a.results {
+        std::fs::write(p, serde_json::to_string_pretty(&serde_json::json!({"table": table, "episodes": results}))?).with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}

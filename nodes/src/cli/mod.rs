@@ -1,0 +1,25 @@
+//! The nodes' command lines. Each binary in `src/bin/` and `vnt node NAME` run these.
+
+pub mod bridge;
+pub mod controller;
+pub mod encoder;
+pub mod keyframe_filter;
+pub mod logger;
+pub mod planner;
+pub mod sim_camera;
+
+/// Runs node `name` with `args` (the first is the program name).
+pub fn run(name: &str, args: Vec<std::ffi::OsString>) -> anyhow::Result<()> {
+    match name {
+        "bridge" => bridge::main_from(args),
+        "controller" => controller::main_from(args),
+        "encoder" => encoder::main_from(args),
+        "keyframe_filter" => keyframe_filter::main_from(args),
+        "logger" => logger::main_from(args),
+        "planner" => planner::main_from(args),
+        "sim_camera" => sim_camera::main_from(args),
+        other => anyhow::bail!("no node {other:?} (nodes: {})", NAMES.join(", ")),
+    }
+}
+
+pub const NAMES: &[&str] = &["bridge", "controller", "encoder", "keyframe_filter", "logger", "planner", "sim_camera"];

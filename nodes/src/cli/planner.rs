@@ -1,0 +1,81 @@
+//! VNT-PA planner node. See `crate::planner_node`.
+
+use anyhow::Context as _;
+use clap::Parser;
+use messages::{topics, ActionChunk, Goal, KeyframeEmbeddingHeader, RobotPose};
+use crate::planner_node::PlannerCore;
+use crate::Common;
+use std::time::Duration;
+use transport::{Clock, PublisherOptions};
+
+#[derive(Parser)]
+#[command(about = "VNT-PA: plans action chunks from the pose-indexed keyframe context")]
+struct Args {
+    #[command(flatten)]
+    common: Common,
+    /// Weights; the config is read from NAME.json beside them.
+    #[arg(long, default_value = "models/weights/vnt-pa-cpu.bpk")]
+    weights: std::path::PathBuf,
+}
+
+/// Runs the node with command-line `args` (the first is the program name).
+pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow::Result<()> {
+    let a = Args::parse_from(args);
+    crate::run_until_terminated(|| run(a))
+}
+
+fn run(a: Args) -> anyhow::Result<()> {
+    let dev = models::cpu_device();
+    let model = models::planner::VntPa::load(&a.weights, &dev)?;
+    let mut core = PlannerCore::new(model, dev, models::encoder::GRID * models::encoder::GRID);
+    let ctx = a.common.context("planner")?;
+    let c = &a.common;
+    let embeddings = ctx.subscriber::<KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
+    let poses = ctx.subscriber::<RobotPose>(c.topic(topics::ROBOT_POSE)?)?;
+    let goals = ctx.subscriber::<Goal>(c.topic(topics::GOAL)?)?;
+    let mut out = ctx.publisher(c.topic(topics::ACTIONS)?, PublisherOptions::default())?;
+    let clock = Clock::Wall;
+    let mut robot: Option<RobotPose> = None;
+    loop {
+        ctx.wait(Duration::from_secs(1))?;
+        // Context first, so a goal is planned with every keyframe that arrived before it.
+        while let Some(m) = embeddings.try_recv()? {
+            let h = *m.header();
+            h.validate(m.payload()).with_context(|| format!("topic {}: embedding {}", embeddings.topic(), h.header.seq))?;
+            let p = &h.world_from_camera;
+            core.add_keyframe([p.position_m[0] as f32, p.position_m[1] as f32, p.yaw() as f32], m.payload())
+                .with_context(|| format!("topic {}: embedding {}", embeddings.topic(), h.header.seq))?;
+        }
+        if let Some(m) = poses.latest()? {
+            robot = Some(*m.header());
+        }
+        while let Some(m) = goals.try_recv()? {
+            let g = *m.header();
+            g.validate().with_context(|| format!("topic {}: goal {}", goals.topic(), g.goal_id))?;
+            // The robot pose must be at least as new as the request it answers.
+            let pose = match robot {
+                Some(r) => r,
+                None => match poses.recv_timeout(Duration::from_secs(2))? {
+                    Some(m) => *m.header(),
+                    None => {
+                        eprintln!("planner: goal {}: no robot pose on {} yet, request dropped", g.goal_id, poses.topic());
+                        continue;
+                    }
+                },
+            };
+            if let Some(m) = poses.latest()? {
+                robot = Some(*m.header());
+            }
+            let pose = robot.unwrap_or(pose);
+            let p = &pose.world_from_base;
+            let r = [p.position_m[0], p.position_m[1], p.yaw()];
+            match core.plan(g.goal_id, g.position_m, r) {
+                Ok(actions) => {
+                    let chunk = ActionChunk::new(crate::header(g.header.seq, &clock, "map"), g.goal_id, pose.world_from_base, &actions)?;
+                    out.publish(&chunk, &[])?;
+                }
+                Err(e) => eprintln!("planner: goal {}: {e}", g.goal_id),
+            }
+        }
+    }
+}

@@ -1,0 +1,121 @@
+//! Simulated depth camera and base. See `crate::sim_camera`.
+
+use anyhow::Context as _;
+use clap::Parser;
+use messages::{topics, ActionChunk, EpisodeEvent, EpisodeEventKind};
+use crate::sim_camera::SimCamera;
+use crate::{pose2, Common};
+use std::time::Duration;
+use transport::{Clock, PublisherOptions};
+
+#[derive(Parser)]
+#[command(about = "Simulated depth camera on a discrete-action base")]
+struct Args {
+    #[command(flatten)]
+    common: Common,
+    /// World: procgen:val:IDX, procgen:train:IDX or map:PATH.yaml.
+    #[arg(long, default_value = "procgen:val:0")]
+    world: String,
+    /// A recorded exploration to play out first: a bag set file and the bag's index in it.
+    #[arg(long)]
+    bags: Option<std::path::PathBuf>,
+    #[arg(long, default_value_t = 0)]
+    bag: usize,
+    /// Frames per second of the exploration playback.
+    #[arg(long, default_value_t = 50.0)]
+    playback_hz: f64,
+    /// Start pose `x,y,heading` (default: the bag's first pose, or the world's first free cell).
+    #[arg(long, value_delimiter = ',')]
+    start: Vec<f64>,
+    /// Depth noise (the camera's z^2 model).
+    #[arg(long)]
+    noise: bool,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Re-publish the current frame at this rate while idle (0: only after actions).
+    #[arg(long, default_value_t = 2.0)]
+    idle_hz: f64,
+}
+
+/// Runs the node with command-line `args` (the first is the program name).
+pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow::Result<()> {
+    let a = Args::parse_from(args);
+    crate::run_until_terminated(|| run(a))
+}
+
+fn run(a: Args) -> anyhow::Result<()> {
+    let world = crate::load_world(&a.world)?;
+    let playback: Vec<sim::Pose2> = match &a.bags {
+        Some(path) => {
+            let set = pipeline::bags::BagSet::load(path)?;
+            let bag = set.bags.get(a.bag).with_context(|| format!("{}: no bag {} (it has {})", path.display(), a.bag, set.bags.len()))?;
+            if bag.world != world.name {
+                anyhow::bail!("{}: bag {} was recorded in world {}, not {} (--world {})", path.display(), a.bag, bag.world, world.name, a.world);
+            }
+            (0..bag.poses.len()).map(|i| bag.pose(i)).collect()
+        }
+        None => vec![],
+    };
+    let start = match a.start.as_slice() {
+        [x, y, h] => sim::Pose2::new(*x, *y, *h),
+        [] => playback.first().copied().unwrap_or_else(|| first_free(&world)),
+        other => anyhow::bail!("--start {other:?}: expected x,y,heading"),
+    };
+    let mut cam = SimCamera::new(world, start, sim::CameraConfig::default(), a.seed, a.noise);
+    let ctx = a.common.context("sim_camera")?;
+    let c = &a.common;
+    let mut depth_pub = ctx.publisher(c.topic(topics::DEPTH)?, PublisherOptions { max_payload: cam.pixels() })?;
+    let mut pose_pub = ctx.publisher(c.topic(topics::ROBOT_POSE)?, PublisherOptions::default())?;
+    let mut events = ctx.publisher(c.topic(topics::EPISODE_EVENTS)?, PublisherOptions::default())?;
+    let actions = ctx.subscriber::<ActionChunk>(c.topic(topics::ROBOT_ACTION)?)?;
+    let resets = ctx.subscriber(c.topic(topics::ROBOT_RESET)?)?;
+    let clock = Clock::Wall;
+    let mut publish = |cam: &mut SimCamera| -> anyhow::Result<()> {
+        let o = cam.observe(&clock);
+        depth_pub.publish(&o.depth, &o.pixels_m)?;
+        pose_pub.publish(&o.pose, &[])?;
+        Ok(())
+    };
+    // Give subscribers a moment to connect before the playback starts.
+    ctx.sleep(Duration::from_millis(500))?;
+    let period = Duration::from_secs_f64(1.0 / a.playback_hz.max(1e-3));
+    for p in &playback {
+        cam.teleport(*p);
+        publish(&mut cam)?;
+        ctx.sleep(period)?;
+    }
+    if !playback.is_empty() {
+        eprintln!("sim_camera: played {} exploration frames", playback.len());
+        let ev = EpisodeEvent { header: crate::header(0, &clock, "map"), kind: EpisodeEventKind::ContextReady, steps: playback.len() as u32, ..Default::default() };
+        events.publish(&ev, &[])?;
+    }
+    publish(&mut cam)?;
+    let idle = if a.idle_hz > 0.0 { Duration::from_secs_f64(1.0 / a.idle_hz) } else { Duration::from_secs(3600) };
+    loop {
+        let woke = ctx.wait(idle)?;
+        // A reset is answered with a frame from the new pose; every action with its own frame.
+        let mut reset = false;
+        while let Some(r) = resets.try_recv()? {
+            cam.teleport(pose2(&r.header().world_from_base));
+            reset = true;
+        }
+        while let Some(m) = actions.try_recv()? {
+            let chunk = *m.header();
+            chunk.validate().with_context(|| format!("topic {}: invalid action chunk", actions.topic()))?;
+            for &i in chunk.actions() {
+                let act = sim::Action::from_index(i as usize).with_context(|| format!("topic {}: unknown action {i}", actions.topic()))?;
+                cam.execute(act);
+                publish(&mut cam)?;
+            }
+        }
+        if reset || !woke {
+            publish(&mut cam)?;
+        }
+    }
+}
+
+fn first_free(world: &sim::World) -> sim::Pose2 {
+    let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
+    let comp = nav.component_sizes.iter().enumerate().max_by_key(|(_, &s)| s).map(|(i, _)| i as u32).unwrap_or(0);
+    sim::episodes::random_free_point(&nav, comp, &mut sim::rng::Rng::new(0)).map(|(x, y)| sim::Pose2::new(x, y, 0.0)).unwrap_or(sim::Pose2::new(0.0, 0.0, 0.0))
+}

@@ -1,0 +1,173 @@
+//! `nodes`: the processes of the stack. Each binary in `src/bin/` parses its arguments,
+//! joins the stack and runs the loop of a core from this library; the cores hold the logic
+//! and are tested without processes.
+//!
+//! | binary            | subscribes                                   | publishes                          |
+//! |-------------------|----------------------------------------------|------------------------------------|
+//! | `sim_camera`      | `robot/action`, `robot/reset`                | `camera/depth`, `robot/pose`, `controller/episodes` (context ready) |
+//! | `keyframe_filter` | `camera/depth`                               | `perception/keyframes`             |
+//! | `encoder`         | `perception/keyframes`                       | `perception/embeddings`            |
+//! | `planner`         | `perception/embeddings`, `robot/pose`, `planner/goal` | `planner/actions`         |
+//! | `controller`      | `planner/actions`, `robot/pose`, `controller/episodes` | `planner/goal`, `robot/action`, `robot/reset`, `controller/episodes` |
+//! | `logger`          | any                                          | an MCAP file                       |
+//! | `bridge`          | any (iceoryx2 side)                          | the same topics on zenoh           |
+
+pub mod bridge;
+pub mod cli;
+pub mod controller;
+pub mod encoder_node;
+pub mod keyframe_node;
+pub mod logger;
+pub mod planner_node;
+pub mod sim_camera;
+
+use anyhow::Context as _;
+use messages::Topic;
+use transport::{Backend, Context, ZenohConfig};
+
+/// Arguments every node takes.
+#[derive(clap::Args, Clone, Debug)]
+pub struct Common {
+    /// Stack name: nodes of one stack see each other and nothing else.
+    #[arg(long, env = "VNT_STACK", default_value = "vnt")]
+    pub stack: String,
+    /// Node name (defaults to the binary's role).
+    #[arg(long, env = "VNT_NODE")]
+    pub name: Option<String>,
+    /// `iceoryx2` (shared memory, this host) or `zenoh`.
+    #[arg(long, env = "VNT_TRANSPORT", default_value = "iceoryx2")]
+    pub transport: String,
+    /// zenoh endpoints to listen on (with `--transport zenoh`).
+    #[arg(long)]
+    pub zenoh_listen: Vec<String>,
+    /// zenoh endpoints to connect to (with `--transport zenoh`).
+    #[arg(long)]
+    pub zenoh_connect: Vec<String>,
+    /// Topic remapping `FROM=TO` (repeatable), e.g. `camera/depth=front/depth`.
+    #[arg(long, env = "VNT_REMAP", value_delimiter = ',')]
+    pub remap: Vec<String>,
+}
+
+impl Common {
+    pub fn backend(&self) -> anyhow::Result<Backend> {
+        match self.transport.as_str() {
+            "iceoryx2" => Ok(Backend::Iceoryx2),
+            "zenoh" => Ok(Backend::Zenoh(ZenohConfig {
+                mode: "peer".into(),
+                listen: self.zenoh_listen.clone(),
+                connect: self.zenoh_connect.clone(),
+            })),
+            other => anyhow::bail!("--transport {other}: expected iceoryx2 or zenoh"),
+        }
+    }
+
+    pub fn context(&self, role: &str) -> anyhow::Result<Context> {
+        let name = self.name.clone().unwrap_or_else(|| role.to_string());
+        Context::new(&self.backend()?, &self.stack, &name).with_context(|| format!("node {name} joining stack {}", self.stack))
+    }
+
+    /// `topic`, renamed when a `--remap` names it.
+    pub fn topic<T: ?Sized>(&self, topic: Topic<T>) -> anyhow::Result<Topic<T>> {
+        for r in &self.remap {
+            let (from, to) = r.split_once('=').with_context(|| format!("--remap {r}: expected FROM=TO"))?;
+            if from == topic.name {
+                // Names live for the whole process; leaking one per remap is intended.
+                return Ok(topic.renamed(Box::leak(to.to_string().into_boxed_str())));
+            }
+        }
+        Ok(topic)
+    }
+}
+
+/// Runs `f` until it returns, treating a termination request as a clean exit.
+pub fn run_until_terminated(f: impl FnOnce() -> anyhow::Result<()>) -> anyhow::Result<()> {
+    match f() {
+        Err(e) if matches!(e.downcast_ref::<transport::TransportError>(), Some(transport::TransportError::Terminated)) => Ok(()),
+        other => other,
+    }
+}
+
+/// A world named on the command line: `procgen:val:IDX`, `procgen:train:IDX` or
+/// `map:PATH.yaml` (a ROS map_server map).
+pub fn load_world(spec: &str) -> anyhow::Result<sim::World> {
+    let parts: Vec<&str> = spec.splitn(3, ':').collect();
+    match parts.as_slice() {
+        ["procgen", split, idx] => {
+            let split = match *split {
+                "train" => sim::procgen::Split::Train,
+                "val" => sim::procgen::Split::Val,
+                other => anyhow::bail!("world {spec}: split {other:?}, expected train or val"),
+            };
+            let idx: u32 = idx.parse().with_context(|| format!("world {spec}: index {idx:?} is not a number"))?;
+            Ok(sim::procgen::generate(split, idx, &sim::procgen::ProcgenConfig::default()))
+        }
+        ["map", path] => sim::mapserver::load_world(std::path::Path::new(path), 2.6).with_context(|| format!("world {spec}")),
+        _ => anyhow::bail!("world {spec:?}: expected procgen:val:IDX, procgen:train:IDX or map:PATH.yaml"),
+    }
+}
+
+pub fn pose3(p: sim::Pose2, z: f64) -> messages::Pose3 {
+    messages::Pose3::planar(p.x, p.y, z, p.heading)
+}
+
+pub fn pose2(p: &messages::Pose3) -> sim::Pose2 {
+    sim::Pose2::new(p.position_m[0], p.position_m[1], p.yaw())
+}
+
+/// A message header stamped by `clock`.
+pub fn header(seq: u64, clock: &transport::Clock, frame: &str) -> messages::Header {
+    messages::Header { seq, stamp_ns: clock.now_ns(), frame_id: messages::Name32::new(frame) }
+}
+
+/// A topic named at run time: `NAME` (a standard topic) or `NAME:TYPE`.
+pub fn parse_topic(spec: &str) -> anyhow::Result<(&'static str, &'static str)> {
+    let (name, ty) = match spec.split_once(':') {
+        Some((n, t)) => (n, Some(t)),
+        None => (spec, None),
+    };
+    let known = messages::topics::ALL.iter().find(|(n, _, _)| *n == name);
+    let ty: &'static str = match (ty, known) {
+        (Some(t), Some((_, k, _))) if t != *k => anyhow::bail!("topic {name} carries {k}, not {t}"),
+        (_, Some((_, k, _))) => k,
+        (Some(t), None) => TYPES.iter().find(|k| **k == t).copied().ok_or_else(|| anyhow::anyhow!("topic {name}: unknown type {t} (known: {})", TYPES.join(", ")))?,
+        (None, None) => anyhow::bail!("topic {name} is not a standard topic; name its type as {name}:TYPE ({})", TYPES.join(", ")),
+    };
+    Ok((Box::leak(name.to_string().into_boxed_str()), ty))
+}
+
+/// Message type names, as `WireMessage::NAME`.
+pub const TYPES: &[&str] = &["DepthFrame", "RobotPose", "Goal", "ActionChunk", "KeyframeEmbedding", "EpisodeEvent"];
+
+/// The QoS of a topic: the standard one, or by type for custom topics (sensor streams for
+/// depth and pose, commands for the rest).
+pub fn qos_of(name: &str, ty: &str) -> messages::Qos {
+    messages::topics::ALL
+        .iter()
+        .find(|(n, _, _)| *n == name)
+        .map(|(_, _, q)| *q)
+        .unwrap_or(if matches!(ty, "DepthFrame" | "RobotPose") { messages::Qos::Stream } else { messages::Qos::Command })
+}
+
+/// Calls the generic function `$f::<T>($args)` with the message type named `$ty`.
+#[macro_export]
+macro_rules! dispatch {
+    ($ty:expr, $f:ident ( $($args:expr),* )) => {
+        match $ty {
+            "DepthFrame" => $f::<messages::DepthFrameHeader>($($args),*),
+            "RobotPose" => $f::<messages::RobotPose>($($args),*),
+            "Goal" => $f::<messages::Goal>($($args),*),
+            "ActionChunk" => $f::<messages::ActionChunk>($($args),*),
+            "KeyframeEmbedding" => $f::<messages::KeyframeEmbeddingHeader>($($args),*),
+            "EpisodeEvent" => $f::<messages::EpisodeEvent>($($args),*),
+            other => anyhow::bail!("unknown message type {other}"),
+        }
+    };
+}
+
+/// A typed topic for a run-time name and type.
+pub fn topic_of<T: ?Sized>(name: &'static str, ty: &str) -> messages::Topic<T> {
+    match qos_of(name, ty) {
+        messages::Qos::Stream => messages::Topic::stream(name),
+        messages::Qos::Command => messages::Topic::command(name),
+    }
+}

@@ -1,0 +1,271 @@
+//! Records topics into an MCAP file that Foxglove opens: depth frames as
+//! `foxglove.RawImage` (`32FC1`, metres), robot poses as `foxglove.PoseInFrame`, everything
+//! else as JSON with a JSON schema. Messages go into compressed chunks as they fill, so a
+//! crash loses at most the chunk being written; a clean stop writes the summary and footer.
+
+use messages::{ActionChunk, DepthFrameHeader, EpisodeEvent, Goal, KeyframeEmbeddingHeader, RobotPose};
+use serde_json::{json, Value};
+use std::borrow::Cow;
+use std::collections::BTreeMap;
+use std::io::{BufWriter, Seek, Write};
+use std::sync::Arc;
+
+#[derive(Debug, thiserror::Error)]
+pub enum LogError {
+    #[error("{path}: {msg}")]
+    File { path: String, msg: String },
+    #[error("mcap: {0}")]
+    Mcap(#[from] mcap::McapError),
+}
+
+/// Standard base64 (RFC 4648) with padding, as Foxglove expects for JSON `bytes` fields.
+pub fn base64(bytes: &[u8]) -> String {
+    const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for c in bytes.chunks(3) {
+        let n = (c[0] as u32) << 16 | (*c.get(1).unwrap_or(&0) as u32) << 8 | *c.get(2).unwrap_or(&0) as u32;
+        out.push(T[(n >> 18) as usize & 63] as char);
+        out.push(T[(n >> 12) as usize & 63] as char);
+        out.push(if c.len() > 1 { T[(n >> 6) as usize & 63] as char } else { '=' });
+        out.push(if c.len() > 2 { T[n as usize & 63] as char } else { '=' });
+    }
+    out
+}
+
+fn time(ns: u64) -> Value {
+    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
+}
+
+fn pose_json(p: &messages::Pose3) -> Value {
+    let [x, y, z] = p.position_m;
+    let [qx, qy, qz, qw] = p.orientation_xyzw;
+    json!({"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}})
+}
+
+/// A message rendered for the log: schema name, schema, JSON body.
+pub trait Loggable {
+    const SCHEMA: &'static str;
+    fn schema() -> Value;
+    fn to_json(&self, payload: &[f32]) -> Value;
+    fn stamp_ns(&self) -> u64;
+}
+
+fn time_schema() -> Value {
+    json!({"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}})
+}
+
+fn pose_schema() -> Value {
+    let xyz = json!({"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}}});
+    let q = json!({"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}, "w": {"type": "number"}}});
+    json!({"type": "object", "properties": {"position": xyz, "orientation": q}})
+}
+
+impl Loggable for DepthFrameHeader {
+    const SCHEMA: &'static str = "foxglove.RawImage";
+    fn schema() -> Value {
+        json!({"title": "foxglove.RawImage", "type": "object", "properties": {
+            "timestamp": time_schema(), "frame_id": {"type": "string"}, "width": {"type": "integer"}, "height": {"type": "integer"},
+            "encoding": {"type": "string"}, "step": {"type": "integer"}, "data": {"type": "string", "contentEncoding": "base64"}}})
+    }
+    fn to_json(&self, payload: &[f32]) -> Value {
+        let bytes: Vec<u8> = payload.iter().flat_map(|v| v.to_le_bytes()).collect();
+        json!({"timestamp": time(self.header.stamp_ns), "frame_id": self.header.frame_id.as_str(), "width": self.intrinsics.width,
+               "height": self.intrinsics.height, "encoding": "32FC1", "step": self.intrinsics.width * 4, "data": base64(&bytes)})
+    }
+    fn stamp_ns(&self) -> u64 {
+        self.header.stamp_ns
+    }
+}
+
+impl Loggable for RobotPose {
+    const SCHEMA: &'static str = "foxglove.PoseInFrame";
+    fn schema() -> Value {
+        json!({"title": "foxglove.PoseInFrame", "type": "object", "properties": {"timestamp": time_schema(), "frame_id": {"type": "string"}, "pose": pose_schema()}})
+    }
+    fn to_json(&self, _: &[f32]) -> Value {
+        json!({"timestamp": time(self.header.stamp_ns), "frame_id": "map", "pose": pose_json(&self.world_from_base)})
+    }
+    fn stamp_ns(&self) -> u64 {
+        self.header.stamp_ns
+    }
+}
+
+impl Loggable for Goal {
+    const SCHEMA: &'static str = "vnt.Goal";
+    fn schema() -> Value {
+        json!({"title": "vnt.Goal", "type": "object", "properties": {"seq": {"type": "integer"}, "timestamp": time_schema(), "goal_id": {"type": "integer"}, "position_m": {"type": "array", "items": {"type": "number"}}}})
+    }
+    fn to_json(&self, _: &[f32]) -> Value {
+        json!({"seq": self.header.seq, "timestamp": time(self.header.stamp_ns), "goal_id": self.goal_id, "position_m": self.position_m})
+    }
+    fn stamp_ns(&self) -> u64 {
+        self.header.stamp_ns
+    }
+}
+
+impl Loggable for ActionChunk {
+    const SCHEMA: &'static str = "vnt.ActionChunk";
+    fn schema() -> Value {
+        json!({"title": "vnt.ActionChunk", "type": "object", "properties": {"seq": {"type": "integer"}, "timestamp": time_schema(), "goal_id": {"type": "integer"},
+               "world_from_base": pose_schema(), "actions": {"type": "array", "items": {"type": "string", "enum": ["STOP", "FORWARD", "TURN_LEFT", "TURN_RIGHT"]}}}})
+    }
+    fn to_json(&self, _: &[f32]) -> Value {
+        let names: Vec<&str> = self.actions().iter().map(|&a| ["STOP", "FORWARD", "TURN_LEFT", "TURN_RIGHT"].get(a as usize).copied().unwrap_or("?")).collect();
+        json!({"seq": self.header.seq, "timestamp": time(self.header.stamp_ns), "goal_id": self.goal_id, "world_from_base": pose_json(&self.world_from_base), "actions": names})
+    }
+    fn stamp_ns(&self) -> u64 {
+        self.header.stamp_ns
+    }
+}
+
+impl Loggable for KeyframeEmbeddingHeader {
+    const SCHEMA: &'static str = "vnt.KeyframeEmbedding";
+    fn schema() -> Value {
+        json!({"title": "vnt.KeyframeEmbedding", "type": "object", "properties": {"seq": {"type": "integer"}, "timestamp": time_schema(), "frame_seq": {"type": "integer"},
+               "world_from_camera": pose_schema(), "tokens": {"type": "integer"}, "dim": {"type": "integer"}, "encoder": {"type": "string"}}})
+    }
+    /// The pose and shape only: the tokens are large and reproducible from the keyframe.
+    fn to_json(&self, _: &[f32]) -> Value {
+        json!({"seq": self.header.seq, "timestamp": time(self.header.stamp_ns), "frame_seq": self.frame_seq, "world_from_camera": pose_json(&self.world_from_camera),
+               "tokens": self.tokens, "dim": self.dim, "encoder": self.encoder.as_str()})
+    }
+    fn stamp_ns(&self) -> u64 {
+        self.header.stamp_ns
+    }
+}
+
+impl Loggable for EpisodeEvent {
+    const SCHEMA: &'static str = "vnt.EpisodeEvent";
+    fn schema() -> Value {
+        json!({"title": "vnt.EpisodeEvent", "type": "object", "properties": {"timestamp": time_schema(), "goal_id": {"type": "integer"}, "kind": {"type": "string"},
+               "success": {"type": "boolean"}, "steps": {"type": "integer"}, "spl": {"type": "number"}, "path_length_m": {"type": "number"}, "geodesic_m": {"type": "number"}}})
+    }
+    fn to_json(&self, _: &[f32]) -> Value {
+        json!({"timestamp": time(self.header.stamp_ns), "goal_id": self.goal_id, "kind": format!("{:?}", self.kind), "success": self.success,
+               "steps": self.steps, "spl": self.spl, "path_length_m": self.path_length_m, "geodesic_m": self.geodesic_m})
+    }
+    fn stamp_ns(&self) -> u64 {
+        self.header.stamp_ns
+    }
+}
+
+/// An MCAP file being written.
+pub struct McapLog<W: Write + Seek> {
+    writer: mcap::Writer<'static, W>,
+    channels: BTreeMap<String, u16>,
+    sequence: u32,
+    pub messages: u64,
+}
+
+impl McapLog<BufWriter<std::fs::File>> {
+    pub fn create(path: &std::path::Path) -> Result<Self, LogError> {
+        let f = std::fs::File::create(path).map_err(|e| LogError::File { path: path.display().to_string(), msg: e.to_string() })?;
+        Self::new(BufWriter::new(f))
+    }
+}
+
+impl<W: Write + Seek> McapLog<W> {
+    pub fn new(w: W) -> Result<Self, LogError> {
+        let writer = mcap::WriteOptions::new().profile("").compression(Some(mcap::Compression::Lz4)).chunk_size(Some(1 << 20)).create(w)?;
+        Ok(Self { writer, channels: BTreeMap::new(), sequence: 0, messages: 0 })
+    }
+
+    /// Logs one message on `topic`; `log_time_ns` is when the logger received it.
+    pub fn log<T: Loggable>(&mut self, topic: &str, m: &T, payload: &[f32], log_time_ns: u64) -> Result<(), LogError> {
+        let id = match self.channels.get(topic) {
+            Some(&id) => id,
+            None => {
+                let schema = mcap::Schema { name: T::SCHEMA.into(), encoding: "jsonschema".into(), data: Cow::Owned(T::schema().to_string().into_bytes()) };
+                let ch = mcap::Channel { topic: topic.into(), schema: Some(Arc::new(schema)), message_encoding: "json".into(), metadata: BTreeMap::new() };
+                let id = self.writer.add_channel(&ch)?;
+                self.channels.insert(topic.to_string(), id);
+                id
+            }
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        let body = m.to_json(payload).to_string();
+        let header = mcap::records::MessageHeader { channel_id: id, sequence: self.sequence, log_time: log_time_ns, publish_time: m.stamp_ns() };
+        self.writer.write_to_known_channel(&header, body.as_bytes())?;
+        self.messages += 1;
+        Ok(())
+    }
+
+    /// Writes the summary and footer.
+    pub fn finish(mut self) -> Result<(), LogError> {
+        self.writer.finish()?;
+        Ok(())
+    }
+}
+
+/// Per-topic message counts and time range of a log.
+#[derive(Debug, serde::Serialize)]
+pub struct LogInfo {
+    pub messages: u64,
+    pub start_ns: u64,
+    pub end_ns: u64,
+    /// (topic, schema, count)
+    pub channels: Vec<(String, String, u64)>,
+    /// Whether the file has its summary (cleanly finished).
+    pub finished: bool,
+}
+
+pub fn info(path: &std::path::Path) -> Result<LogInfo, LogError> {
+    let bytes = std::fs::read(path).map_err(|e| LogError::File { path: path.display().to_string(), msg: e.to_string() })?;
+    let finished = mcap::read::Summary::read(&bytes).ok().flatten().is_some();
+    let mut counts: BTreeMap<(String, String), u64> = BTreeMap::new();
+    let (mut start, mut end, mut n) = (u64::MAX, 0, 0);
+    // Reading message by message also works on a file cut short by a crash.
+    for m in mcap::MessageStream::new(&bytes).map_err(|e| LogError::File { path: path.display().to_string(), msg: e.to_string() })? {
+        let m = match m {
+            Ok(m) => m,
+            Err(_) if !finished => break,
+            Err(e) => return Err(LogError::File { path: path.display().to_string(), msg: e.to_string() }),
+        };
+        let schema = m.channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default();
+        *counts.entry((m.channel.topic.clone(), schema)).or_default() += 1;
+        start = start.min(m.log_time);
+        end = end.max(m.log_time);
+        n += 1;
+    }
+    Ok(LogInfo { messages: n, start_ns: if n == 0 { 0 } else { start }, end_ns: end, channels: counts.into_iter().map(|((t, s), c)| (t, s, c)).collect(), finished })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn base64_matches_rfc4648_vectors() {
+        for (i, o) in [("", ""), ("f", "Zg=="), ("fo", "Zm8="), ("foo", "Zm9v"), ("foob", "Zm9vYg=="), ("fooba", "Zm9vYmE="), ("foobar", "Zm9vYmFy")] {
+            assert_eq!(base64(i.as_bytes()), o);
+        }
+    }
+
+    #[test]
+    fn a_log_reads_back_with_its_schemas_and_counts() {
+        let path = std::env::temp_dir().join(format!("vnt-log-{}.mcap", std::process::id()));
+        let mut log = McapLog::create(&path).expect("create");
+        let pose = RobotPose { world_from_base: messages::Pose3::planar(1.0, 2.0, 0.0, 0.5), ..Default::default() };
+        for t in 0..3 {
+            log.log("robot/pose", &pose, &[], 10 + t).expect("log");
+        }
+        let mut d = DepthFrameHeader::default();
+        d.intrinsics.width = 2;
+        d.intrinsics.height = 1;
+        log.log("camera/depth", &d, &[1.0, 2.0], 20).expect("log");
+        log.finish().expect("finish");
+        let i = info(&path).expect("info");
+        assert!(i.finished);
+        assert_eq!(i.messages, 4);
+        assert_eq!((i.start_ns, i.end_ns), (10, 20));
+        assert!(i.channels.contains(&("robot/pose".into(), "foxglove.PoseInFrame".into(), 3)));
+        assert!(i.channels.contains(&("camera/depth".into(), "foxglove.RawImage".into(), 1)));
+        // The depth body decodes to the metres written.
+        let bytes = std::fs::read(&path).expect("read");
+        let m = mcap::MessageStream::new(&bytes).expect("stream").filter_map(|m| m.ok()).find(|m| m.channel.topic == "camera/depth").expect("depth");
+        let v: Value = serde_json::from_slice(&m.data).expect("json");
+        assert_eq!(v["encoding"], "32FC1");
+        assert_eq!(v["data"], base64(&[1.0f32.to_le_bytes(), 2.0f32.to_le_bytes()].concat()));
+        let _ = std::fs::remove_file(&path);
+    }
+}

@@ -1,0 +1,95 @@
+//! The simulated robot: a depth camera on a differential base in a `sim` world. It renders a
+//! frame after every executed action (and when reset), optionally first plays out a recorded
+//! exploration (the trajectory that builds the planner's spatial context), and executes the
+//! discrete actions it receives.
+
+use crate::{header, pose3};
+use messages::{CameraIntrinsics, DepthFrameHeader, RobotPose};
+use sim::rng::Rng;
+use sim::{Action, CameraConfig, DepthRenderer, NavGrid, Pose2, World};
+use transport::Clock;
+
+pub struct SimCamera {
+    pub world: World,
+    pub nav: NavGrid,
+    renderer: DepthRenderer,
+    pub pose: Pose2,
+    seq: u64,
+    rng: Rng,
+    noise: bool,
+}
+
+/// One rendered observation.
+pub struct Observation {
+    pub depth: DepthFrameHeader,
+    pub pixels_m: Vec<f32>,
+    pub pose: RobotPose,
+}
+
+impl SimCamera {
+    pub fn new(world: World, start: Pose2, camera: CameraConfig, seed: u64, noise: bool) -> Self {
+        let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
+        Self { world, nav, renderer: DepthRenderer::new(camera), pose: start, seq: 0, rng: Rng::new(seed), noise }
+    }
+
+    pub fn pixels(&self) -> usize {
+        let k = self.renderer.config.intrinsics;
+        (k.width * k.height) as usize
+    }
+
+    /// Moves the robot without simulating the motion (episode start, bag replay).
+    pub fn teleport(&mut self, pose: Pose2) {
+        self.pose = pose;
+    }
+
+    /// Executes one action with the simulator's collision handling; returns whether it
+    /// collided.
+    pub fn execute(&mut self, a: Action) -> bool {
+        let s = sim::robot::step(&self.nav, self.pose, a);
+        self.pose = s.pose;
+        s.collided
+    }
+
+    /// Renders the current view, stamped by `clock`.
+    pub fn observe(&mut self, clock: &Clock) -> Observation {
+        self.seq += 1;
+        let img = self.renderer.render(&self.world, self.pose.x, self.pose.y, self.pose.heading, if self.noise { Some(&mut self.rng) } else { None });
+        let k = self.renderer.config.intrinsics;
+        let h = header(self.seq, clock, "camera_optical");
+        let world_from_camera = pose3(self.pose, self.renderer.config.mount_height_m);
+        Observation {
+            depth: DepthFrameHeader {
+                header: h,
+                intrinsics: CameraIntrinsics { width: k.width, height: k.height, fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy },
+                world_from_camera,
+            },
+            pixels_m: img.depth_m,
+            pose: RobotPose { header: messages::Header { frame_id: messages::Name32::new("base_link"), ..h }, world_from_base: pose3(self.pose, 0.0) },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_carry_the_pose_and_pass_validation() {
+        let world = sim::procgen::generate(sim::procgen::Split::Val, 0, &Default::default());
+        let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
+        let comp = nav.component_sizes.iter().enumerate().max_by_key(|(_, &s)| s).map(|(i, _)| i as u32).expect("a component");
+        let start = sim::episodes::random_free_point(&nav, comp, &mut Rng::new(1)).map(|(x, y)| Pose2::new(x, y, 0.3)).expect("free point");
+        let mut cam = SimCamera::new(world, start, CameraConfig::default(), 0, false);
+        let o = cam.observe(&Clock::sim(5));
+        assert_eq!(o.pixels_m.len(), cam.pixels());
+        assert!(o.depth.validate(&o.pixels_m).expect("valid") > 0);
+        assert_eq!(o.depth.header.stamp_ns, 5);
+        assert!((o.pose.world_from_base.yaw() - 0.3).abs() < 1e-9);
+        assert!((o.depth.world_from_camera.position_m[2] - 0.6).abs() < 1e-12);
+        // A turn changes the heading by 30 degrees and the next frame's sequence number.
+        cam.execute(Action::TurnLeft);
+        let o2 = cam.observe(&Clock::sim(6));
+        assert_eq!(o2.depth.header.seq, o.depth.header.seq + 1);
+        assert!((o2.pose.world_from_base.yaw() - (0.3 + 30f64.to_radians())).abs() < 1e-9);
+    }
+}
