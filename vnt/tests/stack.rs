@@ -1,0 +1,229 @@
+//! Multi-process tests of the stack: real `vnt launch` supervisors and real node processes,
+//! observed from this (separate) process over iceoryx2 and zenoh.
+
+use messages::{topics, DepthFrameHeader};
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{channel, Receiver};
+use std::time::{Duration, Instant};
+
+const VNT: &str = env!("CARGO_BIN_EXE_vnt");
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn unique(tag: &str) -> String {
+    format!("it{}{}", tag, std::process::id() % 100_000)
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("port")
+}
+
+struct Launched {
+    child: Child,
+    lines: Receiver<String>,
+    seen: Vec<String>,
+}
+
+impl Launched {
+    fn start(manifest: &str, dir: &std::path::Path) -> Self {
+        let path = dir.join("stack.toml");
+        std::fs::write(&path, manifest).expect("manifest");
+        let mut child = Command::new(VNT).arg("launch").arg(&path).current_dir(repo()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("vnt launch");
+        let (tx, rx) = channel();
+        for pipe in [child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>)].into_iter().flatten() {
+            let tx = tx.clone();
+            std::thread::spawn(move || {
+                for l in BufReader::new(pipe).lines().map_while(Result::ok) {
+                    let _ = tx.send(l);
+                }
+            });
+        }
+        Self { child, lines: rx, seen: vec![] }
+    }
+
+    /// Waits for a launcher line containing `needle`; returns it.
+    fn expect_line(&mut self, needle: &str, timeout: Duration) -> String {
+        let t0 = Instant::now();
+        if let Some(l) = self.seen.iter().find(|l| l.contains(needle)) {
+            return l.clone();
+        }
+        while t0.elapsed() < timeout {
+            if let Ok(l) = self.lines.recv_timeout(Duration::from_millis(100)) {
+                self.seen.push(l.clone());
+                if l.contains(needle) {
+                    return l;
+                }
+            }
+        }
+        panic!("no line with {needle:?} within {timeout:?}; output so far:\n{}", self.seen.join("\n"));
+    }
+
+    fn pid_of(&mut self, verb: &str, node: &str) -> i32 {
+        let l = self.expect_line(&format!("{verb} {node} (pid "), Duration::from_secs(30));
+        let p = l.split("(pid ").nth(1).and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next()).expect("pid");
+        p.parse().expect("pid number")
+    }
+
+    fn signal(&self, sig: i32) {
+        // SAFETY: kill(2) on a child we spawned.
+        unsafe {
+            libc::kill(self.child.id() as i32, sig);
+        }
+    }
+
+    fn wait(mut self, timeout: Duration) -> (i32, Vec<String>) {
+        let t0 = Instant::now();
+        loop {
+            if let Some(s) = self.child.try_wait().expect("wait") {
+                while let Ok(l) = self.lines.recv_timeout(Duration::from_millis(200)) {
+                    self.seen.push(l);
+                }
+                return (s.code().unwrap_or(-1), std::mem::take(&mut self.seen));
+            }
+            while let Ok(l) = self.lines.try_recv() {
+                self.seen.push(l);
+            }
+            if t0.elapsed() > timeout {
+                let _ = self.child.kill();
+                panic!("launcher still running after {timeout:?}:\n{}", self.seen.join("\n"));
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Launched {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            self.signal(libc::SIGTERM);
+            std::thread::sleep(Duration::from_secs(2));
+            let _ = self.child.kill();
+        }
+    }
+}
+
+fn receive_frames(sub: &transport::Subscriber<DepthFrameHeader>, n: usize, timeout: Duration) -> Vec<u64> {
+    let t0 = Instant::now();
+    let mut seqs = vec![];
+    while seqs.len() < n && t0.elapsed() < timeout {
+        if let Some(m) = sub.recv_timeout(Duration::from_millis(200)).expect("recv") {
+            m.header().validate(m.payload()).expect("valid frame");
+            assert_eq!(m.payload().len(), 160 * 272);
+            assert!(m.is_zero_copy());
+            seqs.push(m.header().header.seq);
+        }
+    }
+    assert!(seqs.len() >= n, "received {} of {n} frames within {timeout:?}", seqs.len());
+    seqs
+}
+
+#[test]
+fn launched_stack_streams_restarts_a_killed_node_and_stops_with_a_valid_log() {
+    let stack = unique("s");
+    let dir = std::env::temp_dir().join(&stack);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let mcap = dir.join("log.mcap");
+    let manifest = format!(
+        r#"
+[stack]
+name = "{stack}"
+grace_period_s = 5.0
+external = ["robot/action", "robot/reset"]
+
+[[node]]
+name = "cam"
+cmd = "{VNT}"
+args = ["node", "sim_camera", "--world", "procgen:val:0", "--idle-hz", "20"]
+publishes = ["camera/depth", "robot/pose", "controller/episodes"]
+subscribes = ["robot/action", "robot/reset"]
+after = ["log"]
+restart = "on-failure"
+backoff_s = 0.2
+
+[[node]]
+name = "log"
+cmd = "{VNT}"
+args = ["node", "logger", "--out", "{}", "--topic", "camera/depth", "--topic", "robot/pose"]
+subscribes = ["camera/depth", "robot/pose"]
+"#,
+        mcap.display()
+    );
+    let mut l = Launched::start(&manifest, &dir);
+    let ctx = transport::Context::new(&transport::Backend::Iceoryx2, &stack, "test_subscriber").expect("ctx");
+    let sub = ctx.subscriber(topics::DEPTH).expect("sub");
+    let pid = l.pid_of("started", "cam");
+    let before = receive_frames(&sub, 5, Duration::from_secs(30));
+    assert!(before.windows(2).all(|w| w[1] > w[0]), "sequence numbers increase: {before:?}");
+    // Kill the camera: the supervisor restarts it and the same subscriber hears it again.
+    unsafe {
+        libc::kill(pid, libc::SIGKILL);
+    }
+    let new_pid = l.pid_of("restarted", "cam");
+    assert_ne!(new_pid, pid);
+    while sub.try_recv().expect("drain").is_some() {}
+    let after = receive_frames(&sub, 5, Duration::from_secs(30));
+    // A new process counts from 1 again.
+    assert!(after.iter().any(|&s| s < *before.last().expect("frames")), "frames after restart: {after:?}");
+    // SIGINT: orderly shutdown, exit code 130, and a finished MCAP file.
+    l.signal(libc::SIGINT);
+    let (code, lines) = l.wait(Duration::from_secs(30));
+    assert_eq!(code, 130, "{}", lines.join("\n"));
+    let info = nodes::logger::info(&mcap).expect("mcap info");
+    assert!(info.finished, "summary written");
+    let depth = info.channels.iter().find(|c| c.0 == "camera/depth").expect("depth channel");
+    assert_eq!(depth.1, "foxglove.RawImage");
+    assert!(depth.2 >= 5, "{info:?}");
+    assert!(info.channels.iter().any(|c| c.0 == "robot/pose" && c.1 == "foxglove.PoseInFrame" && c.2 > 0));
+    // Keep the file for the CI's check with the official mcap reader.
+    if let Ok(keep) = std::env::var("VNT_KEEP_MCAP") {
+        std::fs::copy(&mcap, keep).expect("copy mcap");
+    }
+}
+
+#[test]
+fn the_bridge_serves_a_remote_monitor_process_over_zenoh() {
+    let stack = unique("b");
+    let dir = std::env::temp_dir().join(&stack);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let port = free_port();
+    let manifest = format!(
+        r#"
+[stack]
+name = "{stack}"
+external = ["robot/action", "robot/reset"]
+
+[[node]]
+name = "cam"
+cmd = "{VNT}"
+args = ["node", "sim_camera", "--world", "procgen:val:1", "--idle-hz", "10"]
+publishes = ["camera/depth", "robot/pose", "controller/episodes"]
+subscribes = ["robot/action", "robot/reset"]
+
+[[node]]
+name = "bridge"
+cmd = "{VNT}"
+args = ["node", "bridge", "--listen", "tcp/127.0.0.1:{port}", "--preview-hz", "5"]
+subscribes = ["robot/pose", "camera/depth", "controller/episodes"]
+"#
+    );
+    let mut l = Launched::start(&manifest, &dir);
+    l.expect_line("bridge: stack", Duration::from_secs(30));
+    // A separate process, a zenoh client, watches the robot through the bridge.
+    let out = Command::new(VNT)
+        .args(["monitor", "--connect", &format!("tcp/127.0.0.1:{port}"), "--stack", &stack, "--seconds", "6"])
+        .output()
+        .expect("vnt monitor");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
+    let live: Vec<&str> = text.lines().filter(|l| l.contains("pose") && !l.contains("pose   0.0 Hz")).collect();
+    assert!(!live.is_empty(), "the monitor saw no pose:\n{text}");
+    assert!(text.contains("x="), "{text}");
+    assert!(text.lines().any(|l| l.contains("preview") && l.contains("68x40")), "no 68x40 depth preview:\n{text}");
+    l.signal(libc::SIGTERM);
+    let (code, lines) = l.wait(Duration::from_secs(30));
+    assert_eq!(code, 130, "{}", lines.join("\n"));
+}
