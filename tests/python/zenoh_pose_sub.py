@@ -1,0 +1,52 @@
+"""A zenoh client in Python (eclipse-zenoh from PyPI) that receives the robot pose bridged by
+the `bridge` node and decodes the project's wire format (messages/src/codec.rs)."""
+import argparse
+import json
+import struct
+import sys
+import time
+
+import zenoh
+
+
+def decode_pose(b: bytes):
+    # b"VNT" | tag u8 (2 = RobotPose) | version u8 | header (seq u64, stamp u64, frame 32 B) | pose
+    assert b[:3] == b"VNT", b[:3]
+    assert b[3] == 2, f"tag {b[3]}"
+    seq, stamp = struct.unpack_from("<QQ", b, 5)
+    x, y, z, qx, qy, qz, qw = struct.unpack_from("<7d", b, 5 + 16 + 32)
+    return seq, stamp, (x, y, z), (qx, qy, qz, qw)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--connect", required=True)
+    ap.add_argument("--stack", required=True)
+    ap.add_argument("--count", type=int, default=3)
+    ap.add_argument("--timeout", type=float, default=30.0)
+    a = ap.parse_args()
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([a.connect]))
+    session = zenoh.open(conf)
+    sub = session.declare_subscriber(f"vnt/{a.stack}/robot/pose")
+    got = []
+    t0 = time.time()
+    while len(got) < a.count and time.time() - t0 < a.timeout:
+        s = sub.try_recv()
+        if s is None:
+            time.sleep(0.02)
+            continue
+        seq, stamp, p, q = decode_pose(s.payload.to_bytes())
+        assert abs(sum(v * v for v in q) - 1.0) < 1e-6, q
+        got.append(seq)
+    session.close()
+    if len(got) < a.count:
+        print(f"zenoh (python): only {len(got)} poses within {a.timeout} s", file=sys.stderr)
+        return 1
+    print(f"zenoh (python): received {len(got)} robot poses from vnt/{a.stack}/robot/pose, seq {got}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
