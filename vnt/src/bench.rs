@@ -19,6 +19,14 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 5)]
         repeats: usize,
     },
+    /// One-way latency (p50, p99) of 174 KB / 600 KB / 4 MB depth frames over iceoryx2,
+    /// zenoh on loopback and a Unix-domain-socket copy.
+    Ipc {
+        #[arg(long, default_value_t = 300)]
+        messages: usize,
+        #[arg(long, default_value_t = 100.0)]
+        rate_hz: f64,
+    },
     /// Depth frames per second on one core and exploration runs per minute.
     Sim {
         #[arg(long, default_value_t = 3000)]
@@ -32,6 +40,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
     match cmd {
         BenchCmd::Perception { frames, encoder } => bench_perception(frames, &encoder)?,
         BenchCmd::Planner { repeats } => bench_planner(repeats)?,
+        BenchCmd::Ipc { messages, rate_hz } => crate::bench_ipc::bench_ipc(messages, rate_hz)?,
         BenchCmd::Sim { frames, runs } => {
             let world = generate(Split::Val, 0, &ProcgenConfig::default());
             let nav = world.nav_grid(ROBOT_RADIUS_M);

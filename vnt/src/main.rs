@@ -1,6 +1,7 @@
 //! `vnt`: the project's command line.
 
 mod bench;
+mod bench_ipc;
 mod cmd_data;
 mod cmd_sim;
 mod cmd_stack;
