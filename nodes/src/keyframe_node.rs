@@ -35,7 +35,7 @@ mod tests {
     fn a_repeated_view_is_kept_once_and_a_new_one_again() {
         let world = sim::procgen::generate(sim::procgen::Split::Val, 1, &Default::default());
         let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
-        let comp = nav.component_sizes.iter().enumerate().max_by_key(|(_, &s)| s).map(|(i, _)| i as u32).expect("component");
+        let comp = nav.largest_component().expect("component");
         let (x, y) = sim::episodes::random_free_point(&nav, comp, &mut sim::rng::Rng::new(3)).expect("free");
         let mut cam = SimCamera::new(world, sim::Pose2::new(x, y, 0.0), sim::CameraConfig::default(), 0, false);
         let mut stage = KeyframeStage::new(KeyframeConfig::default());

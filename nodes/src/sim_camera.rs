@@ -77,7 +77,7 @@ mod tests {
     fn frames_carry_the_pose_and_pass_validation() {
         let world = sim::procgen::generate(sim::procgen::Split::Val, 0, &Default::default());
         let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
-        let comp = nav.component_sizes.iter().enumerate().max_by_key(|(_, &s)| s).map(|(i, _)| i as u32).expect("a component");
+        let comp = nav.largest_component().expect("a component");
         let start = sim::episodes::random_free_point(&nav, comp, &mut Rng::new(1)).map(|(x, y)| Pose2::new(x, y, 0.3)).expect("free point");
         let mut cam = SimCamera::new(world, start, CameraConfig::default(), 0, false);
         let o = cam.observe(&Clock::sim(5));

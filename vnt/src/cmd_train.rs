@@ -114,11 +114,15 @@ pub struct EvalArgs {
     pub out: PathBuf,
     #[arg(long, default_value = "VNT-PA")]
     pub method: String,
+    /// Zero every keyframe feature at inference (does the planner use what keyframes saw?).
+    #[arg(long)]
+    pub zero_features: bool,
 }
 
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let dev = models::cpu_device();
-    let model = models::planner::VntPa::load(&a.weights, &dev)?;
+    let mut model = models::planner::VntPa::load(&a.weights, &dev)?;
+    model.config.poses_only |= a.zero_features;
     let bags = BagSet::load(&a.bags)?;
     let mut eps = EpisodeSet::load(&a.episodes)?;
     if let Some(n) = a.limit {

@@ -116,6 +116,6 @@ fn run(a: Args) -> anyhow::Result<()> {
 
 fn first_free(world: &sim::World) -> sim::Pose2 {
     let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
-    let comp = nav.component_sizes.iter().enumerate().max_by_key(|(_, &s)| s).map(|(i, _)| i as u32).unwrap_or(0);
+    let comp = nav.largest_component().unwrap_or(0);
     sim::episodes::random_free_point(&nav, comp, &mut sim::rng::Rng::new(0)).map(|(x, y)| sim::Pose2::new(x, y, 0.0)).unwrap_or(sim::Pose2::new(0.0, 0.0, 0.0))
 }
