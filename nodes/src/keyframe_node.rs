@@ -31,25 +31,27 @@ mod tests {
     use super::*;
     use crate::sim_camera::SimCamera;
 
+    /// Streaming the frames of a recorded exploration through the node's stage keeps exactly
+    /// the keyframes the offline pipeline stored with the validation bags.
     #[test]
-    fn a_repeated_view_is_kept_once_and_a_new_one_again() {
-        let world = sim::procgen::generate(sim::procgen::Split::Val, 1, &Default::default());
-        let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
-        let comp = nav.largest_component().expect("component");
-        let (x, y) = sim::episodes::random_free_point(&nav, comp, &mut sim::rng::Rng::new(3)).expect("free");
-        let mut cam = SimCamera::new(world, sim::Pose2::new(x, y, 0.0), sim::CameraConfig::default(), 0, false);
+    fn the_stream_stage_keeps_the_offline_keyframes_of_a_validation_bag() {
+        let bags = pipeline::bags::BagSet::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/val_bags_v1.json")).expect("val bags");
+        let bag = &bags.bags[0];
+        let mut cam = SimCamera::new(bags.world(bag.world_index), bag.pose(0), sim::CameraConfig::default(), 0, false);
         let mut stage = KeyframeStage::new(KeyframeConfig::default());
         let clock = transport::Clock::sim(0);
-        let o = cam.observe(&clock);
-        assert!(stage.offer(&o.depth, &o.pixels_m).expect("offer"), "the first frame is always new");
-        let o = cam.observe(&clock);
-        assert!(!stage.offer(&o.depth, &o.pixels_m).expect("offer"), "the same view adds nothing");
-        // Turning around sees other space.
-        for _ in 0..6 {
-            cam.execute(sim::Action::TurnLeft);
+        let mut kept = vec![];
+        for i in 0..bag.poses.len() {
+            cam.teleport(bag.pose(i));
+            let o = cam.observe(&clock);
+            if stage.offer(&o.depth, &o.pixels_m).expect("offer") {
+                kept.push(i);
+            }
         }
+        assert_eq!(kept, bag.keyframes);
+        assert_eq!((stage.offered as usize, stage.kept as usize), (bag.poses.len(), bag.keyframes.len()));
+        // Offering the last view again adds nothing.
         let o = cam.observe(&clock);
-        assert!(stage.offer(&o.depth, &o.pixels_m).expect("offer"));
-        assert_eq!((stage.offered, stage.kept), (3, 2));
+        assert!(!stage.offer(&o.depth, &o.pixels_m).expect("offer"));
     }
 }
