@@ -13,6 +13,7 @@ pub struct PlannerCore {
     dim: usize,
     poses: Vec<[f32; 3]>,
     features: Vec<f32>,
+    frame_seqs: Vec<u64>,
     cached: Option<(u64, [f64; 2], usize, GoalContext)>,
     /// Goal-aware contexts computed (for tests and logs).
     pub contexts_built: usize,
@@ -29,21 +30,38 @@ pub enum PlanError {
 impl PlannerCore {
     pub fn new(model: VntPa, dev: Device, tokens: usize) -> Self {
         let dim = model.config.d_token;
-        Self { model, dev, tokens, dim, poses: vec![], features: vec![], cached: None, contexts_built: 0 }
+        Self { model, dev, tokens, dim, poses: vec![], features: vec![], frame_seqs: vec![], cached: None, contexts_built: 0 }
     }
 
     pub fn context_len(&self) -> usize {
         self.poses.len()
     }
 
-    /// Adds one keyframe (its camera pose `x, y, heading` and patch tokens) to the context.
-    pub fn add_keyframe(&mut self, pose: [f32; 3], tokens: &[f32]) -> Result<(), PlanError> {
+    /// Adds one keyframe (the camera frame's sequence number, its pose `x, y, heading` and
+    /// its patch tokens) to the context.
+    pub fn add_keyframe(&mut self, frame_seq: u64, pose: [f32; 3], tokens: &[f32]) -> Result<(), PlanError> {
         if tokens.len() != self.tokens * self.dim {
             return Err(PlanError::EmbeddingSize { got: tokens.len(), tokens: self.tokens, dim: self.dim });
         }
         self.poses.push(pose);
         self.features.extend_from_slice(tokens);
+        self.frame_seqs.push(frame_seq);
         Ok(())
+    }
+
+    /// Keeps only the keyframes of camera frames `1..=last_seq` (the exploration), dropping
+    /// views the robot took since. Returns how many were dropped.
+    pub fn keep_frames_up_to(&mut self, last_seq: u64) -> usize {
+        let per = self.tokens * self.dim;
+        let keep: Vec<usize> = (0..self.poses.len()).filter(|&i| self.frame_seqs[i] <= last_seq).collect();
+        let dropped = self.poses.len() - keep.len();
+        if dropped > 0 {
+            self.poses = keep.iter().map(|&i| self.poses[i]).collect();
+            self.features = keep.iter().flat_map(|&i| self.features[i * per..(i + 1) * per].to_vec()).collect();
+            self.frame_seqs = keep.iter().map(|&i| self.frame_seqs[i]).collect();
+            self.cached = None;
+        }
+        dropped
     }
 
     fn goal_context(&mut self, goal_id: u64, goal: [f64; 2]) -> Result<GoalContext, PlanError> {
@@ -99,18 +117,22 @@ mod tests {
     fn plans_need_context_and_reuse_the_goal_context() {
         let mut p = core();
         assert!(matches!(p.plan(1, [1.0, 1.0], [0.0, 0.0, 0.0]), Err(PlanError::EmptyContext)));
-        assert!(matches!(p.add_keyframe([0.0; 3], &[0.0; 5]), Err(PlanError::EmbeddingSize { got: 5, .. })));
-        p.add_keyframe([0.0, 0.0, 0.0], &vec![0.1; 256 * 32]).expect("keyframe");
+        assert!(matches!(p.add_keyframe(1, [0.0; 3], &[0.0; 5]), Err(PlanError::EmbeddingSize { got: 5, .. })));
+        p.add_keyframe(1, [0.0, 0.0, 0.0], &vec![0.1; 256 * 32]).expect("keyframe");
         let a = p.plan(1, [2.0, 0.0], [0.0, 0.0, 0.0]).expect("plan");
         assert_eq!(a.len(), 8);
         assert!(a.iter().all(|&x| x < 4));
         // Same goal, same context: no new goal-aware context. Same query: same chunk.
         let b = p.plan(1, [2.0, 0.0], [0.0, 0.0, 0.0]).expect("plan");
-        assert_eq!((a, p.contexts_built), (b, 1));
+        assert_eq!((a.clone(), p.contexts_built), (b, 1));
         // A new keyframe or a new goal rebuilds it.
-        p.add_keyframe([1.0, 0.0, 0.0], &vec![0.2; 256 * 32]).expect("keyframe");
+        p.add_keyframe(7, [1.0, 0.0, 0.0], &vec![0.2; 256 * 32]).expect("keyframe");
         p.plan(1, [2.0, 0.0], [0.5, 0.0, 0.0]).expect("plan");
         p.plan(2, [2.0, 1.0], [0.5, 0.0, 0.0]).expect("plan");
         assert_eq!(p.contexts_built, 3);
+        // Dropping the robot's own views restores the exploration context and its plan.
+        assert_eq!(p.keep_frames_up_to(5), 1);
+        assert_eq!(p.context_len(), 1);
+        assert_eq!(p.plan(1, [2.0, 0.0], [0.0, 0.0, 0.0]).expect("plan"), a);
     }
 }

@@ -227,3 +227,47 @@ subscribes = ["robot/pose", "camera/depth", "controller/episodes"]
     let (code, lines) = l.wait(Duration::from_secs(30));
     assert_eq!(code, 130, "{}", lines.join("\n"));
 }
+
+/// The demo stack (seven processes, live rendering, filtering and encoding) gives the same
+/// episodes, to the step, as the in-process evaluation on the cached pipeline.
+#[test]
+fn the_demo_stack_reproduces_the_in_process_evaluation() {
+    let stack = unique("d");
+    let dir = std::env::temp_dir().join(&stack);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let results = dir.join("results.json");
+    let manifest = std::fs::read_to_string(repo().join("launch/demo.toml"))
+        .expect("demo manifest")
+        .replace("name = \"demo\"", &format!("name = \"{stack}\""))
+        .replace("\"--limit\", \"4\"", "\"--limit\", \"2\"")
+        .replace("runs/demo-stack.json", &results.display().to_string())
+        .replace("runs/demo.mcap", &dir.join("demo.mcap").display().to_string())
+        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()));
+    let l = Launched::start(&manifest, &dir);
+    let (code, lines) = l.wait(Duration::from_secs(300));
+    assert_eq!(code, 0, "{}", lines.join("\n"));
+    assert!(lines.iter().any(|l| l.contains("exploration context complete")), "{}", lines.join("\n"));
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&results).expect("results")).expect("json");
+    let stack_eps = v["episodes"].as_array().expect("episodes").clone();
+    assert_eq!(stack_eps.len(), 2);
+
+    // The same two episodes in process, from a feature cache of the same bag.
+    let bags = pipeline::bags::BagSet::load(&repo().join("data/val_bags_v1.json")).expect("bags");
+    let eps = pipeline::bags::EpisodeSet::load(&repo().join("data/val_episodes_v1.json")).expect("episodes");
+    let sub = pipeline::bags::BagSet { bags: vec![bags.bags[0].clone()], ..bags.clone() };
+    let chosen: Vec<sim::Episode> = eps.episodes.iter().filter(|e| e.bag == 0).take(2).map(|e| sim::Episode { bag: 0, ..e.clone() }).collect();
+    let one = pipeline::bags::EpisodeSet { episodes: chosen, ..eps.clone() };
+    let dev = models::cpu_device();
+    let enc = models::encoder::PatchEncoder::load(&repo().join("models/weights/encoder-patch-cnn-v1.bpk"), dev.clone()).expect("encoder");
+    let cache = pipeline::cache::build_cache(&sub, &enc, false, &|_| {}).expect("cache");
+    let model = models::planner::VntPa::load(&repo().join("models/weights/vnt-pa-cpu.bpk"), &dev).expect("planner");
+    let traces = pipeline::eval::evaluate(&model, &one, &sub, &cache, &Default::default(), &dev, &|_| {});
+    for (s, t) in stack_eps.iter().zip(&traces) {
+        let r = &t.result;
+        assert_eq!(s["id"].as_str(), Some(r.id.as_str()));
+        assert_eq!(s["success"].as_bool(), Some(r.success), "{s} vs {r:?}");
+        assert_eq!(s["steps"].as_u64(), Some(r.steps as u64), "{s} vs {r:?}");
+        let d = s["final_geodesic_m"].as_f64().expect("final distance");
+        assert!((d - r.final_geodesic_m).abs() < 1e-3, "{s} vs {r:?}");
+    }
+}

@@ -16,6 +16,11 @@ struct Args {
     /// Weights; the config is read from NAME.json beside them.
     #[arg(long, default_value = "models/weights/vnt-pa-cpu.bpk")]
     weights: std::path::PathBuf,
+    /// Keep adding the robot's own keyframes after the exploration (the paper's "robot views"
+    /// context extension, Table II). By default the context is the exploration's keyframes:
+    /// those of camera frames up to the "context ready" event.
+    #[arg(long)]
+    robot_views: bool,
 }
 
 /// Runs the node with command-line `args` (the first is the program name).
@@ -33,6 +38,8 @@ fn run(a: Args) -> anyhow::Result<()> {
     let embeddings = ctx.subscriber::<KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
     let poses = ctx.subscriber::<RobotPose>(c.topic(topics::ROBOT_POSE)?)?;
     let goals = ctx.subscriber::<Goal>(c.topic(topics::GOAL)?)?;
+    let events = ctx.subscriber::<messages::EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
+    let mut exploration_end: Option<u64> = None;
     let mut out = ctx.publisher(c.topic(topics::ACTIONS)?, PublisherOptions::default())?;
     let clock = Clock::Wall;
     let mut robot: Option<RobotPose> = None;
@@ -43,8 +50,20 @@ fn run(a: Args) -> anyhow::Result<()> {
             let h = *m.header();
             h.validate(m.payload()).with_context(|| format!("topic {}: embedding {}", embeddings.topic(), h.header.seq))?;
             let p = &h.world_from_camera;
-            core.add_keyframe([p.position_m[0] as f32, p.position_m[1] as f32, p.yaw() as f32], m.payload())
+            if exploration_end.is_some_and(|end| h.frame_seq > end) {
+                continue;
+            }
+            core.add_keyframe(h.frame_seq, [p.position_m[0] as f32, p.position_m[1] as f32, p.yaw() as f32], m.payload())
                 .with_context(|| format!("topic {}: embedding {}", embeddings.topic(), h.header.seq))?;
+        }
+        while let Some(m) = events.try_recv()? {
+            let e = *m.header();
+            if e.kind == messages::EpisodeEventKind::ContextReady && !a.robot_views {
+                // The camera numbers its frames from 1; the exploration was frames 1..=steps.
+                exploration_end = Some(e.steps as u64);
+                let dropped = core.keep_frames_up_to(e.steps as u64);
+                eprintln!("planner: exploration context complete: {} keyframes ({dropped} later views dropped)", core.context_len());
+            }
         }
         if let Some(m) = poses.latest()? {
             robot = Some(*m.header());
