@@ -12,11 +12,13 @@ pub struct EpisodeTracker<'a> {
     pub steps: usize,
     pub path_length_m: f64,
     pub pose: Pose2,
+    /// Every pose of the episode, from the start.
+    pub path: Vec<Pose2>,
 }
 
 impl<'a> EpisodeTracker<'a> {
     pub fn new(nav: &NavGrid, episode: &'a Episode) -> Self {
-        Self { episode, field: DistanceField::compute(nav, (episode.goal[0], episode.goal[1])), steps: 0, path_length_m: 0.0, pose: episode.start }
+        Self { episode, field: DistanceField::compute(nav, (episode.goal[0], episode.goal[1])), steps: 0, path_length_m: 0.0, pose: episode.start, path: vec![episode.start] }
     }
 
     /// Records the pose that followed one executed action.
@@ -24,6 +26,7 @@ impl<'a> EpisodeTracker<'a> {
         self.steps += 1;
         self.path_length_m += ((p.x - self.pose.x).powi(2) + (p.y - self.pose.y).powi(2)).sqrt();
         self.pose = p;
+        self.path.push(p);
     }
 
     /// STOP counts as a step, as in Habitat.

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 /// The demo manifest, embedded so that `vnt demo` needs nothing but the repository data.
-pub const DEMO_MANIFEST: &str = include_str!("../../launch/demo.toml");
+pub const DEMO_MANIFEST: &str = include_str!("../../launch/sim_nav.toml");
 
 #[derive(clap::Args)]
 pub struct LaunchArgs {
@@ -35,17 +35,57 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
     std::process::exit(run_plan(&plan)?);
 }
 
-/// The demo stack from the embedded manifest.
-pub fn demo_stack() -> anyhow::Result<()> {
-    let plan = launch::parse(DEMO_MANIFEST, "launch/demo.toml (embedded)", std::path::Path::new("."), &launch::manifest::resolve_program)?;
+/// The demo stack from the embedded manifest, on the chosen validation bag, then the
+/// top-down pictures of the paths.
+pub fn demo_stack(a: crate::cmd_train::DemoArgs) -> anyhow::Result<()> {
+    let bags = pipeline::bags::BagSet::load(&a.bags)?;
+    let bag = bags.bags.get(a.bag).with_context(|| format!("--bag {}: {} has {} bags", a.bag, a.bags.display(), bags.bags.len()))?;
+    let mut text = DEMO_MANIFEST
+        .replace("\"--bag\", \"0\"", &format!("\"--bag\", \"{}\"", a.bag))
+        .replace("procgen:val:0", &format!("procgen:val:{}", bag.world_index))
+        .replace("models/weights/vnt-pa-cpu.bpk", &a.weights.display().to_string())
+        .replace("models/weights/encoder-patch-cnn-v1.bpk", &a.encoder.display().to_string())
+        .replace("data/val_bags_v1.json", &a.bags.display().to_string())
+        .replace("data/val_episodes_v1.json", &a.episode_set.display().to_string());
+    if let Some(n) = a.episodes {
+        text = text.replace("\"--limit\", \"3\"", &format!("\"--limit\", \"{n}\""));
+    }
+    let plan = launch::parse(&text, "launch/sim_nav.toml (embedded)", std::path::Path::new("."), &launch::manifest::resolve_program)?;
     std::fs::create_dir_all("runs").context("creating runs/")?;
     let code = run_plan(&plan)?;
     if code == 0 {
         if let Ok(i) = nodes::logger::info(std::path::Path::new("runs/demo.mcap")) {
             eprintln!("demo: runs/demo.mcap holds {} messages on {} topics (finished: {})", i.messages, i.channels.len(), i.finished);
         }
+        draw_paths(&bags, &a.episode_set, a.bag, std::path::Path::new("runs/demo-stack.json"), &a.out)?;
     }
     std::process::exit(code);
+}
+
+/// Draws every episode of a controller results file: keyframes (blue), expert (orange),
+/// planner (magenta).
+fn draw_paths(bags: &pipeline::bags::BagSet, episode_set: &std::path::Path, bag_index: usize, results: &std::path::Path, out: &std::path::Path) -> anyhow::Result<()> {
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(results).with_context(|| format!("reading {}", results.display()))?)?;
+    let bag = &bags.bags[bag_index];
+    let world = bags.world(bag.world_index);
+    let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
+    let kfs: Vec<sim::Pose2> = bag.keyframes.iter().map(|&i| bag.pose(i)).collect();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let eps = v["episodes"].as_array().cloned().unwrap_or_default();
+    let paths = v["paths"].as_array().cloned().unwrap_or_default();
+    let set = pipeline::bags::EpisodeSet::load(episode_set).ok();
+    for (e, p) in eps.iter().zip(paths) {
+        let id = e["id"].as_str().unwrap_or("episode");
+        let Some(ep) = set.as_ref().and_then(|s| s.episodes.iter().find(|x| x.id == id)) else { continue };
+        let path: Vec<sim::Pose2> = p.as_array().into_iter().flatten().filter_map(|q| Some(sim::Pose2::new(q[0].as_f64()?, q[1].as_f64()?, q[2].as_f64()?))).collect();
+        let field = sim::DistanceField::compute(&nav, (ep.goal[0], ep.goal[1]));
+        let expert = sim::expert::rollout(&nav, &field, ep.start, 500).poses;
+        let ov = sim::render::Overlay { exploration: None, keyframes: Some(&kfs), paths: vec![(expert.as_slice(), [230, 150, 40]), (path.as_slice(), [200, 30, 160])], start: Some(ep.start), goal: Some(ep.goal) };
+        let png = out.join(format!("{id}.png"));
+        sim::render::top_down(&world, &nav, &ov, 2).save(&png).with_context(|| format!("writing {}", png.display()))?;
+    }
+    eprintln!("demo: paths drawn in {}/<episode>.png (orange: expert, magenta: VNT-PA, blue: keyframes)", out.display());
+    Ok(())
 }
 
 #[derive(clap::Subcommand)]

@@ -149,9 +149,12 @@ pub struct DemoArgs {
     /// Run the episodes in this process instead of as the multi-process stack (and draw them).
     #[arg(long)]
     pub in_process: bool,
-    /// Number of validation episodes.
-    #[arg(long, default_value_t = 20)]
-    pub episodes: usize,
+    /// Number of validation episodes (in process: 20; the stack: the manifest's 3).
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// The stack: which validation bag (and so which world) to replay and navigate.
+    #[arg(long, default_value_t = 0)]
+    pub bag: usize,
     /// Skip this many episodes of the fixed set first.
     #[arg(long, default_value_t = 0)]
     pub offset: usize,
@@ -174,7 +177,7 @@ pub fn demo(a: DemoArgs) -> anyhow::Result<()> {
     let model = models::planner::VntPa::load(&a.weights, &dev)?;
     let bags = BagSet::load(&a.bags)?;
     let all = EpisodeSet::load(&a.episode_set)?;
-    let chosen: Vec<_> = all.episodes.iter().skip(a.offset).take(a.episodes).cloned().collect();
+    let chosen: Vec<_> = all.episodes.iter().skip(a.offset).take(a.episodes.unwrap_or(20)).cloned().collect();
     anyhow::ensure!(!chosen.is_empty(), "no episodes selected from {}", a.episode_set.display());
     // Only the bags these episodes use.
     let mut used: Vec<usize> = chosen.iter().map(|e| e.bag).collect();

@@ -67,7 +67,7 @@ fn main() -> anyhow::Result<()> {
         Cmd::Bench { cmd } => bench::run(cmd),
         Cmd::Train(a) => cmd_train::train(a),
         Cmd::Demo(a) if a.in_process => cmd_train::demo(a),
-        Cmd::Demo(_) => cmd_stack::demo_stack(),
+        Cmd::Demo(a) => cmd_stack::demo_stack(a),
         Cmd::Launch(a) => cmd_stack::launch(a),
         Cmd::Node { name, args } => {
             let mut argv = vec![std::ffi::OsString::from(format!("vnt node {name}"))];

@@ -228,7 +228,7 @@ subscribes = ["robot/pose", "camera/depth", "controller/episodes"]
     assert_eq!(code, 130, "{}", lines.join("\n"));
 }
 
-/// The demo stack (seven processes, live rendering, filtering and encoding) gives the same
+/// The demo stack (seven processes, three episodes, live rendering, filtering and encoding) gives the same
 /// episodes, to the step, as the in-process evaluation on the cached pipeline.
 #[test]
 fn the_demo_stack_reproduces_the_in_process_evaluation() {
@@ -236,10 +236,10 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
     let dir = std::env::temp_dir().join(&stack);
     std::fs::create_dir_all(&dir).expect("tmp");
     let results = dir.join("results.json");
-    let manifest = std::fs::read_to_string(repo().join("launch/demo.toml"))
+    let manifest = std::fs::read_to_string(repo().join("launch/sim_nav.toml"))
         .expect("demo manifest")
         .replace("name = \"demo\"", &format!("name = \"{stack}\""))
-        .replace("\"--limit\", \"4\"", "\"--limit\", \"2\"")
+
         .replace("runs/demo-stack.json", &results.display().to_string())
         .replace("runs/demo.mcap", &dir.join("demo.mcap").display().to_string())
         .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()));
@@ -249,13 +249,13 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
     assert!(lines.iter().any(|l| l.contains("exploration context complete")), "{}", lines.join("\n"));
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&results).expect("results")).expect("json");
     let stack_eps = v["episodes"].as_array().expect("episodes").clone();
-    assert_eq!(stack_eps.len(), 2);
+    assert_eq!(stack_eps.len(), 3);
 
-    // The same two episodes in process, from a feature cache of the same bag.
+    // The same three episodes in process, from a feature cache of the same bag.
     let bags = pipeline::bags::BagSet::load(&repo().join("data/val_bags_v1.json")).expect("bags");
     let eps = pipeline::bags::EpisodeSet::load(&repo().join("data/val_episodes_v1.json")).expect("episodes");
     let sub = pipeline::bags::BagSet { bags: vec![bags.bags[0].clone()], ..bags.clone() };
-    let chosen: Vec<sim::Episode> = eps.episodes.iter().filter(|e| e.bag == 0).take(2).map(|e| sim::Episode { bag: 0, ..e.clone() }).collect();
+    let chosen: Vec<sim::Episode> = eps.episodes.iter().filter(|e| e.bag == 0).take(3).map(|e| sim::Episode { bag: 0, ..e.clone() }).collect();
     let one = pipeline::bags::EpisodeSet { episodes: chosen, ..eps.clone() };
     let dev = models::cpu_device();
     let enc = models::encoder::PatchEncoder::load(&repo().join("models/weights/encoder-patch-cnn-v1.bpk"), dev.clone()).expect("encoder");

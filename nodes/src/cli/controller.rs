@@ -100,6 +100,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut last_pose_seq = 0u64;
     let mut goal_seq = 0u64;
     let mut results = vec![];
+    let mut paths: Vec<Vec<[f64; 3]>> = vec![];
     for (k, ep) in episodes.iter().enumerate() {
         let goal_id = k as u64 + 1;
         let h = Header { seq: goal_id, stamp_ns: clock.now_ns(), frame_id: messages::Name32::new("map") };
@@ -158,11 +159,12 @@ fn run(a: Args) -> anyhow::Result<()> {
         )?;
         eprintln!("controller: {} {} in {} steps, SPL {:.3}, {:.2} m from the goal", ep.id, if r.success { "SUCCESS" } else { "failure" }, r.steps, r.spl, r.final_geodesic_m);
         results.push(r);
+        paths.push(tracker.path.iter().map(|p| [p.x, p.y, p.heading]).collect());
     }
     let table = sim::episodes::table(&results);
     println!("{}", sim::episodes::table_markdown("VNT-PA (stack)", &table));
     if let Some(p) = &a.results {
-        std::fs::write(p, serde_json::to_string_pretty(&serde_json::json!({"table": table, "episodes": results}))?).with_context(|| format!("writing {}", p.display()))?;
+        std::fs::write(p, serde_json::to_string_pretty(&serde_json::json!({"table": table, "episodes": results, "paths": paths, "bag": a.bag}))?).with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())
 }
