@@ -20,6 +20,7 @@ pub mod keyframe_node;
 pub mod logger;
 pub mod planner_node;
 pub mod sim_camera;
+pub mod tum;
 
 use anyhow::Context as _;
 use messages::Topic;

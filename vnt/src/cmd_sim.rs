@@ -9,6 +9,19 @@ use std::path::PathBuf;
 
 #[derive(Subcommand)]
 pub enum SimCmd {
+    /// Writes an exploration bag's frames as a TUM RGB-D layout sequence (16-bit depth PNGs
+    /// x 5000, depth.txt, groundtruth.txt): input for the `depth_replay` node.
+    Tum {
+        #[arg(long, default_value = "data/val_bags_v1.json")]
+        bags: std::path::PathBuf,
+        #[arg(long, default_value_t = 0)]
+        bag: usize,
+        /// Only the first N frames.
+        #[arg(long)]
+        frames: Option<usize>,
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
     /// Renders one depth frame to a PNG.
     Render {
         #[arg(long, default_value = "val:0")]
@@ -68,6 +81,23 @@ pub enum SimCmd {
 
 pub fn run(cmd: SimCmd) -> anyhow::Result<()> {
     match cmd {
+        SimCmd::Tum { bags, bag, frames, out } => {
+            let set = pipeline::bags::BagSet::load(&bags)?;
+            let b = set.bags.get(bag).with_context(|| format!("{}: no bag {bag}", bags.display()))?;
+            let world = set.world(b.world_index);
+            let cam = sim::CameraConfig::default();
+            let r = sim::DepthRenderer::new(cam.clone());
+            let n = frames.unwrap_or(b.poses.len()).min(b.poses.len());
+            let seq: Vec<_> = (0..n)
+                .map(|i| {
+                    let p = b.pose(i);
+                    let img = r.render(&world, p.x, p.y, p.heading, None);
+                    (i as f64 / 30.0, messages::Pose3::planar(p.x, p.y, cam.mount_height_m, p.heading), img.width, img.height, img.depth_m)
+                })
+                .collect();
+            nodes::tum::write_sequence(&out, &seq)?;
+            println!("{}", serde_json::json!({"out": out, "frames": n, "world": b.world}));
+        }
         SimCmd::Render { world, x, y, heading, out } => {
             let w = parse_world(&world)?;
             let nav = w.nav_grid(ROBOT_RADIUS_M);

@@ -271,3 +271,30 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
         assert!((d - r.final_geodesic_m).abs() < 1e-3, "{s} vs {r:?}");
     }
 }
+
+/// A TUM-layout recording of a validation bag, replayed by `depth_replay` in place of the
+/// sim camera, builds the same spatial context as the offline pipeline (up to the 0.2 mm
+/// depth quantisation of the PNGs).
+#[test]
+fn a_replayed_tum_sequence_builds_the_planners_context() {
+    let stack = unique("r");
+    let dir = std::env::temp_dir().join(&stack);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let seq = dir.join("tum");
+    let out = Command::new(VNT).args(["sim", "tum", "--bag", "0", "--out"]).arg(&seq).current_dir(repo()).output().expect("vnt sim tum");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let manifest = std::fs::read_to_string(repo().join("launch/replay.toml"))
+        .expect("replay manifest")
+        .replace("name = \"replay\"\nexternal", &format!("name = \"{stack}\"\nexternal"))
+        .replace("runs/tum-val0", &seq.display().to_string())
+        .replace("runs/replay.mcap", &dir.join("replay.mcap").display().to_string());
+    let mut l = Launched::start(&manifest, &dir);
+    let line = l.expect_line("exploration context complete", Duration::from_secs(120));
+    let n: usize = line.split("complete: ").nth(1).and_then(|s| s.split(' ').next()).and_then(|s| s.parse().ok()).expect("keyframe count");
+    let bags = pipeline::bags::BagSet::load(&repo().join("data/val_bags_v1.json")).expect("bags");
+    let offline = bags.bags[0].keyframes.len();
+    assert!(n.abs_diff(offline) <= 2, "replayed context has {n} keyframes, the offline pipeline {offline}");
+    l.signal(libc::SIGINT);
+    let (code, lines) = l.wait(Duration::from_secs(30));
+    assert_eq!(code, 130, "{}", lines.join("\n"));
+}

@@ -2,6 +2,7 @@
 
 pub mod bridge;
 pub mod controller;
+pub mod depth_replay;
 pub mod encoder;
 pub mod keyframe_filter;
 pub mod logger;
@@ -13,6 +14,7 @@ pub fn run(name: &str, args: Vec<std::ffi::OsString>) -> anyhow::Result<()> {
     match name {
         "bridge" => bridge::main_from(args),
         "controller" => controller::main_from(args),
+        "depth_replay" => depth_replay::main_from(args),
         "encoder" => encoder::main_from(args),
         "keyframe_filter" => keyframe_filter::main_from(args),
         "logger" => logger::main_from(args),
@@ -22,4 +24,4 @@ pub fn run(name: &str, args: Vec<std::ffi::OsString>) -> anyhow::Result<()> {
     }
 }
 
-pub const NAMES: &[&str] = &["bridge", "controller", "encoder", "keyframe_filter", "logger", "planner", "sim_camera"];
+pub const NAMES: &[&str] = &["bridge", "controller", "depth_replay", "encoder", "keyframe_filter", "logger", "planner", "sim_camera"];
