@@ -25,7 +25,11 @@ pub enum PlanError {
     EmbeddingSize { got: usize, tokens: usize, dim: usize },
     #[error("the spatial context is empty: no keyframe embedding received yet")]
     EmptyContext,
+    #[error("context file {path}: {msg}")]
+    ContextFile { path: String, msg: String },
 }
+
+const CONTEXT_MAGIC: &[u8; 8] = b"VNTCTX\x00\x01";
 
 impl PlannerCore {
     pub fn new(model: VntPa, dev: Device, tokens: usize) -> Self {
@@ -42,6 +46,10 @@ impl PlannerCore {
     pub fn add_keyframe(&mut self, frame_seq: u64, pose: [f32; 3], tokens: &[f32]) -> Result<(), PlanError> {
         if tokens.len() != self.tokens * self.dim {
             return Err(PlanError::EmbeddingSize { got: tokens.len(), tokens: self.tokens, dim: self.dim });
+        }
+        // A restored context meets the same keyframes again when the exploration is replayed.
+        if self.frame_seqs.iter().zip(&self.poses).any(|(&s, p)| s == frame_seq && *p == pose) {
+            return Ok(());
         }
         self.poses.push(pose);
         self.features.extend_from_slice(tokens);
@@ -62,6 +70,60 @@ impl PlannerCore {
             self.cached = None;
         }
         dropped
+    }
+
+    /// Writes the context (and where the exploration ended, if known) to `path`, atomically:
+    /// a crash mid-write leaves the previous file.
+    pub fn save(&self, path: &std::path::Path, exploration_end: Option<u64>) -> Result<(), PlanError> {
+        let err = |e: std::io::Error| PlanError::ContextFile { path: path.display().to_string(), msg: e.to_string() };
+        let mut b = Vec::with_capacity(32 + self.features.len() * 4 + self.poses.len() * 20);
+        b.extend_from_slice(CONTEXT_MAGIC);
+        b.extend_from_slice(&(self.tokens as u32).to_le_bytes());
+        b.extend_from_slice(&(self.dim as u32).to_le_bytes());
+        b.extend_from_slice(&(self.poses.len() as u64).to_le_bytes());
+        b.extend_from_slice(&exploration_end.unwrap_or(u64::MAX).to_le_bytes());
+        let per = self.tokens * self.dim;
+        for i in 0..self.poses.len() {
+            b.extend_from_slice(&self.frame_seqs[i].to_le_bytes());
+            self.poses[i].iter().for_each(|v| b.extend_from_slice(&v.to_le_bytes()));
+            self.features[i * per..(i + 1) * per].iter().for_each(|v| b.extend_from_slice(&v.to_le_bytes()));
+        }
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, &b).map_err(err)?;
+        std::fs::rename(&tmp, path).map_err(err)
+    }
+
+    /// Replaces the context by the one saved in `path`; returns the saved exploration end.
+    pub fn load(&mut self, path: &std::path::Path) -> Result<Option<u64>, PlanError> {
+        let bad = |msg: String| PlanError::ContextFile { path: path.display().to_string(), msg };
+        let b = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
+        if b.len() < 32 || &b[..8] != CONTEXT_MAGIC {
+            return Err(bad("not a planner context file (bad magic)".into()));
+        }
+        let u32_at = |o: usize| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]) as usize;
+        let u64_at = |o: usize| u64::from_le_bytes(b[o..o + 8].try_into().unwrap_or([0; 8]));
+        let (tokens, dim, n, end) = (u32_at(8), u32_at(12), u64_at(16) as usize, u64_at(24));
+        if (tokens, dim) != (self.tokens, self.dim) {
+            return Err(bad(format!("{tokens} tokens x {dim}, the planner takes {} x {}", self.tokens, self.dim)));
+        }
+        let per = tokens * dim;
+        let rec = 8 + 12 + per * 4;
+        if b.len() != 32 + n * rec {
+            return Err(bad(format!("{} bytes, {n} keyframes need {}", b.len(), 32 + n * rec)));
+        }
+        let f32_at = |o: usize| f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
+        let (mut poses, mut features, mut seqs) = (Vec::with_capacity(n), Vec::with_capacity(n * per), Vec::with_capacity(n));
+        for i in 0..n {
+            let o = 32 + i * rec;
+            seqs.push(u64_at(o));
+            poses.push([f32_at(o + 8), f32_at(o + 12), f32_at(o + 16)]);
+            features.extend((0..per).map(|k| f32_at(o + 20 + 4 * k)));
+        }
+        if features.iter().chain(poses.iter().flatten()).any(|v| !v.is_finite()) {
+            return Err(bad("non-finite values".into()));
+        }
+        (self.poses, self.features, self.frame_seqs, self.cached) = (poses, features, seqs, None);
+        Ok((end != u64::MAX).then_some(end))
     }
 
     fn goal_context(&mut self, goal_id: u64, goal: [f64; 2]) -> Result<GoalContext, PlanError> {
@@ -134,5 +196,25 @@ mod tests {
         assert_eq!(p.keep_frames_up_to(5), 1);
         assert_eq!(p.context_len(), 1);
         assert_eq!(p.plan(1, [2.0, 0.0], [0.0, 0.0, 0.0]).expect("plan"), a);
+    }
+
+    #[test]
+    fn a_saved_context_restores_the_same_plans_and_bad_files_are_named() {
+        let mut p = core();
+        p.add_keyframe(3, [0.5, -0.25, 1.0], &(0..256 * 32).map(|i| (i % 17) as f32 * 0.01).collect::<Vec<_>>()).expect("keyframe");
+        p.add_keyframe(9, [1.5, 0.75, -2.0], &vec![0.3; 256 * 32]).expect("keyframe");
+        let path = std::env::temp_dir().join(format!("vnt-ctx-{}.bin", std::process::id()));
+        p.save(&path, Some(42)).expect("save");
+        let mut q = PlannerCore { model: p.model.clone(), dev: p.dev.clone(), ..core() };
+        assert_eq!(q.load(&path).expect("load"), Some(42));
+        assert_eq!(q.context_len(), 2);
+        q.add_keyframe(9, [1.5, 0.75, -2.0], &vec![0.3; 256 * 32]).expect("duplicate");
+        assert_eq!(q.context_len(), 2, "a keyframe already in the context is not added twice");
+        assert_eq!(q.plan(5, [3.0, 1.0], [0.0, 0.0, 0.3]).expect("plan"), p.plan(5, [3.0, 1.0], [0.0, 0.0, 0.3]).expect("plan"));
+        std::fs::write(&path, b"garbage").expect("write");
+        let e = q.load(&path).expect_err("garbage").to_string();
+        assert!(e.contains(&path.display().to_string()) && e.contains("bad magic"), "{e}");
+        assert_eq!(q.context_len(), 2, "a failed load keeps the context");
+        let _ = std::fs::remove_file(&path);
     }
 }

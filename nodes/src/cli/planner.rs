@@ -21,6 +21,10 @@ struct Args {
     /// those of camera frames up to the "context ready" event.
     #[arg(long)]
     robot_views: bool,
+    /// Persist the spatial context here after every change and restore it at start, so that
+    /// a restarted planner keeps its memory of the building.
+    #[arg(long)]
+    context_file: Option<std::path::PathBuf>,
 }
 
 /// Runs the node with command-line `args` (the first is the program name).
@@ -40,12 +44,17 @@ fn run(a: Args) -> anyhow::Result<()> {
     let goals = ctx.subscriber::<Goal>(c.topic(topics::GOAL)?)?;
     let events = ctx.subscriber::<messages::EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
     let mut exploration_end: Option<u64> = None;
+    if let Some(path) = a.context_file.as_ref().filter(|p| p.exists()) {
+        exploration_end = core.load(path)?;
+        eprintln!("planner: restored {} keyframes from {}", core.context_len(), path.display());
+    }
     let mut out = ctx.publisher(c.topic(topics::ACTIONS)?, PublisherOptions::default())?;
     let clock = Clock::Wall;
     let mut robot: Option<RobotPose> = None;
     loop {
         ctx.wait(Duration::from_secs(1))?;
         // Context first, so a goal is planned with every keyframe that arrived before it.
+        let before = core.context_len();
         while let Some(m) = embeddings.try_recv()? {
             let h = *m.header();
             h.validate(m.payload()).with_context(|| format!("topic {}: embedding {}", embeddings.topic(), h.header.seq))?;
@@ -63,6 +72,14 @@ fn run(a: Args) -> anyhow::Result<()> {
                 exploration_end = Some(e.steps as u64);
                 let dropped = core.keep_frames_up_to(e.steps as u64);
                 eprintln!("planner: exploration context complete: {} keyframes ({dropped} later views dropped)", core.context_len());
+                if let Some(path) = &a.context_file {
+                    core.save(path, exploration_end)?;
+                }
+            }
+        }
+        if core.context_len() != before {
+            if let Some(path) = &a.context_file {
+                core.save(path, exploration_end)?;
             }
         }
         if let Some(m) = poses.latest()? {
