@@ -129,3 +129,13 @@ pub fn evaluate(model: &VntPa, episodes: &EpisodeSet, bags: &BagSet, cache: &Fea
     out.sort_by_key(|(i, _)| *i);
     out.into_iter().map(|(_, t)| t).collect()
 }
+
+/// Draws one episode top-down: the bag's keyframes (blue), the expert's path (orange) and
+/// `path` (magenta), start and goal.
+pub fn draw_episode(world: &sim::World, nav: &sim::NavGrid, bag: &crate::bags::Bag, ep: &sim::Episode, path: &[Pose2], png: &std::path::Path) -> crate::Result<()> {
+    let field = DistanceField::compute(nav, (ep.goal[0], ep.goal[1]));
+    let expert = sim::expert::rollout(nav, &field, ep.start, MAX_EPISODE_STEPS).poses;
+    let kfs: Vec<Pose2> = bag.keyframes.iter().map(|&i| bag.pose(i)).collect();
+    let ov = sim::render::Overlay { exploration: None, keyframes: Some(&kfs), paths: vec![(expert.as_slice(), [230, 150, 40]), (path, [200, 30, 160])], start: Some(ep.start), goal: Some(ep.goal) };
+    sim::render::top_down(world, nav, &ov, 2).save(png).map_err(|e| crate::PipelineError::Format { path: png.display().to_string(), msg: e.to_string() })
+}

@@ -27,6 +27,8 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 100.0)]
         rate_hz: f64,
     },
+    /// Latency of every hop and end to end inside the running demo stack.
+    Stack(crate::cmd_stack::BenchStackArgs),
     /// Depth frames per second on one core and exploration runs per minute.
     Sim {
         #[arg(long, default_value_t = 3000)]
@@ -40,6 +42,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
     match cmd {
         BenchCmd::Perception { frames, encoder } => bench_perception(frames, &encoder)?,
         BenchCmd::Planner { repeats } => bench_planner(repeats)?,
+        BenchCmd::Stack(a) => crate::cmd_stack::bench_stack(a)?,
         BenchCmd::Ipc { messages, rate_hz } => crate::bench_ipc::bench_ipc(messages, rate_hz)?,
         BenchCmd::Sim { frames, runs } => {
             let world = generate(Split::Val, 0, &ProcgenConfig::default());

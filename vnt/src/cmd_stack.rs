@@ -69,7 +69,6 @@ fn draw_paths(bags: &pipeline::bags::BagSet, episode_set: &std::path::Path, bag_
     let bag = &bags.bags[bag_index];
     let world = bags.world(bag.world_index);
     let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
-    let kfs: Vec<sim::Pose2> = bag.keyframes.iter().map(|&i| bag.pose(i)).collect();
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let eps = v["episodes"].as_array().cloned().unwrap_or_default();
     let paths = v["paths"].as_array().cloned().unwrap_or_default();
@@ -78,11 +77,7 @@ fn draw_paths(bags: &pipeline::bags::BagSet, episode_set: &std::path::Path, bag_
         let id = e["id"].as_str().unwrap_or("episode");
         let Some(ep) = set.as_ref().and_then(|s| s.episodes.iter().find(|x| x.id == id)) else { continue };
         let path: Vec<sim::Pose2> = p.as_array().into_iter().flatten().filter_map(|q| Some(sim::Pose2::new(q[0].as_f64()?, q[1].as_f64()?, q[2].as_f64()?))).collect();
-        let field = sim::DistanceField::compute(&nav, (ep.goal[0], ep.goal[1]));
-        let expert = sim::expert::rollout(&nav, &field, ep.start, 500).poses;
-        let ov = sim::render::Overlay { exploration: None, keyframes: Some(&kfs), paths: vec![(expert.as_slice(), [230, 150, 40]), (path.as_slice(), [200, 30, 160])], start: Some(ep.start), goal: Some(ep.goal) };
-        let png = out.join(format!("{id}.png"));
-        sim::render::top_down(&world, &nav, &ov, 2).save(&png).with_context(|| format!("writing {}", png.display()))?;
+        pipeline::eval::draw_episode(&world, &nav, bag, ep, &path, &out.join(format!("{id}.png")))?;
     }
     eprintln!("demo: paths drawn in {}/<episode>.png (orange: expert, magenta: VNT-PA, blue: keyframes)", out.display());
     Ok(())
@@ -174,5 +169,115 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
             last_tick = Instant::now();
         }
     }
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct BenchStackArgs {
+    /// Episodes to run through the stack while measuring.
+    #[arg(long, default_value_t = 1)]
+    pub episodes: usize,
+}
+
+fn stats_us(v: &mut Vec<f64>) -> serde_json::Value {
+    if v.is_empty() {
+        return serde_json::json!(null);
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    serde_json::json!({"n": v.len(), "p50_us": q(0.5), "p99_us": q(0.99), "max_us": v[v.len() - 1]})
+}
+
+/// `vnt bench stack`: runs the demo stack and measures, from every message's stamp (all
+/// stamped by the wall clock of one host), the latency of each hop and the end-to-end
+/// latency from a robot pose (published with its depth frame) to the action it causes.
+pub fn bench_stack(a: BenchStackArgs) -> anyhow::Result<()> {
+    use messages::topics;
+    let stack = format!("bench{}", std::process::id());
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let text = DEMO_MANIFEST
+        .replace("name = \"demo\"", &format!("name = \"{stack}\""))
+        .replace("\"--limit\", \"3\"", &format!("\"--limit\", \"{}\"", a.episodes))
+        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{port}"))
+        .replace("runs/demo.mcap", "runs/bench-stack.mcap")
+        .replace("runs/demo-stack.json", "runs/bench-stack.json");
+    let plan = launch::parse(&text, "launch/sim_nav.toml (embedded)", std::path::Path::new("."), &launch::manifest::resolve_program)?;
+    let ctx = transport::Context::new(&transport::Backend::Iceoryx2, &stack, "bench_observer")?;
+    let depth = ctx.subscriber(topics::DEPTH)?;
+    let keyframes = ctx.subscriber(topics::KEYFRAMES)?;
+    let embeddings = ctx.subscriber(topics::EMBEDDINGS)?;
+    let poses = ctx.subscriber(topics::ROBOT_POSE)?;
+    let goals = ctx.subscriber(topics::GOAL)?;
+    let chunks = ctx.subscriber(topics::ACTIONS)?;
+    let actions = ctx.subscriber(topics::ROBOT_ACTION)?;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let s2 = stop.clone();
+    let sup = std::thread::spawn(move || launch::supervise(&plan, &s2, &mut |m| eprintln!("launch: {m}")));
+    let clock = transport::Clock::Wall;
+    let now_us = |stamp: u64| (clock.now_ns().saturating_sub(stamp)) as f64 / 1e3;
+    let (mut h_depth, mut h_kf, mut h_emb, mut h_pose) = (vec![], vec![], vec![], vec![]);
+    let (mut pose_to_goal, mut goal_to_plan, mut plan_to_action, mut e2e) = (vec![], vec![], vec![], vec![]);
+    let mut last_pose_stamp: Option<u64> = None;
+    // goal seq -> (pose stamp, goal stamp); then chunk stamp.
+    let mut pending: std::collections::HashMap<u64, (u64, u64)> = Default::default();
+    let mut awaiting_action: Option<(u64, u64)> = None; // (pose stamp, chunk stamp)
+    while !sup.is_finished() {
+        ctx.wait(Duration::from_millis(100))?;
+        while let Some(m) = depth.try_recv()? {
+            h_depth.push(now_us(m.header().header.stamp_ns));
+        }
+        while let Some(m) = keyframes.try_recv()? {
+            h_kf.push(now_us(m.header().header.stamp_ns));
+        }
+        while let Some(m) = embeddings.try_recv()? {
+            h_emb.push(now_us(m.header().header.stamp_ns));
+        }
+        while let Some(m) = poses.try_recv()? {
+            h_pose.push(now_us(m.header().header.stamp_ns));
+            last_pose_stamp = Some(m.header().header.stamp_ns);
+        }
+        while let Some(m) = goals.try_recv()? {
+            let g = m.header().header;
+            if let Some(p) = last_pose_stamp {
+                pose_to_goal.push(g.stamp_ns.saturating_sub(p) as f64 / 1e3);
+                pending.insert(g.seq, (p, g.stamp_ns));
+            }
+        }
+        while let Some(m) = chunks.try_recv()? {
+            let c = m.header().header;
+            if let Some((p, g)) = pending.remove(&c.seq) {
+                goal_to_plan.push(c.stamp_ns.saturating_sub(g) as f64 / 1e3);
+                awaiting_action = Some((p, c.stamp_ns));
+            }
+        }
+        while let Some(m) = actions.try_recv()? {
+            let t = m.header().header.stamp_ns;
+            if let Some((p, c)) = awaiting_action.take() {
+                plan_to_action.push(t.saturating_sub(c) as f64 / 1e3);
+                e2e.push(t.saturating_sub(p) as f64 / 1e3);
+            }
+        }
+    }
+    let outcome = sup.join().map_err(|_| anyhow::anyhow!("supervisor panicked"))??;
+    stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    let j = serde_json::json!({
+        "bench": "stack",
+        "outcome": format!("{outcome:?}"),
+        "transport_hops_to_observer": {
+            "camera/depth (sim_camera -> observer)": stats_us(&mut h_depth),
+            "robot/pose (sim_camera -> observer)": stats_us(&mut h_pose),
+        },
+        "pipeline_from_frame_stamp": {
+            "perception/keyframes (frame -> keyframe_filter out -> observer)": stats_us(&mut h_kf),
+            "perception/embeddings (frame -> encoder out -> observer)": stats_us(&mut h_emb),
+        },
+        "control_loop": {
+            "robot pose -> goal request (controller)": stats_us(&mut pose_to_goal),
+            "goal request -> action chunk (planner, incl. inference)": stats_us(&mut goal_to_plan),
+            "action chunk -> robot action (controller)": stats_us(&mut plan_to_action),
+            "end_to_end: pose with its depth frame -> the action it causes": stats_us(&mut e2e),
+        }
+    });
+    println!("{}", serde_json::to_string_pretty(&j)?);
     Ok(())
 }

@@ -117,6 +117,9 @@ pub struct EvalArgs {
     /// Zero every keyframe feature at inference (does the planner use what keyframes saw?).
     #[arg(long)]
     pub zero_features: bool,
+    /// Draw the first N episodes' paths as top-down PNGs into --out.
+    #[arg(long, default_value_t = 12)]
+    pub png: usize,
 }
 
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
@@ -137,6 +140,12 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let results: Vec<_> = traces.iter().map(|t| t.result.clone()).collect();
     let table = sim::episodes::table(&results);
     std::fs::create_dir_all(&a.out)?;
+    for (ep, t) in eps.episodes.iter().zip(&traces).take(a.png) {
+        let bag = &bags.bags[ep.bag];
+        let world = bags.world(bag.world_index);
+        let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
+        pipeline::eval::draw_episode(&world, &nav, bag, ep, &t.path, &a.out.join(format!("{}.png", ep.id)))?;
+    }
     let md = sim::episodes::table_markdown(&a.method, &table);
     std::fs::write(a.out.join("table.md"), &md)?;
     std::fs::write(a.out.join("results.json"), serde_json::to_string_pretty(&serde_json::json!({"method": a.method, "table": table, "episodes": results, "wall_s": t.elapsed().as_secs_f64()}))?)?;
@@ -211,18 +220,7 @@ pub fn demo(a: DemoArgs) -> anyhow::Result<()> {
         let bag = &sub.bags[ep.bag];
         let world = sub.world(bag.world_index);
         let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
-        let field = sim::DistanceField::compute(&nav, (ep.goal[0], ep.goal[1]));
-        let expert = sim::expert::rollout(&nav, &field, ep.start, 500).poses;
-        let kfs: Vec<sim::Pose2> = bag.keyframes.iter().map(|&i| bag.pose(i)).collect();
-        let ov = sim::render::Overlay {
-            exploration: None,
-            keyframes: Some(&kfs),
-            paths: vec![(expert.as_slice(), [230, 150, 40]), (t.path.as_slice(), [200, 30, 160])],
-            start: Some(ep.start),
-            goal: Some(ep.goal),
-        };
-        let png = a.out.join(format!("{}.png", ep.id));
-        sim::render::top_down(&world, &nav, &ov, 2).save(&png).with_context(|| format!("writing {}", png.display()))?;
+        pipeline::eval::draw_episode(&world, &nav, bag, ep, &t.path, &a.out.join(format!("{}.png", ep.id)))?;
     }
     let results: Vec<_> = traces.iter().map(|t| t.result.clone()).collect();
     let table = sim::episodes::table(&results);
