@@ -298,3 +298,72 @@ fn a_replayed_tum_sequence_builds_the_planners_context() {
     let (code, lines) = l.wait(Duration::from_secs(30));
     assert_eq!(code, 130, "{}", lines.join("\n"));
 }
+
+/// A remote zenoh peer (this test process) can publish into the stack only where the bridge
+/// allows it, and a malformed message is rejected without stopping the bridge.
+#[test]
+fn remote_peers_publish_only_where_the_bridge_allows_and_garbage_is_rejected() {
+    use zenoh::Wait;
+    for allow in [false, true] {
+        let stack = unique(if allow { "aa" } else { "ad" });
+        let dir = std::env::temp_dir().join(&stack);
+        std::fs::create_dir_all(&dir).expect("tmp");
+        let port = free_port();
+        let allow_arg = if allow { ", \"--allow-in\", \"planner/goal\"" } else { "" };
+        let manifest = format!(
+            r#"
+[stack]
+name = "{stack}"
+external = ["robot/action", "robot/reset"]
+
+[[node]]
+name = "cam"
+cmd = "{VNT}"
+args = ["node", "sim_camera", "--world", "procgen:val:3", "--idle-hz", "5"]
+publishes = ["camera/depth", "robot/pose", "controller/episodes"]
+subscribes = ["robot/action", "robot/reset"]
+
+[[node]]
+name = "bridge"
+cmd = "{VNT}"
+args = ["node", "bridge", "--listen", "tcp/127.0.0.1:{port}", "--out", "robot/pose"{allow_arg}]
+subscribes = ["robot/pose"]
+"#
+        );
+        let mut l = Launched::start(&manifest, &dir);
+        l.expect_line("bridge: stack", Duration::from_secs(30));
+        let local = transport::Context::new(&transport::Backend::Iceoryx2, &stack, "inside").expect("ctx");
+        let goals = local.subscriber(topics::GOAL).expect("sub");
+        let ep = format!("tcp/127.0.0.1:{port}");
+        let remote = transport::Context::new(&transport::Backend::Zenoh(transport::ZenohConfig::client(&[&ep])), &stack, "outsider").expect("zenoh");
+        let mut p = remote.publisher(topics::GOAL, transport::PublisherOptions::default()).expect("pub");
+        // A raw session sends bytes that are not a message.
+        let mut cfg = zenoh::Config::default();
+        cfg.insert_json5("mode", "\"client\"").expect("cfg");
+        cfg.insert_json5("connect/endpoints", &format!("[\"{ep}\"]")).expect("cfg");
+        let raw = zenoh::open(cfg).wait().expect("raw session");
+        let mut got = 0;
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(5) {
+            raw.put(format!("vnt/{stack}/planner/goal"), b"not a goal".to_vec()).wait().expect("put");
+            p.publish(&messages::Goal { goal_id: 77, position_m: [1.0, 2.0], ..Default::default() }, &[]).expect("publish");
+            while let Some(m) = goals.recv_timeout(Duration::from_millis(100)).expect("recv") {
+                assert_eq!(m.header().goal_id, 77, "only the well-formed goal gets in");
+                got += 1;
+            }
+            if allow && got >= 3 {
+                break;
+            }
+        }
+        if allow {
+            assert!(got >= 3, "allowed goals did not arrive");
+            l.expect_line("bridge: rejected message", Duration::from_secs(5));
+        } else {
+            assert_eq!(got, 0, "a remote peer published into a read-only stack");
+        }
+        l.signal(libc::SIGTERM);
+        let (code, lines) = l.wait(Duration::from_secs(30));
+        assert_eq!(code, 130, "{}", lines.join("\n"));
+        assert!(!lines.iter().any(|l| l.contains("bridge exited")), "the bridge survived garbage: {}", lines.join("\n"));
+    }
+}

@@ -38,11 +38,24 @@ fn pump<T: Message>(from: &Context, to: &Context, name: &'static str, ty: &str) 
     let sub = from.subscriber(topic)?;
     // Depth frames and embeddings need room for their payload.
     let mut publ = to.publisher(topic, PublisherOptions { max_payload: 1 << 22 })?;
+    let mut rejected = 0u64;
     Ok(Box::new(move || {
         let mut n = 0;
-        while let Some(m) = sub.try_recv()? {
-            publ.publish(m.header(), m.payload())?;
-            n += 1;
+        loop {
+            match sub.try_recv() {
+                Ok(Some(m)) => {
+                    publ.publish(m.header(), m.payload())?;
+                    n += 1;
+                }
+                Ok(None) => break,
+                // A malformed message from the network is dropped, never forwarded, and never
+                // stops the bridge.
+                Err(e @ transport::TransportError::Decode { .. }) => {
+                    rejected += 1;
+                    eprintln!("bridge: rejected message #{rejected} on {name}: {e}");
+                }
+                Err(e) => return Err(e.into()),
+            }
         }
         Ok(n)
     }))
