@@ -215,7 +215,7 @@ pub fn info(path: &std::path::Path) -> Result<LogInfo, LogError> {
     let mut counts: BTreeMap<(String, String), u64> = BTreeMap::new();
     let (mut start, mut end, mut n) = (u64::MAX, 0, 0);
     // Reading message by message also works on a file cut short by a crash.
-    for m in mcap::MessageStream::new(&bytes).map_err(|e| LogError::File { path: path.display().to_string(), msg: e.to_string() })? {
+    for m in mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into()).map_err(|e| LogError::File { path: path.display().to_string(), msg: e.to_string() })? {
         let m = match m {
             Ok(m) => m,
             Err(_) if !finished => break,
@@ -233,6 +233,28 @@ pub fn info(path: &std::path::Path) -> Result<LogInfo, LogError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A logger that dies mid-run (no summary, no footer) leaves every complete chunk readable.
+    #[test]
+    fn a_log_cut_short_reads_back_to_its_last_complete_chunk() {
+        let path = std::env::temp_dir().join(format!("vnt-log-cut-{}.mcap", std::process::id()));
+        let mut log = McapLog::create(&path).expect("create");
+        let mut d = DepthFrameHeader::default();
+        d.intrinsics.width = 272;
+        d.intrinsics.height = 160;
+        let px = vec![1.5f32; 272 * 160];
+        for t in 0..40 {
+            d.header.seq = t;
+            log.log("camera/depth", &d, &px, t).expect("log");
+        }
+        // What a SIGKILL does: nothing more is written, no Drop runs.
+        std::mem::forget(log);
+        let i = info(&path).expect("a cut file still reads");
+        assert!(!i.finished);
+        // 1 MiB chunks of ~232 kB messages: all but the open chunk survive.
+        assert!(i.messages >= 30 && i.messages < 40, "{} of 40 messages readable", i.messages);
+        let _ = std::fs::remove_file(&path);
+    }
 
     #[test]
     fn base64_matches_rfc4648_vectors() {

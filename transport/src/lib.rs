@@ -149,6 +149,24 @@ impl Context {
         }
     }
 
+    /// zenoh only: announces `name` as a live node of the stack while the returned value
+    /// lives (the bridge announces the local iceoryx2 nodes this way). `None` on iceoryx2,
+    /// where presence is the node registry itself (`alive_nodes`).
+    pub fn declare_presence(&self, name: &str) -> Result<Option<Presence>> {
+        match &self.inner {
+            Inner::Ipc(_) => Ok(None),
+            Inner::Zenoh(c) => Ok(Some(Presence(c.declare_presence(name)?))),
+        }
+    }
+
+    /// The live nodes of the stack: the iceoryx2 registry, or zenoh liveliness tokens.
+    pub fn live_nodes(&self, timeout: Duration) -> Result<Vec<String>> {
+        match &self.inner {
+            Inner::Ipc(_) => alive_nodes(&self.stack),
+            Inner::Zenoh(c) => c.live_nodes(timeout),
+        }
+    }
+
     /// Sleeps for `d`, returning `Err(Terminated)` once termination was requested.
     pub fn sleep(&self, d: Duration) -> Result<()> {
         match &self.inner {
@@ -157,6 +175,9 @@ impl Context {
         }
     }
 }
+
+/// A zenoh liveliness token: the node counts as alive until this is dropped.
+pub struct Presence(#[allow(dead_code)] zenoh::liveliness::LivelinessToken);
 
 pub struct Publisher<T: Message> {
     topic: String,

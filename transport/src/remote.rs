@@ -95,6 +95,36 @@ impl ZenohContext {
         Ok(Self { session, stack: stack.to_string(), doorbell: Arc::new(Doorbell::default()), terminate: crate::termination_flag(), _token: token })
     }
 
+    /// Announces `name` as a live node of this stack until the token is dropped.
+    pub fn declare_presence(&self, name: &str) -> Result<zenoh::liveliness::LivelinessToken> {
+        self.session
+            .liveliness()
+            .declare_token(format!("vnt/{}/@nodes/{name}", self.stack))
+            .wait()
+            .map_err(|e| TransportError::Zenoh { what: "liveliness", msg: e.to_string() })
+    }
+
+    /// The nodes of this stack that zenoh sees alive (their liveliness tokens).
+    pub fn live_nodes(&self, timeout: Duration) -> Result<Vec<String>> {
+        let prefix = format!("vnt/{}/@nodes/", self.stack);
+        let replies = self
+            .session
+            .liveliness()
+            .get(format!("{prefix}**"))
+            .timeout(timeout)
+            .wait()
+            .map_err(|e| TransportError::Zenoh { what: "liveliness", msg: e.to_string() })?;
+        let mut names = vec![];
+        while let Ok(r) = replies.recv() {
+            if let Ok(s) = r.result() {
+                names.push(s.key_expr().as_str().trim_start_matches(&prefix).to_string());
+            }
+        }
+        names.sort();
+        names.dedup();
+        Ok(names)
+    }
+
     pub fn publisher<T: Message>(&self, topic: Topic<T>) -> Result<ZenohPublisher<T>> {
         let (cc, prio) = match topic.qos {
             Qos::Stream => (CongestionControl::Drop, Priority::DataHigh),

@@ -157,6 +157,8 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
             let dt = last_tick.elapsed().as_secs_f64();
             let p = last_pose.map(|p| format!("x={:.2} y={:.2} yaw={:.2}", p.world_from_base.position_m[0], p.world_from_base.position_m[1], p.world_from_base.yaw())).unwrap_or_else(|| "-".into());
             let pv = last_preview.map(|(w, h, m)| format!("{w}x{h} mean {m:.2} m")).unwrap_or_else(|| "-".into());
+            let live = ctx.live_nodes(Duration::from_millis(300)).map(|v| v.join(",")).unwrap_or_else(|e| format!("? ({e})"));
+            println!("[{:6.1}s] nodes: {live}", t0.elapsed().as_secs_f64());
             println!(
                 "[{:6.1}s] pose {:5.1} Hz ({p}) | plans {:4.1} Hz | preview {:4.1} Hz ({pv}) | last episode {}",
                 t0.elapsed().as_secs_f64(),

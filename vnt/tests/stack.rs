@@ -223,6 +223,8 @@ subscribes = ["robot/pose", "camera/depth", "controller/episodes"]
     assert!(!live.is_empty(), "the monitor saw no pose:\n{text}");
     assert!(text.contains("x="), "{text}");
     assert!(text.lines().any(|l| l.contains("preview") && l.contains("68x40")), "no 68x40 depth preview:\n{text}");
+    // The camera (an iceoryx2 node) is visible remotely through the bridge's liveliness tokens.
+    assert!(text.lines().any(|l| l.contains("nodes:") && l.contains("cam") && l.contains("bridge")), "nodes not listed:\n{text}");
     l.signal(libc::SIGTERM);
     let (code, lines) = l.wait(Duration::from_secs(30));
     assert_eq!(code, 130, "{}", lines.join("\n"));

@@ -92,12 +92,27 @@ fn run(a: Args) -> anyhow::Result<()> {
     };
     let mut preview_pub = remote.publisher(messages::Topic::<DepthFrameHeader>::stream("camera/depth/preview"), PublisherOptions { max_payload: 1 << 20 })?;
     let clock = Clock::Wall;
+    // Remote monitors see the local iceoryx2 nodes as zenoh liveliness tokens.
+    let mut presence: std::collections::BTreeMap<String, transport::Presence> = Default::default();
+    let mut last_presence = std::time::Instant::now() - Duration::from_secs(10);
     eprintln!("bridge: stack {} -> zenoh {:?}: out {:?}, in {:?}", a.common.stack, a.listen, a.out, a.allow_in);
     loop {
         // zenoh arrivals cannot wake the iceoryx2 wait set: bound the wait.
         local.wait(Duration::from_millis(20))?;
         for p in pumps.iter_mut() {
             p()?;
+        }
+        if last_presence.elapsed() >= Duration::from_secs(1) {
+            last_presence = std::time::Instant::now();
+            let alive: std::collections::BTreeSet<String> = transport::alive_nodes(&a.common.stack)?.into_iter().collect();
+            presence.retain(|n, _| alive.contains(n));
+            for n in alive {
+                if !presence.contains_key(&n) {
+                    if let Some(p) = remote.declare_presence(&n)? {
+                        presence.insert(n, p);
+                    }
+                }
+            }
         }
         if let (Some(pv), Some(sub)) = (preview.as_mut(), depth.as_ref()) {
             if let Some(m) = sub.latest()? {
