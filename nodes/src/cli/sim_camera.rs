@@ -32,6 +32,11 @@ struct Args {
     noise: bool,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Stamp messages with the wall clock (`wall`) or with simulation time (`sim`: starts at
+    /// 0 and advances by the frame period with every rendered frame, so replays and tests
+    /// are reproducible).
+    #[arg(long, default_value = "wall")]
+    clock: String,
     /// Re-publish the current frame at this rate while idle (0: only after actions).
     #[arg(long, default_value_t = 2.0)]
     idle_hz: f64,
@@ -69,8 +74,14 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut events = ctx.publisher(c.topic(topics::EPISODE_EVENTS)?, PublisherOptions::default())?;
     let actions = ctx.subscriber::<ActionChunk>(c.topic(topics::ROBOT_ACTION)?)?;
     let resets = ctx.subscriber(c.topic(topics::ROBOT_RESET)?)?;
-    let clock = Clock::Wall;
+    let clock = match a.clock.as_str() {
+        "wall" => Clock::Wall,
+        "sim" => Clock::sim(0),
+        other => anyhow::bail!("--clock {other}: expected wall or sim"),
+    };
+    let frame_ns = (1e9 / a.playback_hz.max(1e-3)) as u64;
     let mut publish = |cam: &mut SimCamera| -> anyhow::Result<()> {
+        clock.advance_ns(frame_ns);
         let o = cam.observe(&clock);
         depth_pub.publish(&o.depth, &o.pixels_m)?;
         pose_pub.publish(&o.pose, &[])?;
