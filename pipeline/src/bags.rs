@@ -1,6 +1,6 @@
 //! Exploration bags for a split, and the fixed validation episode set.
 
-use crate::{read_json, write_json, Result};
+use crate::{read_json, write_json, PipelineError, Result};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use sim::episodes::{random_free_point, sample_episode};
@@ -40,11 +40,26 @@ pub struct BagSet {
     pub bags_per_world: usize,
     pub seed: u64,
     pub bags: Vec<Bag>,
+    /// map_server YAML files, when the worlds are real maps (world index = position here)
+    /// rather than procedural ones.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub maps: Vec<String>,
+    #[serde(skip)]
+    pub map_worlds: std::sync::Arc<Vec<World>>,
+}
+
+/// Ceiling height given to map_server maps (2-D maps carry none).
+pub const MAP_CEILING_M: f32 = 2.6;
+
+fn load_maps(maps: &[String]) -> Result<Vec<World>> {
+    maps.iter().map(|m| sim::mapserver::load_world(Path::new(m), MAP_CEILING_M).map_err(|e| PipelineError::Other(e.to_string()))).collect()
 }
 
 impl BagSet {
     pub fn load(path: &Path) -> Result<Self> {
-        read_json(path)
+        let mut set: Self = read_json(path)?;
+        set.map_worlds = std::sync::Arc::new(load_maps(&set.maps)?);
+        Ok(set)
     }
 
     pub fn save(&self, path: &Path) -> Result<()> {
@@ -52,7 +67,10 @@ impl BagSet {
     }
 
     pub fn world(&self, world_index: u32) -> World {
-        generate(self.split, world_index, &ProcgenConfig::default())
+        match self.map_worlds.get(world_index as usize) {
+            Some(w) => w.clone(),
+            None => generate(self.split, world_index, &ProcgenConfig::default()),
+        }
     }
 
     /// Runs `f(world, nav, rng, bag indices)` for every world that has bags, in parallel, and
@@ -122,7 +140,42 @@ pub fn generate_bags(split: Split, worlds: u32, bags_per_world: usize, seed: u64
         })
         .collect();
     bags.sort_by_key(|b| (b.world_index, b.bag));
-    BagSet { version: 1, split, worlds, bags_per_world, seed, bags }
+    BagSet { version: 1, split, worlds, bags_per_world, seed, bags, maps: vec![], map_worlds: Default::default() }
+}
+
+/// Frontier explorations of real map_server maps (world index = position in `maps`).
+pub fn generate_map_bags(maps: &[String], bags_per_world: usize, seed: u64, max_steps: usize) -> Result<BagSet> {
+    let worlds = load_maps(maps)?;
+    let renderer = DepthRenderer::new(CameraConfig::default());
+    let cfg = ExploreConfig { max_steps, ..ExploreConfig::default() };
+    let mut bags: Vec<Bag> = worlds
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(wi, world)| {
+            let nav = world.nav_grid(ROBOT_RADIUS_M);
+            let mut out = vec![];
+            if let Some(comp) = nav.largest_component() {
+                let mut rng = Rng::derive(seed, wi as u64);
+                for b in 0..bags_per_world {
+                    let Some(s) = random_free_point(&nav, comp, &mut rng) else { break };
+                    let start = Pose2::new(s.0, s.1, rng.range(-std::f64::consts::PI, std::f64::consts::PI));
+                    let run = explore(world, &nav, &renderer, start, &cfg);
+                    out.push(Bag {
+                        world: world.name.clone(),
+                        world_index: wi as u32,
+                        bag: b,
+                        path_length_m: run.path_length_m,
+                        coverage: run.coverage,
+                        poses: run.poses.iter().map(|p| [p.x as f32, p.y as f32, p.heading as f32]).collect(),
+                        keyframes: vec![],
+                    });
+                }
+            }
+            out
+        })
+        .collect();
+    bags.sort_by_key(|b| (b.world_index, b.bag));
+    Ok(BagSet { version: 1, split: Split::Val, worlds: maps.len() as u32, bags_per_world, seed, bags, maps: maps.to_vec(), map_worlds: std::sync::Arc::new(worlds) })
 }
 
 /// The fixed episode set: `per_bag` episodes per bag, on the bag's navigable component.

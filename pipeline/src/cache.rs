@@ -19,12 +19,11 @@ pub fn select_keyframes(bags: &mut BagSet, cfg: &KeyframeConfig) {
     let renderer = DepthRenderer::new(CameraConfig::default());
     let k = renderer.config.intrinsics;
     let h = renderer.config.mount_height_m;
-    let split = bags.split;
     let results: Vec<Vec<usize>> = bags
         .bags
         .par_iter()
         .map(|bag| {
-            let world = sim::procgen::generate(split, bag.world_index, &sim::procgen::ProcgenConfig::default());
+            let world = bags.world(bag.world_index);
             let mut filt = KeyframeFilter::new(cfg.clone());
             let mut kept = vec![];
             for (i, p) in bag.poses.iter().enumerate() {

@@ -120,18 +120,32 @@ pub struct EvalArgs {
     /// Draw the first N episodes' paths as top-down PNGs into --out.
     #[arg(long, default_value_t = 12)]
     pub png: usize,
+    /// Evaluate on the real building maps (map_server YAML) in this directory instead: the
+    /// bags are built there by frontier exploration, then keyframes, features, episodes.
+    #[arg(long)]
+    pub maps: Option<PathBuf>,
+    /// With --maps: explorations per map, their step budget, and episodes per exploration.
+    #[arg(long, default_value_t = 2)]
+    pub map_bags: usize,
+    #[arg(long, default_value_t = 3000)]
+    pub map_explore_steps: usize,
+    #[arg(long, default_value_t = 25)]
+    pub map_episodes: usize,
+    #[arg(long, default_value = "models/weights/encoder-patch-cnn-v1.bpk")]
+    pub encoder: PathBuf,
 }
 
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let dev = models::cpu_device();
     let mut model = models::planner::VntPa::load(&a.weights, &dev)?;
     model.config.poses_only |= a.zero_features;
-    let bags = BagSet::load(&a.bags)?;
-    let mut eps = EpisodeSet::load(&a.episodes)?;
+    let (bags, mut eps, cache) = match &a.maps {
+        Some(dir) => map_benchmark(&a, dir, &dev)?,
+        None => (BagSet::load(&a.bags)?, EpisodeSet::load(&a.episodes)?, FeatureCache::load(&a.features)?),
+    };
     if let Some(n) = a.limit {
         eps.episodes.truncate(n);
     }
-    let cache = FeatureCache::load(&a.features)?;
     let opts = pipeline::eval::EvalOptions { pose_noise_m: a.pose_noise, heading_noise_rad: a.heading_noise, seed: 0 };
     let pb = bar(eps.episodes.len() as u64, "eval");
     let t = std::time::Instant::now();
@@ -146,11 +160,47 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
         pipeline::eval::draw_episode(&world, &nav, bag, ep, &t.path, &a.out.join(format!("{}.png", ep.id)))?;
     }
-    let md = sim::episodes::table_markdown(&a.method, &table);
+    let mut md = sim::episodes::table_markdown(&a.method, &table);
+    if a.maps.is_some() {
+        // One row per real map as well.
+        let mut worlds: Vec<&str> = eps.episodes.iter().map(|e| e.world.as_str()).collect();
+        worlds.dedup();
+        for w in worlds {
+            let rs: Vec<_> = eps.episodes.iter().zip(&results).filter(|(e, _)| e.world == w).map(|(_, r)| r.clone()).collect();
+            let t = sim::episodes::table_markdown(&format!("{} on {w} ({} episodes)", a.method, rs.len()), &sim::episodes::table(&rs));
+            md.push_str(t.lines().nth(2).unwrap_or(""));
+            md.push('\n');
+        }
+    }
     std::fs::write(a.out.join("table.md"), &md)?;
     std::fs::write(a.out.join("results.json"), serde_json::to_string_pretty(&serde_json::json!({"method": a.method, "table": table, "episodes": results, "wall_s": t.elapsed().as_secs_f64()}))?)?;
     println!("{md}");
     Ok(())
+}
+
+/// Builds the benchmark on real maps: explorations, keyframes, features, episodes.
+fn map_benchmark(a: &EvalArgs, dir: &std::path::Path, dev: &models::burn::prelude::Device) -> anyhow::Result<(BagSet, EpisodeSet, FeatureCache)> {
+    let mut maps: Vec<String> = std::fs::read_dir(dir)
+        .with_context(|| format!("--maps {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "yaml"))
+        .map(|p| p.display().to_string())
+        .collect();
+    maps.sort();
+    anyhow::ensure!(!maps.is_empty(), "--maps {}: no .yaml map there", dir.display());
+    eprintln!("exploring {} maps ({} runs each, {} steps at most)", maps.len(), a.map_bags, a.map_explore_steps);
+    let mut bags = pipeline::bags::generate_map_bags(&maps, a.map_bags, 7, a.map_explore_steps)?;
+    pipeline::cache::select_keyframes(&mut bags, &perception::KeyframeConfig::default());
+    let enc = models::encoder::PatchEncoder::load(&a.encoder, dev.clone())?;
+    let cache = pipeline::cache::build_cache(&bags, &enc, false, &|_| {})?;
+    let eps = pipeline::bags::generate_episodes(&bags, a.map_episodes, 8);
+    std::fs::create_dir_all(&a.out)?;
+    bags.save(&a.out.join("map_bags.json"))?;
+    eps.save(&a.out.join("map_episodes.json"))?;
+    for b in &bags.bags {
+        eprintln!("{} run {}: {} frames, {:.1} m, coverage {:.0}%, {} keyframes", b.world, b.bag, b.poses.len(), b.path_length_m, 100.0 * b.coverage, b.keyframes.len());
+    }
+    Ok((bags, eps, cache))
 }
 
 #[derive(clap::Args)]
