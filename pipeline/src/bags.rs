@@ -104,37 +104,42 @@ impl BagSet {
 /// Minimum exploration path (m): shorter runs come from trivial layouts and are dropped.
 pub const MIN_BAG_PATH_M: f64 = 10.0;
 
+/// `n` frontier explorations of one world from random starts on its largest component;
+/// runs shorter than `min_path_m` are dropped.
+fn explore_world(world: &World, wi: u32, n: usize, seed: u64, cfg: &ExploreConfig, min_path_m: f64) -> Vec<Bag> {
+    let renderer = DepthRenderer::new(CameraConfig::default());
+    let nav = world.nav_grid(ROBOT_RADIUS_M);
+    let mut out = vec![];
+    let Some(comp) = nav.largest_component() else { return out };
+    let mut rng = Rng::derive(seed, wi as u64);
+    for b in 0..n {
+        let Some(s) = random_free_point(&nav, comp, &mut rng) else { break };
+        let start = Pose2::new(s.0, s.1, rng.range(-std::f64::consts::PI, std::f64::consts::PI));
+        let run = explore(world, &nav, &renderer, start, cfg);
+        if run.path_length_m < min_path_m {
+            continue;
+        }
+        out.push(Bag {
+            world: world.name.clone(),
+            world_index: wi,
+            bag: b,
+            path_length_m: run.path_length_m,
+            coverage: run.coverage,
+            poses: run.poses.iter().map(|p| [p.x as f32, p.y as f32, p.heading as f32]).collect(),
+            keyframes: vec![],
+        });
+    }
+    out
+}
+
 /// Explores `bags_per_world` random starts in each of `worlds` worlds, in parallel.
 pub fn generate_bags(split: Split, worlds: u32, bags_per_world: usize, seed: u64, progress: &(dyn Fn(usize) + Sync)) -> BagSet {
-    let renderer = DepthRenderer::new(CameraConfig::default());
     let cfg = ExploreConfig::default();
     let done = std::sync::atomic::AtomicUsize::new(0);
     let mut bags: Vec<Bag> = (0..worlds)
         .into_par_iter()
         .flat_map_iter(|wi| {
-            let world = generate(split, wi, &ProcgenConfig::default());
-            let nav = world.nav_grid(ROBOT_RADIUS_M);
-            let mut out = vec![];
-            if let Some(comp) = nav.largest_component() {
-                let mut rng = Rng::derive(seed, wi as u64);
-                for b in 0..bags_per_world {
-                    let Some(s) = random_free_point(&nav, comp, &mut rng) else { break };
-                    let start = Pose2::new(s.0, s.1, rng.range(-std::f64::consts::PI, std::f64::consts::PI));
-                    let run = explore(&world, &nav, &renderer, start, &cfg);
-                    if run.path_length_m < MIN_BAG_PATH_M {
-                        continue;
-                    }
-                    out.push(Bag {
-                        world: world.name.clone(),
-                        world_index: wi,
-                        bag: b,
-                        path_length_m: run.path_length_m,
-                        coverage: run.coverage,
-                        poses: run.poses.iter().map(|p| [p.x as f32, p.y as f32, p.heading as f32]).collect(),
-                        keyframes: vec![],
-                    });
-                }
-            }
+            let out = explore_world(&generate(split, wi, &ProcgenConfig::default()), wi, bags_per_world, seed, &cfg, MIN_BAG_PATH_M);
             progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
             out
         })
@@ -146,34 +151,8 @@ pub fn generate_bags(split: Split, worlds: u32, bags_per_world: usize, seed: u64
 /// Frontier explorations of real map_server maps (world index = position in `maps`).
 pub fn generate_map_bags(maps: &[String], bags_per_world: usize, seed: u64, max_steps: usize) -> Result<BagSet> {
     let worlds = load_maps(maps)?;
-    let renderer = DepthRenderer::new(CameraConfig::default());
     let cfg = ExploreConfig { max_steps, ..ExploreConfig::default() };
-    let mut bags: Vec<Bag> = worlds
-        .par_iter()
-        .enumerate()
-        .flat_map_iter(|(wi, world)| {
-            let nav = world.nav_grid(ROBOT_RADIUS_M);
-            let mut out = vec![];
-            if let Some(comp) = nav.largest_component() {
-                let mut rng = Rng::derive(seed, wi as u64);
-                for b in 0..bags_per_world {
-                    let Some(s) = random_free_point(&nav, comp, &mut rng) else { break };
-                    let start = Pose2::new(s.0, s.1, rng.range(-std::f64::consts::PI, std::f64::consts::PI));
-                    let run = explore(world, &nav, &renderer, start, &cfg);
-                    out.push(Bag {
-                        world: world.name.clone(),
-                        world_index: wi as u32,
-                        bag: b,
-                        path_length_m: run.path_length_m,
-                        coverage: run.coverage,
-                        poses: run.poses.iter().map(|p| [p.x as f32, p.y as f32, p.heading as f32]).collect(),
-                        keyframes: vec![],
-                    });
-                }
-            }
-            out
-        })
-        .collect();
+    let mut bags: Vec<Bag> = worlds.par_iter().enumerate().flat_map_iter(|(wi, w)| explore_world(w, wi as u32, bags_per_world, seed, &cfg, 0.0)).collect();
     bags.sort_by_key(|b| (b.world_index, b.bag));
     Ok(BagSet { version: 1, split: Split::Val, worlds: maps.len() as u32, bags_per_world, seed, bags, maps: maps.to_vec(), map_worlds: std::sync::Arc::new(worlds) })
 }

@@ -22,6 +22,24 @@ fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("port")
 }
 
+/// The `[stack]` table and a sim camera node, as every test manifest starts.
+fn stack_with_camera(stack: &str, world: &str, idle_hz: u32, extra_stack: &str) -> String {
+    format!(
+        r#"
+[stack]
+name = "{stack}"
+external = ["robot/action", "robot/reset"]
+{extra_stack}
+[[node]]
+name = "cam"
+cmd = "{VNT}"
+args = ["node", "sim_camera", "--world", "{world}", "--idle-hz", "{idle_hz}"]
+publishes = ["camera/depth", "robot/pose", "controller/episodes"]
+subscribes = ["robot/action", "robot/reset"]
+"#
+    )
+}
+
 struct Launched {
     child: Child,
     lines: Receiver<String>,
@@ -127,20 +145,9 @@ fn launched_stack_streams_restarts_a_killed_node_and_stops_with_a_valid_log() {
     let dir = std::env::temp_dir().join(&stack);
     std::fs::create_dir_all(&dir).expect("tmp");
     let mcap = dir.join("log.mcap");
-    let manifest = format!(
-        r#"
-[stack]
-name = "{stack}"
-grace_period_s = 5.0
-external = ["robot/action", "robot/reset"]
-
-[[node]]
-name = "cam"
-cmd = "{VNT}"
-args = ["node", "sim_camera", "--world", "procgen:val:0", "--idle-hz", "20"]
-publishes = ["camera/depth", "robot/pose", "controller/episodes"]
-subscribes = ["robot/action", "robot/reset"]
-after = ["log"]
+    let manifest = stack_with_camera(&stack, "procgen:val:0", 20, "grace_period_s = 5.0")
+        + &format!(
+            r#"after = ["log"]
 restart = "on-failure"
 backoff_s = 0.2
 
@@ -150,8 +157,8 @@ cmd = "{VNT}"
 args = ["node", "logger", "--out", "{}", "--topic", "camera/depth", "--topic", "robot/pose"]
 subscribes = ["camera/depth", "robot/pose"]
 "#,
-        mcap.display()
-    );
+            mcap.display()
+        );
     let mut l = Launched::start(&manifest, &dir);
     let ctx = transport::Context::new(&transport::Backend::Iceoryx2, &stack, "test_subscriber").expect("ctx");
     let sub = ctx.subscriber(topics::DEPTH).expect("sub");
@@ -190,26 +197,16 @@ fn the_bridge_serves_a_remote_monitor_process_over_zenoh() {
     let dir = std::env::temp_dir().join(&stack);
     std::fs::create_dir_all(&dir).expect("tmp");
     let port = free_port();
-    let manifest = format!(
-        r#"
-[stack]
-name = "{stack}"
-external = ["robot/action", "robot/reset"]
-
-[[node]]
-name = "cam"
-cmd = "{VNT}"
-args = ["node", "sim_camera", "--world", "procgen:val:1", "--idle-hz", "10"]
-publishes = ["camera/depth", "robot/pose", "controller/episodes"]
-subscribes = ["robot/action", "robot/reset"]
-
+    let manifest = stack_with_camera(&stack, "procgen:val:1", 10, "")
+        + &format!(
+            r#"
 [[node]]
 name = "bridge"
 cmd = "{VNT}"
 args = ["node", "bridge", "--listen", "tcp/127.0.0.1:{port}", "--preview-hz", "5"]
 subscribes = ["robot/pose", "camera/depth", "controller/episodes"]
 "#
-    );
+        );
     let mut l = Launched::start(&manifest, &dir);
     l.expect_line("bridge: stack", Duration::from_secs(30));
     // A separate process, a zenoh client, watches the robot through the bridge.
@@ -312,26 +309,16 @@ fn remote_peers_publish_only_where_the_bridge_allows_and_garbage_is_rejected() {
         std::fs::create_dir_all(&dir).expect("tmp");
         let port = free_port();
         let allow_arg = if allow { ", \"--allow-in\", \"planner/goal\"" } else { "" };
-        let manifest = format!(
-            r#"
-[stack]
-name = "{stack}"
-external = ["robot/action", "robot/reset"]
-
-[[node]]
-name = "cam"
-cmd = "{VNT}"
-args = ["node", "sim_camera", "--world", "procgen:val:3", "--idle-hz", "5"]
-publishes = ["camera/depth", "robot/pose", "controller/episodes"]
-subscribes = ["robot/action", "robot/reset"]
-
+        let manifest = stack_with_camera(&stack, "procgen:val:3", 5, "")
+            + &format!(
+                r#"
 [[node]]
 name = "bridge"
 cmd = "{VNT}"
 args = ["node", "bridge", "--listen", "tcp/127.0.0.1:{port}", "--out", "robot/pose"{allow_arg}]
 subscribes = ["robot/pose"]
 "#
-        );
+            );
         let mut l = Launched::start(&manifest, &dir);
         l.expect_line("bridge: stack", Duration::from_secs(30));
         let local = transport::Context::new(&transport::Backend::Iceoryx2, &stack, "inside").expect("ctx");
