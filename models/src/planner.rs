@@ -106,7 +106,7 @@ impl PlannerConfig {
             l_map: 4,
             l_read: 2,
             ffn_mult: 4,
-            summarizer_heads: 6,
+            summarizer_heads: 3,
             d_action: 32,
             horizon: 8,
             execute: 4,
@@ -114,15 +114,23 @@ impl PlannerConfig {
             positional: Positional::Pose,
             dropout: 0.0,
             poses_only: false,
-            summarizer_pos: true,
-            aux_geodesic: true,
+            summarizer_pos: false,
+            aux_geodesic: false,
         }
+    }
+
+    /// `cpu` plus positional embeddings and 6 heads in the summarizer's pooling and the
+    /// training-only geodesic heads (session 2's experiment: 7.2% SR against `cpu`'s 10.2%,
+    /// see the model card).
+    pub fn cpu_aux() -> Self {
+        Self { name: "cpu-aux".into(), summarizer_heads: 6, summarizer_pos: true, aux_geodesic: true, ..Self::cpu() }
     }
 
     pub fn by_name(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Self::paper()),
             "cpu" => Some(Self::cpu()),
+            "cpu-aux" => Some(Self::cpu_aux()),
             _ => None,
         }
     }

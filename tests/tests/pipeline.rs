@@ -26,7 +26,7 @@ fn training_learns_resumes_exactly_and_evaluation_is_deterministic() {
     assert_eq!(cache.index.bags.len(), bags.bags.len());
     let samples = generate_samples(&bags, &SampleConfig { goals_per_bag: 6, ..Default::default() }, 1, &|_| {});
     assert!(samples.queries() > 20);
-    let planner = PlannerConfig { l_map: 2, l_read: 1, ..PlannerConfig::cpu() };
+    let planner = PlannerConfig { l_map: 2, l_read: 1, ..PlannerConfig::cpu_aux() };
     let cfg = TrainConfig { steps: 40, contexts_per_batch: 4, queries_per_context: 4, warmup_steps: 5, peak_lr: 2e-3, checkpoint_every: 20, ..Default::default() };
     let dev = models::cpu_device().autodiff();
     let tmp = std::env::temp_dir().join(format!("vnt-train-test-{}", std::process::id()));

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct TrainArgs {
-    /// Planner config: `cpu` (scaled) or `paper`.
+    /// Planner config: `cpu` (scaled, the shipped one), `cpu-aux` or `paper`.
     #[arg(long, default_value = "cpu")]
     pub config: String,
     #[arg(long, default_value = "data/cache/features-train")]
@@ -41,7 +41,7 @@ pub struct TrainArgs {
     /// Zero the keyframe features (the "poses only" ablation).
     #[arg(long)]
     pub poses_only: bool,
-    /// Train with Eq. 6 alone: no auxiliary geodesic heads.
+    /// Train with Eq. 6 alone even if the config has auxiliary geodesic heads (`cpu-aux`).
     #[arg(long)]
     pub no_aux: bool,
     /// Weight of the auxiliary geodesic loss.
@@ -59,10 +59,10 @@ fn positional(s: &str) -> anyhow::Result<models::planner::Positional> {
 }
 
 pub fn train(a: TrainArgs) -> anyhow::Result<()> {
-    let mut planner = models::planner::PlannerConfig::by_name(&a.config).with_context(|| format!("--config {}: expected cpu or paper", a.config))?;
+    let mut planner = models::planner::PlannerConfig::by_name(&a.config).with_context(|| format!("--config {}: expected cpu, cpu-aux or paper", a.config))?;
     planner.positional = positional(&a.positional)?;
     planner.poses_only = a.poses_only;
-    planner.aux_geodesic = !a.no_aux;
+    planner.aux_geodesic &= !a.no_aux;
     let cache = FeatureCache::load(&a.features)?;
     let samples = pipeline::samples::SampleSet::load(&a.samples)?;
     let cfg = pipeline::train::TrainConfig {
