@@ -48,6 +48,27 @@ pub trait Loggable {
     fn schema() -> Value;
     fn to_json(&self, payload: &[f32]) -> Value;
     fn stamp_ns(&self) -> u64;
+    /// The publisher's sequence number (gaps = messages this logger did not get).
+    fn seq(&self) -> u64;
+}
+
+/// Counts messages missing from a topic's sequence numbers. A number that goes back means
+/// the publisher restarted; counting starts again from there.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GapCounter {
+    last: Option<u64>,
+    pub missing: u64,
+}
+
+impl GapCounter {
+    pub fn see(&mut self, seq: u64) {
+        if let Some(l) = self.last {
+            if seq > l + 1 {
+                self.missing += seq - l - 1;
+            }
+        }
+        self.last = Some(seq);
+    }
 }
 
 fn time_schema() -> Value {
@@ -75,6 +96,9 @@ impl Loggable for DepthFrameHeader {
     fn stamp_ns(&self) -> u64 {
         self.header.stamp_ns
     }
+    fn seq(&self) -> u64 {
+        self.header.seq
+    }
 }
 
 impl Loggable for RobotPose {
@@ -88,6 +112,9 @@ impl Loggable for RobotPose {
     fn stamp_ns(&self) -> u64 {
         self.header.stamp_ns
     }
+    fn seq(&self) -> u64 {
+        self.header.seq
+    }
 }
 
 impl Loggable for Goal {
@@ -100,6 +127,9 @@ impl Loggable for Goal {
     }
     fn stamp_ns(&self) -> u64 {
         self.header.stamp_ns
+    }
+    fn seq(&self) -> u64 {
+        self.header.seq
     }
 }
 
@@ -115,6 +145,9 @@ impl Loggable for ActionChunk {
     }
     fn stamp_ns(&self) -> u64 {
         self.header.stamp_ns
+    }
+    fn seq(&self) -> u64 {
+        self.header.seq
     }
 }
 
@@ -132,6 +165,9 @@ impl Loggable for KeyframeEmbeddingHeader {
     fn stamp_ns(&self) -> u64 {
         self.header.stamp_ns
     }
+    fn seq(&self) -> u64 {
+        self.header.seq
+    }
 }
 
 impl Loggable for EpisodeEvent {
@@ -146,6 +182,9 @@ impl Loggable for EpisodeEvent {
     }
     fn stamp_ns(&self) -> u64 {
         self.header.stamp_ns
+    }
+    fn seq(&self) -> u64 {
+        self.header.seq
     }
 }
 
@@ -254,6 +293,15 @@ mod tests {
         // 1 MiB chunks of ~232 kB messages: all but the open chunk survive.
         assert!(i.messages >= 30 && i.messages < 40, "{} of 40 messages readable", i.messages);
         let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn gaps_in_sequence_numbers_are_counted_and_restarts_are_not() {
+        let mut g = GapCounter::default();
+        for s in [1, 2, 3, 6, 7, 10, 1, 2, 4] {
+            g.see(s);
+        }
+        assert_eq!(g.missing, 2 + 2 + 1);
     }
 
     #[test]

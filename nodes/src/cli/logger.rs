@@ -19,17 +19,20 @@ struct Args {
     topic: Vec<String>,
 }
 
-type Drain = Box<dyn FnMut(&mut McapLog<std::io::BufWriter<std::fs::File>>, u64) -> anyhow::Result<usize>>;
+/// Drains one topic into the log; returns (recorded now, missing so far by sequence number).
+type Drain = Box<dyn FnMut(&mut McapLog<std::io::BufWriter<std::fs::File>>, u64) -> anyhow::Result<(usize, u64)>>;
 
 fn recorder<T: Message + Loggable>(ctx: &Context, name: &'static str, ty: &str) -> anyhow::Result<Drain> {
     let sub = ctx.subscriber::<T>(crate::topic_of(name, ty))?;
+    let mut gaps = crate::logger::GapCounter::default();
     Ok(Box::new(move |log, now| {
         let mut n = 0;
         while let Some(m) = sub.try_recv()? {
+            gaps.see(m.header().seq());
             log.log(name, m.header(), m.payload(), now)?;
             n += 1;
         }
-        Ok(n)
+        Ok((n, gaps.missing))
     }))
 }
 
@@ -50,19 +53,25 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
     let mut log = McapLog::create(&a.out)?;
     let clock = Clock::Wall;
     eprintln!("logger: recording {} topics into {}", specs.len(), a.out.display());
+    let mut missing = vec![0u64; drains.len()];
     let result = (|| -> anyhow::Result<()> {
         loop {
             ctx.wait(Duration::from_millis(500))?;
             let now = clock.now_ns();
-            for d in drains.iter_mut() {
-                d(&mut log, now)?;
+            for (d, m) in drains.iter_mut().zip(missing.iter_mut()) {
+                *m = d(&mut log, now)?.1;
             }
         }
     })();
     let n = log.messages;
     // Finalise on every exit path: a clean stop and an error both leave a complete file.
     log.finish()?;
-    eprintln!("logger: {n} messages in {}", a.out.display());
+    let gaps: Vec<String> = specs.iter().zip(&missing).filter(|(_, m)| **m > 0).map(|(s, m)| format!("{s}: {m}")).collect();
+    eprintln!(
+        "logger: {n} messages in {}; missed by sequence number: {}",
+        a.out.display(),
+        if gaps.is_empty() { "none".to_string() } else { gaps.join(", ") }
+    );
     match result {
         Err(e) if matches!(e.downcast_ref::<transport::TransportError>(), Some(transport::TransportError::Terminated)) => Ok(()),
         other => other,
