@@ -27,6 +27,9 @@ fn buffer_of(qos: Qos) -> usize {
     }
 }
 
+/// The deepest queue a subscriber may ask for (a recorder on a stream).
+const MAX_QUEUE: usize = 256;
+
 const MAX_PUBLISHERS: usize = 4;
 const MAX_SUBSCRIBERS: usize = 16;
 const MAX_NODES: usize = 32;
@@ -85,7 +88,7 @@ impl IpcContext {
                 Qos::Stream => 1,
                 Qos::Command => 0,
             })
-            .subscriber_max_buffer_size(buffer)
+            .subscriber_max_buffer_size(MAX_QUEUE)
             .subscriber_max_borrowed_samples(buffer.min(16))
             .enable_safe_overflow(true)
             .max_publishers(MAX_PUBLISHERS)
@@ -125,10 +128,11 @@ impl IpcContext {
         Ok(IpcPublisher { publisher, notifier, topic: topic.name })
     }
 
-    pub fn subscriber<T: Message>(&self, topic: Topic<T>) -> Result<IpcSubscriber<T>> {
+    pub fn subscriber<T: Message>(&self, topic: Topic<T>, queue: Option<usize>) -> Result<IpcSubscriber<T>> {
         let svc = self.pubsub(topic)?;
         let subscriber = svc
             .subscriber_builder()
+            .buffer_size(queue.unwrap_or(buffer_of(topic.qos)).clamp(1, MAX_QUEUE))
             .create()
             .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("iceoryx2 subscriber: {e:?}") })?;
         let listener = Rc::new(

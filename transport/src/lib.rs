@@ -130,11 +130,17 @@ impl Context {
     }
 
     pub fn subscriber<T: Message>(&self, topic: Topic<T>) -> Result<Subscriber<T>> {
+        self.subscriber_with_queue(topic, None)
+    }
+
+    /// A subscriber with its own queue length (at most 256 on iceoryx2) instead of the QoS
+    /// default: a recorder on a stream keeps up to `queue` samples while it writes.
+    pub fn subscriber_with_queue<T: Message>(&self, topic: Topic<T>, queue: Option<usize>) -> Result<Subscriber<T>> {
         Ok(Subscriber {
             topic: topic.name.to_string(),
             inner: match &self.inner {
-                Inner::Ipc(c) => SubInner::Ipc(c.subscriber(topic)?),
-                Inner::Zenoh(c) => SubInner::Zenoh(c.subscriber(topic)?),
+                Inner::Ipc(c) => SubInner::Ipc(c.subscriber(topic, queue)?),
+                Inner::Zenoh(c) => SubInner::Zenoh(c.subscriber(topic, queue)?),
             },
         })
     }

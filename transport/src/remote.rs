@@ -141,12 +141,12 @@ impl ZenohContext {
         Ok(ZenohPublisher { publisher, buf: Vec::new(), scratch: Vec::new(), _t: PhantomData })
     }
 
-    pub fn subscriber<T: Message>(&self, topic: Topic<T>) -> Result<ZenohSubscriber<T>> {
+    pub fn subscriber<T: Message>(&self, topic: Topic<T>, queue_len: Option<usize>) -> Result<ZenohSubscriber<T>> {
         let queue: Arc<(Mutex<VecDeque<Vec<u8>>>, Condvar)> = Arc::new((Mutex::new(VecDeque::new()), Condvar::new()));
-        let cap = match topic.qos {
+        let cap = queue_len.unwrap_or(match topic.qos {
             Qos::Stream => 2,
             Qos::Command => 4096,
-        };
+        });
         let (q, bell) = (queue.clone(), self.doorbell.clone());
         let subscriber = self
             .session

@@ -23,7 +23,8 @@ struct Args {
 type Drain = Box<dyn FnMut(&mut McapLog<std::io::BufWriter<std::fs::File>>, u64) -> anyhow::Result<(usize, u64)>>;
 
 fn recorder<T: Message + Loggable>(ctx: &Context, name: &'static str, ty: &str) -> anyhow::Result<Drain> {
-    let sub = ctx.subscriber::<T>(crate::topic_of(name, ty))?;
+    // A deep queue: the logger must not lose stream samples while it writes a chunk.
+    let sub = ctx.subscriber_with_queue::<T>(crate::topic_of(name, ty), Some(256))?;
     let mut gaps = crate::logger::GapCounter::default();
     Ok(Box::new(move |log, now| {
         let mut n = 0;
@@ -63,6 +64,13 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
             }
         }
     })();
+    // What is still queued when the stop arrives is part of the run: record it too.
+    let now = clock.now_ns();
+    for (d, m) in drains.iter_mut().zip(missing.iter_mut()) {
+        if let Ok((_, gaps)) = d(&mut log, now) {
+            *m = gaps;
+        }
+    }
     let n = log.messages;
     // Finalise on every exit path: a clean stop and an error both leave a complete file.
     log.finish()?;
