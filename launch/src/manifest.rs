@@ -145,19 +145,6 @@ impl Ctx<'_> {
     }
 }
 
-/// Splits `NAME[:TYPE]`, resolving the type of standard topics.
-fn topic_type(name: &str, declared: Option<&str>) -> Result<String, String> {
-    let known = messages::topics::ALL.iter().find(|(n, _, _)| *n == name).map(|(_, t, _)| *t);
-    const TYPES: &[&str] = &["DepthFrame", "RobotPose", "Goal", "ActionChunk", "KeyframeEmbedding", "EpisodeEvent"];
-    match (declared, known) {
-        (Some(d), Some(k)) if d != k => Err(format!("topic {name} carries {k}, not {d}")),
-        (Some(d), None) if !TYPES.contains(&d) => Err(format!("topic {name}: unknown message type {d} (known: {})", TYPES.join(", "))),
-        (Some(d), _) => Ok(d.to_string()),
-        (None, Some(k)) => Ok(k.to_string()),
-        (None, None) => Err(format!("topic {name} is not a standard topic: declare its type as \"{name}:TYPE\"")),
-    }
-}
-
 fn valid_stack_name(s: &str) -> bool {
     transport::validate_stack_name(s).is_ok()
 }
@@ -233,7 +220,7 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
                     Some((a, b)) => (a, Some(b)),
                     None => (t.get_ref().as_str(), None),
                 };
-                let ty = topic_type(name, decl).map_err(|msg| cx.err(t, format!("node {:?}: field `{field}`: {msg}", n.name.get_ref())))?;
+                let ty = messages::topic_type(name, decl).map(str::to_string).map_err(|msg| cx.err(t, format!("node {:?}: field `{field}`: {msg}", n.name.get_ref())))?;
                 let stack_name = n.remap.get(name).cloned().unwrap_or_else(|| name.to_string());
                 if let Some((other, line)) = types.get(&stack_name) {
                     if *other != ty {

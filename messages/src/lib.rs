@@ -59,6 +59,22 @@ impl<T: ?Sized> std::fmt::Debug for Topic<T> {
     }
 }
 
+/// Message type names, as `WireMessage::NAME`.
+pub const TYPE_NAMES: &[&str] = &["DepthFrame", "RobotPose", "Goal", "ActionChunk", "KeyframeEmbedding", "EpisodeEvent"];
+
+/// The message type of topic `name`: a standard topic's own (a `declared` type must agree),
+/// or `declared` for any other topic. The error says what is wrong, for manifests and
+/// command lines alike.
+pub fn topic_type(name: &str, declared: Option<&str>) -> Result<&'static str, String> {
+    let known = topics::ALL.iter().find(|(n, _, _)| *n == name).map(|(_, t, _)| *t);
+    match (declared, known) {
+        (Some(d), Some(k)) if d != k => Err(format!("topic {name} carries {k}, not {d}")),
+        (_, Some(k)) => Ok(k),
+        (Some(d), None) => TYPE_NAMES.iter().find(|k| **k == d).copied().ok_or_else(|| format!("topic {name}: unknown message type {d} (known: {})", TYPE_NAMES.join(", "))),
+        (None, None) => Err(format!("topic {name} is not a standard topic: declare its type as \"{name}:TYPE\"")),
+    }
+}
+
 /// The stack's topics.
 pub mod topics {
     use super::*;

@@ -122,22 +122,13 @@ pub fn header(seq: u64, clock: &transport::Clock, frame: &str) -> messages::Head
 
 /// A topic named at run time: `NAME` (a standard topic) or `NAME:TYPE`.
 pub fn parse_topic(spec: &str) -> anyhow::Result<(&'static str, &'static str)> {
-    let (name, ty) = match spec.split_once(':') {
+    let (name, declared) = match spec.split_once(':') {
         Some((n, t)) => (n, Some(t)),
         None => (spec, None),
     };
-    let known = messages::topics::ALL.iter().find(|(n, _, _)| *n == name);
-    let ty: &'static str = match (ty, known) {
-        (Some(t), Some((_, k, _))) if t != *k => anyhow::bail!("topic {name} carries {k}, not {t}"),
-        (_, Some((_, k, _))) => k,
-        (Some(t), None) => TYPES.iter().find(|k| **k == t).copied().ok_or_else(|| anyhow::anyhow!("topic {name}: unknown type {t} (known: {})", TYPES.join(", ")))?,
-        (None, None) => anyhow::bail!("topic {name} is not a standard topic; name its type as {name}:TYPE ({})", TYPES.join(", ")),
-    };
+    let ty = messages::topic_type(name, declared).map_err(anyhow::Error::msg)?;
     Ok((Box::leak(name.to_string().into_boxed_str()), ty))
 }
-
-/// Message type names, as `WireMessage::NAME`.
-pub const TYPES: &[&str] = &["DepthFrame", "RobotPose", "Goal", "ActionChunk", "KeyframeEmbedding", "EpisodeEvent"];
 
 /// The QoS of a topic: the standard one, or by type for custom topics (sensor streams for
 /// depth and pose, commands for the rest).
