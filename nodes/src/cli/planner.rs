@@ -51,10 +51,15 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut out = ctx.publisher(c.topic(topics::ACTIONS)?, PublisherOptions::default())?;
     let clock = Clock::Wall;
     let mut robot: Option<RobotPose> = None;
+    // The whole context is rewritten on save: do it at most once a second while keyframes
+    // stream in (the 1 s wait bounds what a crash can lose), and at once when it is complete.
+    let mut dirty = false;
+    let mut saved_at = std::time::Instant::now();
     loop {
         ctx.wait(Duration::from_secs(1))?;
         // Context first, so a goal is planned with every keyframe that arrived before it.
         let before = core.context_len();
+        let mut complete = false;
         while let Some(m) = embeddings.try_recv()? {
             let h = *m.header();
             h.validate(m.payload()).with_context(|| format!("topic {}: embedding {}", embeddings.topic(), h.header.seq))?;
@@ -72,24 +77,24 @@ fn run(a: Args) -> anyhow::Result<()> {
                 exploration_end = Some(e.steps as u64);
                 let dropped = core.keep_frames_up_to(e.steps as u64);
                 eprintln!("planner: exploration context complete: {} keyframes ({dropped} later views dropped)", core.context_len());
-                if let Some(path) = &a.context_file {
-                    core.save(path, exploration_end)?;
-                }
+                complete = true;
+                dirty = true;
             }
         }
-        if core.context_len() != before {
-            if let Some(path) = &a.context_file {
+        dirty |= core.context_len() != before;
+        if let Some(path) = &a.context_file {
+            if dirty && (complete || saved_at.elapsed() >= Duration::from_secs(1)) {
                 core.save(path, exploration_end)?;
+                dirty = false;
+                saved_at = std::time::Instant::now();
             }
-        }
-        if let Some(m) = poses.latest()? {
-            robot = Some(*m.header());
         }
         while let Some(m) = goals.try_recv()? {
             let g = *m.header();
             g.validate().with_context(|| format!("topic {}: goal {}", goals.topic(), g.goal_id))?;
-            // The robot pose must be at least as new as the request it answers.
-            let pose = match robot {
+            // Plan from the newest pose; before any pose has arrived, wait briefly for one.
+            let newest = poses.latest()?.map(|m| *m.header()).or(robot);
+            let pose = match newest {
                 Some(r) => r,
                 None => match poses.recv_timeout(Duration::from_secs(2))? {
                     Some(m) => *m.header(),
@@ -99,10 +104,7 @@ fn run(a: Args) -> anyhow::Result<()> {
                     }
                 },
             };
-            if let Some(m) = poses.latest()? {
-                robot = Some(*m.header());
-            }
-            let pose = robot.unwrap_or(pose);
+            robot = Some(pose);
             let p = &pose.world_from_base;
             let r = [p.position_m[0], p.position_m[1], p.yaw()];
             match core.plan(g.goal_id, g.position_m, r) {
