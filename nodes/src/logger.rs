@@ -47,9 +47,14 @@ pub trait Loggable {
     const SCHEMA: &'static str;
     fn schema() -> Value;
     fn to_json(&self, payload: &[f32]) -> Value;
-    fn stamp_ns(&self) -> u64;
+    fn header(&self) -> &messages::Header;
+    fn stamp_ns(&self) -> u64 {
+        self.header().stamp_ns
+    }
     /// The publisher's sequence number (gaps = messages this logger did not get).
-    fn seq(&self) -> u64;
+    fn seq(&self) -> u64 {
+        self.header().seq
+    }
 }
 
 /// Counts messages missing from a topic's sequence numbers. A number that goes back means
@@ -93,11 +98,8 @@ impl Loggable for DepthFrameHeader {
         json!({"timestamp": time(self.header.stamp_ns), "frame_id": self.header.frame_id.as_str(), "width": self.intrinsics.width,
                "height": self.intrinsics.height, "encoding": "32FC1", "step": self.intrinsics.width * 4, "data": base64(&bytes)})
     }
-    fn stamp_ns(&self) -> u64 {
-        self.header.stamp_ns
-    }
-    fn seq(&self) -> u64 {
-        self.header.seq
+    fn header(&self) -> &messages::Header {
+        &self.header
     }
 }
 
@@ -109,11 +111,8 @@ impl Loggable for RobotPose {
     fn to_json(&self, _: &[f32]) -> Value {
         json!({"timestamp": time(self.header.stamp_ns), "frame_id": "map", "pose": pose_json(&self.world_from_base)})
     }
-    fn stamp_ns(&self) -> u64 {
-        self.header.stamp_ns
-    }
-    fn seq(&self) -> u64 {
-        self.header.seq
+    fn header(&self) -> &messages::Header {
+        &self.header
     }
 }
 
@@ -125,11 +124,8 @@ impl Loggable for Goal {
     fn to_json(&self, _: &[f32]) -> Value {
         json!({"seq": self.header.seq, "timestamp": time(self.header.stamp_ns), "goal_id": self.goal_id, "position_m": self.position_m})
     }
-    fn stamp_ns(&self) -> u64 {
-        self.header.stamp_ns
-    }
-    fn seq(&self) -> u64 {
-        self.header.seq
+    fn header(&self) -> &messages::Header {
+        &self.header
     }
 }
 
@@ -143,11 +139,8 @@ impl Loggable for ActionChunk {
         let names: Vec<&str> = self.actions().iter().map(|&a| ["STOP", "FORWARD", "TURN_LEFT", "TURN_RIGHT"].get(a as usize).copied().unwrap_or("?")).collect();
         json!({"seq": self.header.seq, "timestamp": time(self.header.stamp_ns), "goal_id": self.goal_id, "world_from_base": pose_json(&self.world_from_base), "actions": names})
     }
-    fn stamp_ns(&self) -> u64 {
-        self.header.stamp_ns
-    }
-    fn seq(&self) -> u64 {
-        self.header.seq
+    fn header(&self) -> &messages::Header {
+        &self.header
     }
 }
 
@@ -162,11 +155,8 @@ impl Loggable for KeyframeEmbeddingHeader {
         json!({"seq": self.header.seq, "timestamp": time(self.header.stamp_ns), "frame_seq": self.frame_seq, "world_from_camera": pose_json(&self.world_from_camera),
                "tokens": self.tokens, "dim": self.dim, "encoder": self.encoder.as_str()})
     }
-    fn stamp_ns(&self) -> u64 {
-        self.header.stamp_ns
-    }
-    fn seq(&self) -> u64 {
-        self.header.seq
+    fn header(&self) -> &messages::Header {
+        &self.header
     }
 }
 
@@ -180,11 +170,8 @@ impl Loggable for EpisodeEvent {
         json!({"timestamp": time(self.header.stamp_ns), "goal_id": self.goal_id, "kind": format!("{:?}", self.kind), "success": self.success,
                "steps": self.steps, "spl": self.spl, "path_length_m": self.path_length_m, "geodesic_m": self.geodesic_m})
     }
-    fn stamp_ns(&self) -> u64 {
-        self.header.stamp_ns
-    }
-    fn seq(&self) -> u64 {
-        self.header.seq
+    fn header(&self) -> &messages::Header {
+        &self.header
     }
 }
 
