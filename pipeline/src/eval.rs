@@ -130,6 +130,24 @@ pub fn evaluate(model: &VntPa, episodes: &EpisodeSet, bags: &BagSet, cache: &Fea
     out.into_iter().map(|(_, t)| t).collect()
 }
 
+/// Draws episodes with their paths into `dir/<id>.png`, building each world and its
+/// navigability grid once for all its episodes.
+pub fn draw_episodes(bags: &BagSet, eps: &[&sim::Episode], paths: &[&[Pose2]], dir: &std::path::Path) -> crate::Result<()> {
+    let mut cached: Option<(u32, sim::World, sim::NavGrid)> = None;
+    for (ep, path) in eps.iter().zip(paths) {
+        let bag = &bags.bags[ep.bag];
+        if cached.as_ref().map(|c| c.0) != Some(bag.world_index) {
+            let world = bags.world(bag.world_index);
+            let nav = world.nav_grid(ROBOT_RADIUS_M);
+            cached = Some((bag.world_index, world, nav));
+        }
+        if let Some((_, world, nav)) = &cached {
+            draw_episode(world, nav, bag, ep, path, &dir.join(format!("{}.png", ep.id)))?;
+        }
+    }
+    Ok(())
+}
+
 /// Draws one episode top-down: the bag's keyframes (blue), the expert's path (orange) and
 /// `path` (magenta), start and goal.
 pub fn draw_episode(world: &sim::World, nav: &sim::NavGrid, bag: &crate::bags::Bag, ep: &sim::Episode, path: &[Pose2], png: &std::path::Path) -> crate::Result<()> {

@@ -13,7 +13,8 @@ use transport::{Backend, Clock, Context, PublisherOptions, ZenohConfig};
 /// (label, width, height): 174 KB, 614 KB and 4.2 MB frames.
 const SIZES: &[(&str, u32, u32)] = &[("174KB", 272, 160), ("600KB", 480, 320), ("4MB", 1024, 1024)];
 
-fn percentile(v: &mut [f64], p: f64) -> f64 {
+/// The `p` quantile (nearest rank) of `v`, sorting it in place.
+pub fn percentile(v: &mut [f64], p: f64) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[((v.len() - 1) as f64 * p).round() as usize]
 }

@@ -2,6 +2,7 @@
 
 use anyhow::Context as _;
 use std::path::PathBuf;
+use crate::bench_ipc::percentile;
 use std::time::{Duration, Instant};
 
 /// The demo manifest, embedded so that `vnt demo` needs nothing but the repository data.
@@ -185,9 +186,8 @@ fn stats_us(v: &mut Vec<f64>) -> serde_json::Value {
     if v.is_empty() {
         return serde_json::json!(null);
     }
-    v.sort_by(|a, b| a.total_cmp(b));
-    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-    serde_json::json!({"n": v.len(), "p50_us": q(0.5), "p99_us": q(0.99), "max_us": v[v.len() - 1]})
+    let (p50, p99, max) = (percentile(v, 0.5), percentile(v, 0.99), percentile(v, 1.0));
+    serde_json::json!({"n": v.len(), "p50_us": p50, "p99_us": p99, "max_us": max})
 }
 
 /// `vnt bench stack`: runs the demo stack and measures, from every message's stamp (all

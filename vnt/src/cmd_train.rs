@@ -154,12 +154,9 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let results: Vec<_> = traces.iter().map(|t| t.result.clone()).collect();
     let table = sim::episodes::table(&results);
     std::fs::create_dir_all(&a.out)?;
-    for (ep, t) in eps.episodes.iter().zip(&traces).take(a.png) {
-        let bag = &bags.bags[ep.bag];
-        let world = bags.world(bag.world_index);
-        let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
-        pipeline::eval::draw_episode(&world, &nav, bag, ep, &t.path, &a.out.join(format!("{}.png", ep.id)))?;
-    }
+    let drawn: Vec<_> = eps.episodes.iter().take(a.png).collect();
+    let paths: Vec<&[sim::Pose2]> = traces.iter().take(a.png).map(|t| t.path.as_slice()).collect();
+    pipeline::eval::draw_episodes(&bags, &drawn, &paths, &a.out)?;
     let mut md = sim::episodes::table_markdown(&a.method, &table);
     if a.maps.is_some() {
         // One row per real map as well.
@@ -267,11 +264,10 @@ pub fn demo(a: DemoArgs) -> anyhow::Result<()> {
             "{:<28} geodesic {:5.1} m  kappa {:4.2}  {}  SPL {:.2}  steps {:3}  final {:.2} m",
             ep.id, r.geodesic_m, r.kappa, if r.success { "SUCCESS" } else { "failure" }, r.spl, r.steps, r.final_geodesic_m
         );
-        let bag = &sub.bags[ep.bag];
-        let world = sub.world(bag.world_index);
-        let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
-        pipeline::eval::draw_episode(&world, &nav, bag, ep, &t.path, &a.out.join(format!("{}.png", ep.id)))?;
     }
+    let drawn: Vec<_> = eps.episodes.iter().collect();
+    let paths: Vec<&[sim::Pose2]> = traces.iter().map(|t| t.path.as_slice()).collect();
+    pipeline::eval::draw_episodes(&sub, &drawn, &paths, &a.out)?;
     let results: Vec<_> = traces.iter().map(|t| t.result.clone()).collect();
     let table = sim::episodes::table(&results);
     let md = sim::episodes::table_markdown("VNT-PA (cpu, shipped)", &table);
