@@ -126,11 +126,32 @@ impl PlannerConfig {
         Self { name: "cpu-aux".into(), summarizer_heads: 6, summarizer_pos: true, aux_geodesic: true, ..Self::cpu() }
     }
 
+    /// `cpu` with the paper's head structure restored as far as d = 144 allows: 6 heads of 24
+    /// (n = 4 planes per pose component) instead of 3 of 48, 3 read-out blocks instead of 2,
+    /// and positional embeddings in a 6-head summarizer. Pose RoPE carries relative pose only
+    /// through attention weights, never through values, so each head is one spatial filter
+    /// (for example "keyframes to my left facing like me"); three were too few to read
+    /// directions from the context.
+    pub fn cpu_wide() -> Self {
+        Self {
+            name: "cpu-wide".into(),
+            heads: 6,
+            l_read: 3,
+            summarizer_heads: 6,
+            summarizer_pos: true,
+            rope: PoseRopeConfig::paper(4),
+            ..Self::cpu()
+        }
+    }
+
+    pub const NAMES: [&'static str; 4] = ["paper", "cpu", "cpu-aux", "cpu-wide"];
+
     pub fn by_name(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Self::paper()),
             "cpu" => Some(Self::cpu()),
             "cpu-aux" => Some(Self::cpu_aux()),
+            "cpu-wide" => Some(Self::cpu_wide()),
             _ => None,
         }
     }
@@ -489,7 +510,9 @@ mod tests {
 
     #[test]
     fn configs_validate_and_paper_parameter_count_is_close_to_74m() {
-        PlannerConfig::cpu().validate().expect("cpu");
+        for name in PlannerConfig::NAMES {
+            PlannerConfig::by_name(name).expect(name).validate().expect(name);
+        }
         PlannerConfig::paper().validate().expect("paper");
         let dev = crate::cpu_device();
         let m = VntPa::new(&PlannerConfig::paper(), &dev);

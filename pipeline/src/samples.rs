@@ -2,7 +2,10 @@
 //! expert's next H actions. One goal-aware context then serves all queries of its goal.
 //!
 //! Query poses are the starts of expert episodes (kappa-rejected as in the paper) and poses
-//! along those episodes, so the planner sees the states the expert passes through.
+//! along those episodes, so the planner sees the states the expert passes through. A share of
+//! the along-path poses is perturbed off the path (position and a fresh random heading) and
+//! relabelled by the expert from there (DART-style noise injection): closed loop, the planner
+//! drifts off the expert's states, often facing a wall, and must know how to recover.
 
 use crate::bags::BagSet;
 use crate::{read_json, write_json, Result};
@@ -61,11 +64,15 @@ pub struct SampleConfig {
     pub starts_per_goal: usize,
     pub poses_per_start: usize,
     pub horizon: usize,
+    /// Fraction of the along-path query poses moved off the path and relabelled.
+    pub perturb_fraction: f64,
+    /// Largest position offset of a perturbed pose, per axis (m).
+    pub perturb_m: f64,
 }
 
 impl Default for SampleConfig {
     fn default() -> Self {
-        Self { goals_per_bag: 12, starts_per_goal: 16, poses_per_start: 4, horizon: 8 }
+        Self { goals_per_bag: 12, starts_per_goal: 16, poses_per_start: 4, horizon: 8, perturb_fraction: 0.0, perturb_m: 0.5 }
     }
 }
 
@@ -98,7 +105,13 @@ pub fn generate_samples(bags: &BagSet, cfg: &SampleConfig, seed: u64, progress: 
                             // The start itself, then random points along the expert's path.
                             let t = if j == 0 { 0 } else { rng.below(r.actions.len()) };
                             let p = r.poses[t.min(r.poses.len() - 1)];
-                            let actions: Vec<u8> = (0..cfg.horizon).map(|l| r.actions.get(t + l).copied().unwrap_or(Action::Stop) as u8).collect();
+                            let perturbed = (j > 0 && rng.bool(cfg.perturb_fraction))
+                                .then(|| perturb(nav, &field, comp, p, cfg, rng))
+                                .flatten();
+                            let (p, actions) = match perturbed {
+                                Some(x) => x,
+                                None => (p, (0..cfg.horizon).map(|l| r.actions.get(t + l).copied().unwrap_or(Action::Stop) as u8).collect()),
+                            };
                             let geo = field.at(p.x, p.y);
                             let geodesic_m = if geo.is_finite() { geo as f32 } else { -1.0 };
                             queries.push(Query { pose: [p.x as f32, p.y as f32, p.heading as f32], actions, geodesic_m });
@@ -123,4 +136,20 @@ pub fn generate_samples(bags: &BagSet, cfg: &SampleConfig, seed: u64, progress: 
             out
         });
     SampleSet { version: 2, horizon: cfg.horizon, seed, goals }
+}
+
+/// A pose near `p` (same navigable component, random heading) and the expert's next H
+/// actions from it; `None` when no such pose was found in a few tries.
+fn perturb(nav: &sim::NavGrid, field: &DistanceField, comp: u32, p: Pose2, cfg: &SampleConfig, rng: &mut sim::rng::Rng) -> Option<(Pose2, Vec<u8>)> {
+    for _ in 0..8 {
+        let (x, y) = (p.x + rng.range(-cfg.perturb_m, cfg.perturb_m), p.y + rng.range(-cfg.perturb_m, cfg.perturb_m));
+        if !nav.is_free(x, y) || nav.component_at(x, y) != Some(comp) || !field.at(x, y).is_finite() {
+            continue;
+        }
+        let q = Pose2::new(x, y, rng.range(-std::f64::consts::PI, std::f64::consts::PI));
+        let r = rollout(nav, field, q, cfg.horizon);
+        let actions = (0..cfg.horizon).map(|l| r.actions.get(l).copied().unwrap_or(Action::Stop) as u8).collect();
+        return Some((q, actions));
+    }
+    None
 }

@@ -121,11 +121,25 @@ fn bench_perception(frames: usize, encoder: &std::path::Path) -> anyhow::Result<
 }
 
 fn bench_planner(repeats: usize) -> anyhow::Result<()> {
+    // Both CPU backends side by side when the binary is built with `--features ndarray`.
+    #[allow(unused_mut)]
+    let mut backends = vec![("flex", models::BackendChoice::Flex)];
+    #[cfg(feature = "ndarray")]
+    backends.push(("ndarray", models::BackendChoice::NdArray));
+    let mut rows = vec![];
+    for (backend, choice) in backends {
+        let dev = choice.device();
+        bench_planner_on(&dev, backend, repeats, &mut rows);
+    }
+    println!("{}", serde_json::json!({"bench": "planner", "device": "cpu", "rayon_threads": rayon::current_num_threads(), "rows": rows}));
+    Ok(())
+}
+
+fn bench_planner_on(dev: &models::burn::tensor::Device, backend: &str, repeats: usize, rows: &mut Vec<serde_json::Value>) {
     use models::burn::prelude::*;
     use models::planner::{ContextInput, PlannerConfig, QueryInput, VntPa};
-    let dev = models::cpu_device();
-    let mut rows = vec![];
-    for cfg in [PlannerConfig::cpu(), PlannerConfig::paper()] {
+    let dev = dev.clone();
+    for cfg in [PlannerConfig::cpu(), PlannerConfig::cpu_wide(), PlannerConfig::paper()] {
         dev.seed(0);
         let m = VntPa::new(&cfg, &dev);
         let params = burn::module::Module::num_params(&m);
@@ -158,9 +172,7 @@ fn bench_planner(repeats: usize) -> anyhow::Result<()> {
                 let d = z.dims()[2];
                 m.decode_greedy(z.reshape([1, d]));
             });
-            rows.push(serde_json::json!({"config": cfg.name, "params": params, "context_frames": n, "decision_ms_full": full, "decision_ms_cached_context": cached}));
+            rows.push(serde_json::json!({"backend": backend, "config": cfg.name, "params": params, "context_frames": n, "decision_ms_full": full, "decision_ms_cached_context": cached}));
         }
     }
-    println!("{}", serde_json::json!({"bench": "planner", "backend": "flex", "device": "cpu", "rows": rows}));
-    Ok(())
 }

@@ -35,6 +35,12 @@ pub enum DataCmd {
         poses_per_start: usize,
         #[arg(long, default_value_t = 3)]
         seed: u64,
+        /// Fraction of the along-path query poses moved off the expert's path (random
+        /// heading, up to --perturb-m per axis) and relabelled by the expert from there.
+        #[arg(long, default_value_t = 0.0)]
+        perturb: f64,
+        #[arg(long, default_value_t = 0.5)]
+        perturb_m: f64,
         #[arg(long)]
         out: PathBuf,
     },
@@ -87,9 +93,12 @@ pub fn run(cmd: DataCmd) -> anyhow::Result<()> {
             cache.save(&out)?;
             println!("{}", serde_json::json!({"entries": cache.index.poses.len(), "encoder": cache.index.encoder, "bytes": cache.data.len() * 4}));
         }
-        DataCmd::Samples { bags, goals_per_bag, starts_per_goal, poses_per_start, seed, out } => {
+        DataCmd::Samples { bags, goals_per_bag, starts_per_goal, poses_per_start, seed, perturb, perturb_m, out } => {
+            if !(0.0..=1.0).contains(&perturb) {
+                anyhow::bail!("--perturb must be a fraction in [0, 1], got {perturb}");
+            }
             let set = BagSet::load(&bags)?;
-            let cfg = pipeline::samples::SampleConfig { goals_per_bag, starts_per_goal, poses_per_start, ..Default::default() };
+            let cfg = pipeline::samples::SampleConfig { goals_per_bag, starts_per_goal, poses_per_start, perturb_fraction: perturb, perturb_m, ..Default::default() };
             let pb = bar(set.worlds as u64, "samples");
             let s = pipeline::samples::generate_samples(&set, &cfg, seed, &|n| pb.set_position(n as u64));
             pb.finish();

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct TrainArgs {
-    /// Planner config: `cpu` (scaled, the shipped one), `cpu-aux` or `paper`.
+    /// Planner config: `cpu` (scaled, the shipped one), `cpu-wide`, `cpu-aux` or `paper`.
     #[arg(long, default_value = "cpu")]
     pub config: String,
     #[arg(long, default_value = "data/cache/features-train")]
@@ -59,7 +59,7 @@ fn positional(s: &str) -> anyhow::Result<models::planner::Positional> {
 }
 
 pub fn train(a: TrainArgs) -> anyhow::Result<()> {
-    let mut planner = models::planner::PlannerConfig::by_name(&a.config).with_context(|| format!("--config {}: expected cpu, cpu-aux or paper", a.config))?;
+    let mut planner = models::planner::PlannerConfig::by_name(&a.config).with_context(|| format!("--config {}: expected one of {}", a.config, models::planner::PlannerConfig::NAMES.join(", ")))?;
     planner.positional = positional(&a.positional)?;
     planner.poses_only = a.poses_only;
     planner.aux_geodesic &= !a.no_aux;

@@ -246,6 +246,9 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
     let (code, lines) = l.wait(Duration::from_secs(300));
     assert_eq!(code, 0, "{}", lines.join("\n"));
     assert!(lines.iter().any(|l| l.contains("exploration context complete")), "{}", lines.join("\n"));
+    // The logger records every message it was asked for at the demo's rates.
+    let report = lines.iter().find(|l| l.contains("missed by sequence number")).unwrap_or_else(|| panic!("no logger report:\n{}", lines.join("\n")));
+    assert!(report.contains("missed by sequence number: none; dropped under overload: none"), "{report}");
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&results).expect("results")).expect("json");
     let stack_eps = v["episodes"].as_array().expect("episodes").clone();
     assert_eq!(stack_eps.len(), 3);

@@ -17,23 +17,44 @@ struct Args {
     /// Topics to record: NAME or NAME:TYPE (repeatable; default: every standard topic).
     #[arg(long)]
     topic: Vec<String>,
+    /// Messages that may wait for the writer thread before new ones are dropped (and counted).
+    #[arg(long, default_value_t = 128)]
+    queue: usize,
 }
 
-/// Drains one topic into the log; returns (recorded now, missing so far by sequence number).
-type Drain = Box<dyn FnMut(&mut McapLog<std::io::BufWriter<std::fs::File>>, u64) -> anyhow::Result<(usize, u64)>>;
+type Log = McapLog<std::io::BufWriter<std::fs::File>>;
+/// One received message, rendered and written by the writer thread.
+type Job = Box<dyn FnOnce(&mut Log) -> Result<(), crate::logger::LogError> + Send>;
+
+/// Per-topic accounting: missing by sequence number (never reached this logger) and dropped
+/// here because the writer fell behind (overload: the robot is never blocked by the disk).
+#[derive(Clone, Copy, Default)]
+struct Counts {
+    missing: u64,
+    dropped: u64,
+}
+
+/// Drains one topic into the writer's queue; returns the topic's counts so far.
+type Drain = Box<dyn FnMut(&std::sync::mpsc::SyncSender<Job>, u64) -> anyhow::Result<Counts>>;
 
 fn recorder<T: Message + Loggable>(ctx: &Context, name: &'static str, ty: &str) -> anyhow::Result<Drain> {
-    // A deep queue: the logger must not lose stream samples while it writes a chunk.
+    // A deep queue: samples wait here while the receive loop serves other topics.
     let sub = ctx.subscriber_with_queue::<T>(crate::topic_of(name, ty), Some(256))?;
     let mut gaps = crate::logger::GapCounter::default();
-    Ok(Box::new(move |log, now| {
-        let mut n = 0;
+    let mut dropped = 0;
+    Ok(Box::new(move |tx, now| {
         while let Some(m) = sub.try_recv()? {
             gaps.see(m.header().seq());
-            log.log(name, m.header(), m.payload(), now)?;
-            n += 1;
+            // Copy out of shared memory at once so that the sample goes back to the publisher.
+            let (header, payload) = (*m.header(), m.payload().to_vec());
+            let job: Job = Box::new(move |log| log.log(name, &header, &payload, now));
+            match tx.try_send(job) {
+                Ok(()) => {}
+                Err(std::sync::mpsc::TrySendError::Full(_)) => dropped += 1,
+                Err(std::sync::mpsc::TrySendError::Disconnected(_)) => anyhow::bail!("logger: the writer thread stopped"),
+            }
         }
-        Ok((n, gaps.missing))
+        Ok(Counts { missing: gaps.missing, dropped })
     }))
 }
 
@@ -51,34 +72,51 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
     if let Some(dir) = a.out.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    let mut log = McapLog::create(&a.out)?;
+    let log = McapLog::create(&a.out)?;
+    // Rendering (JSON, base64 depth) and compression run on their own thread, so receiving
+    // keeps pace with the publishers; the bounded queue caps memory when the disk cannot
+    // keep up, and what overflows is counted instead of blocking anyone.
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Job>(a.queue);
+    let writer = std::thread::Builder::new().name("mcap-writer".into()).spawn(move || -> Result<u64, crate::logger::LogError> {
+        let mut log = log;
+        for job in rx {
+            job(&mut log)?;
+        }
+        let n = log.messages;
+        // Finalise on every exit path: a clean stop and an error both leave a complete file.
+        log.finish()?;
+        Ok(n)
+    })?;
     let clock = Clock::Wall;
     eprintln!("logger: recording {} topics into {}", specs.len(), a.out.display());
-    let mut missing = vec![0u64; drains.len()];
+    let mut counts = vec![Counts::default(); drains.len()];
     let result = (|| -> anyhow::Result<()> {
         loop {
             ctx.wait(Duration::from_millis(500))?;
             let now = clock.now_ns();
-            for (d, m) in drains.iter_mut().zip(missing.iter_mut()) {
-                *m = d(&mut log, now)?.1;
+            for (d, c) in drains.iter_mut().zip(counts.iter_mut()) {
+                *c = d(&tx, now)?;
             }
         }
     })();
     // What is still queued when the stop arrives is part of the run: record it too.
     let now = clock.now_ns();
-    for (d, m) in drains.iter_mut().zip(missing.iter_mut()) {
-        if let Ok((_, gaps)) = d(&mut log, now) {
-            *m = gaps;
+    for (d, c) in drains.iter_mut().zip(counts.iter_mut()) {
+        if let Ok(x) = d(&tx, now) {
+            *c = x;
         }
     }
-    let n = log.messages;
-    // Finalise on every exit path: a clean stop and an error both leave a complete file.
-    log.finish()?;
-    let gaps: Vec<String> = specs.iter().zip(&missing).filter(|(_, m)| **m > 0).map(|(s, m)| format!("{s}: {m}")).collect();
+    drop(tx);
+    let n = writer.join().map_err(|_| anyhow::anyhow!("logger: the writer thread panicked"))??;
+    let report = |f: fn(&Counts) -> u64| {
+        let v: Vec<String> = specs.iter().zip(&counts).filter(|(_, c)| f(c) > 0).map(|(s, c)| format!("{s}: {}", f(c))).collect();
+        if v.is_empty() { "none".to_string() } else { v.join(", ") }
+    };
     eprintln!(
-        "logger: {n} messages in {}; missed by sequence number: {}",
+        "logger: {n} messages in {}; missed by sequence number: {}; dropped under overload: {}",
         a.out.display(),
-        if gaps.is_empty() { "none".to_string() } else { gaps.join(", ") }
+        report(|c| c.missing),
+        report(|c| c.dropped)
     );
     match result {
         Err(e) if matches!(e.downcast_ref::<transport::TransportError>(), Some(transport::TransportError::Terminated)) => Ok(()),
