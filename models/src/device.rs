@@ -7,6 +7,9 @@ pub enum BackendChoice {
     Flex,
     #[cfg(feature = "ndarray")]
     NdArray,
+    /// The first CUDA GPU (feature `cuda`; nothing requires it).
+    #[cfg(feature = "cuda")]
+    Cuda,
 }
 
 impl BackendChoice {
@@ -15,6 +18,8 @@ impl BackendChoice {
             "flex" => Some(Self::Flex),
             #[cfg(feature = "ndarray")]
             "ndarray" => Some(Self::NdArray),
+            #[cfg(feature = "cuda")]
+            "cuda" => Some(Self::Cuda),
             _ => None,
         }
     }
@@ -25,7 +30,20 @@ impl BackendChoice {
             #[cfg(feature = "ndarray")]
             #[allow(deprecated)]
             Self::NdArray => Device::ndarray(),
+            #[cfg(feature = "cuda")]
+            Self::Cuda => Device::cuda(0),
         }
+    }
+
+    /// The backends this build has, for error messages and `--help`.
+    pub fn available() -> Vec<&'static str> {
+        #[allow(unused_mut)]
+        let mut v = vec!["flex"];
+        #[cfg(feature = "ndarray")]
+        v.push("ndarray");
+        #[cfg(feature = "cuda")]
+        v.push("cuda");
+        v
     }
 }
 

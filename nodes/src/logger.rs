@@ -20,8 +20,15 @@ pub enum LogError {
 
 /// Standard base64 (RFC 4648) with padding, as Foxglove expects for JSON `bytes` fields.
 pub fn base64(bytes: &[u8]) -> String {
-    const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
     let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    base64_into(bytes, &mut out);
+    out
+}
+
+/// Appends the base64 of `bytes` to `out`.
+pub fn base64_into(bytes: &[u8], out: &mut String) {
+    const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    out.reserve(bytes.len().div_ceil(3) * 4);
     for c in bytes.chunks(3) {
         let n = (c[0] as u32) << 16 | (*c.get(1).unwrap_or(&0) as u32) << 8 | *c.get(2).unwrap_or(&0) as u32;
         out.push(T[(n >> 18) as usize & 63] as char);
@@ -29,7 +36,6 @@ pub fn base64(bytes: &[u8]) -> String {
         out.push(if c.len() > 1 { T[(n >> 6) as usize & 63] as char } else { '=' });
         out.push(if c.len() > 2 { T[n as usize & 63] as char } else { '=' });
     }
-    out
 }
 
 fn time(ns: u64) -> Value {
@@ -47,6 +53,10 @@ pub trait Loggable {
     const SCHEMA: &'static str;
     fn schema() -> Value;
     fn to_json(&self, payload: &[f32]) -> Value;
+    /// The JSON body as text; types with large payloads write it directly.
+    fn write_json(&self, payload: &[f32], out: &mut String) {
+        out.push_str(&self.to_json(payload).to_string());
+    }
     fn header(&self) -> &messages::Header;
     fn stamp_ns(&self) -> u64 {
         self.header().stamp_ns
@@ -97,6 +107,28 @@ impl Loggable for DepthFrameHeader {
         let bytes: Vec<u8> = payload.iter().flat_map(|v| v.to_le_bytes()).collect();
         json!({"timestamp": time(self.header.stamp_ns), "frame_id": self.header.frame_id.as_str(), "width": self.intrinsics.width,
                "height": self.intrinsics.height, "encoding": "32FC1", "step": self.intrinsics.width * 4, "data": base64(&bytes)})
+    }
+    /// The same body as `to_json`, without building a 232 kB `Value` and copying it twice:
+    /// depth is most of the logger's work.
+    fn write_json(&self, payload: &[f32], out: &mut String) {
+        use std::fmt::Write as _;
+        let t = self.header.stamp_ns;
+        let frame = serde_json::to_string(self.header.frame_id.as_str()).unwrap_or_else(|_| "\"\"".into());
+        let _ = write!(
+            out,
+            r#"{{"timestamp":{{"sec":{},"nsec":{}}},"frame_id":{frame},"width":{},"height":{},"encoding":"32FC1","step":{},"data":""#,
+            t / 1_000_000_000,
+            t % 1_000_000_000,
+            self.intrinsics.width,
+            self.intrinsics.height,
+            self.intrinsics.width * 4
+        );
+        let mut bytes = Vec::with_capacity(payload.len() * 4);
+        for v in payload {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        base64_into(&bytes, out);
+        out.push_str("\"}");
     }
     fn header(&self) -> &messages::Header {
         &self.header
@@ -209,7 +241,8 @@ impl<W: Write + Seek> McapLog<W> {
             }
         };
         self.sequence = self.sequence.wrapping_add(1);
-        let body = m.to_json(payload).to_string();
+        let mut body = String::new();
+        m.write_json(payload, &mut body);
         let header = mcap::records::MessageHeader { channel_id: id, sequence: self.sequence, log_time: log_time_ns, publish_time: m.stamp_ns() };
         self.writer.write_to_known_channel(&header, body.as_bytes())?;
         self.messages += 1;
@@ -289,6 +322,20 @@ mod tests {
             g.see(s);
         }
         assert_eq!(g.missing, 2 + 2 + 1);
+    }
+
+    #[test]
+    fn depth_bodies_written_directly_equal_the_json_values() {
+        let mut d = DepthFrameHeader::default();
+        d.header.stamp_ns = 12_345_678_901;
+        d.header.frame_id = messages::Name32::new("camera_optical");
+        d.intrinsics.width = 3;
+        d.intrinsics.height = 2;
+        let px = [0.5f32, 1.0, 2.25, 0.0, 9.75, 3.0];
+        let mut text = String::new();
+        d.write_json(&px, &mut text);
+        let parsed: Value = serde_json::from_str(&text).expect("valid JSON");
+        assert_eq!(parsed, d.to_json(&px));
     }
 
     #[test]

@@ -38,9 +38,13 @@ impl ZenohConfig {
         cfg.insert_json5("mode", &format!("{mode:?}")).map_err(|e| zerr(&e))?;
         cfg.insert_json5("scouting/multicast/enabled", "false").map_err(|e| zerr(&e))?;
         let list = |v: &[String]| format!("[{}]", v.iter().map(|s| format!("{s:?}")).collect::<Vec<_>>().join(","));
-        if !self.listen.is_empty() {
-            cfg.insert_json5("listen/endpoints", &list(&self.listen)).map_err(|e| zerr(&e))?;
-        }
+        // A node that names no listen endpoint listens nowhere. zenoh's peer default is a
+        // random port on every interface, which gossip then advertises: the other side
+        // autoconnects back and, for a moment, two links carry the session. A command
+        // published while the redundant link is torn down can be lost (seen once as the
+        // first goal of a burst missing in the conformance suite), and an open port no one
+        // asked for is a door in from the network.
+        cfg.insert_json5("listen/endpoints", &list(&self.listen)).map_err(|e| zerr(&e))?;
         if !self.connect.is_empty() {
             cfg.insert_json5("connect/endpoints", &list(&self.connect)).map_err(|e| zerr(&e))?;
             // Keep retrying peers that start later (launch order is not connection order).

@@ -47,6 +47,15 @@ pub struct TrainArgs {
     /// Weight of the auxiliary geodesic loss.
     #[arg(long, default_value_t = 1.0)]
     pub aux_weight: f64,
+    /// Compute backend: flex (default), or ndarray / cuda when built with that feature.
+    #[arg(long, default_value = "flex")]
+    pub backend: String,
+}
+
+pub fn device(name: &str) -> anyhow::Result<models::burn::tensor::Device> {
+    let choice = models::BackendChoice::parse(name)
+        .with_context(|| format!("--backend {name}: this build has {} (ndarray and cuda are cargo features of vnt)", models::BackendChoice::available().join(", ")))?;
+    Ok(choice.device())
 }
 
 fn positional(s: &str) -> anyhow::Result<models::planner::Positional> {
@@ -77,7 +86,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         aux_weight: a.aux_weight,
         ..Default::default()
     };
-    let dev = models::cpu_device().autodiff();
+    let dev = device(&a.backend)?.autodiff();
     let pb = bar(a.steps as u64, "train");
     let mut ema = None::<f32>;
     pipeline::train::train(&planner, &cfg, &samples, &cache, &a.out, &dev, None, &mut |step, loss, acc, lr| {

@@ -4,6 +4,8 @@ use anyhow::Context as _;
 use clap::Parser;
 use crate::logger::{Loggable, McapLog};
 use crate::Common;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 use transport::{Clock, Context, Message};
 
@@ -17,9 +19,10 @@ struct Args {
     /// Topics to record: NAME or NAME:TYPE (repeatable; default: every standard topic).
     #[arg(long)]
     topic: Vec<String>,
-    /// Messages that may wait for the writer thread before new ones are dropped (and counted).
-    #[arg(long, default_value_t = 128)]
-    queue: usize,
+    /// Megabytes of received messages that may wait for the writer thread before new ones
+    /// are dropped (and counted): 64 MB holds over 10 s of the demo's depth stream.
+    #[arg(long, default_value_t = 64)]
+    queue_mb: usize,
 }
 
 type Log = McapLog<std::io::BufWriter<std::fs::File>>;
@@ -34,24 +37,37 @@ struct Counts {
     dropped: u64,
 }
 
+/// The writer's queue, bounded in bytes rather than messages: when the disk falls behind,
+/// depth frames overflow long before a pose or a command would.
+#[derive(Clone)]
+struct Queue {
+    tx: std::sync::mpsc::Sender<(usize, Job)>,
+    bytes: Arc<AtomicUsize>,
+    budget: usize,
+}
+
 /// Drains one topic into the writer's queue; returns the topic's counts so far.
-type Drain = Box<dyn FnMut(&std::sync::mpsc::SyncSender<Job>, u64) -> anyhow::Result<Counts>>;
+type Drain = Box<dyn FnMut(&Queue, u64) -> anyhow::Result<Counts>>;
 
 fn recorder<T: Message + Loggable>(ctx: &Context, name: &'static str, ty: &str) -> anyhow::Result<Drain> {
     // A deep queue: samples wait here while the receive loop serves other topics.
     let sub = ctx.subscriber_with_queue::<T>(crate::topic_of(name, ty), Some(256))?;
     let mut gaps = crate::logger::GapCounter::default();
     let mut dropped = 0;
-    Ok(Box::new(move |tx, now| {
+    Ok(Box::new(move |q, now| {
         while let Some(m) = sub.try_recv()? {
             gaps.see(m.header().seq());
             // Copy out of shared memory at once so that the sample goes back to the publisher.
+            let size = std::mem::size_of::<T>() + m.payload().len() * 4;
+            if q.bytes.load(Ordering::Acquire) + size > q.budget {
+                dropped += 1;
+                continue;
+            }
             let (header, payload) = (*m.header(), m.payload().to_vec());
             let job: Job = Box::new(move |log| log.log(name, &header, &payload, now));
-            match tx.try_send(job) {
-                Ok(()) => {}
-                Err(std::sync::mpsc::TrySendError::Full(_)) => dropped += 1,
-                Err(std::sync::mpsc::TrySendError::Disconnected(_)) => anyhow::bail!("logger: the writer thread stopped"),
+            q.bytes.fetch_add(size, Ordering::AcqRel);
+            if q.tx.send((size, job)).is_err() {
+                anyhow::bail!("logger: the writer thread stopped");
             }
         }
         Ok(Counts { missing: gaps.missing, dropped })
@@ -76,11 +92,14 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
     // Rendering (JSON, base64 depth) and compression run on their own thread, so receiving
     // keeps pace with the publishers; the bounded queue caps memory when the disk cannot
     // keep up, and what overflows is counted instead of blocking anyone.
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Job>(a.queue);
+    let (tx, rx) = std::sync::mpsc::channel::<(usize, Job)>();
+    let queue = Queue { tx, bytes: Arc::new(AtomicUsize::new(0)), budget: a.queue_mb << 20 };
+    let in_flight = queue.bytes.clone();
     let writer = std::thread::Builder::new().name("mcap-writer".into()).spawn(move || -> Result<u64, crate::logger::LogError> {
         let mut log = log;
-        for job in rx {
+        for (size, job) in rx {
             job(&mut log)?;
+            in_flight.fetch_sub(size, Ordering::AcqRel);
         }
         let n = log.messages;
         // Finalise on every exit path: a clean stop and an error both leave a complete file.
@@ -95,18 +114,18 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
             ctx.wait(Duration::from_millis(500))?;
             let now = clock.now_ns();
             for (d, c) in drains.iter_mut().zip(counts.iter_mut()) {
-                *c = d(&tx, now)?;
+                *c = d(&queue, now)?;
             }
         }
     })();
     // What is still queued when the stop arrives is part of the run: record it too.
     let now = clock.now_ns();
     for (d, c) in drains.iter_mut().zip(counts.iter_mut()) {
-        if let Ok(x) = d(&tx, now) {
+        if let Ok(x) = d(&queue, now) {
             *c = x;
         }
     }
-    drop(tx);
+    drop(queue);
     let n = writer.join().map_err(|_| anyhow::anyhow!("logger: the writer thread panicked"))??;
     let report = |f: fn(&Counts) -> u64| {
         let v: Vec<String> = specs.iter().zip(&counts).filter(|(_, c)| f(c) > 0).map(|(s, c)| format!("{s}: {}", f(c))).collect();
