@@ -69,7 +69,17 @@ pub struct PlannerConfig {
     /// training, see the model card). Inference never uses them.
     #[serde(default)]
     pub aux_geodesic: bool,
+    /// A training-only head that predicts, from the query's read-out, the free distance
+    /// along [`SCAN_RAYS`] rays around the robot (a virtual laser scan of the true map):
+    /// the walls the query must learn to see in its context. Inference never uses it.
+    #[serde(default)]
+    pub aux_scan: bool,
 }
+
+/// Rays of the auxiliary scan: every 30 degrees from the robot's heading, counter-clockwise.
+pub const SCAN_RAYS: usize = 12;
+/// Range at which scan distances are clipped (m); targets are divided by it.
+pub const SCAN_RANGE_M: f32 = 3.0;
 
 impl PlannerConfig {
     /// The paper's sizes: d = 768, 6 + 4 blocks, 8 heads of 96 (n = 16), DeFM tokens of 384.
@@ -92,6 +102,7 @@ impl PlannerConfig {
             poses_only: false,
             summarizer_pos: false,
             aux_geodesic: false,
+            aux_scan: false,
         }
     }
 
@@ -116,6 +127,7 @@ impl PlannerConfig {
             poses_only: false,
             summarizer_pos: false,
             aux_geodesic: false,
+            aux_scan: false,
         }
     }
 
@@ -144,7 +156,12 @@ impl PlannerConfig {
         }
     }
 
-    pub const NAMES: [&'static str; 4] = ["paper", "cpu", "cpu-aux", "cpu-wide"];
+    /// `cpu-wide` plus the training-only scan head (see [`PlannerConfig::aux_scan`]).
+    pub fn cpu_scan() -> Self {
+        Self { name: "cpu-scan".into(), aux_scan: true, ..Self::cpu_wide() }
+    }
+
+    pub const NAMES: [&'static str; 5] = ["paper", "cpu", "cpu-aux", "cpu-wide", "cpu-scan"];
 
     pub fn by_name(name: &str) -> Option<Self> {
         match name {
@@ -152,6 +169,7 @@ impl PlannerConfig {
             "cpu" => Some(Self::cpu()),
             "cpu-aux" => Some(Self::cpu_aux()),
             "cpu-wide" => Some(Self::cpu_wide()),
+            "cpu-scan" => Some(Self::cpu_scan()),
             _ => None,
         }
     }
@@ -195,6 +213,9 @@ pub struct AuxTargets {
     pub map_weight: Tensor<2>,
     pub query: Tensor<2>,
     pub query_weight: Tensor<2>,
+    /// Scan distances / [`SCAN_RANGE_M`], `[B, Q, SCAN_RAYS]`, and their weights `[B, Q]`.
+    pub scan: Tensor<3>,
+    pub scan_weight: Tensor<2>,
 }
 
 /// The goal-aware context, reusable for every query of the same (context, goal).
@@ -252,6 +273,7 @@ pub struct VntPa {
     // Auxiliary geodesic heads (training only).
     pub aux_map: Option<Linear>,
     pub aux_query: Option<Linear>,
+    pub aux_scan: Option<Linear>,
     #[module(skip)]
     pub config: PlannerConfig,
 }
@@ -283,6 +305,7 @@ impl VntPa {
             head: LinearConfig::new(d, N_ACTIONS).init(dev),
             aux_map: config.aux_geodesic.then(|| LinearConfig::new(d, 1).init(dev)),
             aux_query: config.aux_geodesic.then(|| LinearConfig::new(d, 1).init(dev)),
+            aux_scan: config.aux_scan.then(|| LinearConfig::new(d, SCAN_RAYS).init(dev)),
             config: config.clone(),
         }
     }
@@ -447,19 +470,28 @@ impl VntPa {
         picked.mean().neg()
     }
 
-    /// The auxiliary geodesic loss: mean squared error of `geodesic / 10 m` predicted from
-    /// every context token (`targets_map` `[B, N]`, weights 0 for padding and unreachable
-    /// keyframes) and from every query read-out (`targets_query` `[B, Q]`). `None` without
-    /// the heads.
+    /// The auxiliary losses (training only), summed; `None` without aux heads. Geodesic:
+    /// mean squared error of `geodesic / 10 m` predicted from every context token (weights 0
+    /// for padding and unreachable keyframes) and from every query read-out. Scan: mean
+    /// squared error of the query's free distances / 3 m along the scan rays.
     pub fn aux_loss(&self, gc: &GoalContext, z: &Tensor<3>, aux: &AuxTargets) -> Option<Tensor<1>> {
-        let (am, aq) = (self.aux_map.as_ref()?, self.aux_query.as_ref()?);
-        let [b, n1, _] = gc.memory.dims();
-        let pm = am.forward(gc.memory.clone()).reshape([b, n1]).narrow(1, 1, n1 - 1);
-        let map = ((pm - aux.map.clone()).square() * aux.map_weight.clone()).sum() / aux.map_weight.clone().sum().clamp_min(1.0);
-        let [bq, nq, _] = z.dims();
-        let pq = aq.forward(z.clone()).reshape([bq, nq]);
-        let query = ((pq - aux.query.clone()).square() * aux.query_weight.clone()).sum() / aux.query_weight.clone().sum().clamp_min(1.0);
-        Some(map + query)
+        let mut terms = vec![];
+        if let (Some(am), Some(aq)) = (self.aux_map.as_ref(), self.aux_query.as_ref()) {
+            let [b, n1, _] = gc.memory.dims();
+            let pm = am.forward(gc.memory.clone()).reshape([b, n1]).narrow(1, 1, n1 - 1);
+            terms.push(((pm - aux.map.clone()).square() * aux.map_weight.clone()).sum() / aux.map_weight.clone().sum().clamp_min(1.0));
+            let [bq, nq, _] = z.dims();
+            let pq = aq.forward(z.clone()).reshape([bq, nq]);
+            terms.push(((pq - aux.query.clone()).square() * aux.query_weight.clone()).sum() / aux.query_weight.clone().sum().clamp_min(1.0));
+        }
+        if let Some(sc) = self.aux_scan.as_ref() {
+            let [bq, nq, _] = z.dims();
+            let ps = sc.forward(z.clone());
+            let w = aux.scan_weight.clone().reshape([bq, nq, 1]);
+            let se = ((ps - aux.scan.clone()).square() * w).sum();
+            terms.push(se / aux.scan_weight.clone().sum().mul_scalar(SCAN_RAYS as f64).clamp_min(1.0));
+        }
+        terms.into_iter().reduce(|a, b| a + b)
     }
 
     /// Per-action accuracy of the teacher-forced predictions (for logging).

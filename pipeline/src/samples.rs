@@ -22,6 +22,21 @@ pub struct Query {
     /// Geodesic distance from `pose` to the goal (m); negative when unknown.
     #[serde(default = "unknown")]
     pub geodesic_m: f32,
+    /// Free distance (m, clipped at `models::planner::SCAN_RANGE_M`) along the scan rays
+    /// around `pose`, from the true map: the target of the auxiliary scan loss. Empty in
+    /// sample sets made before it existed.
+    #[serde(default)]
+    pub scan_m: Vec<f32>,
+}
+
+/// The virtual laser scan of `pose` on the navigation grid (robot-centre free space).
+pub fn scan(nav: &sim::NavGrid, pose: Pose2) -> Vec<f32> {
+    (0..models::planner::SCAN_RAYS)
+        .map(|k| {
+            let theta = pose.heading + k as f64 * std::f64::consts::TAU / models::planner::SCAN_RAYS as f64;
+            nav.free_distance_m(pose.x, pose.y, theta, models::planner::SCAN_RANGE_M as f64) as f32
+        })
+        .collect()
 }
 
 fn unknown() -> f32 {
@@ -114,7 +129,8 @@ pub fn generate_samples(bags: &BagSet, cfg: &SampleConfig, seed: u64, progress: 
                             };
                             let geo = field.at(p.x, p.y);
                             let geodesic_m = if geo.is_finite() { geo as f32 } else { -1.0 };
-                            queries.push(Query { pose: [p.x as f32, p.y as f32, p.heading as f32], actions, geodesic_m });
+                            let scan_m = scan(nav, p);
+                            queries.push(Query { pose: [p.x as f32, p.y as f32, p.heading as f32], actions, geodesic_m, scan_m });
                         }
                     }
                     if !queries.is_empty() {

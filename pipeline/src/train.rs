@@ -13,7 +13,7 @@ use crate::{io_err, read_json, write_json, PipelineError, Result};
 use models::burn::module::Module;
 use models::burn::optim::{AdamWConfig, GradientsParams};
 use models::burn::prelude::*;
-use models::planner::{query_features, AuxTargets, ContextInput, PlannerConfig, QueryInput, VntPa};
+use models::planner::{query_features, AuxTargets, ContextInput, PlannerConfig, QueryInput, VntPa, SCAN_RANGE_M, SCAN_RAYS};
 use serde::{Deserialize, Serialize};
 use sim::rng::Rng;
 use std::io::Write;
@@ -93,6 +93,9 @@ pub struct HostBatch {
     pub kf_w: Vec<f32>,
     pub q_geo: Vec<f32>,
     pub q_w: Vec<f32>,
+    /// Scan targets / range `[B, Q, SCAN_RAYS]` and weights `[B, Q]`.
+    pub q_scan: Vec<f32>,
+    pub q_scan_w: Vec<f32>,
 }
 
 impl HostBatch {
@@ -116,6 +119,8 @@ impl HostBatch {
             map_weight: Tensor::from_data(TensorData::new(self.kf_w, [b, n]), dev),
             query: Tensor::from_data(TensorData::new(self.q_geo, [b, q]), dev),
             query_weight: Tensor::from_data(TensorData::new(self.q_w, [b, q]), dev),
+            scan: Tensor::from_data(TensorData::new(self.q_scan, [b, q, SCAN_RAYS]), dev),
+            scan_weight: Tensor::from_data(TensorData::new(self.q_scan_w, [b, q]), dev),
         };
         (ctx, qi, actions, aux)
     }
@@ -147,6 +152,8 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
         kf_w: vec![0.0; b * n],
         q_geo: vec![0.0; b * q],
         q_w: vec![0.0; b * q],
+        q_scan: vec![0.0; b * q * SCAN_RAYS],
+        q_scan_w: vec![0.0; b * q],
     };
     let noise = |rng: &mut Rng, a: f64| rng.range(-a, a);
     for (bi, &gi) in picks.iter().enumerate() {
@@ -195,6 +202,14 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
             if query.geodesic_m >= 0.0 {
                 hb.q_geo[k] = query.geodesic_m / 10.0;
                 hb.q_w[k] = 1.0;
+            }
+            // The scan is of the true pose, like the expert's actions: the noise is what the
+            // planner must see through.
+            if query.scan_m.len() == SCAN_RAYS {
+                for (r, &m) in query.scan_m.iter().enumerate() {
+                    hb.q_scan[k * SCAN_RAYS + r] = m / SCAN_RANGE_M;
+                }
+                hb.q_scan_w[k] = 1.0;
             }
         }
     }

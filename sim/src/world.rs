@@ -82,6 +82,22 @@ impl NavGrid {
         self.free.get(i, j).copied().unwrap_or(false)
     }
 
+    /// How far the robot's centre can travel from (x, y) along `theta` before leaving free
+    /// space, marched in steps of a quarter cell, up to `max_m`.
+    pub fn free_distance_m(&self, x: f64, y: f64, theta: f64, max_m: f64) -> f64 {
+        let step = self.free.resolution_m * 0.25;
+        let (c, s) = (theta.cos(), theta.sin());
+        let mut t = 0.0;
+        while t < max_m {
+            let next = t + step;
+            if !self.is_free(x + c * next, y + s * next) {
+                return t;
+            }
+            t = next;
+        }
+        max_m
+    }
+
     pub fn component_at(&self, x: f64, y: f64) -> Option<u32> {
         let (i, j) = self.free.cell_of(x, y);
         match self.component.get(i, j) {

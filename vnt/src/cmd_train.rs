@@ -41,10 +41,10 @@ pub struct TrainArgs {
     /// Zero the keyframe features (the "poses only" ablation).
     #[arg(long)]
     pub poses_only: bool,
-    /// Train with Eq. 6 alone even if the config has auxiliary geodesic heads (`cpu-aux`).
+    /// Train with Eq. 6 alone even if the config has auxiliary heads (`cpu-aux`, `cpu-scan`).
     #[arg(long)]
     pub no_aux: bool,
-    /// Weight of the auxiliary geodesic loss.
+    /// Weight of the auxiliary losses (geodesic, scan).
     #[arg(long, default_value_t = 1.0)]
     pub aux_weight: f64,
     /// Compute backend: flex (default), or ndarray / cuda when built with that feature.
@@ -72,6 +72,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
     planner.positional = positional(&a.positional)?;
     planner.poses_only = a.poses_only;
     planner.aux_geodesic &= !a.no_aux;
+    planner.aux_scan &= !a.no_aux;
     let cache = FeatureCache::load(&a.features)?;
     let samples = pipeline::samples::SampleSet::load(&a.samples)?;
     let cfg = pipeline::train::TrainConfig {
