@@ -42,12 +42,13 @@ impl RopeAttention {
         let mut q = self.heads(self.q.forward(xq));
         let kv = self.kv.forward(xkv);
         let mut k = self.heads(kv.clone().narrow(2, 0, d));
-        let v = self.heads(kv.narrow(2, d, d));
+        let mut v = self.heads(kv.narrow(2, d, d));
         if let Some(r) = rq {
             q = r.apply(q);
         }
         if let Some(r) = rk {
             k = r.apply(k);
+            v = r.apply_values(v);
         }
         let mut s = q.matmul(k.swap_dims(2, 3)).mul_scalar(1.0 / (dh as f64).sqrt());
         if let Some(m) = key_mask {
@@ -55,7 +56,11 @@ impl RopeAttention {
             s = s.mask_fill(m4, -1.0e9);
         }
         let a = self.dropout.forward(softmax(s, 3));
-        let ctx = a.matmul(v).swap_dims(1, 2).reshape([b, lq, d]);
+        let mut ctx = a.matmul(v);
+        if let Some(r) = rq {
+            ctx = r.unapply_values(ctx);
+        }
+        let ctx = ctx.swap_dims(1, 2).reshape([b, lq, d]);
         self.o.forward(ctx)
     }
 }

@@ -74,6 +74,10 @@ pub struct PlannerConfig {
     /// the walls the query must learn to see in its context. Inference never uses it.
     #[serde(default)]
     pub aux_scan: bool,
+    /// Pose RoPE on values too (our addition, see [`crate::rope::Rotation::values`]); the
+    /// paper rotates queries and keys only.
+    #[serde(default)]
+    pub rope_values: bool,
 }
 
 /// Rays of the auxiliary scan: every 30 degrees from the robot's heading, counter-clockwise.
@@ -103,6 +107,7 @@ impl PlannerConfig {
             summarizer_pos: false,
             aux_geodesic: false,
             aux_scan: false,
+            rope_values: false,
         }
     }
 
@@ -128,6 +133,7 @@ impl PlannerConfig {
             summarizer_pos: false,
             aux_geodesic: false,
             aux_scan: false,
+            rope_values: false,
         }
     }
 
@@ -161,7 +167,14 @@ impl PlannerConfig {
         Self { name: "cpu-scan".into(), aux_scan: true, ..Self::cpu_wide() }
     }
 
-    pub const NAMES: [&'static str; 5] = ["paper", "cpu", "cpu-aux", "cpu-wide", "cpu-scan"];
+    /// `cpu-scan` with pose RoPE applied to values as well: a token's read-out arrives
+    /// expressed relative to the reader's pose, so a query can tell where, in its own frame,
+    /// what a keyframe saw lies (see the model card for why and what it measured).
+    pub fn cpu_rv() -> Self {
+        Self { name: "cpu-rv".into(), rope_values: true, ..Self::cpu_scan() }
+    }
+
+    pub const NAMES: [&'static str; 6] = ["paper", "cpu", "cpu-aux", "cpu-wide", "cpu-scan", "cpu-rv"];
 
     pub fn by_name(name: &str) -> Option<Self> {
         match name {
@@ -170,6 +183,7 @@ impl PlannerConfig {
             "cpu-aux" => Some(Self::cpu_aux()),
             "cpu-wide" => Some(Self::cpu_wide()),
             "cpu-scan" => Some(Self::cpu_scan()),
+            "cpu-rv" => Some(Self::cpu_rv()),
             _ => None,
         }
     }
@@ -351,6 +365,10 @@ impl VntPa {
         Some(lin.forward(Tensor::cat(vec![x.mul_scalar(0.1), y.mul_scalar(0.1), c, s], 2)))
     }
 
+    fn value_mode(&self, r: Rotation) -> Rotation {
+        if self.config.rope_values { r } else { r.keys_only() }
+    }
+
     /// Steps 1-2: the goal-aware context.
     pub fn goal_context(&self, ctx: &ContextInput) -> GoalContext {
         let [b, n, _] = ctx.poses.dims();
@@ -378,12 +396,12 @@ impl VntPa {
                 let goal3 = Tensor::cat(vec![ctx.goal.clone(), Tensor::zeros([b, 1], &dev)], 1).reshape([b, 1, 3]);
                 let poses = Tensor::cat(vec![goal3, ctx.poses.clone()], 1);
                 let has_heading = Tensor::cat(vec![Tensor::zeros([b, 1], &dev), Tensor::ones([b, n], &dev)], 1);
-                Some(Rotation::pose(&self.config.rope, poses, has_heading))
+                Some(self.value_mode(Rotation::pose(&self.config.rope, poses, has_heading)))
             }
             Positional::Temporal => {
                 // The goal sits before the first keyframe.
                 let order = Tensor::cat(vec![Tensor::zeros([b, 1], &dev).sub_scalar(1.0), ctx.order.clone()], 1);
-                Some(Rotation::temporal(3 * self.config.rope.n, 100.0, order))
+                Some(self.value_mode(Rotation::temporal(3 * self.config.rope.n, 100.0, order)))
             }
             Positional::Feature => None,
         };
@@ -400,11 +418,11 @@ impl VntPa {
         let dev = q.robot.device();
         let mut z = self.query_hidden.forward(gelu(self.query_in.forward(q.features.clone())));
         let rq = match self.config.positional {
-            Positional::Pose => Some(Rotation::pose(&self.config.rope, q.robot.clone(), Tensor::ones([b, nq], &dev))),
+            Positional::Pose => Some(self.value_mode(Rotation::pose(&self.config.rope, q.robot.clone(), Tensor::ones([b, nq], &dev)))),
             // The query comes after the whole exploration in time.
             Positional::Temporal => {
                 let n = gc.memory.dims()[1] as f64;
-                Some(Rotation::temporal(3 * self.config.rope.n, 100.0, Tensor::ones([b, nq], &dev).mul_scalar(n)))
+                Some(self.value_mode(Rotation::temporal(3 * self.config.rope.n, 100.0, Tensor::ones([b, nq], &dev).mul_scalar(n))))
             }
             Positional::Feature => {
                 let r = &q.robot;

@@ -57,6 +57,11 @@ impl PoseRopeConfig {
 pub struct Rotation {
     pub cos: Tensor<4>,
     pub sin: Tensor<4>,
+    /// When set, attention also rotates values by the key's pose and its output back by the
+    /// query's pose (as in GTA, Miyato et al. 2023), so that what a token reads arrives
+    /// expressed relative to the reader's own pose. `(cos, sin)` with the identity on the
+    /// planes a token lacks (the goal's heading), where q/k rotations are zero instead.
+    pub values: Option<(Tensor<4>, Tensor<4>)>,
 }
 
 impl Rotation {
@@ -87,23 +92,51 @@ impl Rotation {
     }
 
     fn from_angles(angles: Tensor<3>, mask: Option<Tensor<3>>) -> Self {
-        let (mut c, mut s) = (angles.clone().cos(), angles.sin());
+        let (c0, s0) = (angles.clone().cos(), angles.sin());
+        let (mut c, mut s) = (c0.clone(), s0.clone());
+        let (mut vc, mut vs) = (c0, s0);
         if let Some(m) = mask {
             c = c * m.clone();
-            s = s * m;
+            s = s * m.clone();
+            vc = vc * m.clone() + m.clone().neg().add_scalar(1.0);
+            vs = vs * m;
         }
-        let cos = Tensor::cat(vec![c.clone(), c], 2).unsqueeze_dim::<4>(1);
-        let sin = Tensor::cat(vec![s.clone(), s], 2).unsqueeze_dim::<4>(1);
-        Self { cos, sin }
+        let full = |x: Tensor<3>| Tensor::cat(vec![x.clone(), x], 2).unsqueeze_dim::<4>(1);
+        Self { cos: full(c), sin: full(s), values: Some((full(vc), full(vs))) }
+    }
+
+    /// The same rotation without the value transform (the paper's attention).
+    pub fn keys_only(mut self) -> Self {
+        self.values = None;
+        self
+    }
+
+    fn rotate_half(x: Tensor<4>) -> Tensor<4> {
+        let half = x.dims()[3] / 2;
+        let x1 = x.clone().narrow(3, 0, half);
+        let x2 = x.narrow(3, half, half);
+        Tensor::cat(vec![x2.neg(), x1], 3)
+    }
+
+    /// Rotates values `[B, H, L, dh]` by their tokens' poses; identity without `values`.
+    pub fn apply_values(&self, x: Tensor<4>) -> Tensor<4> {
+        match &self.values {
+            Some((c, s)) => x.clone() * c.clone() + Self::rotate_half(x) * s.clone(),
+            None => x,
+        }
+    }
+
+    /// The inverse of [`Rotation::apply_values`].
+    pub fn unapply_values(&self, x: Tensor<4>) -> Tensor<4> {
+        match &self.values {
+            Some((c, s)) => x.clone() * c.clone() - Self::rotate_half(x) * s.clone(),
+            None => x,
+        }
     }
 
     /// Rotates `x` `[B, H, L, dh]`.
     pub fn apply(&self, x: Tensor<4>) -> Tensor<4> {
-        let half = x.dims()[3] / 2;
-        let x1 = x.clone().narrow(3, 0, half);
-        let x2 = x.clone().narrow(3, half, half);
-        let rotated = Tensor::cat(vec![x2.neg(), x1], 3);
-        x * self.cos.clone() + rotated * self.sin.clone()
+        x.clone() * self.cos.clone() + Self::rotate_half(x) * self.sin.clone()
     }
 }
 
@@ -203,5 +236,38 @@ mod tests {
                 assert!((b[i * d + c] - a[j * d + c]).abs() < 1e-4);
             }
         }
+    }
+
+    /// With values rotated too, a whole attention layer (not only its logits) is unchanged
+    /// when the world frame is translated, and the goal's missing heading stays irrelevant.
+    #[test]
+    fn value_rotation_keeps_attention_outputs_translation_invariant() {
+        let dev = crate::cpu_device();
+        dev.seed(5);
+        let cfg = PoseRopeConfig::paper(2);
+        let d = 2 * cfg.head_dim();
+        let att = RopeAttention::new(d, 2, 0.0, &dev);
+        let l = 4;
+        let x: Vec<f32> = (0..l * d).map(|i| ((i * 29 % 97) as f32 / 48.0) - 1.0).collect();
+        let poses = [[0.5f32, 1.0, 0.3], [3.0, -2.0, 2.0], [-4.0, 6.5, -1.0], [1.0, 1.0, 0.9]];
+        let run = |shift: [f32; 3], goal_heading: f32, values: bool| {
+            let mut p: Vec<f32> = poses.iter().flat_map(|q| [q[0] + shift[0], q[1] + shift[1], q[2]]).collect();
+            p[l * 3 - 1] = goal_heading;
+            let has = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, 1.0, 1.0, 0.0], [1, l]), &dev);
+            let mut r = Rotation::pose(&cfg, t3(p, [1, l, 3]), has);
+            if !values {
+                r = r.keys_only();
+            }
+            let xt = t3(x.clone(), [1, l, d]);
+            att.forward(xt.clone(), xt, Some(&r), Some(&r), None).into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default()
+        };
+        let a = run([0.0, 0.0, 0.0], 0.0, true);
+        let b = run([12.5, -7.0, 0.0], 2.0, true);
+        for (u, v) in a.iter().zip(&b) {
+            assert!((u - v).abs() < 1e-3, "{u} vs {v}");
+        }
+        // Rotating values changes what is read (else the option would do nothing).
+        let c = run([0.0, 0.0, 0.0], 0.0, false);
+        assert!(a.iter().zip(&c).any(|(u, v)| (u - v).abs() > 1e-3));
     }
 }

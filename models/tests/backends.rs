@@ -128,7 +128,7 @@ fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
 
 #[test]
 fn flex_and_ndarray_give_the_same_planner_outputs() {
-    for cfg in [PlannerConfig::cpu(), PlannerConfig::cpu_wide()] {
+    for cfg in [PlannerConfig::cpu(), PlannerConfig::cpu_rv()] {
         let flex = BackendChoice::Flex.device();
         flex.seed(11);
         let model = VntPa::new(&cfg, &flex);

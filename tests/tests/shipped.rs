@@ -1,6 +1,5 @@
 //! The files the repository ships: the fixed validation set and the trained weights.
 
-use models::burn::module::Module;
 use models::encoder::FrameEncoder;
 use pipeline::bags::{BagSet, EpisodeSet};
 use std::path::PathBuf;
