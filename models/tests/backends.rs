@@ -112,7 +112,7 @@ fn run(model: &VntPa, h: &Host, dev: &Device) -> (Vec<f32>, Vec<f32>) {
     let v = |x: Tensor<3>| {
         x.into_data()
             .convert::<f32>()
-            .to_vec::<f32>()
+            .try_to_vec::<f32>()
             .expect("f32 data")
     };
     (v(logits), v(gc.memory))

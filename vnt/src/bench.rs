@@ -139,7 +139,7 @@ fn bench_planner_on(dev: &models::burn::tensor::Device, backend: &str, repeats: 
     use models::burn::prelude::*;
     use models::planner::{ContextInput, PlannerConfig, QueryInput, VntPa};
     let dev = dev.clone();
-    for cfg in [PlannerConfig::cpu(), PlannerConfig::cpu_wide(), PlannerConfig::paper()] {
+    for cfg in [PlannerConfig::cpu(), PlannerConfig::cpu_rv(), PlannerConfig::paper()] {
         dev.seed(0);
         let m = VntPa::new(&cfg, &dev);
         let params = burn::module::Module::num_params(&m);
