@@ -118,25 +118,30 @@ impl Rotation {
         Tensor::cat(vec![x2.neg(), x1], 3)
     }
 
+    /// `x cos + rotate_half(x) sin`: the rotation by the planes' angles.
+    fn rotate(x: Tensor<4>, cos: &Tensor<4>, sin: &Tensor<4>) -> Tensor<4> {
+        x.clone() * cos.clone() + Self::rotate_half(x) * sin.clone()
+    }
+
     /// Rotates values `[B, H, L, dh]` by their tokens' poses; identity without `values`.
     pub fn apply_values(&self, x: Tensor<4>) -> Tensor<4> {
         match &self.values {
-            Some((c, s)) => x.clone() * c.clone() + Self::rotate_half(x) * s.clone(),
+            Some((c, s)) => Self::rotate(x, c, s),
             None => x,
         }
     }
 
-    /// The inverse of [`Rotation::apply_values`].
+    /// The inverse of [`Rotation::apply_values`] (the rotation by the negated angles).
     pub fn unapply_values(&self, x: Tensor<4>) -> Tensor<4> {
         match &self.values {
-            Some((c, s)) => x.clone() * c.clone() - Self::rotate_half(x) * s.clone(),
+            Some((c, s)) => Self::rotate(x, c, &s.clone().neg()),
             None => x,
         }
     }
 
     /// Rotates `x` `[B, H, L, dh]`.
     pub fn apply(&self, x: Tensor<4>) -> Tensor<4> {
-        x.clone() * self.cos.clone() + Self::rotate_half(x) * self.sin.clone()
+        Self::rotate(x, &self.cos, &self.sin)
     }
 }
 
