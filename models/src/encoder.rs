@@ -44,6 +44,21 @@ pub enum EncoderError {
     FrameSize { index: usize, got: usize },
     #[error("weights {path}: {msg}")]
     Weights { path: String, msg: String },
+    #[error("unknown encoder {0:?}: expected one of {ENCODER_NAMES:?}")]
+    UnknownName(String),
+}
+
+/// The encoders [`load_by_name`] knows.
+pub const ENCODER_NAMES: [&str; 3] = [PatchEncoder::NAME, "defm-vit-s14", "dinov2-vit-s14"];
+
+/// Loads an encoder chosen by name: `patch-cnn-v1` from a `.bpk` of the project's own, or a
+/// ViT (`defm-vit-s14`, `dinov2-vit-s14`) from an official PyTorch checkpoint.
+pub fn load_by_name(name: &str, weights: &std::path::Path, device: Device) -> Result<Box<dyn FrameEncoder + Send>, EncoderError> {
+    if name == PatchEncoder::NAME {
+        return Ok(Box::new(PatchEncoder::load(weights, device)?));
+    }
+    let cfg = crate::vit::VitConfig::by_name(name).ok_or_else(|| EncoderError::UnknownName(name.into()))?;
+    Ok(Box::new(crate::vit::VitEncoder::load_pth(&cfg, weights, device)?))
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

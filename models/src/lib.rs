@@ -4,6 +4,7 @@
 //! - [`layers`]: attention with rotary embeddings, pre-norm blocks, a fused GRU cell;
 //! - [`planner`]: VNT-PA itself (summarizer, goal-aware context, query read-out, action decoder);
 //! - [`encoder`]: the project's small frozen depth encoder and its masked-patch pretraining.
+//! - [`vit`]: DeFM's ViT-S/14 (DINOv2-style) encoder and its PyTorch checkpoint loader.
 //!
 //! Models never see transport messages: inputs are plain slices and tensors.
 
@@ -12,6 +13,7 @@ pub mod encoder;
 pub mod layers;
 pub mod planner;
 pub mod rope;
+pub mod vit;
 
 pub use burn;
 pub use device::{cpu_device, BackendChoice};

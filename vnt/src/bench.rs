@@ -12,6 +12,12 @@ pub enum BenchCmd {
         frames: usize,
         #[arg(long, default_value = "models/weights/encoder-patch-cnn-v1.bpk")]
         encoder: std::path::PathBuf,
+        /// DeFM's `defm_vit_s14.pth`; without it the ViT is timed with random weights.
+        #[arg(long)]
+        defm: Option<std::path::PathBuf>,
+        /// Frames for the ViT (about half a second each on a CPU core).
+        #[arg(long, default_value_t = 8)]
+        vit_frames: usize,
     },
     /// Planner decision latency at 50 / 100 / 300 / 838 context frames, with and without the
     /// cached goal-aware context.
@@ -40,7 +46,11 @@ pub enum BenchCmd {
 
 pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
     match cmd {
-        BenchCmd::Perception { frames, encoder } => bench_perception(frames, &encoder)?,
+        BenchCmd::Perception { frames, encoder, defm, vit_frames } => {
+            // One core, as the figures are quoted: Burn's CPU kernels run on the installed pool.
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+            pool.install(|| bench_perception(frames, &encoder, defm.as_deref(), vit_frames))?
+        },
         BenchCmd::Planner { repeats } => bench_planner(repeats)?,
         BenchCmd::Stack(a) => crate::cmd_stack::bench_stack(a)?,
         BenchCmd::Ipc { messages, rate_hz } => crate::bench_ipc::bench_ipc(messages, rate_hz)?,
@@ -77,7 +87,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn bench_perception(frames: usize, encoder: &std::path::Path) -> anyhow::Result<()> {
+fn bench_perception(frames: usize, encoder: &std::path::Path, defm: Option<&std::path::Path>, vit_frames: usize) -> anyhow::Result<()> {
     use models::encoder::FrameEncoder;
     let world = generate(Split::Val, 0, &ProcgenConfig::default());
     let nav = world.nav_grid(ROBOT_RADIUS_M);
@@ -111,10 +121,23 @@ fn bench_perception(frames: usize, encoder: &std::path::Path) -> anyhow::Result<
         enc.encode(&refs)?;
     }
     let enc_batched_ms = t.elapsed().as_secs_f64() / imgs.len() as f64 * 1e3;
+    let cfg = models::vit::VitConfig::defm_vit_s14();
+    let vit = match defm {
+        Some(p) => models::vit::VitEncoder::load_pth(&cfg, p, models::cpu_device())?,
+        None => models::vit::VitEncoder::random(&cfg, models::cpu_device()),
+    };
+    let n_vit = vit_frames.clamp(1, imgs.len());
+    vit.encode(&[imgs[0].1.as_slice()])?; // warm-up: first-call allocations
+    let t = Instant::now();
+    for (_, d) in &imgs[..n_vit] {
+        vit.encode(&[d.as_slice()])?;
+    }
+    let vit_ms = t.elapsed().as_secs_f64() / n_vit as f64 * 1e3;
     println!(
         "{}",
         serde_json::json!({"bench": "perception", "frames": imgs.len(), "keyframe_filter_us_per_frame": filter_us, "kept": kept,
             "encoder": enc.name(), "encoder_ms_per_frame": enc_ms, "encoder_ms_per_frame_batch32": enc_batched_ms,
+            "vit": vit.name(), "vit_frames": n_vit, "vit_ms_per_frame": vit_ms,
             "rayon_threads": rayon::current_num_threads()})
     );
     Ok(())

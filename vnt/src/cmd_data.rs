@@ -13,8 +13,12 @@ pub enum DataCmd {
     Features {
         #[arg(long)]
         bags: PathBuf,
+        /// Encoder weights: a `.bpk` for `patch-cnn-v1`, a PyTorch `.pth` for the ViTs.
         #[arg(long, default_value = "models/weights/encoder-patch-cnn-v1.bpk")]
         encoder: PathBuf,
+        /// Which encoder: `patch-cnn-v1` (default), `defm-vit-s14` or `dinov2-vit-s14`.
+        #[arg(long, default_value = "patch-cnn-v1")]
+        encoder_kind: String,
         /// Output stem: writes STEM.json and STEM.f32.
         #[arg(long)]
         out: PathBuf,
@@ -84,11 +88,11 @@ pub struct PretrainArgs {
 pub fn run(cmd: DataCmd) -> anyhow::Result<()> {
     match cmd {
         DataCmd::PretrainEncoder(a) => pretrain(a)?,
-        DataCmd::Features { bags, encoder, out, all_frames } => {
+        DataCmd::Features { bags, encoder, encoder_kind, out, all_frames } => {
             let set = BagSet::load(&bags)?;
-            let enc = models::encoder::PatchEncoder::load(&encoder, models::cpu_device())?;
+            let enc = models::encoder::load_by_name(&encoder_kind, &encoder, models::cpu_device())?;
             let pb = bar(set.bags.len() as u64, "features");
-            let cache = pipeline::cache::build_cache(&set, &enc, all_frames, &|n| pb.set_position(n as u64))?;
+            let cache = pipeline::cache::build_cache(&set, enc.as_ref(), all_frames, &|n| pb.set_position(n as u64))?;
             pb.finish();
             cache.save(&out)?;
             println!("{}", serde_json::json!({"entries": cache.index.poses.len(), "encoder": cache.index.encoder, "bytes": cache.data.len() * 4}));

@@ -12,8 +12,12 @@ use transport::PublisherOptions;
 struct Args {
     #[command(flatten)]
     common: Common,
+    /// A `.bpk` for `patch-cnn-v1`, a PyTorch `.pth` for the ViTs.
     #[arg(long, default_value = "models/weights/encoder-patch-cnn-v1.bpk")]
     weights: std::path::PathBuf,
+    /// Which encoder: `patch-cnn-v1`, `defm-vit-s14` or `dinov2-vit-s14`.
+    #[arg(long, default_value = "patch-cnn-v1")]
+    encoder: String,
     /// Most keyframes encoded in one forward pass.
     #[arg(long, default_value_t = 16)]
     batch: usize,
@@ -26,10 +30,10 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
-    let enc = models::encoder::PatchEncoder::load(&a.weights, models::cpu_device())?;
+    let enc = models::encoder::load_by_name(&a.encoder, &a.weights, models::cpu_device())?;
     let ctx = a.common.context("encoder")?;
     let frames = ctx.subscriber::<DepthFrameHeader>(a.common.topic(topics::KEYFRAMES)?)?;
-    let per = models::encoder::GRID * models::encoder::GRID * enc.config.token_dim;
+    let per = enc.tokens_per_frame() * enc.token_dim();
     let mut out = ctx.publisher(a.common.topic(topics::EMBEDDINGS)?, PublisherOptions { max_payload: per })?;
     let mut seq = 0u64;
     loop {
@@ -45,7 +49,7 @@ fn run(a: Args) -> anyhow::Result<()> {
             if batch.is_empty() {
                 break;
             }
-            for (h, tokens) in crate::encoder_node::embed(&enc, &batch, seq)? {
+            for (h, tokens) in crate::encoder_node::embed(enc.as_ref(), &batch, seq)? {
                 seq += 1;
                 out.publish(&h, &tokens)?;
             }
