@@ -6,6 +6,10 @@
 //! new process can reconnect. Shutdown: SIGTERM in reverse start order, wait up to the grace
 //! period, then SIGKILL.
 //!
+//! Health checks: a node with a watchdog (`watchdog_s` in the manifest) gets a file to
+//! touch (`transport::watchdog`, done by its main loop); one that stops touching it for
+//! longer than its period is hung, and is killed with SIGKILL and handled as a failed exit.
+//!
 //! Exit codes of `vnt launch`: 0 when a `on_exit = "shutdown"` node finished cleanly, 130
 //! when stopped by SIGINT/SIGTERM, 1 when a node failed beyond its restart budget.
 
@@ -14,6 +18,7 @@ pub mod manifest;
 pub use manifest::{load, parse, ManifestError, OnExit, Plan, PlannedNode, Restart};
 
 use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -46,12 +51,34 @@ struct Running {
     child: Option<Child>,
     restarts: u32,
     restart_at: Option<Instant>,
+    /// The watchdog file and when the current process was started.
+    watchdog: Option<(PathBuf, Instant)>,
 }
 
-fn spawn(spec: &PlannedNode) -> std::io::Result<Child> {
+/// Why a running node is considered hung, if it is.
+fn hung(n: &Running) -> Option<String> {
+    let ((period, startup), (file, started)) = (n.spec.watchdog?, n.watchdog.as_ref()?);
+    let age = std::fs::metadata(file).and_then(|m| m.modified()).ok().and_then(|t| t.elapsed().ok());
+    let since_start = started.elapsed().as_secs_f64();
+    match age {
+        // Not touched yet since the spawn (its mtime predates it): still starting.
+        Some(a) if a.as_secs_f64() >= since_start => (since_start > startup).then(|| format!("no sign of life {since_start:.1} s after start (startup allowance {startup} s)")),
+        Some(a) => (a.as_secs_f64() > period).then(|| format!("no sign of life for {:.1} s (watchdog {period} s)", a.as_secs_f64())),
+        None => Some(format!("its watchdog file {} is gone", file.display())),
+    }
+}
+
+/// `restarts`: how many times this node was restarted before (0 on the first start); the
+/// node sees it as `VNT_RESTART` and can resume instead of starting over.
+fn spawn(spec: &PlannedNode, watchdog_file: Option<&Path>, restarts: u32) -> std::io::Result<Child> {
     use std::os::unix::process::CommandExt;
     let mut cmd = Command::new(&spec.program);
-    cmd.args(&spec.args).envs(spec.env.iter().cloned()).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped()).process_group(0);
+    cmd.args(&spec.args).envs(spec.env.iter().cloned()).env("VNT_RESTART", restarts.to_string()).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped()).process_group(0);
+    if let (Some(f), Some((period, _))) = (watchdog_file, spec.watchdog) {
+        // Created before the spawn, so its mtime marks "not yet alive".
+        std::fs::write(f, b"")?;
+        cmd.env(transport::watchdog::ENV_FILE, f).env(transport::watchdog::ENV_PERIOD, period.to_string());
+    }
     let mut child = cmd.spawn()?;
     // Prefix every line with the node's name.
     for (pipe, is_err) in [(child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), false), (child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), true)] {
@@ -71,10 +98,12 @@ fn spawn(spec: &PlannedNode) -> std::io::Result<Child> {
     Ok(child)
 }
 
+/// Signals the node's whole process group (each node leads its own), so that helpers a
+/// node started (a shell's children) do not outlive it.
 fn signal(child: &Child, sig: i32) {
-    // SAFETY: kill(2) on our own child's pid; no memory is touched.
+    // SAFETY: kill(2) on the process group our own child leads; no memory is touched.
     unsafe {
-        libc::kill(child.id() as i32, sig);
+        libc::kill(-(child.id() as i32), sig);
     }
 }
 
@@ -98,18 +127,39 @@ pub fn termination_flag() -> Result<Arc<AtomicBool>, ctrlc::Error> {
 /// Runs the plan until it completes, fails, or `stop` turns true.
 pub fn supervise(plan: &Plan, stop: &AtomicBool, log: &mut dyn FnMut(&str)) -> std::io::Result<Outcome> {
     let _ = transport::cleanup_dead_nodes(&plan.stack);
+    let wd_dir = std::env::temp_dir().join(format!("vnt-watchdog-{}-{}", plan.stack, std::process::id()));
+    if plan.nodes.iter().any(|n| n.watchdog.is_some()) {
+        std::fs::create_dir_all(&wd_dir).map_err(|e| std::io::Error::new(e.kind(), format!("watchdog directory {}: {e}", wd_dir.display())))?;
+    }
+    let wd_file = |spec: &PlannedNode| spec.watchdog.map(|_| wd_dir.join(&spec.name));
     let mut nodes: Vec<Running> = vec![];
     for spec in &plan.nodes {
-        let child = spawn(spec).map_err(|e| std::io::Error::new(e.kind(), format!("node {}: starting {}: {e}", spec.name, spec.program.display())))?;
+        let f = wd_file(spec);
+        let child = spawn(spec, f.as_deref(), 0).map_err(|e| std::io::Error::new(e.kind(), format!("node {}: starting {}: {e}", spec.name, spec.program.display())))?;
         log(&format!("started {} (pid {})", spec.name, child.id()));
-        nodes.push(Running { spec: spec.clone(), child: Some(child), restarts: 0, restart_at: None });
+        nodes.push(Running { spec: spec.clone(), child: Some(child), restarts: 0, restart_at: None, watchdog: f.map(|f| (f, Instant::now())) });
     }
+    let outcome = run_loop(plan, &mut nodes, stop, log, &wd_file);
+    shutdown(&mut nodes, Duration::from_secs_f64(plan.grace_period_s.max(0.0)), log)?;
+    let _ = transport::cleanup_dead_nodes(&plan.stack);
+    let _ = std::fs::remove_dir_all(&wd_dir);
+    outcome
+}
+
+fn run_loop(plan: &Plan, nodes: &mut [Running], stop: &AtomicBool, log: &mut dyn FnMut(&str), wd_file: &dyn Fn(&PlannedNode) -> Option<PathBuf>) -> std::io::Result<Outcome> {
     let outcome = loop {
         if stop.load(Ordering::SeqCst) {
             break Outcome::Stopped;
         }
         let mut decided = None;
         for n in nodes.iter_mut() {
+            if let Some(why) = n.child.is_some().then(|| hung(n)).flatten() {
+                if let Some(c) = n.child.as_mut() {
+                    log(&format!("{} is hung: {why}; killing it", n.spec.name));
+                    signal(c, libc::SIGKILL);
+                    c.wait()?;
+                }
+            }
             if let Some(c) = n.child.as_mut() {
                 if let Some(status) = c.try_wait()? {
                     n.child = None;
@@ -138,7 +188,9 @@ pub fn supervise(plan: &Plan, stop: &AtomicBool, log: &mut dyn FnMut(&str)) -> s
                 if Instant::now() >= t {
                     // The dead process's shared memory would block the new one's services.
                     let cleaned = transport::cleanup_dead_nodes(&plan.stack).unwrap_or(0);
-                    let child = spawn(&n.spec)?;
+                    let f = wd_file(&n.spec);
+                    let child = spawn(&n.spec, f.as_deref(), n.restarts + 1)?;
+                    n.watchdog = f.map(|f| (f, Instant::now()));
                     n.restarts += 1;
                     n.restart_at = None;
                     log(&format!("restarted {} (pid {}, cleaned {cleaned} dead iceoryx2 nodes)", n.spec.name, child.id()));
@@ -154,8 +206,6 @@ pub fn supervise(plan: &Plan, stop: &AtomicBool, log: &mut dyn FnMut(&str)) -> s
         }
         std::thread::sleep(Duration::from_millis(50));
     };
-    shutdown(&mut nodes, Duration::from_secs_f64(plan.grace_period_s.max(0.0)), log)?;
-    let _ = transport::cleanup_dead_nodes(&plan.stack);
     Ok(outcome)
 }
 

@@ -27,6 +27,9 @@ pub struct StackSection {
     /// are not dangling.
     #[serde(default)]
     pub external: Vec<Spanned<String>>,
+    /// Default watchdog period for every node (see `NodeSpec::watchdog_s`); 0 = none.
+    #[serde(default)]
+    pub watchdog_s: f64,
 }
 
 fn default_transport() -> Spanned<String> {
@@ -87,6 +90,13 @@ pub struct NodeSpec {
     pub on_exit: OnExit,
     /// Transport for this node (default: the stack's).
     pub transport: Option<Spanned<String>>,
+    /// Health check: a node that shows no sign of life (`transport::watchdog`) for this many
+    /// seconds is hung; it is killed and the restart policy applies. 0 = no watchdog.
+    /// Default: the stack's `watchdog_s`.
+    pub watchdog_s: Option<f64>,
+    /// Time allowed before the first sign of life (loading weights, replaying a bag).
+    #[serde(default = "default_startup")]
+    pub startup_s: f64,
 }
 
 fn default_restart() -> Restart {
@@ -97,6 +107,9 @@ fn default_max_restarts() -> u32 {
 }
 fn default_backoff() -> f64 {
     0.5
+}
+fn default_startup() -> f64 {
+    30.0
 }
 fn default_on_exit() -> OnExit {
     OnExit::Restart
@@ -121,6 +134,8 @@ pub struct PlannedNode {
     pub max_restarts: u32,
     pub backoff_s: f64,
     pub on_exit: OnExit,
+    /// `Some((period_s, startup_s))` when the node has a watchdog.
+    pub watchdog: Option<(f64, f64)>,
 }
 
 /// A checked manifest: nodes in start order.
@@ -208,6 +223,11 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
         if !(n.backoff_s.is_finite() && n.backoff_s >= 0.0) {
             return Err(cx.err(&n.name, format!("node {:?}: field `backoff_s` must be >= 0", n.name.get_ref())));
         }
+        for (v, field) in [(n.watchdog_s.unwrap_or(m.stack.watchdog_s), "watchdog_s"), (n.startup_s, "startup_s")] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(cx.err(&n.name, format!("node {:?}: field `{field}` must be a number of seconds >= 0, got {v}", n.name.get_ref())));
+            }
+        }
     }
     // The topic graph: every topic has one type; every subscription has a publisher.
     let mut types: HashMap<String, (String, usize)> = HashMap::new();
@@ -284,6 +304,7 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
             max_restarts: n.max_restarts,
             backoff_s: n.backoff_s,
             on_exit: n.on_exit,
+            watchdog: Some(n.watchdog_s.unwrap_or(m.stack.watchdog_s)).filter(|&w| w > 0.0).map(|w| (w, n.startup_s.max(w))),
         });
     }
     Ok(Plan { stack, grace_period_s: m.stack.grace_period_s, nodes })

@@ -88,6 +88,22 @@ pub fn run_until_terminated(f: impl FnOnce() -> anyhow::Result<()>) -> anyhow::R
     }
 }
 
+/// How many times the launcher restarted this node before (`VNT_RESTART`; 0 when started
+/// by hand or for the first time). Nodes with state on disk resume from it when > 0.
+pub fn restart_count() -> u32 {
+    std::env::var("VNT_RESTART").ok().and_then(|v| v.parse().ok()).unwrap_or(0)
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename, so that a crash leaves
+/// either the old or the new file, never a torn one.
+pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+}
+
 /// A world named on the command line: `procgen:val:IDX`, `procgen:train:IDX` or
 /// `map:PATH.yaml` (a ROS map_server map).
 pub fn load_world(spec: &str) -> anyhow::Result<sim::World> {

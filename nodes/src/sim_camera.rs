@@ -50,6 +50,16 @@ impl SimCamera {
         s.collided
     }
 
+    /// The number of the last frame rendered.
+    pub fn seq(&self) -> u64 {
+        self.seq
+    }
+
+    /// Continues the frame numbering after `seq` (a restarted camera resuming its state).
+    pub fn resume_after(&mut self, seq: u64) {
+        self.seq = seq;
+    }
+
     /// Renders the current view, stamped by `clock`.
     pub fn observe(&mut self, clock: &Clock) -> Observation {
         self.seq += 1;

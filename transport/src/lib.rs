@@ -16,6 +16,7 @@
 mod clock;
 mod ipc;
 mod remote;
+pub mod watchdog;
 
 pub use clock::Clock;
 pub use messages::{Qos, Topic};
@@ -149,6 +150,7 @@ impl Context {
     /// process is asked to terminate (SIGINT / SIGTERM): `Err(Terminated)`. Returns `true`
     /// when woken by data. Spurious wake-ups are possible; drain with `try_recv`.
     pub fn wait(&self, timeout: Duration) -> Result<bool> {
+        watchdog::kick();
         match &self.inner {
             Inner::Ipc(c) => c.wait(timeout),
             Inner::Zenoh(c) => c.wait(timeout),
@@ -175,6 +177,7 @@ impl Context {
 
     /// Sleeps for `d`, returning `Err(Terminated)` once termination was requested.
     pub fn sleep(&self, d: Duration) -> Result<()> {
+        watchdog::kick();
         match &self.inner {
             Inner::Ipc(c) => c.sleep(d),
             Inner::Zenoh(c) => c.sleep(d),
@@ -276,6 +279,7 @@ impl<T: Message> Subscriber<T> {
     /// The next message, waiting up to `timeout` for one.
     pub fn recv_timeout(&self, timeout: Duration) -> Result<Option<Received<T>>> {
         let deadline = std::time::Instant::now() + timeout;
+        watchdog::kick();
         loop {
             if let Some(m) = self.try_recv()? {
                 return Ok(Some(m));

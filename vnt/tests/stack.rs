@@ -80,6 +80,17 @@ impl Launched {
         panic!("no line with {needle:?} within {timeout:?}; output so far:\n{}", self.seen.join("\n"));
     }
 
+    /// Waits until `n` launcher lines contain `needle`.
+    fn expect_count(&mut self, needle: &str, n: usize, timeout: Duration) {
+        let t0 = Instant::now();
+        while self.seen.iter().filter(|l| l.contains(needle)).count() < n {
+            assert!(t0.elapsed() < timeout, "fewer than {n} lines with {needle:?} within {timeout:?}:\n{}", self.seen.join("\n"));
+            if let Ok(l) = self.lines.recv_timeout(Duration::from_millis(100)) {
+                self.seen.push(l);
+            }
+        }
+    }
+
     fn pid_of(&mut self, verb: &str, node: &str) -> i32 {
         let l = self.expect_line(&format!("{verb} {node} (pid "), Duration::from_secs(30));
         let p = l.split("(pid ").nth(1).and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next()).expect("pid");
@@ -234,13 +245,12 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
     let stack = unique("d");
     let dir = std::env::temp_dir().join(&stack);
     std::fs::create_dir_all(&dir).expect("tmp");
-    let results = dir.join("results.json");
+    let results = dir.join("demo-stack.json");
     let manifest = std::fs::read_to_string(repo().join("launch/sim_nav.toml"))
         .expect("demo manifest")
         .replace("name = \"demo\"", &format!("name = \"{stack}\""))
 
-        .replace("runs/demo-stack.json", &results.display().to_string())
-        .replace("runs/demo.mcap", &dir.join("demo.mcap").display().to_string())
+        .replace("\"runs/", &format!("\"{}/", dir.display()))
         .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()));
     let l = Launched::start(&manifest, &dir);
     let (code, lines) = l.wait(Duration::from_secs(300));
@@ -363,4 +373,76 @@ subscribes = ["robot/pose"]
         assert_eq!(code, 130, "{}", lines.join("\n"));
         assert!(!lines.iter().any(|l| l.contains("bridge exited")), "the bridge survived garbage: {}", lines.join("\n"));
     }
+}
+
+/// Issue 8's fault drill on the demo stack: during the episodes, every node in turn is
+/// killed with SIGKILL (the launcher restarts it within 1 s, after cleaning the dead
+/// process's iceoryx2 resources), then the planner is frozen with SIGSTOP (its watchdog
+/// finds it hung and it is restarted). The robot's state, the planner's spatial context and
+/// the controller's finished episodes survive on disk, so every episode still finishes,
+/// none for want of a plan, and the killed logger's file reads back to its last chunk.
+#[test]
+fn every_node_killed_or_hung_mid_episode_is_restarted_and_the_episodes_finish() {
+    let stack = unique("f");
+    let dir = std::env::temp_dir().join(&stack);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    // Bag 0 has 4 episodes of a few seconds each; run them over for a long enough drill.
+    let episodes = 4 * 12;
+    let manifest = std::fs::read_to_string(repo().join("launch/sim_nav.toml"))
+        .expect("demo manifest")
+        .replace("name = \"demo\"", &format!("name = \"{stack}\""))
+        .replace("\"runs/", &format!("\"{}/", dir.display()))
+        .replace("\"--limit\", \"3\"", "\"--limit\", \"4\", \"--repeat\", \"12\"")
+        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()));
+    assert!(manifest.contains("watchdog_s = 5.0") && manifest.contains("--state-file") && manifest.contains("--context-file"), "the demo manifest is set up for recovery");
+    let mut l = Launched::start(&manifest, &dir);
+    l.expect_line("context settled", Duration::from_secs(180));
+    std::thread::sleep(Duration::from_millis(500));
+    let mut restart_s = vec![];
+    for node in ["keyframe_filter", "encoder", "logger", "bridge", "sim_camera", "planner", "controller"] {
+        let pid = l.pid_of("started", node);
+        let t = Instant::now();
+        // SAFETY: kill(2) on a node process of the stack this test launched.
+        unsafe {
+            libc::kill(pid, libc::SIGKILL);
+        }
+        let line = l.expect_line(&format!("restarted {node} (pid "), Duration::from_secs(10));
+        restart_s.push((node, t.elapsed().as_secs_f64()));
+        let cleaned: usize = line.split("cleaned ").nth(1).and_then(|s| s.split(' ').next()).and_then(|n| n.parse().ok()).expect("cleaned count");
+        assert!(cleaned >= 1, "the dead {node}'s iceoryx2 node was not cleaned: {line}");
+        std::thread::sleep(Duration::from_millis(700));
+    }
+    // Freeze the (restarted) planner: no crash, just no sign of life.
+    let planner = l.seen.iter().rev().find(|x| x.contains("restarted planner (pid ")).cloned().expect("planner restarted");
+    let pid: i32 = planner.split("(pid ").nth(1).and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next()).and_then(|p| p.parse().ok()).expect("pid");
+    let t = Instant::now();
+    // SAFETY: as above.
+    unsafe {
+        libc::kill(pid, libc::SIGSTOP);
+    }
+    l.expect_line("planner is hung: no sign of life", Duration::from_secs(15));
+    let hang_detect_s = t.elapsed().as_secs_f64();
+    l.expect_count("restarted planner (pid ", 2, Duration::from_secs(10));
+    eprintln!("kill -9 to restart (s): {restart_s:?}; SIGSTOP to hang detected: {hang_detect_s:.2} s");
+    let (code, lines) = l.wait(Duration::from_secs(400));
+    let all = lines.join("\n");
+    assert_eq!(code, 0, "{all}");
+    for (node, s) in &restart_s {
+        assert!(*s < 1.0, "{node} restarted {s:.2} s after SIGKILL:\n{all}");
+    }
+    assert!((4.0..9.0).contains(&hang_detect_s), "hang detected after {hang_detect_s:.2} s (watchdog 5 s)");
+    assert!(!all.contains("no plan on"), "an episode was aborted for want of a plan:\n{all}");
+    assert!(lines.iter().any(|x| x.contains("sim_camera: restarted; resuming at frame")), "{all}");
+    assert!(lines.iter().any(|x| x.contains("controller: restarted;")), "{all}");
+    let restored: Vec<usize> = lines.iter().filter_map(|x| x.split("planner: restored ").nth(1)).filter_map(|s| s.split(' ').next()?.parse().ok()).collect();
+    assert!(restored.len() >= 2 && restored.iter().all(|&n| n > 0), "the planner restores its context on every restart: {restored:?}\n{all}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("demo-stack.json")).expect("results")).expect("json");
+    let eps = v["episodes"].as_array().expect("episodes");
+    assert_eq!(eps.len(), episodes, "{v}");
+    assert!(eps.iter().all(|e| e["steps"].as_u64().unwrap_or(0) > 0), "{v}");
+    // The killed logger's file reads back; its successor wrote beside it and finished.
+    let cut = nodes::logger::info(&dir.join("demo.mcap")).expect("the killed logger's file reads back");
+    assert!(!cut.finished && cut.messages > 0, "{cut:?}");
+    let next = nodes::logger::info(&dir.join("demo.restart1.mcap")).expect("the restarted logger's file");
+    assert!(next.finished && next.messages > 0, "{next:?}");
 }

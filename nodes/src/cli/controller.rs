@@ -23,6 +23,9 @@ struct Args {
     /// Run at most this many episodes.
     #[arg(long, default_value_t = 4)]
     limit: usize,
+    /// Run the episodes this many times over (soak and fault drills).
+    #[arg(long, default_value_t = 1)]
+    repeat: usize,
     /// Actions executed per planner query (paper: h = 4).
     #[arg(long, default_value_t = 4)]
     execute: usize,
@@ -32,9 +35,31 @@ struct Args {
     /// Quiet time on the embeddings topic that counts as "context complete" (s).
     #[arg(long, default_value_t = 1.0)]
     settle_s: f64,
-    /// Write the results (JSON) here.
+    /// Write the results (JSON) here, after every episode. A restarted controller
+    /// (`VNT_RESTART` > 0) reads them back and goes on with the first unfinished episode.
     #[arg(long)]
     results: Option<std::path::PathBuf>,
+    /// Re-send the goal when no plan came back within this many seconds (a planner that
+    /// restarted lost it); the episode is aborted after 20 s without a plan.
+    #[arg(long, default_value_t = 2.0)]
+    goal_retry_s: f64,
+}
+
+/// Results of the episodes finished by an earlier run of this controller (after a crash).
+fn resume(path: &std::path::Path, episodes: &[&sim::Episode]) -> anyhow::Result<(Vec<sim::EpisodeResult>, Vec<Vec<[f64; 3]>>)> {
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?).with_context(|| format!("{}: not JSON", path.display()))?;
+    let results: Vec<sim::EpisodeResult> = serde_json::from_value(v["episodes"].clone()).with_context(|| format!("{}: field `episodes`", path.display()))?;
+    let paths: Vec<Vec<[f64; 3]>> = serde_json::from_value(v["paths"].clone()).with_context(|| format!("{}: field `paths`", path.display()))?;
+    anyhow::ensure!(results.len() == paths.len() && results.len() <= episodes.len(), "{}: {} results and {} paths for {} episodes", path.display(), results.len(), paths.len(), episodes.len());
+    for (r, e) in results.iter().zip(episodes) {
+        anyhow::ensure!(r.id == e.id, "{}: episode {} where this run expects {}: results of another run", path.display(), r.id, e.id);
+    }
+    Ok((results, paths))
+}
+
+fn save_results(path: &std::path::Path, results: &[sim::EpisodeResult], paths: &[Vec<[f64; 3]>], bag: usize) -> anyhow::Result<()> {
+    let table = sim::episodes::table(results);
+    crate::write_atomic(path, serde_json::to_string_pretty(&serde_json::json!({"table": table, "episodes": results, "paths": paths, "bag": bag}))?.as_bytes())
 }
 
 /// Runs the node with command-line `args` (the first is the program name).
@@ -59,7 +84,8 @@ fn run(a: Args) -> anyhow::Result<()> {
     let bags = pipeline::bags::BagSet::load(&a.bags)?;
     let eps = pipeline::bags::EpisodeSet::load(&a.episodes)?;
     let bag = bags.bags.get(a.bag).with_context(|| format!("{}: no bag {}", a.bags.display(), a.bag))?;
-    let episodes: Vec<&sim::Episode> = eps.episodes.iter().filter(|e| e.bag == a.bag).take(a.limit).collect();
+    let once: Vec<&sim::Episode> = eps.episodes.iter().filter(|e| e.bag == a.bag).take(a.limit).collect();
+    let episodes: Vec<&sim::Episode> = (0..a.repeat.max(1)).flat_map(|_| once.iter().copied()).collect();
     if episodes.is_empty() {
         anyhow::bail!("{}: no episode uses bag {}", a.episodes.display(), a.bag);
     }
@@ -99,9 +125,14 @@ fn run(a: Args) -> anyhow::Result<()> {
     eprintln!("controller: context settled ({n_emb} embeddings seen here); running {} episodes of bag {}", episodes.len(), a.bag);
     let mut last_pose_seq = 0u64;
     let mut goal_seq = 0u64;
-    let mut results = vec![];
-    let mut paths: Vec<Vec<[f64; 3]>> = vec![];
-    for (k, ep) in episodes.iter().enumerate() {
+    let (mut results, mut paths) = match &a.results {
+        Some(p) if crate::restart_count() > 0 && p.exists() => resume(p, &episodes)?,
+        _ => (vec![], vec![]),
+    };
+    if !results.is_empty() {
+        eprintln!("controller: restarted; {} of {} episodes were finished before", results.len(), episodes.len());
+    }
+    for (k, ep) in episodes.iter().enumerate().skip(results.len()) {
         let goal_id = k as u64 + 1;
         let h = Header { seq: goal_id, stamp_ns: clock.now_ns(), frame_id: messages::Name32::new("map") };
         reset_pub.publish(&RobotPose { header: h, world_from_base: pose3(ep.start, 0.0) }, &[])?;
@@ -123,7 +154,12 @@ fn run(a: Args) -> anyhow::Result<()> {
             let g = Goal { header: Header { seq: goal_seq, stamp_ns: clock.now_ns(), frame_id: messages::Name32::new("map") }, goal_id, position_m: ep.goal };
             goal_pub.publish(&g, &[])?;
             let t0 = Instant::now();
+            let mut sent = Instant::now();
             let chunk = loop {
+                if sent.elapsed() > Duration::from_secs_f64(a.goal_retry_s.max(0.1)) {
+                    goal_pub.publish(&g, &[])?;
+                    sent = Instant::now();
+                }
                 if t0.elapsed() > Duration::from_secs(20) {
                     eprintln!("controller: episode {}: no plan on {} within 20 s", ep.id, chunks.topic());
                     aborted = true;
@@ -160,11 +196,11 @@ fn run(a: Args) -> anyhow::Result<()> {
         eprintln!("controller: {} {} in {} steps, SPL {:.3}, {:.2} m from the goal", ep.id, if r.success { "SUCCESS" } else { "failure" }, r.steps, r.spl, r.final_geodesic_m);
         results.push(r);
         paths.push(tracker.path.iter().map(|p| [p.x, p.y, p.heading]).collect());
+        if let Some(p) = &a.results {
+            save_results(p, &results, &paths, a.bag)?;
+        }
     }
     let table = sim::episodes::table(&results);
     println!("{}", sim::episodes::table_markdown("VNT-PA (stack)", &table));
-    if let Some(p) = &a.results {
-        std::fs::write(p, serde_json::to_string_pretty(&serde_json::json!({"table": table, "episodes": results, "paths": paths, "bag": a.bag}))?).with_context(|| format!("writing {}", p.display()))?;
-    }
     Ok(())
 }

@@ -88,7 +88,13 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
     if let Some(dir) = a.out.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    let log = McapLog::create(&a.out)?;
+    // A restarted logger must not overwrite what its predecessor recorded: it writes
+    // `NAME.restartN.mcap` beside it (the old file reads back to its last complete chunk).
+    let out = match crate::restart_count() {
+        0 => a.out.clone(),
+        n => a.out.with_extension(format!("restart{n}.mcap")),
+    };
+    let log = McapLog::create(&out)?;
     // Rendering (JSON, base64 depth) and compression run on their own thread, so receiving
     // keeps pace with the publishers; the bounded queue caps memory when the disk cannot
     // keep up, and what overflows is counted instead of blocking anyone.
@@ -107,7 +113,7 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
         Ok(n)
     })?;
     let clock = Clock::Wall;
-    eprintln!("logger: recording {} topics into {}", specs.len(), a.out.display());
+    eprintln!("logger: recording {} topics into {}", specs.len(), out.display());
     let mut counts = vec![Counts::default(); drains.len()];
     let result = (|| -> anyhow::Result<()> {
         loop {
@@ -133,7 +139,7 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
     };
     eprintln!(
         "logger: {n} messages in {}; missed by sequence number: {}; dropped under overload: {}",
-        a.out.display(),
+        out.display(),
         report(|c| c.missing),
         report(|c| c.dropped)
     );

@@ -21,10 +21,15 @@ struct Args {
     /// those of camera frames up to the "context ready" event.
     #[arg(long)]
     robot_views: bool,
-    /// Persist the spatial context here after every change and restore it at start, so that
-    /// a restarted planner keeps its memory of the building.
+    /// Persist the spatial context here after every change and restore it when restarted
+    /// by the launcher (`VNT_RESTART` > 0), so that a crash does not lose the robot's memory
+    /// of the building.
     #[arg(long)]
     context_file: Option<std::path::PathBuf>,
+    /// Restore `--context-file` on a first start too (memory across launches of the same
+    /// building).
+    #[arg(long)]
+    restore: bool,
 }
 
 /// Runs the node with command-line `args` (the first is the program name).
@@ -44,7 +49,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let goals = ctx.subscriber::<Goal>(c.topic(topics::GOAL)?)?;
     let events = ctx.subscriber::<messages::EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
     let mut exploration_end: Option<u64> = None;
-    if let Some(path) = a.context_file.as_ref().filter(|p| p.exists()) {
+    if let Some(path) = a.context_file.as_ref().filter(|p| p.exists() && (a.restore || crate::restart_count() > 0)) {
         exploration_end = core.load(path)?;
         eprintln!("planner: restored {} keyframes from {}", core.context_len(), path.display());
     }
@@ -72,7 +77,8 @@ fn run(a: Args) -> anyhow::Result<()> {
         }
         while let Some(m) = events.try_recv()? {
             let e = *m.header();
-            if e.kind == messages::EpisodeEventKind::ContextReady && !a.robot_views {
+            // The camera repeats the event (a restarted controller must hear it too).
+            if e.kind == messages::EpisodeEventKind::ContextReady && !a.robot_views && exploration_end != Some(e.steps as u64) {
                 // The camera numbers its frames from 1; the exploration was frames 1..=steps.
                 exploration_end = Some(e.steps as u64);
                 let dropped = core.keep_frames_up_to(e.steps as u64);

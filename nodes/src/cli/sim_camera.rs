@@ -40,6 +40,27 @@ struct Args {
     /// Re-publish the current frame at this rate while idle (0: only after actions).
     #[arg(long, default_value_t = 2.0)]
     idle_hz: f64,
+    /// Keep the simulated robot's state (pose, frame number, playback done) in this file,
+    /// rewritten after every frame; a restarted camera (`VNT_RESTART` > 0) resumes from it
+    /// instead of replaying the exploration: the robot does not teleport because its driver
+    /// crashed.
+    #[arg(long)]
+    state_file: Option<std::path::PathBuf>,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct RobotState {
+    world: String,
+    pose: [f64; 3],
+    seq: u64,
+    playback_frames: usize,
+}
+
+fn load_state(path: &std::path::Path, world: &str, playback_frames: usize) -> anyhow::Result<RobotState> {
+    let s: RobotState = serde_json::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?).with_context(|| format!("{}: not a sim_camera state", path.display()))?;
+    anyhow::ensure!(s.world == world && s.playback_frames == playback_frames, "{}: state of world {} with {} exploration frames, this camera runs {world} with {playback_frames}", path.display(), s.world, s.playback_frames);
+    anyhow::ensure!(s.pose.iter().all(|v| v.is_finite()), "{}: field `pose` is not finite", path.display());
+    Ok(s)
 }
 
 /// Runs the node with command-line `args` (the first is the program name).
@@ -66,7 +87,17 @@ fn run(a: Args) -> anyhow::Result<()> {
         [] => playback.first().copied().unwrap_or_else(|| first_free(&world)),
         other => anyhow::bail!("--start {other:?}: expected x,y,heading"),
     };
+    let world_name = world.name.clone();
+    let restored = match &a.state_file {
+        Some(p) if crate::restart_count() > 0 && p.exists() => Some(load_state(p, &world_name, playback.len())?),
+        _ => None,
+    };
     let mut cam = SimCamera::new(world, start, sim::CameraConfig::default(), a.seed, a.noise);
+    if let Some(s) = &restored {
+        cam.teleport(sim::Pose2::new(s.pose[0], s.pose[1], s.pose[2]));
+        cam.resume_after(s.seq);
+        eprintln!("sim_camera: restarted; resuming at frame {} from {}", s.seq, a.state_file.as_ref().map(|p| p.display().to_string()).unwrap_or_default());
+    }
     let ctx = a.common.context("sim_camera")?;
     let c = &a.common;
     let mut depth_pub = ctx.publisher(c.topic(topics::DEPTH)?, PublisherOptions { max_payload: cam.pixels() })?;
@@ -80,25 +111,35 @@ fn run(a: Args) -> anyhow::Result<()> {
         other => anyhow::bail!("--clock {other}: expected wall or sim"),
     };
     let frame_ns = (1e9 / a.playback_hz.max(1e-3)) as u64;
+    let n_playback = playback.len();
+    let state_file = a.state_file.clone();
     let mut publish = |cam: &mut SimCamera| -> anyhow::Result<()> {
         clock.advance_ns(frame_ns);
         let o = cam.observe(&clock);
         depth_pub.publish(&o.depth, &o.pixels_m)?;
         pose_pub.publish(&o.pose, &[])?;
+        if let Some(p) = &state_file {
+            let s = RobotState { world: world_name.clone(), pose: [cam.pose.x, cam.pose.y, cam.pose.heading], seq: cam.seq(), playback_frames: n_playback };
+            crate::write_atomic(p, &serde_json::to_vec(&s)?)?;
+        }
         Ok(())
     };
     // Give subscribers a moment to connect before the playback starts.
     ctx.sleep(Duration::from_millis(500))?;
     let period = Duration::from_secs_f64(1.0 / a.playback_hz.max(1e-3));
-    for p in &playback {
-        cam.teleport(*p);
-        publish(&mut cam)?;
-        ctx.sleep(period)?;
+    if restored.is_none() {
+        for p in &playback {
+            cam.teleport(*p);
+            publish(&mut cam)?;
+            ctx.sleep(period)?;
+        }
     }
+    let ready = EpisodeEvent { header: crate::header(0, &clock, "map"), kind: EpisodeEventKind::ContextReady, steps: playback.len() as u32, ..Default::default() };
     if !playback.is_empty() {
-        eprintln!("sim_camera: played {} exploration frames", playback.len());
-        let ev = EpisodeEvent { header: crate::header(0, &clock, "map"), kind: EpisodeEventKind::ContextReady, steps: playback.len() as u32, ..Default::default() };
-        events.publish(&ev, &[])?;
+        if restored.is_none() {
+            eprintln!("sim_camera: played {} exploration frames", playback.len());
+        }
+        events.publish(&ready, &[])?;
     }
     publish(&mut cam)?;
     let idle = if a.idle_hz > 0.0 { Duration::from_secs_f64(1.0 / a.idle_hz) } else { Duration::from_secs(3600) };
@@ -121,6 +162,10 @@ fn run(a: Args) -> anyhow::Result<()> {
         }
         if reset || !woke {
             publish(&mut cam)?;
+        }
+        // Latched: repeated while idle, so that a node that (re)starts later hears it.
+        if !woke && !playback.is_empty() {
+            events.publish(&ready, &[])?;
         }
     }
 }
