@@ -126,7 +126,10 @@ pub fn termination_flag() -> Result<Arc<AtomicBool>, ctrlc::Error> {
 
 /// Runs the plan until it completes, fails, or `stop` turns true.
 pub fn supervise(plan: &Plan, stop: &AtomicBool, log: &mut dyn FnMut(&str)) -> std::io::Result<Outcome> {
-    let _ = transport::cleanup_dead_nodes(&plan.stack);
+    // A run that crashed as a whole leaves its nodes' shared memory behind.
+    if let Ok(n @ 1..) = transport::cleanup_dead_nodes(&plan.stack) {
+        log(&format!("cleaned {n} dead iceoryx2 nodes left by an earlier run of stack {}", plan.stack));
+    }
     let wd_dir = std::env::temp_dir().join(format!("vnt-watchdog-{}-{}", plan.stack, std::process::id()));
     if plan.nodes.iter().any(|n| n.watchdog.is_some()) {
         std::fs::create_dir_all(&wd_dir).map_err(|e| std::io::Error::new(e.kind(), format!("watchdog directory {}: {e}", wd_dir.display())))?;

@@ -446,3 +446,37 @@ fn every_node_killed_or_hung_mid_episode_is_restarted_and_the_episodes_finish() 
     let next = nodes::logger::info(&dir.join("demo.restart1.mcap")).expect("the restarted logger's file");
     assert!(next.finished && next.messages > 0, "{next:?}");
 }
+
+/// A run that crashed as a whole (launcher and nodes killed with SIGKILL, nothing cleaned
+/// up) leaves stale iceoryx2 nodes and services behind; a new launch of the same stack must
+/// clean them and run.
+#[test]
+fn a_stale_stack_left_by_a_crashed_run_does_not_stop_a_new_launch() {
+    let stack = unique("z");
+    let dir = std::env::temp_dir().join(&stack);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let manifest = stack_with_camera(&stack, "procgen:val:0", 20, "grace_period_s = 2.0");
+    let ctx = transport::Context::new(&transport::Backend::Iceoryx2, &stack, "test_subscriber").expect("ctx");
+    let sub = ctx.subscriber(topics::DEPTH).expect("sub");
+    let mut first = Launched::start(&manifest, &dir);
+    let cam = first.pid_of("started", "cam");
+    assert!(!receive_frames(&sub, 3, Duration::from_secs(30)).is_empty(), "first run streams");
+    // The whole run dies at once: no SIGTERM, no cleanup.
+    // SAFETY: kill(2) on processes this test started (the launcher and its node).
+    unsafe {
+        libc::kill(first.child.id() as i32, libc::SIGKILL);
+        libc::kill(cam, libc::SIGKILL);
+    }
+    let _ = first.child.wait();
+    std::thread::sleep(Duration::from_millis(200));
+    let mut second = Launched::start(&manifest, &dir);
+    second.expect_line("dead iceoryx2 nodes left by an earlier run", Duration::from_secs(30));
+    let started = second.expect_line("started cam (pid ", Duration::from_secs(30));
+    assert!(!started.contains(&format!("(pid {cam})")));
+    while sub.try_recv().expect("drain").is_some() {}
+    let frames = receive_frames(&sub, 5, Duration::from_secs(30));
+    assert!(frames.len() >= 5, "the new launch streams: {frames:?}\n{}", second.seen.join("\n"));
+    second.signal(libc::SIGINT);
+    let (code, lines) = second.wait(Duration::from_secs(30));
+    assert_eq!(code, 130, "{}", lines.join("\n"));
+}
