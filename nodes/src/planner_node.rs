@@ -17,6 +17,10 @@ pub struct PlannerCore {
     cached: Option<(u64, [f64; 2], usize, GoalContext)>,
     /// Goal-aware contexts computed (for tests and logs).
     pub contexts_built: usize,
+    /// A goal farther than this from every keyframe lies outside what the robot has seen:
+    /// the planner reports it instead of guessing (the validation goals are at most 5.6 m
+    /// from their nearest keyframe).
+    pub max_goal_distance_m: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -27,6 +31,10 @@ pub enum PlanError {
     EmptyContext,
     #[error("context file {path}: {msg}")]
     ContextFile { path: String, msg: String },
+    #[error("goal ({:.2}, {:.2}) is {nearest_m:.1} m from the nearest keyframe, beyond {limit_m} m: outside the explored area", goal[0], goal[1])]
+    GoalOutsideContext { goal: [f64; 2], nearest_m: f64, limit_m: f64 },
+    #[error("{what} is not finite: {values:?}")]
+    NotFinite { what: &'static str, values: Vec<f64> },
 }
 
 const CONTEXT_MAGIC: &[u8; 8] = b"VNTCTX\x00\x01";
@@ -34,7 +42,7 @@ const CONTEXT_MAGIC: &[u8; 8] = b"VNTCTX\x00\x01";
 impl PlannerCore {
     pub fn new(model: VntPa, dev: Device, tokens: usize) -> Self {
         let dim = model.config.d_token;
-        Self { model, dev, tokens, dim, poses: vec![], features: vec![], frame_seqs: vec![], cached: None, contexts_built: 0 }
+        Self { model, dev, tokens, dim, poses: vec![], features: vec![], frame_seqs: vec![], cached: None, contexts_built: 0, max_goal_distance_m: 10.0 }
     }
 
     pub fn context_len(&self) -> usize {
@@ -152,6 +160,19 @@ impl PlannerCore {
 
     /// The next chunk of H actions (indices of `sim::Action`) from `robot` towards `goal`.
     pub fn plan(&mut self, goal_id: u64, goal: [f64; 2], robot: [f64; 3]) -> Result<Vec<u8>, PlanError> {
+        if !goal.iter().all(|v| v.is_finite()) {
+            return Err(PlanError::NotFinite { what: "goal", values: goal.to_vec() });
+        }
+        if !robot.iter().all(|v| v.is_finite()) {
+            return Err(PlanError::NotFinite { what: "robot pose", values: robot.to_vec() });
+        }
+        if self.poses.is_empty() {
+            return Err(PlanError::EmptyContext);
+        }
+        let nearest_m = self.poses.iter().map(|p| (p[0] as f64 - goal[0]).hypot(p[1] as f64 - goal[1])).fold(f64::INFINITY, f64::min);
+        if nearest_m > self.max_goal_distance_m {
+            return Err(PlanError::GoalOutsideContext { goal, nearest_m, limit_m: self.max_goal_distance_m });
+        }
         let gc = self.goal_context(goal_id, goal)?;
         let f = query_features(robot, goal);
         let q = QueryInput {
@@ -196,6 +217,19 @@ mod tests {
         assert_eq!(p.keep_frames_up_to(5), 1);
         assert_eq!(p.context_len(), 1);
         assert_eq!(p.plan(1, [2.0, 0.0], [0.0, 0.0, 0.0]).expect("plan"), a);
+    }
+
+    #[test]
+    fn goals_outside_the_explored_area_and_non_finite_inputs_are_reported() {
+        let mut p = core();
+        p.add_keyframe(1, [0.0, 0.0, 0.0], &vec![0.1; 256 * 32]).expect("keyframe");
+        let e = p.plan(1, [30.0, 0.0], [0.0, 0.0, 0.0]).err().expect("far goal");
+        assert!(matches!(e, PlanError::GoalOutsideContext { nearest_m, .. } if (nearest_m - 30.0).abs() < 1e-6), "{e}");
+        assert!(e.to_string().contains("outside the explored area"));
+        assert!(matches!(p.plan(1, [f64::NAN, 0.0], [0.0; 3]), Err(PlanError::NotFinite { what: "goal", .. })));
+        assert!(matches!(p.plan(1, [1.0, 0.0], [0.0, f64::INFINITY, 0.0]), Err(PlanError::NotFinite { what: "robot pose", .. })));
+        assert_eq!(p.contexts_built, 0, "nothing was computed for bad requests");
+        p.plan(1, [9.0, 0.0], [0.0; 3]).expect("within 10 m of a keyframe");
     }
 
     #[test]

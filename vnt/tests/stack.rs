@@ -480,3 +480,76 @@ fn a_stale_stack_left_by_a_crashed_run_does_not_stop_a_new_launch() {
     let (code, lines) = second.wait(Duration::from_secs(30));
     assert_eq!(code, 130, "{}", lines.join("\n"));
 }
+
+/// Bad requests reach the planner process over shared memory (no bridge to filter them):
+/// a NaN goal is rejected and logged, a goal far outside the explored area is answered
+/// with a "goal unreachable" event, and the same process goes on planning valid goals.
+#[test]
+fn the_planner_process_reports_bad_and_unreachable_goals_and_keeps_serving() {
+    use messages::{ActionChunk, EpisodeEvent, EpisodeEventKind, Goal, Header, Name32, RobotPose};
+    let stack = unique("g");
+    let dir = std::env::temp_dir().join(&stack);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    // A small spatial context around the origin, as a restarted planner would find it.
+    let dev = models::cpu_device();
+    let model = models::planner::VntPa::load(&repo().join("models/weights/vnt-pa-cpu.bpk"), &dev).expect("planner");
+    let dim = model.config.d_token;
+    let mut core = nodes::planner_node::PlannerCore::new(model, dev, 256);
+    for (i, x) in [0.0f32, 1.0, 2.0].iter().enumerate() {
+        core.add_keyframe(i as u64 + 1, [*x, 0.0, 0.0], &vec![0.05 * i as f32; 256 * dim]).expect("keyframe");
+    }
+    let ctx_file = dir.join("context.bin");
+    core.save(&ctx_file, Some(3)).expect("save context");
+    let manifest = format!(
+        r#"
+[stack]
+name = "{stack}"
+external = ["perception/embeddings", "robot/pose", "planner/goal", "controller/episodes"]
+
+[[node]]
+name = "planner"
+cmd = "{VNT}"
+args = ["node", "planner", "--context-file", "{}", "--restore"]
+publishes = ["planner/actions", "controller/episodes"]
+subscribes = ["perception/embeddings", "robot/pose", "planner/goal", "controller/episodes"]
+"#,
+        ctx_file.display()
+    );
+    let mut l = Launched::start(&manifest, &dir);
+    l.expect_line("planner: restored 3 keyframes", Duration::from_secs(60));
+    let ctx = transport::Context::new(&transport::Backend::Iceoryx2, &stack, "test_client").expect("ctx");
+    let mut pose_pub = ctx.publisher(topics::ROBOT_POSE, Default::default()).expect("pose pub");
+    let mut goal_pub = ctx.publisher(topics::GOAL, Default::default()).expect("goal pub");
+    let chunks = ctx.subscriber(topics::ACTIONS).expect("chunks");
+    let events = ctx.subscriber(topics::EPISODE_EVENTS).expect("events");
+    std::thread::sleep(Duration::from_millis(1500)); // let the planner's subscriptions see us
+    let h = |seq| Header { seq, stamp_ns: 0, frame_id: Name32::new("map") };
+    pose_pub.publish(&RobotPose { header: h(1), world_from_base: messages::Pose3::planar(0.5, 0.0, 0.0, 0.0) }, &[]).expect("pose");
+    let send = |p: &mut transport::Publisher<Goal>, seq: u64, id: u64, xy: [f64; 2]| p.publish(&Goal { header: h(seq), goal_id: id, position_m: xy }, &[]).expect("goal");
+    send(&mut goal_pub, 1, 1, [f64::NAN, 0.0]);
+    send(&mut goal_pub, 2, 2, [30.0, 0.0]);
+    send(&mut goal_pub, 3, 3, [1.5, 0.0]);
+    let t0 = Instant::now();
+    let (mut unreachable, mut planned) = (vec![], vec![]);
+    while (unreachable.is_empty() || planned.is_empty()) && t0.elapsed() < Duration::from_secs(30) {
+        while let Some(m) = events.try_recv().expect("events") {
+            let e: EpisodeEvent = *m.header();
+            if e.kind == EpisodeEventKind::GoalUnreachable {
+                unreachable.push(e.goal_id);
+            }
+        }
+        if let Some(m) = chunks.recv_timeout(Duration::from_millis(100)).expect("chunks") {
+            let c: ActionChunk = *m.header();
+            planned.push(c.goal_id);
+        }
+    }
+    assert_eq!(unreachable, [2], "only the far goal is unreachable\n{}", l.seen.join("\n"));
+    assert_eq!(planned, [3], "the NaN goal gets no plan, the valid one does\n{}", l.seen.join("\n"));
+    l.signal(libc::SIGTERM);
+    let (code, lines) = l.wait(Duration::from_secs(30));
+    let all = lines.join("\n");
+    assert_eq!(code, 130, "{all}");
+    assert!(all.contains("planner/goal: goal 1 rejected"), "{all}");
+    assert!(all.contains("outside the explored area"), "{all}");
+    assert!(!all.contains("restarted planner") && !all.contains("planner exited"), "one planner process served it all:\n{all}");
+}

@@ -165,6 +165,14 @@ fn run(a: Args) -> anyhow::Result<()> {
                     aborted = true;
                     break 'episode;
                 }
+                while let Some(m) = events.try_recv()? {
+                    let e = *m.header();
+                    if e.kind == EpisodeEventKind::GoalUnreachable && e.goal_id == goal_id {
+                        eprintln!("controller: episode {}: the planner reports goal {goal_id} unreachable", ep.id);
+                        aborted = true;
+                        break 'episode;
+                    }
+                }
                 if let Some(m) = chunks.recv_timeout(Duration::from_millis(200))? {
                     let ch = *m.header();
                     if ch.goal_id == goal_id && ch.header.seq == goal_seq {

@@ -1,9 +1,8 @@
 //! VNT-PA planner node. See `crate::planner_node`.
 
-use anyhow::Context as _;
 use clap::Parser;
 use messages::{topics, ActionChunk, Goal, KeyframeEmbeddingHeader, RobotPose};
-use crate::planner_node::PlannerCore;
+use crate::planner_node::{PlanError, PlannerCore};
 use crate::Common;
 use std::time::Duration;
 use transport::{Clock, PublisherOptions};
@@ -30,6 +29,9 @@ struct Args {
     /// building).
     #[arg(long)]
     restore: bool,
+    /// Goals farther than this from every keyframe are reported unreachable.
+    #[arg(long, default_value_t = 10.0)]
+    max_goal_distance_m: f64,
 }
 
 /// Runs the node with command-line `args` (the first is the program name).
@@ -42,6 +44,8 @@ fn run(a: Args) -> anyhow::Result<()> {
     let dev = models::cpu_device();
     let model = models::planner::VntPa::load(&a.weights, &dev)?;
     let mut core = PlannerCore::new(model, dev, models::encoder::GRID * models::encoder::GRID);
+    anyhow::ensure!(a.max_goal_distance_m > 0.0, "--max-goal-distance-m must be > 0, got {}", a.max_goal_distance_m);
+    core.max_goal_distance_m = a.max_goal_distance_m;
     let ctx = a.common.context("planner")?;
     let c = &a.common;
     let embeddings = ctx.subscriber::<KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
@@ -54,6 +58,8 @@ fn run(a: Args) -> anyhow::Result<()> {
         eprintln!("planner: restored {} keyframes from {}", core.context_len(), path.display());
     }
     let mut out = ctx.publisher(c.topic(topics::ACTIONS)?, PublisherOptions::default())?;
+    // Verdicts on goals (unreachable) go where the controller hears episode events.
+    let mut verdicts = ctx.publisher(c.topic(topics::EPISODE_EVENTS)?, PublisherOptions::default())?;
     let clock = Clock::Wall;
     let mut robot: Option<RobotPose> = None;
     // The whole context is rewritten on save: do it at most once a second while keyframes
@@ -67,13 +73,19 @@ fn run(a: Args) -> anyhow::Result<()> {
         let mut complete = false;
         while let Some(m) = embeddings.try_recv()? {
             let h = *m.header();
-            h.validate(m.payload()).with_context(|| format!("topic {}: embedding {}", embeddings.topic(), h.header.seq))?;
+            // A bad message is reported and skipped: one faulty publisher must not take
+            // the planner (and the robot's memory) down.
+            if let Err(e) = h.validate(m.payload()) {
+                eprintln!("planner: topic {}: embedding {} rejected: {e}", embeddings.topic(), h.header.seq);
+                continue;
+            }
             let p = &h.world_from_camera;
             if exploration_end.is_some_and(|end| h.frame_seq > end) {
                 continue;
             }
-            core.add_keyframe(h.frame_seq, [p.position_m[0] as f32, p.position_m[1] as f32, p.yaw() as f32], m.payload())
-                .with_context(|| format!("topic {}: embedding {}", embeddings.topic(), h.header.seq))?;
+            if let Err(e) = core.add_keyframe(h.frame_seq, [p.position_m[0] as f32, p.position_m[1] as f32, p.yaw() as f32], m.payload()) {
+                eprintln!("planner: topic {}: embedding {} rejected: {e}", embeddings.topic(), h.header.seq);
+            }
         }
         while let Some(m) = events.try_recv()? {
             let e = *m.header();
@@ -97,7 +109,10 @@ fn run(a: Args) -> anyhow::Result<()> {
         }
         while let Some(m) = goals.try_recv()? {
             let g = *m.header();
-            g.validate().with_context(|| format!("topic {}: goal {}", goals.topic(), g.goal_id))?;
+            if let Err(e) = g.validate() {
+                eprintln!("planner: topic {}: goal {} rejected: {e}", goals.topic(), g.goal_id);
+                continue;
+            }
             // Plan from the newest pose; before any pose has arrived, wait briefly for one.
             let newest = poses.latest()?.map(|m| *m.header()).or(robot);
             let pose = match newest {
@@ -117,6 +132,11 @@ fn run(a: Args) -> anyhow::Result<()> {
                 Ok(actions) => {
                     let chunk = ActionChunk::new(crate::header(g.header.seq, &clock, "map"), g.goal_id, pose.world_from_base, &actions)?;
                     out.publish(&chunk, &[])?;
+                }
+                Err(e @ PlanError::GoalOutsideContext { .. }) => {
+                    eprintln!("planner: goal {}: {e}", g.goal_id);
+                    let ev = messages::EpisodeEvent { header: crate::header(g.header.seq, &clock, "map"), goal_id: g.goal_id, kind: messages::EpisodeEventKind::GoalUnreachable, ..Default::default() };
+                    verdicts.publish(&ev, &[])?;
                 }
                 Err(e) => eprintln!("planner: goal {}: {e}", g.goal_id),
             }
