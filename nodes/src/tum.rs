@@ -49,41 +49,56 @@ pub fn body_from_optical_pose(world_from_optical: &Pose3) -> Pose3 {
     Pose3 { position_m: world_from_optical.position_m, orientation_xyzw: qmul(world_from_optical.orientation_xyzw, qinv(BODY_FROM_OPTICAL)) }
 }
 
-fn read_lines(path: &Path) -> Result<Vec<(usize, Vec<String>)>, TumError> {
-    let text = std::fs::read_to_string(path).map_err(|e| TumError::File { path: path.display().to_string(), msg: e.to_string() })?;
-    Ok(text
-        .lines()
+fn read_text(path: &Path) -> Result<String, TumError> {
+    std::fs::read_to_string(path).map_err(|e| TumError::File { path: path.display().to_string(), msg: e.to_string() })
+}
+
+fn lines(text: &str) -> Vec<(usize, Vec<String>)> {
+    text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
         .map(|(i, l)| (i + 1, l.split_whitespace().map(|s| s.to_string()).collect()))
-        .collect())
+        .collect()
 }
 
 /// Reads a sequence: every depth frame with the ground-truth pose nearest in time (within
 /// 20 ms; frames without one are skipped, as TUM's `associate.py` does).
 pub fn read_sequence(dir: &Path) -> Result<Vec<TumFrame>, TumError> {
+    let (dpath, gpath) = (dir.join("depth.txt"), dir.join("groundtruth.txt"));
+    parse_sequence(dir, &read_text(&dpath)?, &read_text(&gpath)?)
+}
+
+/// [`read_sequence`] on the texts of `depth.txt` and `groundtruth.txt` (errors name the
+/// files in `dir`).
+pub fn parse_sequence(dir: &Path, depth_txt: &str, groundtruth_txt: &str) -> Result<Vec<TumFrame>, TumError> {
     let dpath = dir.join("depth.txt");
     let gpath = dir.join("groundtruth.txt");
     let num = |path: &Path, line: usize, s: &str, field: &str| -> Result<f64, TumError> {
         s.parse::<f64>().map_err(|_| TumError::Parse { path: path.display().to_string(), line, msg: format!("{field} {s:?} is not a number") })
     };
     let mut gt = vec![];
-    for (line, f) in read_lines(&gpath)? {
+    for (line, f) in lines(groundtruth_txt) {
         if f.len() != 8 {
             return Err(TumError::Parse { path: gpath.display().to_string(), line, msg: format!("{} fields, expected `timestamp tx ty tz qx qy qz qw`", f.len()) });
         }
         let v: Vec<f64> = f.iter().zip(["timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw"]).map(|(s, n)| num(&gpath, line, s, n)).collect::<Result<_, _>>()?;
         let p = Pose3 { position_m: [v[1], v[2], v[3]], orientation_xyzw: [v[4], v[5], v[6], v[7]] };
         p.validate().map_err(|e| TumError::Parse { path: gpath.display().to_string(), line, msg: e.to_string() })?;
+        if !v[0].is_finite() {
+            return Err(TumError::Parse { path: gpath.display().to_string(), line, msg: format!("timestamp {} is not finite", v[0]) });
+        }
         gt.push((v[0], p));
     }
     gt.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut out = vec![];
-    for (line, f) in read_lines(&dpath)? {
+    for (line, f) in lines(depth_txt) {
         if f.len() != 2 {
             return Err(TumError::Parse { path: dpath.display().to_string(), line, msg: format!("{} fields, expected `timestamp filename`", f.len()) });
         }
         let t = num(&dpath, line, &f[0], "timestamp")?;
+        if !t.is_finite() {
+            return Err(TumError::Parse { path: dpath.display().to_string(), line, msg: format!("timestamp {t} is not finite") });
+        }
         let i = gt.partition_point(|g| g.0 < t);
         let best = [i.checked_sub(1), Some(i)].into_iter().flatten().filter_map(|j| gt.get(j)).min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()));
         if let Some((tg, p)) = best {
@@ -97,7 +112,13 @@ pub fn read_sequence(dir: &Path) -> Result<Vec<TumFrame>, TumError> {
 
 /// A 16-bit depth PNG in metres (0 = no reading).
 pub fn read_depth_png(path: &Path) -> Result<(u32, u32, Vec<f32>), TumError> {
-    let img = image::open(path).map_err(|e| TumError::File { path: path.display().to_string(), msg: e.to_string() })?;
+    let bytes = std::fs::read(path).map_err(|e| TumError::File { path: path.display().to_string(), msg: e.to_string() })?;
+    decode_depth_png(path, &bytes)
+}
+
+/// [`read_depth_png`] on the file's bytes (`path` names it in errors).
+pub fn decode_depth_png(path: &Path, bytes: &[u8]) -> Result<(u32, u32, Vec<f32>), TumError> {
+    let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Png).map_err(|e| TumError::File { path: path.display().to_string(), msg: e.to_string() })?;
     let g = match img {
         image::DynamicImage::ImageLuma16(g) => g,
         other => return Err(TumError::File { path: path.display().to_string(), msg: format!("{:?} image, expected 16-bit grey (TUM depth)", other.color()) }),

@@ -189,7 +189,9 @@ pub fn parse_pgm(bytes: &[u8]) -> Result<GreyImage, String> {
             }
         }
         "P2" => {
-            let mut px = Vec::with_capacity(n);
+            // Every ASCII pixel takes at least two bytes: a header cannot make us reserve
+            // more than the file could hold.
+            let mut px = Vec::with_capacity(n.min(bytes.len() / 2 + 1));
             for _ in 0..n {
                 let t = token()?;
                 px.push(scale(t.parse::<usize>().map_err(|_| format!("bad pixel `{t}`"))?.min(maxval)));

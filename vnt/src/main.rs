@@ -56,6 +56,34 @@ enum Cmd {
         #[command(subcommand)]
         cmd: bench::BenchCmd,
     },
+    /// Fuzzes the parsers of outside input (manifest, wire, map_server, tum, tum_png, or all);
+    /// prints a JSON report per target and writes crashing inputs to --crashes.
+    Fuzz {
+        target: String,
+        /// Time per target.
+        #[arg(long, default_value_t = 600.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value = "fuzz/crashes")]
+        crashes: std::path::PathBuf,
+    },
+}
+
+fn fuzz_cmd(target: &str, seconds: f64, seed: u64, crashes: &std::path::Path) -> anyhow::Result<()> {
+    let targets: Vec<fuzz::Target> = if target == "all" { fuzz::targets() } else { vec![fuzz::target(target).ok_or_else(|| anyhow::anyhow!("unknown fuzz target {target:?}: expected all or one of {:?}", fuzz::targets().iter().map(|t| t.name).collect::<Vec<_>>()))?] };
+    let mut failed = 0;
+    for t in &targets {
+        let r = fuzz::fuzz(t, std::time::Duration::from_secs_f64(seconds.max(0.0)), u64::MAX, seed, Some(crashes));
+        failed += r.crashes.len();
+        println!(
+            "{}",
+            serde_json::json!({"fuzz": r.target, "seconds": r.seconds, "execs": r.execs, "execs_per_s": r.execs as f64 / r.seconds.max(1e-9), "accepted": r.accepted,
+                "error_kinds": r.kinds, "corpus": r.corpus, "slowest_ms": r.slowest_ms, "sample_kinds": r.sample_kinds, "crashes": r.crashes.iter().map(|(_, p)| p.clone()).collect::<Vec<_>>()})
+        );
+    }
+    anyhow::ensure!(failed == 0, "{failed} crashing inputs, written to {}", crashes.display());
+    Ok(())
 }
 
 fn main() -> anyhow::Result<()> {
@@ -77,6 +105,7 @@ fn main() -> anyhow::Result<()> {
         Cmd::Log { cmd } => cmd_stack::log(cmd),
         Cmd::Monitor(a) => cmd_stack::monitor(a),
         Cmd::Eval(a) => cmd_train::eval(a),
+        Cmd::Fuzz { target, seconds, seed, crashes } => fuzz_cmd(&target, seconds, seed, &crashes),
     }
 }
 
