@@ -26,6 +26,29 @@ use anyhow::Context as _;
 use messages::Topic;
 use transport::{Backend, Context, ZenohConfig};
 
+/// TLS for zenoh `tls/HOST:PORT` endpoints (PEM files): see `transport::TlsConfig`.
+#[derive(clap::Args, Clone, Debug, Default)]
+pub struct TlsArgs {
+    /// The certificate authority that signs the peers' certificates.
+    #[arg(long)]
+    pub tls_ca: Option<std::path::PathBuf>,
+    /// This side's certificate (required to listen, and for mutual TLS).
+    #[arg(long, requires = "tls_ca")]
+    pub tls_cert: Option<std::path::PathBuf>,
+    /// The private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<std::path::PathBuf>,
+    /// Demand a certificate from every peer (mutual TLS).
+    #[arg(long, requires = "tls_ca")]
+    pub tls_mutual: bool,
+}
+
+impl TlsArgs {
+    pub fn config(&self) -> Option<transport::TlsConfig> {
+        self.tls_ca.as_ref().map(|ca| transport::TlsConfig { root_ca: ca.clone(), certificate: self.tls_cert.clone(), private_key: self.tls_key.clone(), mutual: self.tls_mutual })
+    }
+}
+
 /// Arguments every node takes.
 #[derive(clap::Args, Clone, Debug)]
 pub struct Common {
@@ -47,6 +70,8 @@ pub struct Common {
     /// Topic remapping `FROM=TO` (repeatable), e.g. `camera/depth=front/depth`.
     #[arg(long, env = "VNT_REMAP", value_delimiter = ',')]
     pub remap: Vec<String>,
+    #[command(flatten)]
+    pub tls: TlsArgs,
 }
 
 impl Common {
@@ -57,6 +82,7 @@ impl Common {
                 mode: "peer".into(),
                 listen: self.zenoh_listen.clone(),
                 connect: self.zenoh_connect.clone(),
+                tls: self.tls.config(),
             })),
             other => anyhow::bail!("--transport {other}: expected iceoryx2 or zenoh"),
         }

@@ -20,7 +20,7 @@ pub mod watchdog;
 
 pub use clock::Clock;
 pub use messages::{Qos, Topic};
-pub use remote::ZenohConfig;
+pub use remote::{TlsConfig, ZenohConfig};
 
 use messages::WireMessage;
 use std::time::Duration;

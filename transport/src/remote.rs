@@ -18,14 +18,28 @@ pub struct ZenohConfig {
     pub mode: String,
     pub listen: Vec<String>,
     pub connect: Vec<String>,
+    /// Certificates for `tls/HOST:PORT` endpoints (PEM files).
+    pub tls: Option<TlsConfig>,
+}
+
+/// TLS on the remote link. The listening side presents `certificate` (its key in
+/// `private_key`); the connecting side checks it against `root_ca`, including the name it
+/// connected to. With `mutual`, the listener also demands a certificate signed by
+/// `root_ca` from every peer, which then needs its own `certificate` and `private_key`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TlsConfig {
+    pub root_ca: std::path::PathBuf,
+    pub certificate: Option<std::path::PathBuf>,
+    pub private_key: Option<std::path::PathBuf>,
+    pub mutual: bool,
 }
 
 impl ZenohConfig {
     pub fn peer(listen: &[&str], connect: &[&str]) -> Self {
-        Self { mode: "peer".into(), listen: listen.iter().map(|s| s.to_string()).collect(), connect: connect.iter().map(|s| s.to_string()).collect() }
+        Self { mode: "peer".into(), listen: listen.iter().map(|s| s.to_string()).collect(), connect: connect.iter().map(|s| s.to_string()).collect(), tls: None }
     }
     pub fn client(connect: &[&str]) -> Self {
-        Self { mode: "client".into(), listen: vec![], connect: connect.iter().map(|s| s.to_string()).collect() }
+        Self { mode: "client".into(), listen: vec![], connect: connect.iter().map(|s| s.to_string()).collect(), tls: None }
     }
 
     pub fn to_zenoh(&self) -> Result<zenoh::Config> {
@@ -50,6 +64,40 @@ impl ZenohConfig {
             // Keep retrying peers that start later (launch order is not connection order).
             cfg.insert_json5("connect/timeout_ms", "-1").map_err(|e| zerr(&e))?;
             cfg.insert_json5("connect/exit_on_failure", "false").map_err(|e| zerr(&e))?;
+        }
+        let uses_tls = self.listen.iter().chain(&self.connect).any(|e| e.starts_with("tls/"));
+        match &self.tls {
+            Some(t) => {
+                let file = |p: &std::path::Path, what: &'static str| -> Result<String> {
+                    if !p.is_file() {
+                        return Err(TransportError::Zenoh { what: "tls", msg: format!("{what} {}: no such file", p.display()) });
+                    }
+                    Ok(format!("{:?}", p.display().to_string()))
+                };
+                let set = |cfg: &mut zenoh::Config, key: &str, v: String| cfg.insert_json5(&format!("transport/link/tls/{key}"), &v).map_err(|e| zerr(&e));
+                set(&mut cfg, "root_ca_certificate", file(&t.root_ca, "root CA")?)?;
+                set(&mut cfg, "verify_name_on_connect", "true".into())?;
+                set(&mut cfg, "enable_mtls", t.mutual.to_string())?;
+                match (&t.certificate, &t.private_key) {
+                    (Some(c), Some(k)) => {
+                        let (c, k) = (file(c, "certificate")?, file(k, "private key")?);
+                        if !self.listen.is_empty() {
+                            set(&mut cfg, "listen_certificate", c.clone())?;
+                            set(&mut cfg, "listen_private_key", k.clone())?;
+                        }
+                        if t.mutual {
+                            set(&mut cfg, "connect_certificate", c)?;
+                            set(&mut cfg, "connect_private_key", k)?;
+                        }
+                    }
+                    (None, None) if !self.listen.is_empty() => return Err(TransportError::Zenoh { what: "tls", msg: "a TLS listener needs a certificate and its private key".into() }),
+                    (None, None) if t.mutual => return Err(TransportError::Zenoh { what: "tls", msg: "mutual TLS needs this side's certificate and private key".into() }),
+                    (None, None) => {}
+                    _ => return Err(TransportError::Zenoh { what: "tls", msg: "give both the certificate and its private key".into() }),
+                }
+            }
+            None if uses_tls => return Err(TransportError::Zenoh { what: "tls", msg: "tls/ endpoints need certificates (--tls-ca, and --tls-cert/--tls-key to listen)".into() }),
+            None => {}
         }
         Ok(cfg)
     }

@@ -110,12 +110,15 @@ pub struct MonitorArgs {
     /// Stop after this many seconds (default: until Ctrl-C).
     #[arg(long)]
     pub seconds: Option<f64>,
+    /// For a `tls/...` bridge: --tls-ca, and with mutual TLS --tls-cert/--tls-key.
+    #[command(flatten)]
+    pub tls: nodes::TlsArgs,
 }
 
 /// Watches a stack from another machine through its bridge (read-only: it only subscribes).
 pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
     use messages::topics;
-    let cfg = transport::ZenohConfig::client(&[&a.connect]);
+    let cfg = transport::ZenohConfig { tls: a.tls.config(), ..transport::ZenohConfig::client(&[&a.connect]) };
     let ctx = transport::Context::new(&transport::Backend::Zenoh(cfg), &a.stack, "monitor")?;
     let pose = ctx.subscriber(topics::ROBOT_POSE)?;
     let events = ctx.subscriber(topics::EPISODE_EVENTS)?;

@@ -69,7 +69,8 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
 
 fn run(a: Args) -> anyhow::Result<()> {
     let local = a.common.context("bridge")?;
-    let z = ZenohConfig { mode: "peer".into(), listen: a.listen.clone(), connect: a.connect.clone() };
+    // The bridge's own --tls-* (in `common`) secure its remote side.
+    let z = ZenohConfig { mode: "peer".into(), listen: a.listen.clone(), connect: a.connect.clone(), tls: a.common.tls.config() };
     let remote = Context::new(&Backend::Zenoh(z), &a.common.stack, "bridge")?;
     let mut pumps = vec![];
     let outs: Vec<(&str, &str)> = a.out.iter().map(|s| crate::parse_topic(s)).collect::<anyhow::Result<_>>()?;
