@@ -187,9 +187,14 @@ subscribes = ["camera/depth", "robot/pose"]
     // A new process counts from 1 again.
     assert!(after.iter().any(|&s| s < *before.last().expect("frames")), "frames after restart: {after:?}");
     // SIGINT: orderly shutdown, exit code 130, and a finished MCAP file.
+    let t = Instant::now();
     l.signal(libc::SIGINT);
     let (code, lines) = l.wait(Duration::from_secs(30));
+    let stop_s = t.elapsed().as_secs_f64();
     assert_eq!(code, 130, "{}", lines.join("\n"));
+    // Every node down and the log finalized within 2 s of the signal.
+    assert!(stop_s < 2.0, "SIGINT took {stop_s:.2} s:\n{}", lines.join("\n"));
+    eprintln!("SIGINT to launcher exit: {stop_s:.2} s");
     let info = nodes::logger::info(&mcap).expect("mcap info");
     assert!(info.finished, "summary written");
     let depth = info.channels.iter().find(|c| c.0 == "camera/depth").expect("depth channel");
@@ -233,9 +238,13 @@ subscribes = ["robot/pose", "camera/depth", "controller/episodes"]
     assert!(text.lines().any(|l| l.contains("preview") && l.contains("68x40")), "no 68x40 depth preview:\n{text}");
     // The camera (an iceoryx2 node) is visible remotely through the bridge's liveliness tokens.
     assert!(text.lines().any(|l| l.contains("nodes:") && l.contains("cam") && l.contains("bridge")), "nodes not listed:\n{text}");
+    let t = Instant::now();
     l.signal(libc::SIGTERM);
     let (code, lines) = l.wait(Duration::from_secs(30));
+    let stop_s = t.elapsed().as_secs_f64();
     assert_eq!(code, 130, "{}", lines.join("\n"));
+    assert!(stop_s < 2.0, "SIGTERM took {stop_s:.2} s:\n{}", lines.join("\n"));
+    eprintln!("SIGTERM to launcher exit: {stop_s:.2} s");
 }
 
 /// The demo stack (seven processes, three episodes, live rendering, filtering and encoding) gives the same
