@@ -6,6 +6,7 @@ mod cmd_data;
 mod cmd_sim;
 mod cmd_stack;
 mod cmd_train;
+mod soak;
 
 use clap::{Parser, Subcommand};
 
@@ -56,6 +57,9 @@ enum Cmd {
         #[command(subcommand)]
         cmd: bench::BenchCmd,
     },
+    /// Runs the demo stack's episodes for a long time and samples RSS, file descriptors and
+    /// shared memory of every node (JSON summary on stdout, samples in --out).
+    Soak(soak::SoakArgs),
     /// Fuzzes the parsers of outside input (manifest, wire, map_server, tum, tum_png, or all);
     /// prints a JSON report per target and writes crashing inputs to --crashes.
     Fuzz {
@@ -105,6 +109,7 @@ fn main() -> anyhow::Result<()> {
         Cmd::Log { cmd } => cmd_stack::log(cmd),
         Cmd::Monitor(a) => cmd_stack::monitor(a),
         Cmd::Eval(a) => cmd_train::eval(a),
+        Cmd::Soak(a) => soak::soak(a),
         Cmd::Fuzz { target, seconds, seed, crashes } => fuzz_cmd(&target, seconds, seed, &crashes),
     }
 }

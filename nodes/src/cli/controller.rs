@@ -203,7 +203,10 @@ fn run(a: Args) -> anyhow::Result<()> {
         )?;
         eprintln!("controller: {} {} in {} steps, SPL {:.3}, {:.2} m from the goal", ep.id, if r.success { "SUCCESS" } else { "failure" }, r.steps, r.spl, r.final_geodesic_m);
         results.push(r);
-        paths.push(tracker.path.iter().map(|p| [p.x, p.y, p.heading]).collect());
+        // Paths are kept only to be written: a long run without a results file must not grow.
+        if a.results.is_some() {
+            paths.push(tracker.path.iter().map(|p| [p.x, p.y, p.heading]).collect());
+        }
         if let Some(p) = &a.results {
             save_results(p, &results, &paths, a.bag)?;
         }
