@@ -82,6 +82,8 @@ pub mod topics {
     /// Keyframes are a set the planner accumulates: none may be dropped.
     pub const KEYFRAMES: Topic<DepthFrameHeader> = Topic::command("perception/keyframes");
     pub const EMBEDDINGS: Topic<KeyframeEmbeddingHeader> = Topic::command("perception/embeddings");
+    /// Keyframe embeddings of other robots (imported by the bridge), in the same world frame.
+    pub const SHARED_EMBEDDINGS: Topic<KeyframeEmbeddingHeader> = Topic::command("perception/shared_embeddings");
     pub const ROBOT_POSE: Topic<RobotPose> = Topic::stream("robot/pose");
     pub const GOAL: Topic<Goal> = Topic::command("planner/goal");
     pub const ACTIONS: Topic<ActionChunk> = Topic::command("planner/actions");
@@ -96,6 +98,7 @@ pub mod topics {
         (DEPTH.name, "DepthFrame", Qos::Stream),
         (KEYFRAMES.name, "DepthFrame", Qos::Command),
         (EMBEDDINGS.name, "KeyframeEmbedding", Qos::Command),
+        (SHARED_EMBEDDINGS.name, "KeyframeEmbedding", Qos::Command),
         (ROBOT_POSE.name, "RobotPose", Qos::Stream),
         (GOAL.name, "Goal", Qos::Command),
         (ACTIONS.name, "ActionChunk", Qos::Command),

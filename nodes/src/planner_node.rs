@@ -38,6 +38,8 @@ pub enum PlanError {
 }
 
 const CONTEXT_MAGIC: &[u8; 8] = b"VNTCTX\x00\x01";
+/// Marks the frame numbers of shared keyframes (another robot's camera counts on its own).
+const SHARED: u64 = 1 << 63;
 
 impl PlannerCore {
     pub fn new(model: VntPa, dev: Device, tokens: usize) -> Self {
@@ -47,6 +49,17 @@ impl PlannerCore {
 
     pub fn context_len(&self) -> usize {
         self.poses.len()
+    }
+
+    /// Keyframes that came from other robots.
+    pub fn shared_len(&self) -> usize {
+        self.frame_seqs.iter().filter(|&&s| s & SHARED != 0).count()
+    }
+
+    /// Adds another robot's keyframe (shared experience, paper Sec. IV-C across robots). Its
+    /// frame number lives in its own space: the robot's own exploration bound never drops it.
+    pub fn add_shared_keyframe(&mut self, frame_seq: u64, pose: [f32; 3], tokens: &[f32]) -> Result<(), PlanError> {
+        self.add_keyframe(frame_seq | SHARED, pose, tokens)
     }
 
     /// Adds one keyframe (the camera frame's sequence number, its pose `x, y, heading` and
@@ -69,7 +82,7 @@ impl PlannerCore {
     /// views the robot took since. Returns how many were dropped.
     pub fn keep_frames_up_to(&mut self, last_seq: u64) -> usize {
         let per = self.tokens * self.dim;
-        let keep: Vec<usize> = (0..self.poses.len()).filter(|&i| self.frame_seqs[i] <= last_seq).collect();
+        let keep: Vec<usize> = (0..self.poses.len()).filter(|&i| self.frame_seqs[i] <= last_seq || self.frame_seqs[i] & SHARED != 0).collect();
         let dropped = self.poses.len() - keep.len();
         if dropped > 0 {
             self.poses = keep.iter().map(|&i| self.poses[i]).collect();

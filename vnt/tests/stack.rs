@@ -562,3 +562,168 @@ subscribes = ["perception/embeddings", "robot/pose", "planner/goal", "controller
     assert!(all.contains("outside the explored area"), "{all}");
     assert!(!all.contains("restarted planner") && !all.contains("planner exited"), "one planner process served it all:\n{all}");
 }
+
+/// Shared experience (paper Sec. IV-C, across robots): robot A has explored only the
+/// surroundings of its start; robot B, another stack with its own iceoryx2 prefix, explores
+/// the building. B's bridge forwards its keyframe embeddings over zenoh, A's bridge imports
+/// them, and A's planner adds them to its context: a goal that A's planner first reported as
+/// outside its explored area gets a plan.
+#[test]
+fn a_goal_only_another_robot_explored_becomes_reachable_through_its_shared_keyframes() {
+    use messages::{ActionChunk, EpisodeEvent, EpisodeEventKind, Goal, Header, Name32, RobotPose};
+    let (sa, sb) = (unique("sa"), unique("sb"));
+    let dir = std::env::temp_dir().join(&sa);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let bags = pipeline::bags::BagSet::load(&repo().join("data/val_bags_v1.json")).expect("bags");
+    let (b0, b1) = (&bags.bags[0], &bags.bags[1]);
+    assert_eq!((b0.world_index, b1.world_index), (0, 0), "two explorations of one world");
+    // Robot A's own context: bag 0's keyframes within 3 m of where it started.
+    let dev = models::cpu_device();
+    let enc = models::encoder::PatchEncoder::load(&repo().join("models/weights/encoder-patch-cnn-v1.bpk"), dev.clone()).expect("encoder");
+    let cache = pipeline::cache::build_cache(&pipeline::bags::BagSet { bags: vec![b0.clone()], ..bags.clone() }, &enc, false, &|_| {}).expect("cache");
+    let start = cache.index.poses[0];
+    let near: Vec<usize> = (0..cache.index.poses.len()).filter(|&i| (cache.index.poses[i][0] - start[0]).hypot(cache.index.poses[i][1] - start[1]) < 3.0).collect();
+    let model = models::planner::VntPa::load(&repo().join("models/weights/vnt-pa-cpu.bpk"), &dev).expect("planner");
+    let mut core = nodes::planner_node::PlannerCore::new(model, dev, 256);
+    for &i in &near {
+        core.add_keyframe(i as u64 + 1, cache.index.poses[i], cache.entry(i)).expect("keyframe");
+    }
+    let ctx_file = dir.join("context.bin");
+    core.save(&ctx_file, Some(u64::MAX - 1)).expect("save");
+    // The goal: B's keyframe farthest from everything A has seen.
+    let own: Vec<[f32; 3]> = near.iter().map(|&i| cache.index.poses[i]).collect();
+    let dist = |q: &sim::Pose2| own.iter().map(|p| (q.x - p[0] as f64).hypot(q.y - p[1] as f64)).fold(f64::INFINITY, f64::min);
+    let goal = b1.keyframes.iter().map(|&i| b1.pose(i)).max_by(|a, b| dist(a).total_cmp(&dist(b))).expect("keyframes");
+    let limit = 5.0;
+    assert!(dist(&goal) > limit + 1.0, "the goal must lie outside A's explored area: {:.1} m", dist(&goal));
+    let (pa, pb) = (free_port(), free_port());
+    // Robot B in two launches of one stack: its perception and bridge first, so that A's
+    // bridge links to B's before B's exploration starts (zenoh keeps nothing for late
+    // subscribers), then its camera.
+    let robot_b_cam = format!(
+        r#"
+[stack]
+name = "{sb}"
+external = ["robot/action", "robot/reset"]
+
+[[node]]
+name = "cam"
+cmd = "{VNT}"
+args = ["node", "sim_camera", "--world", "procgen:val:0", "--bags", "data/val_bags_v1.json", "--bag", "1", "--playback-hz", "120"]
+publishes = ["camera/depth", "robot/pose", "controller/episodes"]
+subscribes = ["robot/action", "robot/reset"]
+"#
+    );
+    let robot_b = format!(
+        r#"
+[stack]
+name = "{sb}"
+external = ["camera/depth"]
+
+[[node]]
+name = "kf"
+cmd = "{VNT}"
+args = ["node", "keyframe_filter"]
+publishes = ["perception/keyframes"]
+subscribes = ["camera/depth"]
+after = ["enc"]
+
+[[node]]
+name = "enc"
+cmd = "{VNT}"
+args = ["node", "encoder"]
+publishes = ["perception/embeddings"]
+subscribes = ["perception/keyframes"]
+after = ["bridge"]
+
+[[node]]
+name = "bridge"
+cmd = "{VNT}"
+args = ["node", "bridge", "--listen", "tcp/127.0.0.1:{pb}", "--out", "perception/embeddings", "--preview-hz", "0"]
+subscribes = ["perception/embeddings"]
+"#
+    );
+    let robot_a = format!(
+        r#"
+[stack]
+name = "{sa}"
+external = ["robot/pose", "planner/goal", "perception/embeddings", "controller/episodes"]
+
+[[node]]
+name = "planner"
+cmd = "{VNT}"
+args = ["node", "planner", "--context-file", "{}", "--restore", "--shared", "--max-goal-distance-m", "{limit}"]
+publishes = ["planner/actions", "controller/episodes"]
+subscribes = ["perception/embeddings", "perception/shared_embeddings", "robot/pose", "planner/goal", "controller/episodes"]
+
+[[node]]
+name = "bridge"
+cmd = "{VNT}"
+args = ["node", "bridge", "--listen", "tcp/127.0.0.1:{pa}", "--connect", "tcp/127.0.0.1:{pb}", "--import", "{sb}:perception/embeddings=perception/shared_embeddings", "--preview-hz", "0"]
+publishes = ["perception/shared_embeddings"]
+subscribes = ["robot/pose", "controller/episodes", "planner/actions", "planner/goal"]
+"#,
+        ctx_file.display()
+    );
+    let da = dir.join("a");
+    let db = dir.join("b");
+    std::fs::create_dir_all(&da).expect("tmp");
+    std::fs::create_dir_all(&db).expect("tmp");
+    let dbc = dir.join("bcam");
+    std::fs::create_dir_all(&dbc).expect("tmp");
+    let mut b = Launched::start(&robot_b, &db);
+    b.expect_line("bridge: stack", Duration::from_secs(60));
+    let mut a = Launched::start(&robot_a, &da);
+    a.expect_line(&format!("planner: restored {} keyframes", near.len()), Duration::from_secs(60));
+    a.expect_line("bridge: stack", Duration::from_secs(60));
+    let ctx = transport::Context::new(&transport::Backend::Iceoryx2, &sa, "test_client").expect("ctx");
+    let mut pose_pub = ctx.publisher(topics::ROBOT_POSE, Default::default()).expect("pose pub");
+    let mut goal_pub = ctx.publisher(topics::GOAL, Default::default()).expect("goal pub");
+    let chunks = ctx.subscriber(topics::ACTIONS).expect("chunks");
+    let events = ctx.subscriber(topics::EPISODE_EVENTS).expect("events");
+    std::thread::sleep(Duration::from_millis(1500));
+    let h = |seq| Header { seq, stamp_ns: 0, frame_id: Name32::new("map") };
+    let p0 = b0.pose(0);
+    let mut ask = |seq: u64| {
+        pose_pub.publish(&RobotPose { header: h(seq), world_from_base: messages::Pose3::planar(p0.x, p0.y, 0.0, p0.heading) }, &[]).expect("pose");
+        goal_pub.publish(&Goal { header: h(seq), goal_id: 1, position_m: [goal.x, goal.y] }, &[]).expect("goal");
+    };
+    // Before robot B shares anything: outside A's explored area.
+    ask(1);
+    let t0 = Instant::now();
+    let mut unreachable = false;
+    while !unreachable && t0.elapsed() < Duration::from_secs(20) {
+        if let Some(m) = events.recv_timeout(Duration::from_millis(100)).expect("events") {
+            let e: EpisodeEvent = *m.header();
+            unreachable = e.kind == EpisodeEventKind::GoalUnreachable && e.goal_id == 1;
+        }
+    }
+    assert!(unreachable, "A alone reports the goal unreachable\n{}", a.seen.join("\n"));
+    assert!(chunks.try_recv().expect("chunks").is_none(), "and plans nothing");
+    // Robot B explores; its keyframes reach A's planner over zenoh.
+    let b_cam = Launched::start(&robot_b_cam, &dbc);
+    let t0 = Instant::now();
+    let mut seq = 1;
+    let plan = loop {
+        assert!(t0.elapsed() < Duration::from_secs(120), "no plan after B's exploration\nA:\n{}", a.seen.join("\n"));
+        seq += 1;
+        ask(seq);
+        if let Some(m) = chunks.recv_timeout(Duration::from_secs(1)).expect("chunks") {
+            let c: ActionChunk = *m.header();
+            if c.goal_id == 1 {
+                break c;
+            }
+        }
+    };
+    assert!(!plan.actions().is_empty());
+    let line = a.expect_line("shared keyframes from other robots", Duration::from_secs(5));
+    let n: usize = line.split("planner: ").nth(1).and_then(|s| s.split(' ').next()).and_then(|s| s.parse().ok()).expect("count");
+    assert!(n >= 1, "{line}");
+    drop(b_cam);
+    drop(b);
+    a.signal(libc::SIGTERM);
+    let (code, lines) = a.wait(Duration::from_secs(30));
+    assert_eq!(code, 130, "{}", lines.join("\n"));
+    let last = lines.iter().rev().find(|l| l.contains("shared keyframes from other robots")).cloned().unwrap_or_default();
+    eprintln!("robot A: {} own keyframes; {last}", near.len());
+}

@@ -24,6 +24,11 @@ struct Args {
     /// Topics accepted from zenoh into the stack (none by default: remote access is read-only).
     #[arg(long = "allow-in")]
     allow_in: Vec<String>,
+    /// Another robot's topic, republished here: `STACK:TOPIC=LOCAL_TOPIC`, e.g.
+    /// `robot2:perception/embeddings=perception/shared_embeddings` (shared experience). The
+    /// other robot's bridge must forward TOPIC (`--out`).
+    #[arg(long)]
+    import: Vec<String>,
     /// Publish a down-sampled depth preview on `camera/depth/preview` at most this often (0: off).
     #[arg(long, default_value_t = 2.0)]
     preview_hz: f64,
@@ -34,10 +39,14 @@ struct Args {
 type Pump = Box<dyn FnMut() -> anyhow::Result<usize>>;
 
 fn pump<T: Message>(from: &Context, to: &Context, name: &'static str, ty: &str) -> anyhow::Result<Pump> {
-    let topic = crate::topic_of::<T>(name, ty);
-    let sub = from.subscriber(topic)?;
+    pump_as::<T>(from, to, name, name, ty)
+}
+
+/// Forwards `name` on `from` as `to_name` on `to`.
+fn pump_as<T: Message>(from: &Context, to: &Context, name: &'static str, to_name: &'static str, ty: &str) -> anyhow::Result<Pump> {
+    let sub = from.subscriber(crate::topic_of::<T>(name, ty))?;
     // Depth frames and embeddings need room for their payload.
-    let mut publ = to.publisher(topic, PublisherOptions { max_payload: 1 << 22 })?;
+    let mut publ = to.publisher(crate::topic_of::<T>(to_name, ty), PublisherOptions { max_payload: 1 << 22 })?;
     let mut rejected = 0u64;
     Ok(Box::new(move || {
         let mut n = 0;
@@ -86,6 +95,21 @@ fn run(a: Args) -> anyhow::Result<()> {
     for &(name, ty) in &ins {
         pumps.push(crate::dispatch!(ty, pump(&remote, &local, name, ty))?);
     }
+    // One zenoh session per robot imported from: its keys live under its own stack name.
+    let mut others: Vec<Context> = vec![];
+    for spec in &a.import {
+        let (stack, rest) = spec.split_once(':').ok_or_else(|| anyhow::anyhow!("--import {spec}: expected STACK:TOPIC=LOCAL_TOPIC"))?;
+        let (from, to) = rest.split_once('=').ok_or_else(|| anyhow::anyhow!("--import {spec}: expected STACK:TOPIC=LOCAL_TOPIC"))?;
+        anyhow::ensure!(stack != a.common.stack, "--import {spec}: {stack} is this stack; use --allow-in");
+        let (from, ty) = crate::parse_topic(from)?;
+        let (to, to_ty) = crate::parse_topic(to)?;
+        anyhow::ensure!(ty == to_ty, "--import {spec}: {from} carries {ty} but {to} carries {to_ty}");
+        anyhow::ensure!(!outs.iter().any(|(o, _)| *o == to), "--import {spec}: {to} is also forwarded out: it would echo");
+        let z = ZenohConfig { mode: "peer".into(), listen: vec![], connect: a.connect.clone(), tls: a.common.tls.config() };
+        let ctx = Context::new(&Backend::Zenoh(z), stack, "bridge-import")?;
+        pumps.push(crate::dispatch!(ty, pump_as(&ctx, &local, from, to, ty))?);
+        others.push(ctx);
+    }
     let mut preview = (a.preview_hz > 0.0).then(|| Preview::new(a.preview_factor, a.preview_hz));
     let depth = match preview {
         Some(_) => Some(local.subscriber::<DepthFrameHeader>(a.common.topic(messages::topics::DEPTH)?)?),
@@ -96,7 +120,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     // Remote monitors see the local iceoryx2 nodes as zenoh liveliness tokens.
     let mut presence: std::collections::BTreeMap<String, transport::Presence> = Default::default();
     let mut last_presence = std::time::Instant::now() - Duration::from_secs(10);
-    eprintln!("bridge: stack {} -> zenoh {:?}: out {:?}, in {:?}", a.common.stack, a.listen, a.out, a.allow_in);
+    eprintln!("bridge: stack {} -> zenoh {:?}: out {:?}, in {:?}, import {:?}", a.common.stack, a.listen, a.out, a.allow_in, a.import);
     loop {
         // zenoh arrivals cannot wake the iceoryx2 wait set: bound the wait.
         local.wait(Duration::from_millis(20))?;

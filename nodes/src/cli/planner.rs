@@ -20,6 +20,10 @@ struct Args {
     /// those of camera frames up to the "context ready" event.
     #[arg(long)]
     robot_views: bool,
+    /// Also add other robots' keyframes from `perception/shared_embeddings` (imported by the
+    /// bridge with `--import`) to the spatial context.
+    #[arg(long)]
+    shared: bool,
     /// Persist the spatial context here after every change and restore it when restarted
     /// by the launcher (`VNT_RESTART` > 0), so that a crash does not lose the robot's memory
     /// of the building.
@@ -52,6 +56,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let poses = ctx.subscriber::<RobotPose>(c.topic(topics::ROBOT_POSE)?)?;
     let goals = ctx.subscriber::<Goal>(c.topic(topics::GOAL)?)?;
     let events = ctx.subscriber::<messages::EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
+    let shared = if a.shared { Some(ctx.subscriber::<KeyframeEmbeddingHeader>(c.topic(topics::SHARED_EMBEDDINGS)?)?) } else { None };
     let mut exploration_end: Option<u64> = None;
     if let Some(path) = a.context_file.as_ref().filter(|p| p.exists() && (a.restore || crate::restart_count() > 0)) {
         exploration_end = core.load(path)?;
@@ -85,6 +90,20 @@ fn run(a: Args) -> anyhow::Result<()> {
             }
             if let Err(e) = core.add_keyframe(h.frame_seq, [p.position_m[0] as f32, p.position_m[1] as f32, p.yaw() as f32], m.payload()) {
                 eprintln!("planner: topic {}: embedding {} rejected: {e}", embeddings.topic(), h.header.seq);
+            }
+        }
+        if let Some(sub) = &shared {
+            let before = core.shared_len();
+            while let Some(m) = sub.try_recv()? {
+                let h = *m.header();
+                let p = &h.world_from_camera;
+                let added = h.validate(m.payload()).map_err(|e| e.to_string()).and_then(|_| core.add_shared_keyframe(h.frame_seq, [p.position_m[0] as f32, p.position_m[1] as f32, p.yaw() as f32], m.payload()).map_err(|e| e.to_string()));
+                if let Err(e) = added {
+                    eprintln!("planner: topic {}: shared embedding {} rejected: {e}", sub.topic(), h.header.seq);
+                }
+            }
+            if core.shared_len() != before {
+                eprintln!("planner: {} shared keyframes from other robots in the context ({} in all)", core.shared_len(), core.context_len());
             }
         }
         while let Some(m) = events.try_recv()? {
