@@ -123,6 +123,13 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
     let pose = ctx.subscriber(topics::ROBOT_POSE)?;
     let events = ctx.subscriber(topics::EPISODE_EVENTS)?;
     let chunks = ctx.subscriber(topics::ACTIONS)?;
+    let goals = ctx.subscriber(topics::GOAL)?;
+    // Planner latency: a chunk carries its goal request's sequence number, and both are
+    // stamped by the robot's clock.
+    let mut goal_stamps: std::collections::VecDeque<(u64, u64)> = Default::default();
+    let mut latencies_ms: Vec<f64> = vec![];
+    let mut path_m = 0.0f64;
+    let mut prev_xy: Option<[f64; 2]> = None;
     let preview = ctx.subscriber(messages::Topic::<messages::DepthFrameHeader>::stream("camera/depth/preview"))?;
     let t0 = Instant::now();
     let mut counts = [0u64; 4];
@@ -140,16 +147,44 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
         }
         while let Some(m) = pose.try_recv()? {
             counts[0] += 1;
-            last_pose = Some(*m.header());
+            let p = *m.header();
+            let xy = [p.world_from_base.position_m[0], p.world_from_base.position_m[1]];
+            if let Some(q) = prev_xy {
+                let step = (xy[0] - q[0]).hypot(xy[1] - q[1]);
+                // A jump is a reset (a new episode's start), not travel.
+                if step < 1.0 {
+                    path_m += step;
+                }
+            }
+            prev_xy = Some(xy);
+            last_pose = Some(p);
+        }
+        while let Some(m) = goals.try_recv()? {
+            let g = *m.header();
+            goal_stamps.push_back((g.header.seq, g.header.stamp_ns));
+            if goal_stamps.len() > 256 {
+                goal_stamps.pop_front();
+            }
         }
         while let Some(m) = events.try_recv()? {
             counts[1] += 1;
             let e = *m.header();
-            println!("episode {}: {:?} success={} steps={} spl={:.3}", e.goal_id, e.kind, e.success, e.steps, e.spl);
+            if e.kind == messages::EpisodeEventKind::Started {
+                path_m = 0.0;
+            }
+            // The camera repeats "context ready" for late joiners: say it once.
+            if e.kind == messages::EpisodeEventKind::ContextReady && last_event.is_some_and(|l: messages::EpisodeEvent| l.kind == e.kind && l.steps == e.steps) {
+                continue;
+            }
+            println!("episode {}: {:?} success={} steps={} spl={:.3} path={:.2} m", e.goal_id, e.kind, e.success, e.steps, e.spl, path_m);
             last_event = Some(e);
         }
-        while chunks.try_recv()?.is_some() {
+        while let Some(m) = chunks.try_recv()? {
             counts[2] += 1;
+            let c = *m.header();
+            if let Some(&(_, t)) = goal_stamps.iter().find(|(seq, _)| *seq == c.header.seq) {
+                latencies_ms.push(c.header.stamp_ns.saturating_sub(t) as f64 / 1e6);
+            }
         }
         while let Some(m) = preview.try_recv()? {
             counts[3] += 1;
@@ -164,14 +199,16 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
             let live = ctx.live_nodes(Duration::from_millis(300)).map(|v| v.join(",")).unwrap_or_else(|e| format!("? ({e})"));
             println!("[{:6.1}s] nodes: {live}", t0.elapsed().as_secs_f64());
             println!(
-                "[{:6.1}s] pose {:5.1} Hz ({p}) | plans {:4.1} Hz | preview {:4.1} Hz ({pv}) | last episode {}",
+                "[{:6.1}s] pose {:5.1} Hz ({p}, path {path_m:.1} m) | plans {:4.1} Hz, latency {} | preview {:4.1} Hz ({pv}) | last episode {}",
                 t0.elapsed().as_secs_f64(),
                 counts[0] as f64 / dt,
                 counts[2] as f64 / dt,
+                if latencies_ms.is_empty() { "-".to_string() } else { format!("p50 {:.1} ms max {:.1} ms", percentile(&mut latencies_ms, 0.5), percentile(&mut latencies_ms, 1.0)) },
                 counts[3] as f64 / dt,
                 last_event.map(|e| format!("{} {:?}", e.goal_id, e.kind)).unwrap_or_else(|| "-".into())
             );
             counts = [0; 4];
+            latencies_ms.clear();
             last_tick = Instant::now();
         }
     }
