@@ -727,3 +727,65 @@ subscribes = ["robot/pose", "controller/episodes", "planner/actions", "planner/g
     let last = lines.iter().rev().find(|l| l.contains("shared keyframes from other robots")).cloned().unwrap_or_default();
     eprintln!("robot A: {} own keyframes; {last}", near.len());
 }
+
+/// Overload: a publisher far faster than the logger can write (depth frames in a tight loop,
+/// a 1 MB write queue) is never blocked; the logger records what it can and accounts for
+/// every other message as dropped under overload or missed by sequence number.
+#[test]
+fn under_overload_the_logger_counts_what_it_drops_and_never_blocks_the_publisher() {
+    let stack = unique("o");
+    let dir = std::env::temp_dir().join(&stack);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let mcap = dir.join("overload.mcap");
+    let manifest = format!(
+        r#"
+[stack]
+name = "{stack}"
+external = ["camera/depth"]
+
+[[node]]
+name = "log"
+cmd = "{VNT}"
+args = ["node", "logger", "--out", "{}", "--topic", "camera/depth", "--queue-mb", "1"]
+subscribes = ["camera/depth"]
+"#,
+        mcap.display()
+    );
+    let mut l = Launched::start(&manifest, &dir);
+    l.expect_line("logger: recording 1 topics", Duration::from_secs(30));
+    let ctx = transport::Context::new(&transport::Backend::Iceoryx2, &stack, "flood").expect("ctx");
+    let (w, h) = (272u32, 160u32);
+    let mut p = ctx.publisher(topics::DEPTH, transport::PublisherOptions { max_payload: (w * h) as usize }).expect("publisher");
+    std::thread::sleep(Duration::from_millis(500));
+    let px = vec![2.5f32; (w * h) as usize];
+    let n = 3000u64;
+    let t0 = Instant::now();
+    for seq in 1..=n {
+        let hd = DepthFrameHeader {
+            header: messages::Header { seq, stamp_ns: seq, frame_id: messages::Name32::new("camera_optical") },
+            intrinsics: messages::CameraIntrinsics { width: w, height: h, fx: 95.2, fy: 95.2, cx: 136.0, cy: 80.0 },
+            world_from_camera: messages::Pose3::planar(0.0, 0.0, 0.6, 0.0),
+        };
+        p.publish(&hd, &px).expect("publish");
+    }
+    let publish_s = t0.elapsed().as_secs_f64();
+    std::thread::sleep(Duration::from_secs(2));
+    l.signal(libc::SIGINT);
+    let (code, lines) = l.wait(Duration::from_secs(60));
+    assert_eq!(code, 130, "{}", lines.join("\n"));
+    let report = lines.iter().find(|x| x.contains("missed by sequence number")).cloned().unwrap_or_else(|| panic!("no report:\n{}", lines.join("\n")));
+    let count = |field: &str| -> u64 { report.split(field).nth(1).and_then(|r| r.split(';').next()).and_then(|r| r.split("camera/depth: ").nth(1)).and_then(|v| v.trim().parse().ok()).unwrap_or(0) };
+    let (missed, dropped) = (count("missed by sequence number:"), count("dropped under overload:"));
+    let info = nodes::logger::info(&mcap).expect("log reads back");
+    let recorded = info.channels.iter().find(|c| c.0 == "camera/depth").map_or(0, |c| c.2);
+    eprintln!("published {n} depth frames in {publish_s:.2} s ({:.0}/s); recorded {recorded}, dropped {dropped}, missed {missed}", n as f64 / publish_s);
+    assert!(info.finished, "the log is finalized");
+    assert!(dropped + missed > 0, "a 1 MB queue cannot hold a 3,000-frame burst: {report}");
+    assert!(recorded > 0, "{report}");
+    // Every message is accounted for. The first frames may come before the logger's
+    // subscription is connected: at most the sequence numbers before its first message.
+    let first_seen = n - recorded - dropped - missed;
+    assert!(first_seen < 50, "{first_seen} frames unaccounted for: {report}");
+    // The publisher was not held back by the writer: it outran it by far.
+    assert!(n as f64 / publish_s > 5.0 * recorded as f64 / (publish_s + 2.0), "publisher throttled: {publish_s:.2} s for {n} frames");
+}
