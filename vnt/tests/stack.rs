@@ -439,7 +439,8 @@ fn every_node_killed_or_hung_mid_episode_is_restarted_and_the_episodes_finish() 
     for (node, s) in &restart_s {
         assert!(*s < 1.0, "{node} restarted {s:.2} s after SIGKILL:\n{all}");
     }
-    assert!((4.0..9.0).contains(&hang_detect_s), "hang detected after {hang_detect_s:.2} s (watchdog 5 s)");
+    // The last touch precedes the signal by up to a quarter period plus one loop (1 s).
+    assert!((2.0..9.0).contains(&hang_detect_s), "hang detected after {hang_detect_s:.2} s (watchdog 5 s)");
     assert!(!all.contains("no plan on"), "an episode was aborted for want of a plan:\n{all}");
     assert!(lines.iter().any(|x| x.contains("sim_camera: restarted; resuming at frame")), "{all}");
     assert!(lines.iter().any(|x| x.contains("controller: restarted;")), "{all}");
