@@ -157,8 +157,10 @@ pub fn table_markdown(method: &str, t: &[GroupScore]) -> String {
         s.push_str("---|---|");
     }
     s.push_str(&format!("\n| {method} |"));
+    // A group with no episodes has no score: "-", not NaN.
+    let cell = |v: f64| if v.is_finite() { format!("{v:.1}") } else { "-".into() };
     for g in t {
-        s.push_str(&format!(" {:.1} | {:.1} |", g.sr, g.spl));
+        s.push_str(&format!(" {} | {} |", cell(g.sr), cell(g.spl)));
     }
     s.push('\n');
     s
