@@ -73,8 +73,7 @@ fn map_server(data: &[u8]) -> Result<(), String> {
     let (yaml, pgm) = two_parts(data);
     let meta = sim::mapserver::parse_meta(&String::from_utf8_lossy(yaml), Path::new("fuzz.yaml")).map_err(|e| e.to_string())?;
     let img = sim::mapserver::parse_pgm(pgm)?;
-    let grid = sim::mapserver::classify(&meta, &img);
-    let _ = grid;
+    sim::mapserver::classify(&meta, &img);
     Ok(())
 }
 

@@ -57,6 +57,7 @@ struct Running {
 
 /// Why a running node is considered hung, if it is.
 fn hung(n: &Running) -> Option<String> {
+    n.child.as_ref()?;
     let ((period, startup), (file, started)) = (n.spec.watchdog?, n.watchdog.as_ref()?);
     let age = std::fs::metadata(file).and_then(|m| m.modified()).ok().and_then(|t| t.elapsed().ok());
     let since_start = started.elapsed().as_secs_f64();
@@ -156,12 +157,10 @@ fn run_loop(plan: &Plan, nodes: &mut [Running], stop: &AtomicBool, log: &mut dyn
         }
         let mut decided = None;
         for n in nodes.iter_mut() {
-            if let Some(why) = n.child.is_some().then(|| hung(n)).flatten() {
-                if let Some(c) = n.child.as_mut() {
-                    log(&format!("{} is hung: {why}; killing it", n.spec.name));
-                    signal(c, libc::SIGKILL);
-                    c.wait()?;
-                }
+            if let (Some(why), Some(c)) = (hung(n), n.child.as_mut()) {
+                log(&format!("{} is hung: {why}; killing it", n.spec.name));
+                signal(c, libc::SIGKILL);
+                c.wait()?;
             }
             if let Some(c) = n.child.as_mut() {
                 if let Some(status) = c.try_wait()? {

@@ -121,13 +121,14 @@ pub fn restart_count() -> u32 {
 }
 
 /// Writes `bytes` to `path` through a temporary file and a rename, so that a crash leaves
-/// either the old or the new file, never a torn one.
-pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
+/// either the old or the new file, never a torn one. Errors name the file.
+pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
     let tmp = std::path::PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+    let named = |what: String| move |e: std::io::Error| std::io::Error::new(e.kind(), format!("{what}: {e}"));
+    std::fs::write(&tmp, bytes).map_err(named(format!("writing {}", tmp.display())))?;
+    std::fs::rename(&tmp, path).map_err(named(format!("renaming {} to {}", tmp.display(), path.display())))
 }
 
 /// A world named on the command line: `procgen:val:IDX`, `procgen:train:IDX` or

@@ -109,9 +109,7 @@ impl PlannerCore {
             self.poses[i].iter().for_each(|v| b.extend_from_slice(&v.to_le_bytes()));
             self.features[i * per..(i + 1) * per].iter().for_each(|v| b.extend_from_slice(&v.to_le_bytes()));
         }
-        let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, &b).map_err(err)?;
-        std::fs::rename(&tmp, path).map_err(err)
+        crate::write_atomic(path, &b).map_err(err)
     }
 
     /// Replaces the context by the one saved in `path`; returns the saved exploration end.
@@ -149,9 +147,6 @@ impl PlannerCore {
 
     fn goal_context(&mut self, goal_id: u64, goal: [f64; 2]) -> Result<GoalContext, PlanError> {
         let n = self.poses.len();
-        if n == 0 {
-            return Err(PlanError::EmptyContext);
-        }
         if let Some((id, g, len, gc)) = &self.cached {
             if *id == goal_id && *g == goal && *len == n {
                 return Ok(gc.clone());

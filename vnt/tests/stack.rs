@@ -422,8 +422,8 @@ fn every_node_killed_or_hung_mid_episode_is_restarted_and_the_episodes_finish() 
         std::thread::sleep(Duration::from_millis(700));
     }
     // Freeze the (restarted) planner: no crash, just no sign of life.
-    let planner = l.seen.iter().rev().find(|x| x.contains("restarted planner (pid ")).cloned().expect("planner restarted");
-    let pid: i32 = planner.split("(pid ").nth(1).and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next()).and_then(|p| p.parse().ok()).expect("pid");
+    // The planner's one restart so far (killed above).
+    let pid = l.pid_of("restarted", "planner");
     let t = Instant::now();
     // SAFETY: as above.
     unsafe {

@@ -80,7 +80,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let local = a.common.context("bridge")?;
     // The bridge's own --tls-* (in `common`) secure its remote side.
     let z = ZenohConfig { mode: "peer".into(), listen: a.listen.clone(), connect: a.connect.clone(), tls: a.common.tls.config() };
-    let remote = Context::new(&Backend::Zenoh(z), &a.common.stack, "bridge")?;
+    let remote = Context::new(&Backend::Zenoh(z.clone()), &a.common.stack, "bridge")?;
     let mut pumps = vec![];
     let outs: Vec<(&str, &str)> = a.out.iter().map(|s| crate::parse_topic(s)).collect::<anyhow::Result<_>>()?;
     let ins: Vec<(&str, &str)> = a.allow_in.iter().map(|s| crate::parse_topic(s)).collect::<anyhow::Result<_>>()?;
@@ -105,8 +105,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         let (to, to_ty) = crate::parse_topic(to)?;
         anyhow::ensure!(ty == to_ty, "--import {spec}: {from} carries {ty} but {to} carries {to_ty}");
         anyhow::ensure!(!outs.iter().any(|(o, _)| *o == to), "--import {spec}: {to} is also forwarded out: it would echo");
-        let z = ZenohConfig { mode: "peer".into(), listen: vec![], connect: a.connect.clone(), tls: a.common.tls.config() };
-        let ctx = Context::new(&Backend::Zenoh(z), stack, "bridge-import")?;
+        let ctx = Context::new(&Backend::Zenoh(ZenohConfig { listen: vec![], ..z.clone() }), stack, "bridge-import")?;
         pumps.push(crate::dispatch!(ty, pump_as(&ctx, &local, from, to, ty))?);
         others.push(ctx);
     }

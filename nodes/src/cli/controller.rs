@@ -59,7 +59,7 @@ fn resume(path: &std::path::Path, episodes: &[&sim::Episode]) -> anyhow::Result<
 
 fn save_results(path: &std::path::Path, results: &[sim::EpisodeResult], paths: &[Vec<[f64; 3]>], bag: usize) -> anyhow::Result<()> {
     let table = sim::episodes::table(results);
-    crate::write_atomic(path, serde_json::to_string_pretty(&serde_json::json!({"table": table, "episodes": results, "paths": paths, "bag": bag}))?.as_bytes())
+    Ok(crate::write_atomic(path, serde_json::to_string_pretty(&serde_json::json!({"table": table, "episodes": results, "paths": paths, "bag": bag}))?.as_bytes())?)
 }
 
 /// Runs the node with command-line `args` (the first is the program name).
@@ -204,10 +204,8 @@ fn run(a: Args) -> anyhow::Result<()> {
         eprintln!("controller: {} {} in {} steps, SPL {:.3}, {:.2} m from the goal", ep.id, if r.success { "SUCCESS" } else { "failure" }, r.steps, r.spl, r.final_geodesic_m);
         results.push(r);
         // Paths are kept only to be written: a long run without a results file must not grow.
-        if a.results.is_some() {
-            paths.push(tracker.path.iter().map(|p| [p.x, p.y, p.heading]).collect());
-        }
         if let Some(p) = &a.results {
+            paths.push(tracker.path.iter().map(|p| [p.x, p.y, p.heading]).collect());
             save_results(p, &results, &paths, a.bag)?;
         }
     }

@@ -38,6 +38,12 @@ struct Args {
     max_goal_distance_m: f64,
 }
 
+/// A keyframe's planar pose `[x, y, heading]` as the planner stores it.
+fn planar(h: &KeyframeEmbeddingHeader) -> [f32; 3] {
+    let p = &h.world_from_camera;
+    [p.position_m[0] as f32, p.position_m[1] as f32, p.yaw() as f32]
+}
+
 /// Runs the node with command-line `args` (the first is the program name).
 pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow::Result<()> {
     let a = Args::parse_from(args);
@@ -84,11 +90,10 @@ fn run(a: Args) -> anyhow::Result<()> {
                 eprintln!("planner: topic {}: embedding {} rejected: {e}", embeddings.topic(), h.header.seq);
                 continue;
             }
-            let p = &h.world_from_camera;
             if exploration_end.is_some_and(|end| h.frame_seq > end) {
                 continue;
             }
-            if let Err(e) = core.add_keyframe(h.frame_seq, [p.position_m[0] as f32, p.position_m[1] as f32, p.yaw() as f32], m.payload()) {
+            if let Err(e) = core.add_keyframe(h.frame_seq, planar(&h), m.payload()) {
                 eprintln!("planner: topic {}: embedding {} rejected: {e}", embeddings.topic(), h.header.seq);
             }
         }
@@ -96,8 +101,7 @@ fn run(a: Args) -> anyhow::Result<()> {
             let before = core.shared_len();
             while let Some(m) = sub.try_recv()? {
                 let h = *m.header();
-                let p = &h.world_from_camera;
-                let added = h.validate(m.payload()).map_err(|e| e.to_string()).and_then(|_| core.add_shared_keyframe(h.frame_seq, [p.position_m[0] as f32, p.position_m[1] as f32, p.yaw() as f32], m.payload()).map_err(|e| e.to_string()));
+                let added = h.validate(m.payload()).map_err(|e| e.to_string()).and_then(|_| core.add_shared_keyframe(h.frame_seq, planar(&h), m.payload()).map_err(|e| e.to_string()));
                 if let Err(e) = added {
                     eprintln!("planner: topic {}: shared embedding {} rejected: {e}", sub.topic(), h.header.seq);
                 }
