@@ -40,8 +40,9 @@ struct Args {
     /// Re-publish the current frame at this rate while idle (0: only after actions).
     #[arg(long, default_value_t = 2.0)]
     idle_hz: f64,
-    /// Keep the simulated robot's state (pose, frame number, playback done) in this file,
-    /// rewritten after every frame; a restarted camera (`VNT_RESTART` > 0) resumes from it
+    /// Keep the simulated robot's state (pose, frame number) in this file, rewritten after
+    /// every frame once the exploration is played out; a restarted camera (`VNT_RESTART` > 0)
+    /// resumes from it
     /// instead of replaying the exploration: the robot does not teleport because its driver
     /// crashed.
     #[arg(long)]
@@ -90,6 +91,12 @@ fn run(a: Args) -> anyhow::Result<()> {
     let world_name = world.name.clone();
     let restored = match &a.state_file {
         Some(p) if crate::restart_count() > 0 && p.exists() => Some(load_state(p, &world_name, playback.len())?),
+        // A first start owns no state yet: an earlier launch's file must not be taken for
+        // this run's if the camera dies before its playback is over.
+        Some(p) if crate::restart_count() == 0 && p.exists() => {
+            std::fs::remove_file(p).with_context(|| format!("removing the earlier run's {}", p.display()))?;
+            None
+        }
         _ => None,
     };
     let mut cam = SimCamera::new(world, start, sim::CameraConfig::default(), a.seed, a.noise);
@@ -113,12 +120,14 @@ fn run(a: Args) -> anyhow::Result<()> {
     let frame_ns = (1e9 / a.playback_hz.max(1e-3)) as u64;
     let n_playback = playback.len();
     let state_file = a.state_file.clone();
-    let mut publish = |cam: &mut SimCamera| -> anyhow::Result<()> {
+    // `save`: the state is written only once the exploration has been played out, so that a
+    // camera restarted during the playback plays it again instead of skipping the rest.
+    let mut publish = |cam: &mut SimCamera, save: bool| -> anyhow::Result<()> {
         clock.advance_ns(frame_ns);
         let o = cam.observe(&clock);
         depth_pub.publish(&o.depth, &o.pixels_m)?;
         pose_pub.publish(&o.pose, &[])?;
-        if let Some(p) = &state_file {
+        if let Some(p) = state_file.as_ref().filter(|_| save) {
             let s = RobotState { world: world_name.clone(), pose: [cam.pose.x, cam.pose.y, cam.pose.heading], seq: cam.seq(), playback_frames: n_playback };
             crate::write_atomic(p, &serde_json::to_vec(&s)?)?;
         }
@@ -130,7 +139,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     if restored.is_none() {
         for p in &playback {
             cam.teleport(*p);
-            publish(&mut cam)?;
+            publish(&mut cam, false)?;
             ctx.sleep(period)?;
         }
     }
@@ -141,7 +150,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         }
         events.publish(&ready, &[])?;
     }
-    publish(&mut cam)?;
+    publish(&mut cam, true)?;
     let idle = if a.idle_hz > 0.0 { Duration::from_secs_f64(1.0 / a.idle_hz) } else { Duration::from_secs(3600) };
     loop {
         let woke = ctx.wait(idle)?;
@@ -157,11 +166,11 @@ fn run(a: Args) -> anyhow::Result<()> {
             for &i in chunk.actions() {
                 let act = sim::Action::from_index(i as usize).with_context(|| format!("topic {}: unknown action {i}", actions.topic()))?;
                 cam.execute(act);
-                publish(&mut cam)?;
+                publish(&mut cam, true)?;
             }
         }
         if reset || !woke {
-            publish(&mut cam)?;
+            publish(&mut cam, true)?;
         }
         // Latched: repeated while idle, so that a node that (re)starts later hears it.
         if !woke && !playback.is_empty() {
