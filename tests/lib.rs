@@ -12,5 +12,5 @@ pub fn small_bags(worlds: u32) -> BagSet {
 
 /// The shipped weights directory.
 pub fn weights_dir() -> std::path::PathBuf {
-    std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/weights")
+    std::path::PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("../models/weights")
 }

@@ -87,7 +87,7 @@ fn tum_png(data: &[u8]) -> Result<(), String> {
 }
 
 fn seeds_manifest() -> Vec<Vec<u8>> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../launch");
+    let root = Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("../launch");
     let mut v: Vec<Vec<u8>> = ["sim_nav.toml", "replay.toml"].iter().filter_map(|f| std::fs::read(root.join(f)).ok()).collect();
     v.push(b"[stack]\nname = \"s\"\n\n[[node]]\nname = \"a\"\ncmd = \"x\"\npublishes = [\"camera/depth\"]\n\n[[node]]\nname = \"b\"\ncmd = \"y\"\nsubscribes = [\"camera/depth\"]\nafter = [\"a\"]\n".to_vec());
     v
@@ -122,7 +122,7 @@ fn seeds_map() -> Vec<Vec<u8>> {
         v.push(s);
     }
     // The real maps' YAML (their PGMs are megabytes: the small images above stand in).
-    let maps = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/maps");
+    let maps = Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("../../shared/maps");
     if let Ok(rd) = std::fs::read_dir(&maps) {
         for e in rd.flatten() {
             if let Some(y) = e.path().read_dir().ok().into_iter().flatten().flatten().map(|f| f.path()).find(|p| p.extension().is_some_and(|x| x == "yaml")) {

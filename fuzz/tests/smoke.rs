@@ -23,7 +23,7 @@ fn every_target_survives_a_short_fuzz_run() {
 
 #[test]
 fn inputs_that_once_crashed_a_target_are_handled() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("regressions");
+    let dir = std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("regressions");
     let mut n = 0;
     for t in fuzz::targets() {
         let Ok(rd) = std::fs::read_dir(dir.join(t.name)) else { continue };

@@ -13,7 +13,9 @@ use std::process::Command;
 fn reference_dir() -> PathBuf {
     let dir = std::env::temp_dir().join(format!("vnt-vit-reference-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/vit_reference.py");
+    // The run-time variable, not the compile-time one: the target directory is shared across
+    // clones, and a test binary built in another clone would point into it.
+    let script = Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("tests/python/vit_reference.py");
     let out = Command::new("python3").arg(&script).arg(&dir).output().expect("python3 must be installed to run the ViT reference");
     assert!(out.status.success(), "{}: {}", script.display(), String::from_utf8_lossy(&out.stderr));
     dir

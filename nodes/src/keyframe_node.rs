@@ -35,7 +35,7 @@ mod tests {
     /// the keyframes the offline pipeline stored with the validation bags.
     #[test]
     fn the_stream_stage_keeps_the_offline_keyframes_of_a_validation_bag() {
-        let bags = pipeline::bags::BagSet::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/val_bags_v1.json")).expect("val bags");
+        let bags = pipeline::bags::BagSet::load(&std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("../data/val_bags_v1.json")).expect("val bags");
         let bag = &bags.bags[0];
         let mut cam = SimCamera::new(bags.world(bag.world_index), bag.pose(0), sim::CameraConfig::default(), 0, false);
         let mut stage = KeyframeStage::new(KeyframeConfig::default());

@@ -10,7 +10,7 @@ use sim::{CameraConfig, DepthRenderer, Episode, Pose2, ROBOT_RADIUS_M};
 use std::path::PathBuf;
 
 fn shared_maps() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/maps")
+    PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("../../shared/maps")
 }
 
 #[test]

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 const VNT: &str = env!("CARGO_BIN_EXE_vnt");
 
 fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+    PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("..")
 }
 
 fn unique(tag: &str) -> String {
