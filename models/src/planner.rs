@@ -602,15 +602,36 @@ impl VntPa {
     /// Step 4 at run time: greedy decoding, each step conditioned on the chosen actions.
     /// Returns `[N, H]` action indices.
     pub fn decode_greedy(&self, z: Tensor<2>) -> Vec<Vec<usize>> {
+        self.decode_guarded(z, DecodeGuard::default())
+    }
+
+    /// Greedy decoding under the two rules of `DecodeGuard`; with the default guard it is
+    /// plain greedy decoding. The GRU is conditioned on the actions chosen, so a replaced
+    /// action steers the rest of the chunk.
+    pub fn decode_guarded(&self, z: Tensor<2>, guard: DecodeGuard) -> Vec<Vec<usize>> {
         let nz = z.dims()[0];
         let dev = z.device();
         let mut prev = Tensor::<2, Int>::full([nz, 1], START_TOKEN, &dev);
         let mut state = z;
         let mut out = vec![Vec::with_capacity(self.config.horizon); nz];
-        for _ in 0..self.config.horizon {
+        let mut no_stop = vec![0.0f32; N_ACTIONS];
+        no_stop[0] = -1e9;
+        let no_stop = Tensor::<1>::from_data(TensorData::new(no_stop, [N_ACTIONS]), &dev).reshape([1, N_ACTIONS]);
+        for l in 0..self.config.horizon {
             let x = self.action_embed.forward(prev).squeeze_dim::<2>(1);
             state = self.gru.forward(x, state);
-            let a = self.head.forward(state.clone()).argmax(1); // [N, 1]
+            let mut logits = self.head.forward(state.clone());
+            if l < guard.no_stop_before {
+                logits = logits + no_stop.clone();
+            }
+            let a = match (l, guard.revisits) {
+                (0, r) if r > 0 => {
+                    let v: Vec<f32> = logits.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default();
+                    let picks: Vec<i64> = v.chunks(N_ACTIONS).map(|row| alternative_action(row, r) as i64).collect();
+                    Tensor::<2, Int>::from_data(TensorData::new(picks, [nz, 1]), &dev)
+                }
+                _ => logits.argmax(1), // [N, 1]
+            };
             let vals: Vec<i64> = a.clone().into_data().convert::<i64>().try_to_vec::<i64>().unwrap_or_default();
             for (o, v) in out.iter_mut().zip(vals) {
                 o.push(v as usize);
@@ -703,9 +724,123 @@ impl VntPa {
     }
 }
 
+/// The first action at the `revisits`-th revisit of a query pose: the non-STOP actions
+/// (index 0 is STOP) ranked by logit, skipping the best, alternating between the 2nd and
+/// the 3rd.
+fn alternative_action(logits: &[f32], revisits: usize) -> usize {
+    let mut moves: Vec<usize> = (1..logits.len()).collect();
+    moves.sort_by(|&a, &b| logits[b].total_cmp(&logits[a]));
+    moves[(1 + (revisits - 1) % 2).min(moves.len() - 1)]
+}
+
+/// Two rules a deployed planner applies on top of the network, from what it knows at a
+/// query (its believed pose, the goal position, its earlier queries). Both only remove
+/// choices that cannot lead anywhere; `vnt eval` reports the network with and without them.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DecodeGuard {
+    /// How many earlier queries for this goal were made from this pose (`LoopGuard`). With
+    /// the same context a deterministic planner would repeat its chunk forever, so from the
+    /// first revisit on the first action is the best non-STOP action after the one taken
+    /// before: the 2nd, then the 3rd, alternating.
+    pub revisits: usize,
+    /// STOP is masked at chunk positions below this: positions where the robot, even moving
+    /// straight at the goal, cannot be inside the success radius yet (`no_stop_before`).
+    pub no_stop_before: usize,
+}
+
+impl DecodeGuard {
+    /// The chunk positions at which a STOP certainly fails: `l` such that the Euclidean
+    /// distance to the goal (a lower bound on the geodesic one) minus `l` forward steps is
+    /// still beyond the success radius.
+    pub fn no_stop_before(goal_distance_m: f64, success_radius_m: f64, forward_step_m: f64) -> usize {
+        if goal_distance_m <= success_radius_m || forward_step_m <= 0.0 {
+            return 0;
+        }
+        ((goal_distance_m - success_radius_m) / forward_step_m).ceil().min(1e6) as usize
+    }
+}
+
+/// The query poses a robot has planned from towards one goal, to tell how often it is back
+/// at the same one (within 5 cm and 0.05 rad).
+#[derive(Clone, Debug, Default)]
+pub struct LoopGuard {
+    poses: Vec<[f64; 3]>,
+}
+
+impl LoopGuard {
+    pub const POSITION_TOLERANCE_M: f64 = 0.05;
+    pub const HEADING_TOLERANCE_RAD: f64 = 0.05;
+
+    /// How many earlier queries were made from `pose`; records it.
+    pub fn visit(&mut self, pose: [f64; 3]) -> usize {
+        let same = |p: &[f64; 3]| {
+            let dh = (p[2] - pose[2]).sin().atan2((p[2] - pose[2]).cos()).abs();
+            (p[0] - pose[0]).hypot(p[1] - pose[1]) < Self::POSITION_TOLERANCE_M && dh < Self::HEADING_TOLERANCE_RAD
+        };
+        let n = self.poses.iter().filter(|p| same(p)).count();
+        self.poses.push(pose);
+        n
+    }
+
+    pub fn clear(&mut self) {
+        self.poses.clear();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+
+    #[test]
+    fn decode_guard_masks_only_stops_that_cannot_succeed() {
+        assert_eq!(DecodeGuard::no_stop_before(0.15, 0.2, 0.25), 0);
+        assert_eq!(DecodeGuard::no_stop_before(0.2, 0.2, 0.25), 0);
+        // 0.3 m: one forward step could end 0.05 m away, so only position 0 is hopeless.
+        assert_eq!(DecodeGuard::no_stop_before(0.3, 0.2, 0.25), 1);
+        assert_eq!(DecodeGuard::no_stop_before(0.45, 0.2, 0.25), 1);
+        assert_eq!(DecodeGuard::no_stop_before(0.46, 0.2, 0.25), 2);
+        assert_eq!(DecodeGuard::no_stop_before(10.0, 0.2, 0.25), 40);
+    }
+
+    #[test]
+    fn alternative_actions_skip_the_best_move_and_never_stop() {
+        // STOP is the best logit, then LEFT, FORWARD, RIGHT.
+        let logits = [5.0, 1.0, 2.0, 0.5];
+        assert_eq!(alternative_action(&logits, 1), 1);
+        assert_eq!(alternative_action(&logits, 2), 3);
+        assert_eq!(alternative_action(&logits, 3), 1);
+    }
+
+    #[test]
+    fn loop_guard_counts_revisits_within_tolerance_and_across_the_heading_wrap() {
+        let mut g = LoopGuard::default();
+        assert_eq!(g.visit([1.0, 2.0, 3.1]), 0);
+        assert_eq!(g.visit([1.0, 2.0, 0.0]), 0);
+        assert_eq!(g.visit([1.01, 2.0, 3.1 - 2.0 * std::f64::consts::PI]), 1);
+        assert_eq!(g.visit([1.0, 2.0, 3.1]), 2);
+        assert_eq!(g.visit([1.2, 2.0, 3.1]), 0);
+        g.clear();
+        assert_eq!(g.visit([1.0, 2.0, 3.1]), 0);
+    }
+
+    #[test]
+    fn guarded_decoding_is_greedy_by_default_and_masks_stop() {
+        let dev = crate::cpu_device();
+        let cfg = PlannerConfig { l_map: 1, l_read: 1, ..PlannerConfig::cpu() };
+        let m = VntPa::new(&cfg, &dev);
+        let z = Tensor::<2>::random([16, cfg.d_model], burn::tensor::Distribution::Normal(0.0, 3.0), &dev);
+        assert_eq!(m.decode_guarded(z.clone(), DecodeGuard::default()), m.decode_greedy(z.clone()));
+        let masked = m.decode_guarded(z.clone(), DecodeGuard { revisits: 0, no_stop_before: 3 });
+        assert!(masked.iter().all(|c| c[..3].iter().all(|&a| a != 0)), "{masked:?}");
+        let again = m.decode_guarded(z.clone(), DecodeGuard { revisits: 1, no_stop_before: 0 });
+        for (g, r) in m.decode_greedy(z).iter().zip(&again) {
+            assert_ne!(r[0], 0);
+            if g[0] != 0 {
+                assert_ne!(r[0], g[0], "a revisit repeated the greedy first action");
+            }
+        }
+    }
     use burn::module::Module;
 
     #[test]

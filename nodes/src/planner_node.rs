@@ -4,7 +4,7 @@
 //! query while neither changes (paper Sec. III-D).
 
 use models::burn::prelude::*;
-use models::planner::{query_features, ContextInput, GoalContext, QueryInput, VntPa};
+use models::planner::{query_features, ContextInput, DecodeGuard, GoalContext, LoopGuard, QueryInput, VntPa};
 
 pub struct PlannerCore {
     model: VntPa,
@@ -21,6 +21,11 @@ pub struct PlannerCore {
     /// the planner reports it instead of guessing (the validation goals are at most 5.6 m
     /// from their nearest keyframe).
     pub max_goal_distance_m: f64,
+    /// Decode under `DecodeGuard` (as `vnt eval` does by default): loops broken, STOP masked
+    /// where the goal is out of reach.
+    pub decode_guard: bool,
+    /// The query poses of the current goal, for the loop rule.
+    loops: Option<(u64, [f64; 2], LoopGuard)>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -44,7 +49,7 @@ const SHARED: u64 = 1 << 63;
 impl PlannerCore {
     pub fn new(model: VntPa, dev: Device, tokens: usize) -> Self {
         let dim = model.config.d_token;
-        Self { model, dev, tokens, dim, poses: vec![], features: vec![], frame_seqs: vec![], cached: None, contexts_built: 0, max_goal_distance_m: 10.0 }
+        Self { model, dev, tokens, dim, poses: vec![], features: vec![], frame_seqs: vec![], cached: None, contexts_built: 0, max_goal_distance_m: 10.0, decode_guard: true, loops: None }
     }
 
     pub fn context_len(&self) -> usize {
@@ -189,7 +194,19 @@ impl PlannerCore {
         };
         let z = self.model.read(&gc, &q);
         let d = z.dims()[2];
-        let chunk = self.model.decode_greedy(z.reshape([1, d]));
+        let guard = match self.decode_guard {
+            true => {
+                if !matches!(&self.loops, Some((id, g, _)) if *id == goal_id && *g == goal) {
+                    self.loops = Some((goal_id, goal, LoopGuard::default()));
+                }
+                DecodeGuard {
+                    revisits: self.loops.as_mut().map_or(0, |(_, _, l)| l.visit(robot)),
+                    no_stop_before: DecodeGuard::no_stop_before((robot[0] - goal[0]).hypot(robot[1] - goal[1]), sim::episodes::SUCCESS_RADIUS_M, sim::robot::FORWARD_STEP_M),
+                }
+            }
+            false => DecodeGuard::default(),
+        };
+        let chunk = self.model.decode_guarded(z.reshape([1, d]), guard);
         Ok(chunk.into_iter().next().unwrap_or_default().into_iter().map(|a| a as u8).collect())
     }
 }
@@ -210,6 +227,7 @@ mod tests {
         assert!(matches!(p.plan(1, [1.0, 1.0], [0.0, 0.0, 0.0]), Err(PlanError::EmptyContext)));
         assert!(matches!(p.add_keyframe(1, [0.0; 3], &[0.0; 5]), Err(PlanError::EmbeddingSize { got: 5, .. })));
         p.add_keyframe(1, [0.0, 0.0, 0.0], &vec![0.1; 256 * 32]).expect("keyframe");
+        p.decode_guard = false;
         let a = p.plan(1, [2.0, 0.0], [0.0, 0.0, 0.0]).expect("plan");
         assert_eq!(a.len(), 8);
         assert!(a.iter().all(|&x| x < 4));
@@ -225,6 +243,22 @@ mod tests {
         assert_eq!(p.keep_frames_up_to(5), 1);
         assert_eq!(p.context_len(), 1);
         assert_eq!(p.plan(1, [2.0, 0.0], [0.0, 0.0, 0.0]).expect("plan"), a);
+    }
+
+    #[test]
+    fn the_guard_changes_a_repeated_query_and_never_stops_out_of_reach() {
+        let mut p = core();
+        p.add_keyframe(1, [0.0, 0.0, 0.0], &vec![0.1; 256 * 32]).expect("keyframe");
+        let goal = [3.0, 0.0];
+        let a = p.plan(1, goal, [0.0, 0.0, 0.0]).expect("plan");
+        // 3 m from the goal: at least 12 forward steps before a STOP could succeed.
+        assert!(a.iter().all(|&x| x != 0), "STOP in a chunk that cannot reach the goal: {a:?}");
+        let b = p.plan(1, goal, [0.0, 0.0, 0.0]).expect("plan");
+        assert_ne!(a[0], b[0], "a revisit must not repeat the first action");
+        assert_ne!(b[0], 0);
+        // A new goal starts a fresh history: the first query is plain greedy again.
+        let c = p.plan(2, goal, [0.0, 0.0, 0.0]).expect("plan");
+        assert_eq!(c[0], a[0]);
     }
 
     #[test]

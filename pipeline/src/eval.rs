@@ -7,11 +7,11 @@ use crate::bags::{BagSet, EpisodeSet};
 use crate::cache::FeatureCache;
 use models::burn::prelude::*;
 use models::encoder::FrameEncoder;
-use models::planner::{query_features, ContextInput, QueryInput, VntPa};
+use models::planner::{query_features, ContextInput, DecodeGuard, LoopGuard, QueryInput, VntPa};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use sim::episodes::{EpisodeResult, MAX_EPISODE_STEPS};
-use sim::robot::{step, Action};
+use sim::episodes::{EpisodeResult, MAX_EPISODE_STEPS, SUCCESS_RADIUS_M};
+use sim::robot::{step, Action, FORWARD_STEP_M};
 use sim::{DistanceField, Pose2, ROBOT_RADIUS_M};
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -20,11 +20,14 @@ pub struct EvalOptions {
     pub pose_noise_m: f64,
     pub heading_noise_rad: f64,
     pub seed: u64,
+    /// VNT-PA: decode under `models::planner::DecodeGuard` (loops broken, STOP masked where
+    /// it cannot succeed), as the planner node does; false: plain greedy decoding.
+    pub guard: bool,
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0 }
+        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0, guard: true }
     }
 }
 
@@ -144,8 +147,27 @@ pub struct PolicyRollout {
 }
 
 impl PolicyRollout {
+    pub fn new(start: Pose2) -> Self {
+        Self { path: vec![start], queries: vec![], steps: 0, length_m: 0.0, called_stop: false }
+    }
+
     pub fn final_pose(&self) -> Pose2 {
         self.path[self.path.len() - 1]
+    }
+
+    /// Counts and executes one action (STOP included, as the metrics count it) and tells
+    /// whether the episode goes on: every planner, learned or not, ends a run by the same
+    /// rules (STOP, or T = `MAX_EPISODE_STEPS` actions).
+    pub fn act(&mut self, nav: &sim::NavGrid, a: Action) -> bool {
+        self.steps += 1;
+        if a == Action::Stop {
+            self.called_stop = true;
+            return false;
+        }
+        let s = step(nav, self.final_pose(), a);
+        self.length_m += s.moved_m;
+        self.path.push(s.pose);
+        self.steps < MAX_EPISODE_STEPS
     }
 }
 
@@ -158,9 +180,10 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
     let noisy = opts.pose_noise_m > 0.0 || opts.heading_noise_rad > 0.0;
     let mut seen: Vec<(Vec<f32>, [f32; 3])> = vec![];
     let mut gc = model.goal_context(&context_of(cache, bag, goal, dev, None, &seen));
-    let mut pose = start;
-    let mut out = PolicyRollout { path: vec![pose], queries: vec![], steps: 0, length_m: 0.0, called_stop: false };
+    let mut out = PolicyRollout::new(start);
+    let mut guard = LoopGuard::default();
     'episode: while out.steps < MAX_EPISODE_STEPS {
+        let pose = out.final_pose();
         out.queries.push(pose);
         let mut qpose = pose;
         if noisy {
@@ -190,19 +213,16 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
         };
         let z = model.read(&gc, &q);
         let d = z.dims()[2];
-        let chunk = model.decode_greedy(z.reshape([1, d]));
+        let dg = match opts.guard {
+            true => DecodeGuard {
+                revisits: guard.visit([qpose.x, qpose.y, qpose.heading]),
+                no_stop_before: DecodeGuard::no_stop_before((qpose.x - goal[0]).hypot(qpose.y - goal[1]), SUCCESS_RADIUS_M, FORWARD_STEP_M),
+            },
+            false => DecodeGuard::default(),
+        };
+        let chunk = model.decode_guarded(z.reshape([1, d]), dg);
         for &a in chunk[0].iter().take(h) {
-            let a = Action::from_index(a).unwrap_or(Action::Stop);
-            out.steps += 1;
-            if a == Action::Stop {
-                out.called_stop = true;
-                break 'episode;
-            }
-            let s = step(nav, pose, a);
-            out.length_m += s.moved_m;
-            pose = s.pose;
-            out.path.push(pose);
-            if out.steps >= MAX_EPISODE_STEPS {
+            if !out.act(nav, Action::from_index(a).unwrap_or(Action::Stop)) {
                 break 'episode;
             }
         }

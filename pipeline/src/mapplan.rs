@@ -20,12 +20,12 @@
 //! at every query, as the paper does.
 
 use crate::bags::{Bag, BagSet, EpisodeSet};
-use crate::eval::{by_world, EpisodeTrace, EvalOptions};
+use crate::eval::{by_world, EpisodeTrace, EvalOptions, PolicyRollout};
 use perception::octomap::{OccupancyConfig, VoxelMap};
 use serde::{Deserialize, Serialize};
 use sim::episodes::{EpisodeResult, MAX_EPISODE_STEPS};
 use sim::grid::Grid;
-use sim::robot::{step, wrap_angle, Action};
+use sim::robot::{wrap_angle, Action};
 use sim::rng::Rng;
 use sim::{CameraConfig, DepthRenderer, DistanceField, NavGrid, Pose2, World, ROBOT_RADIUS_M};
 use std::collections::BinaryHeap;
@@ -283,37 +283,27 @@ pub fn evaluate(episodes: &EpisodeSet, bags: &BagSet, cfg: &MapPlanConfig, opts:
         };
         let (map, navs) = (&entry.1, &entry.2);
         let field = DistanceField::compute(nav, (ep.goal[0], ep.goal[1]));
-        let mut pose = ep.start;
-        let mut path = vec![pose];
-        let (mut steps, mut len, mut called_stop) = (0usize, 0.0f64, false);
-        'episode: while steps < MAX_EPISODE_STEPS {
+        let mut run = PolicyRollout::new(ep.start);
+        'episode: while run.steps < MAX_EPISODE_STEPS {
             // The believed pose: the true one with this query's error, carried by
             // odometry (exact) until the next query.
+            let pose = run.final_pose();
             let believed = if noisy { opts.jitter(&mut rng, pose) } else { pose };
             let (dx, dy, dh) = (believed.x - pose.x, believed.y - pose.y, believed.heading - pose.heading);
             let Some(p) = plan(map, navs, believed, ep.goal) else {
-                steps += 1;
-                called_stop = true;
+                run.act(nav, Action::Stop);
                 break;
             };
             for _ in 0..cfg.replan_every {
+                let pose = run.final_pose();
                 let at = Pose2::new(pose.x + dx, pose.y + dy, pose.heading + dh);
-                let a = follow(&p, at, ep.goal, cfg);
-                steps += 1;
-                if a == Action::Stop {
-                    called_stop = true;
-                    break 'episode;
-                }
-                let s = step(nav, pose, a);
-                len += s.moved_m;
-                pose = s.pose;
-                path.push(pose);
-                if steps >= MAX_EPISODE_STEPS {
+                if !run.act(nav, follow(&p, at, ep.goal, cfg)) {
                     break 'episode;
                 }
             }
         }
-        let trace = EpisodeTrace { result: EpisodeResult::new(ep, called_stop, field.at(pose.x, pose.y), len, steps), path };
+        let end = run.final_pose();
+        let trace = EpisodeTrace { result: EpisodeResult::new(ep, run.called_stop, field.at(end.x, end.y), run.length_m, run.steps), path: run.path };
         *cached = Some(entry);
         trace
     })
@@ -322,6 +312,7 @@ pub fn evaluate(episodes: &EpisodeSet, bags: &BagSet, cfg: &MapPlanConfig, opts:
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sim::robot::step;
 
     /// A 4 x 3 m room (0.05 m cells) with a wall across x = 2 m, open for y > 2.2 m.
     fn room() -> World {

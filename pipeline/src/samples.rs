@@ -8,7 +8,7 @@
 //! drifts off the expert's states, often facing a wall, and must know how to recover.
 
 use crate::bags::BagSet;
-use crate::{read_json, write_json, Result};
+use crate::{read_json, write_json, PipelineError, Result};
 use serde::{Deserialize, Serialize};
 use sim::episodes::{keep_probability, random_free_point};
 use sim::expert::rollout;
@@ -71,6 +71,37 @@ impl SampleSet {
     }
     pub fn queries(&self) -> usize {
         self.goals.iter().map(|g| g.queries.len()).sum()
+    }
+
+    /// Joins sample sets made over the same bag file (so `bag` indices agree). A goal that
+    /// appears in more than one set (same bag, same goal point) is kept once, from the first
+    /// set that has it: a DAgger set carries the plain samples of its goals plus the states it
+    /// relabelled, and regenerating samples over a larger bag file from the same seed repeats
+    /// the goals of the worlds it already had. `names` label the sets in errors.
+    pub fn merge(sets: Vec<(String, SampleSet)>) -> Result<(SampleSet, usize)> {
+        let mut it = sets.into_iter();
+        let Some((first_name, mut out)) = it.next() else {
+            return Err(PipelineError::Other("merge needs at least one sample set".into()));
+        };
+        let key = |g: &GoalSample| (g.bag, g.goal[0].to_bits(), g.goal[1].to_bits());
+        let mut seen: std::collections::HashSet<_> = out.goals.iter().map(key).collect();
+        let mut dropped = 0;
+        for (name, set) in it {
+            if set.horizon != out.horizon {
+                return Err(PipelineError::Format {
+                    path: name,
+                    msg: format!("horizon {} differs from {}'s {}", set.horizon, first_name, out.horizon),
+                });
+            }
+            for g in set.goals {
+                if seen.insert(key(&g)) {
+                    out.goals.push(g);
+                } else {
+                    dropped += 1;
+                }
+            }
+        }
+        Ok((out, dropped))
     }
 }
 
@@ -177,4 +208,36 @@ fn perturb(nav: &sim::NavGrid, field: &DistanceField, comp: u32, p: Pose2, cfg: 
         return Some((q, expert_actions(nav, field, q, cfg.horizon)));
     }
     None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn goal(bag: usize, x: f32, n: usize) -> GoalSample {
+        let q = Query { pose: [0.0, 0.0, 0.0], actions: vec![1; 8], geodesic_m: 1.0, scan_m: vec![] };
+        GoalSample { bag, goal: [x, 1.0], queries: vec![q; n], keyframe_geodesic_m: vec![] }
+    }
+
+    fn set(horizon: usize, goals: Vec<GoalSample>) -> SampleSet {
+        SampleSet { version: 2, horizon, seed: 0, goals }
+    }
+
+    #[test]
+    fn merge_keeps_the_first_copy_of_a_repeated_goal_and_every_new_one() {
+        let dagger = set(8, vec![goal(0, 1.0, 5), goal(1, 2.0, 7)]);
+        let bigger = set(8, vec![goal(0, 1.0, 3), goal(1, 2.0, 3), goal(2, 3.0, 3), goal(0, 4.0, 3)]);
+        let (m, dropped) = SampleSet::merge(vec![("a".into(), dagger), ("b".into(), bigger)]).unwrap();
+        assert_eq!(dropped, 2);
+        let got: Vec<(usize, f32, usize)> = m.goals.iter().map(|g| (g.bag, g.goal[0], g.queries.len())).collect();
+        assert_eq!(got, vec![(0, 1.0, 5), (1, 2.0, 7), (2, 3.0, 3), (0, 4.0, 3)]);
+    }
+
+    #[test]
+    fn merge_refuses_sets_with_different_horizons_and_names_the_file() {
+        let err = SampleSet::merge(vec![("a.json".into(), set(8, vec![])), ("b.json".into(), set(4, vec![goal(0, 1.0, 1)]))]).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("b.json") && msg.contains("horizon 4"), "{msg}");
+        assert!(SampleSet::merge(vec![]).is_err());
+    }
 }

@@ -125,7 +125,7 @@ fn octomap_astar_solves_episodes_from_the_explorations_it_fuses() {
         assert!(x.result.steps <= 500);
     }
     // Deterministic from the seed, noise included.
-    let noisy = pipeline::eval::EvalOptions { pose_noise_m: 0.1, heading_noise_rad: 0.2, seed: 4 };
+    let noisy = pipeline::eval::EvalOptions { pose_noise_m: 0.1, heading_noise_rad: 0.2, seed: 4, ..Default::default() };
     let a = pipeline::mapplan::evaluate(&eps, &bags, &cfg, &noisy, &|_| {});
     let b = pipeline::mapplan::evaluate(&eps, &bags, &cfg, &noisy, &|_| {});
     assert!(a.iter().zip(&b).all(|(x, y)| x.result == y.result));

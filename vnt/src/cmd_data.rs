@@ -51,6 +51,14 @@ pub enum DataCmd {
     /// DAgger: runs a trained planner closed loop on training goals and appends the poses it
     /// reached, labelled by the expert, to those goals' queries (writes a new sample file).
     Dagger(DaggerArgs),
+    /// Joins sample files made over the same bag file; a goal present in several is kept
+    /// once, from the first file that has it.
+    Merge {
+        #[arg(required = true, num_args = 1..)]
+        inputs: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
     Keyframes {
         #[arg(long)]
         bags: PathBuf,
@@ -125,6 +133,12 @@ pub fn run(cmd: DataCmd) -> anyhow::Result<()> {
             println!("{}", serde_json::json!({"entries": cache.index.poses.len(), "encoder": cache.index.encoder, "bytes": cache.data.len() * 4}));
         }
         DataCmd::Dagger(a) => dagger(a)?,
+        DataCmd::Merge { inputs, out } => {
+            let sets = inputs.iter().map(|p| Ok((p.display().to_string(), pipeline::samples::SampleSet::load(p)?))).collect::<anyhow::Result<Vec<_>>>()?;
+            let (m, dropped) = pipeline::samples::SampleSet::merge(sets)?;
+            m.save(&out)?;
+            println!("{}", serde_json::json!({"goals": m.goals.len(), "queries": m.queries(), "repeated_goals_dropped": dropped}));
+        }
         DataCmd::Samples { bags, goals_per_bag, starts_per_goal, poses_per_start, seed, perturb, perturb_m, out } => {
             if !(0.0..=1.0).contains(&perturb) {
                 anyhow::bail!("--perturb must be a fraction in [0, 1], got {perturb}");

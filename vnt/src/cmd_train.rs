@@ -175,6 +175,12 @@ pub struct EvalArgs {
     /// --encoder), as the paper's Table II does.
     #[arg(long)]
     pub current_views: bool,
+    /// VNT-PA: decode greedily with nothing on top of the network. By default the planner
+    /// decodes as the planner node does (`models::planner::DecodeGuard`): a query from a pose
+    /// already queried from takes another first action, and STOP is masked where the goal
+    /// is still out of reach.
+    #[arg(long)]
+    pub no_guard: bool,
     /// octomap-astar: every Nth pixel in each direction casts a ray (1 = all, the paper's).
     #[arg(long, default_value_t = 1)]
     pub pixel_stride: usize,
@@ -191,14 +197,14 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         anyhow::bail!("--pixel-stride must be at least 1");
     }
     let (bags, mut eps, cache) = match (&a.maps, octomap) {
-        (Some(dir), _) => map_benchmark(&a, dir, &dev)?,
+        (Some(dir), _) => map_benchmark(&a, dir, !octomap, &dev)?,
         (None, false) => (BagSet::load(&a.bags)?, EpisodeSet::load(&a.episodes)?, Some(FeatureCache::load(&a.features)?)),
         (None, true) => (BagSet::load(&a.bags)?, EpisodeSet::load(&a.episodes)?, None),
     };
     if let Some(n) = a.limit {
         eps.episodes.truncate(n);
     }
-    let opts = pipeline::eval::EvalOptions { pose_noise_m: a.pose_noise, heading_noise_rad: a.heading_noise, seed: 0 };
+    let opts = pipeline::eval::EvalOptions { pose_noise_m: a.pose_noise, heading_noise_rad: a.heading_noise, seed: 0, guard: !a.no_guard };
     let pb = bar(eps.episodes.len() as u64, "eval");
     let t = std::time::Instant::now();
     let mut method = a.method.clone().unwrap_or_else(|| "OctoMap + A*".into());
@@ -208,6 +214,9 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             model.config.poses_only |= a.zero_features;
             if a.method.is_none() {
                 method = model.config.method_label();
+                if a.no_guard {
+                    method.push_str(" (plain greedy)");
+                }
             }
             let enc = match a.current_views {
                 true => Some(models::encoder::PatchEncoder::load(&a.encoder, dev.clone())?),
@@ -250,8 +259,9 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Builds the benchmark on real maps: explorations, keyframes, features, episodes.
-fn map_benchmark(a: &EvalArgs, dir: &std::path::Path, dev: &models::burn::prelude::Device) -> anyhow::Result<(BagSet, EpisodeSet, Option<FeatureCache>)> {
+/// Builds the benchmark on real maps: explorations, keyframes, episodes, and the keyframes'
+/// features when `encode` (OctoMap + A* reads depth, not features).
+fn map_benchmark(a: &EvalArgs, dir: &std::path::Path, encode: bool, dev: &models::burn::prelude::Device) -> anyhow::Result<(BagSet, EpisodeSet, Option<FeatureCache>)> {
     let mut maps: Vec<String> = std::fs::read_dir(dir)
         .with_context(|| format!("--maps {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -263,8 +273,10 @@ fn map_benchmark(a: &EvalArgs, dir: &std::path::Path, dev: &models::burn::prelud
     eprintln!("exploring {} maps ({} runs each, {} steps at most)", maps.len(), a.map_bags, a.map_explore_steps);
     let mut bags = pipeline::bags::generate_map_bags(&maps, a.map_bags, 7, a.map_explore_steps)?;
     pipeline::cache::select_keyframes(&mut bags, &perception::KeyframeConfig::default());
-    let enc = models::encoder::PatchEncoder::load(&a.encoder, dev.clone())?;
-    let cache = pipeline::cache::build_cache(&bags, &enc, false, &|_| {})?;
+    let cache = match encode {
+        true => Some(pipeline::cache::build_cache(&bags, &models::encoder::PatchEncoder::load(&a.encoder, dev.clone())?, false, &|_| {})?),
+        false => None,
+    };
     let eps = pipeline::bags::generate_episodes(&bags, a.map_episodes, 8);
     std::fs::create_dir_all(&a.out)?;
     bags.save(&a.out.join("map_bags.json"))?;
@@ -272,7 +284,7 @@ fn map_benchmark(a: &EvalArgs, dir: &std::path::Path, dev: &models::burn::prelud
     for b in &bags.bags {
         eprintln!("{} run {}: {} frames, {:.1} m, coverage {:.0}%, {} keyframes", b.world, b.bag, b.poses.len(), b.path_length_m, 100.0 * b.coverage, b.keyframes.len());
     }
-    Ok((bags, eps, Some(cache)))
+    Ok((bags, eps, cache))
 }
 
 #[derive(clap::Args)]

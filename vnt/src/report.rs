@@ -194,7 +194,7 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     table(&mut md, &t2, &load);
     md.push_str("\nCurrent views: at every query the robot's own depth frame is encoded and appended to the context at its pose.\n\n## Table III: VNT-PA vs OctoMap + A*, exact and noisy poses\n\n");
     md.push_str("Noise: uniform ±0.1 m per axis and ±0.2 rad on every frame pose and on the robot pose at every query. ");
-    let _ = write!(md, "OctoMap + A* casts a ray from {}.", if a.pixel_stride == 1 { "every pixel".to_string() } else { format!("one pixel in {} along each image direction ({} in {} of all pixels)", a.pixel_stride, 1, a.pixel_stride * a.pixel_stride) });
+    let _ = write!(md, "OctoMap + A* casts a ray from {}.", if a.pixel_stride == 1 { "every pixel".to_string() } else { format!("one pixel in {} along each image direction (1 in {} of all pixels)", a.pixel_stride, a.pixel_stride * a.pixel_stride) });
     if let Some(n) = a.subset {
         let _ = write!(md, " Every row of this table runs on the first {n} validation episodes.");
     }

@@ -36,6 +36,10 @@ struct Args {
     /// Goals farther than this from every keyframe are reported unreachable.
     #[arg(long, default_value_t = 10.0)]
     max_goal_distance_m: f64,
+    /// Decode greedily with no rules on top of the network (no loop breaking, STOP allowed
+    /// anywhere): the planner as trained, for ablations.
+    #[arg(long)]
+    no_guard: bool,
 }
 
 /// A keyframe's planar pose `[x, y, heading]` as the planner stores it.
@@ -56,6 +60,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut core = PlannerCore::new(model, dev, models::encoder::GRID * models::encoder::GRID);
     anyhow::ensure!(a.max_goal_distance_m > 0.0, "--max-goal-distance-m must be > 0, got {}", a.max_goal_distance_m);
     core.max_goal_distance_m = a.max_goal_distance_m;
+    core.decode_guard = !a.no_guard;
     let ctx = a.common.context("planner")?;
     let c = &a.common;
     let embeddings = ctx.subscriber::<KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
