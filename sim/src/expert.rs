@@ -137,3 +137,94 @@ pub fn rollout(nav: &NavGrid, field: &DistanceField, start: Pose2, max_steps: us
     }
     Rollout { actions, poses, path_length_m: len, final_distance_m: field.at(pose.x, pose.y), stopped }
 }
+
+/// The shortest path any agent with these actions can take: A* over the poses reachable from
+/// `start` with FORWARD / TURN_LEFT / TURN_RIGHT (each node keeps the exact pose its action
+/// sequence reaches, so the result replays exactly with `step`), merged in 2 cm x 30 degree
+/// bins, path length as the cost (a turn costs 1e-4 m, to prefer fewer), the geodesic
+/// distance beyond the goal radius as the heuristic, STOP once inside `EXPERT_GOAL_RADIUS_M`.
+/// It measures how far the greedy expert is from the best the action lattice allows (SPL's
+/// ceiling here); it is too slow to label training queries (~10^5 expansions per episode).
+/// `None` when no path is found within `max_steps` actions and `max_expansions` expansions.
+pub fn lattice_shortest(nav: &NavGrid, field: &DistanceField, start: Pose2, max_steps: usize, max_expansions: usize) -> Option<Rollout> {
+    use std::cmp::Ordering;
+    use std::collections::{BinaryHeap, HashMap};
+    struct Node {
+        pose: Pose2,
+        parent: usize,
+        action: Action,
+        cost: f64,
+        steps: usize,
+    }
+    #[derive(PartialEq)]
+    struct Open(f64, usize);
+    impl Eq for Open {}
+    impl PartialOrd for Open {
+        fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+            Some(self.cmp(o))
+        }
+    }
+    impl Ord for Open {
+        fn cmp(&self, o: &Self) -> Ordering {
+            o.0.total_cmp(&self.0).then(o.1.cmp(&self.1))
+        }
+    }
+    const BIN_M: f64 = 0.02;
+    const TURN_COST_M: f64 = 1e-4;
+    let turns = (2.0 * std::f64::consts::PI / TURN_ANGLE_RAD).round() as i64;
+    let key = |p: &Pose2| {
+        let k = ((p.heading - start.heading) / TURN_ANGLE_RAD).round() as i64;
+        ((p.x / BIN_M).round() as i64, (p.y / BIN_M).round() as i64, k.rem_euclid(turns))
+    };
+    let h = |p: &Pose2| (field.at(p.x, p.y) - EXPERT_GOAL_RADIUS_M).max(0.0);
+    if !field.at(start.x, start.y).is_finite() {
+        return None;
+    }
+    let mut nodes = vec![Node { pose: start, parent: usize::MAX, action: Action::Stop, cost: 0.0, steps: 0 }];
+    let mut best: HashMap<(i64, i64, i64), f64> = HashMap::from([(key(&start), 0.0)]);
+    let mut open = BinaryHeap::from([Open(h(&start), 0)]);
+    let mut expansions = 0;
+    while let Some(Open(_, i)) = open.pop() {
+        let (pose, cost, steps) = (nodes[i].pose, nodes[i].cost, nodes[i].steps);
+        if best.get(&key(&pose)).is_some_and(|&c| c < cost) {
+            continue; // a cheaper copy of this state was expanded
+        }
+        if field.at(pose.x, pose.y) < EXPERT_GOAL_RADIUS_M {
+            let mut actions = vec![Action::Stop];
+            let mut poses = vec![];
+            let mut j = i;
+            while j != 0 {
+                actions.push(nodes[j].action);
+                poses.push(nodes[j].pose);
+                j = nodes[j].parent;
+            }
+            poses.push(start);
+            actions.reverse();
+            poses.reverse();
+            let len = poses.windows(2).map(|w| w[0].dist(&w[1])).sum();
+            return Some(Rollout { actions, poses, path_length_m: len, final_distance_m: field.at(pose.x, pose.y), stopped: true });
+        }
+        expansions += 1;
+        if expansions > max_expansions || steps + 1 >= max_steps {
+            if expansions > max_expansions {
+                return None;
+            }
+            continue;
+        }
+        for a in [Action::Forward, Action::TurnLeft, Action::TurnRight] {
+            let s = step(nav, pose, a);
+            let c = cost + if a == Action::Forward { s.moved_m } else { TURN_COST_M };
+            if a == Action::Forward && s.moved_m < 1e-6 {
+                continue;
+            }
+            let k = key(&s.pose);
+            if best.get(&k).is_some_and(|&b| b <= c) || !field.at(s.pose.x, s.pose.y).is_finite() {
+                continue;
+            }
+            best.insert(k, c);
+            nodes.push(Node { pose: s.pose, parent: i, action: a, cost: c, steps: steps + 1 });
+            open.push(Open(c + h(&s.pose), nodes.len() - 1));
+        }
+    }
+    None
+}

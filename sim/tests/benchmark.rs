@@ -17,6 +17,7 @@ fn shared_maps() -> PathBuf {
 fn expert_reaches_every_sampled_goal_with_near_optimal_spl() {
     let cfg = ProcgenConfig::default();
     let mut results = vec![];
+    let mut lattice = vec![];
     for k in 0..8 {
         let world = generate(Split::Val, k, &cfg);
         let nav = world.nav_grid(ROBOT_RADIUS_M);
@@ -28,14 +29,24 @@ fn expert_reaches_every_sampled_goal_with_near_optimal_spl() {
             let r = rollout(&nav, &field, start, MAX_EPISODE_STEPS);
             let res = EpisodeResult::new(&ep, r.stopped, r.final_distance_m, r.path_length_m, r.actions.len() - 1);
             assert!(res.success, "episode {}: stopped={} final={:.3} geo={geo:.2}", ep.id, r.stopped, r.final_distance_m);
+            let greedy_spl = res.spl;
             results.push(res);
+            let best = sim::expert::lattice_shortest(&nav, &field, start, MAX_EPISODE_STEPS, 3_000_000).expect("lattice path");
+            let bres = EpisodeResult::new(&ep, best.stopped, best.final_distance_m, best.path_length_m, best.actions.len() - 1);
+            assert!(bres.success, "episode {}: the lattice planner missed", ep.id);
+            // Its actions replay to the same end with the simulator's own step rule.
+            let end = best.actions.iter().fold(start, |p, &a| sim::robot::step(&nav, p, a).pose);
+            assert!(end.dist(best.poses.last().expect("poses")) < 1e-9);
+            assert!(bres.spl + 1e-9 >= greedy_spl, "episode {}: greedy {greedy_spl} beat the lattice optimum {}", ep.id, bres.spl);
+            lattice.push(bres.spl);
         }
     }
     let spl = results.iter().map(|r| r.spl).sum::<f64>() / results.len() as f64;
-    // With 30-degree turns no policy can follow a straight line in an arbitrary direction:
-    // it alternates the two nearest headings, which lengthens the path by 2.3% on average
-    // (up to 3.5%). The greedy expert gets within a fraction of a percent of that bound.
-    eprintln!("expert SPL over {} episodes: {spl:.4}", results.len());
+    let best = lattice.iter().sum::<f64>() / lattice.len() as f64;
+    // The greedy follower (Habitat's, which labels the training data) is myopic with
+    // 30-degree turns; the lattice planner shows what the same actions allow.
+    eprintln!("SPL over {} episodes: greedy expert {spl:.4}, lattice-optimal expert {best:.4}", results.len());
+    assert!(best >= 0.99, "lattice expert SPL {best}");
     assert!(spl >= 0.975, "expert SPL {spl}");
 }
 
@@ -65,6 +76,8 @@ fn shared_real_maps_load_and_the_expert_solves_them() {
             let (start, _goal, _geo, _euc, field) = sample_episode(&nav, comp, &mut rng, 1.0, 30.0).expect("episode");
             let r = rollout(&nav, &field, start, MAX_EPISODE_STEPS);
             assert!(r.stopped && r.final_distance_m < 0.2, "{name}: final {}", r.final_distance_m);
+            let best = sim::expert::lattice_shortest(&nav, &field, start, MAX_EPISODE_STEPS, 3_000_000).expect("lattice path");
+            assert!(best.stopped && best.final_distance_m < 0.2 && best.path_length_m <= r.path_length_m + 1e-9, "{name}: lattice {} m vs greedy {} m", best.path_length_m, r.path_length_m);
         }
     }
 }
