@@ -62,7 +62,8 @@ pub enum SimCmd {
         #[arg(long)]
         stats: Option<PathBuf>,
     },
-    /// Top-down PNG of a world, optionally with a bag and an episode's expert path.
+    /// Top-down PNG of a world, optionally with a bag and an episode's expert paths (orange: the
+    /// greedy follower that labels training data; purple: the shortest action sequence).
     Show {
         #[arg(long, default_value = "val:0")]
         world: String,
@@ -143,6 +144,7 @@ pub fn run(cmd: SimCmd) -> anyhow::Result<()> {
             let explo: Vec<Pose2> = bag_ref.map(|b| (0..b.poses.len()).map(|i| b.pose(i)).collect()).unwrap_or_default();
             let kfs: Vec<Pose2> = bag_ref.map(|b| b.keyframes.iter().map(|&i| b.pose(i)).collect()).unwrap_or_default();
             let mut expert_path = vec![];
+            let mut optimal_path = vec![];
             let mut start = None;
             let mut goal = None;
             if let (Some(ep_file), Some(id)) = (episodes, episode) {
@@ -150,13 +152,15 @@ pub fn run(cmd: SimCmd) -> anyhow::Result<()> {
                 let ep = eps.episodes.iter().find(|e| e.id == id).with_context(|| format!("episode {id} not in {}", ep_file.display()))?;
                 let field = DistanceField::compute(&nav, (ep.goal[0], ep.goal[1]));
                 expert_path = sim::expert::rollout(&nav, &field, ep.start, 500).poses;
+                optimal_path = sim::expert::lattice_shortest(&nav, &field, ep.start, 500, 3_000_000).map(|r| r.poses).unwrap_or_default();
                 start = Some(ep.start);
                 goal = Some(ep.goal);
             }
             let ov = Overlay {
                 exploration: (!explo.is_empty()).then_some(explo.as_slice()),
                 keyframes: (!kfs.is_empty()).then_some(kfs.as_slice()),
-                paths: if expert_path.is_empty() { vec![] } else { vec![(expert_path.as_slice(), [230, 120, 20])] },
+                // Orange: the greedy expert (the training labels); purple: the lattice optimum.
+                paths: [(expert_path.as_slice(), [230, 120, 20]), (optimal_path.as_slice(), [130, 50, 200])].into_iter().filter(|(p, _)| !p.is_empty()).collect(),
                 start,
                 goal,
             };
