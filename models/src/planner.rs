@@ -614,15 +614,18 @@ impl VntPa {
         let mut prev = Tensor::<2, Int>::full([nz, 1], START_TOKEN, &dev);
         let mut state = z;
         let mut out = vec![Vec::with_capacity(self.config.horizon); nz];
-        let mut no_stop = vec![0.0f32; N_ACTIONS];
-        no_stop[0] = -1e9;
-        let no_stop = Tensor::<1>::from_data(TensorData::new(no_stop, [N_ACTIONS]), &dev).reshape([1, N_ACTIONS]);
+        // Built only when a STOP is to be masked: plain greedy decoding stays as it was.
+        let no_stop = (guard.no_stop_before > 0).then(|| {
+            let mut m = vec![0.0f32; N_ACTIONS];
+            m[0] = -1e9;
+            Tensor::<1>::from_data(TensorData::new(m, [N_ACTIONS]), &dev).reshape([1, N_ACTIONS])
+        });
         for l in 0..self.config.horizon {
             let x = self.action_embed.forward(prev).squeeze_dim::<2>(1);
             state = self.gru.forward(x, state);
             let mut logits = self.head.forward(state.clone());
-            if l < guard.no_stop_before {
-                logits = logits + no_stop.clone();
+            if let Some(m) = no_stop.as_ref().filter(|_| l < guard.no_stop_before) {
+                logits = logits + m.clone();
             }
             let a = match (l, guard.revisits) {
                 (0, r) if r > 0 => {
@@ -785,12 +788,21 @@ impl LoopGuard {
     pub fn clear(&mut self) {
         self.poses.clear();
     }
+
+    /// Records a query from `robot` (x, y, heading) towards `goal` and returns the guard
+    /// to decode it under: the eval loop and the planner node both build it here.
+    pub fn decode_guard(&mut self, robot: [f64; 3], goal: [f64; 2], success_radius_m: f64, forward_step_m: f64) -> DecodeGuard {
+        DecodeGuard {
+            revisits: self.visit(robot),
+            no_stop_before: DecodeGuard::no_stop_before((robot[0] - goal[0]).hypot(robot[1] - goal[1]), success_radius_m, forward_step_m),
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
+    use burn::module::Module;
 
     #[test]
     fn decode_guard_masks_only_stops_that_cannot_succeed() {
@@ -841,7 +853,6 @@ mod tests {
             }
         }
     }
-    use burn::module::Module;
 
     #[test]
     fn configs_validate_and_paper_parameter_count_is_close_to_74m() {

@@ -196,13 +196,12 @@ impl PlannerCore {
         let d = z.dims()[2];
         let guard = match self.decode_guard {
             true => {
+                // A new goal starts a fresh history.
                 if !matches!(&self.loops, Some((id, g, _)) if *id == goal_id && *g == goal) {
-                    self.loops = Some((goal_id, goal, LoopGuard::default()));
+                    self.loops = None;
                 }
-                DecodeGuard {
-                    revisits: self.loops.as_mut().map_or(0, |(_, _, l)| l.visit(robot)),
-                    no_stop_before: DecodeGuard::no_stop_before((robot[0] - goal[0]).hypot(robot[1] - goal[1]), sim::episodes::SUCCESS_RADIUS_M, sim::robot::FORWARD_STEP_M),
-                }
+                let (_, _, loops) = self.loops.get_or_insert_with(|| (goal_id, goal, LoopGuard::default()));
+                loops.decode_guard(robot, goal, sim::episodes::SUCCESS_RADIUS_M, sim::robot::FORWARD_STEP_M)
             }
             false => DecodeGuard::default(),
         };

@@ -85,7 +85,10 @@ pub fn collect(model: &VntPa, samples: &SampleSet, bags: &BagSet, cache: &Featur
                     .collect();
                 for _ in 0..cfg.starts_per_goal.min(starts.len()) {
                     let start = starts[rng.below(starts.len())];
-                    let r = policy_rollout(model, cache, gsample.bag, goal, &nav, start, &EvalOptions::default(), None, &mut rng, dev);
+                    // Plain greedy decoding, as DAgger rounds 1-3 were rolled out (before the
+                    // guard existed), so the README's commands rebuild the shipped sets.
+                    let opts = EvalOptions { guard: false, ..Default::default() };
+                    let r = policy_rollout(model, cache, gsample.bag, goal, &nav, start, &opts, None, &mut rng, dev);
                     let end = r.final_pose();
                     let success = r.called_stop && field.at(end.x, end.y) < sim::episodes::SUCCESS_RADIUS_M;
                     stats.rollouts += 1;

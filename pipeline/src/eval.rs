@@ -214,10 +214,7 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
         let z = model.read(&gc, &q);
         let d = z.dims()[2];
         let dg = match opts.guard {
-            true => DecodeGuard {
-                revisits: guard.visit([qpose.x, qpose.y, qpose.heading]),
-                no_stop_before: DecodeGuard::no_stop_before((qpose.x - goal[0]).hypot(qpose.y - goal[1]), SUCCESS_RADIUS_M, FORWARD_STEP_M),
-            },
+            true => guard.decode_guard([qpose.x, qpose.y, qpose.heading], goal, SUCCESS_RADIUS_M, FORWARD_STEP_M),
             false => DecodeGuard::default(),
         };
         let chunk = model.decode_guarded(z.reshape([1, d]), dg);

@@ -77,7 +77,8 @@ impl SampleSet {
     /// appears in more than one set (same bag, same goal point) is kept once, from the first
     /// set that has it: a DAgger set carries the plain samples of its goals plus the states it
     /// relabelled, and regenerating samples over a larger bag file from the same seed repeats
-    /// the goals of the worlds it already had. `names` label the sets in errors.
+    /// the goals of the worlds it already had. Each set comes with the name errors give it
+    /// (its file).
     pub fn merge(sets: Vec<(String, SampleSet)>) -> Result<(SampleSet, usize)> {
         let mut it = sets.into_iter();
         let Some((first_name, mut out)) = it.next() else {

@@ -205,10 +205,10 @@ pub fn lattice_shortest(nav: &NavGrid, field: &DistanceField, start: Pose2, max_
             return Some(Rollout { actions, poses, path_length_m: len, final_distance_m: field.at(pose.x, pose.y), stopped: true });
         }
         expansions += 1;
-        if expansions > max_expansions || steps + 1 >= max_steps {
-            if expansions > max_expansions {
-                return None;
-            }
+        if expansions > max_expansions {
+            return None;
+        }
+        if steps + 1 >= max_steps {
             continue;
         }
         for a in [Action::Forward, Action::TurnLeft, Action::TurnRight] {
