@@ -614,18 +614,17 @@ impl VntPa {
         let mut prev = Tensor::<2, Int>::full([nz, 1], START_TOKEN, &dev);
         let mut state = z;
         let mut out = vec![Vec::with_capacity(self.config.horizon); nz];
-        // Built only when a STOP is to be masked: plain greedy decoding stays as it was.
-        let no_stop = (guard.no_stop_before > 0).then(|| {
-            let mut m = vec![0.0f32; N_ACTIONS];
-            m[0] = -1e9;
-            Tensor::<1>::from_data(TensorData::new(m, [N_ACTIONS]), &dev).reshape([1, N_ACTIONS])
-        });
         for l in 0..self.config.horizon {
             let x = self.action_embed.forward(prev).squeeze_dim::<2>(1);
             state = self.gru.forward(x, state);
             let mut logits = self.head.forward(state.clone());
-            if let Some(m) = no_stop.as_ref().filter(|_| l < guard.no_stop_before) {
-                logits = logits + m.clone();
+            // Built only when a STOP is to be masked: plain greedy decoding stays as it was.
+            if let Some(check) = guard.stop {
+                let blocked: Vec<bool> = out.iter().map(|chosen| !check.allows_stop(chosen)).collect();
+                if blocked.iter().any(|&b| b) {
+                    let m: Vec<f32> = blocked.iter().flat_map(|&b| (0..N_ACTIONS).map(move |k| if b && k == 0 { -1e9 } else { 0.0 })).collect();
+                    logits = logits + Tensor::<2>::from_data(TensorData::new(m, [nz, N_ACTIONS]), &dev);
+                }
             }
             let a = match (l, guard.revisits) {
                 (0, r) if r > 0 => {
@@ -640,6 +639,16 @@ impl VntPa {
                 o.push(v as usize);
             }
             prev = a;
+        }
+        if guard.stop.is_some() {
+            // Only the pose at a query is known for sure (a blocked step moves the robot
+            // less than dead reckoning says), so a STOP later in the chunk ends the chunk
+            // instead: the robot executes what comes before it and the next query decides.
+            for chunk in out.iter_mut() {
+                if let Some(l) = chunk.iter().skip(1).position(|&a| a == 0) {
+                    chunk.truncate(l + 1);
+                }
+            }
         }
         out
     }
@@ -737,8 +746,9 @@ fn alternative_action(logits: &[f32], revisits: usize) -> usize {
 }
 
 /// Two rules a deployed planner applies on top of the network, from what it knows at a
-/// query (its believed pose, the goal position, its earlier queries). Both only remove
-/// choices that cannot lead anywhere; `vnt eval` reports the network with and without them.
+/// query (its believed pose, the goal position, its earlier queries, the action model).
+/// Both only remove choices that lead nowhere; `vnt eval` reports the network with and
+/// without them.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct DecodeGuard {
     /// How many earlier queries for this goal were made from this pose (`LoopGuard`). With
@@ -746,20 +756,49 @@ pub struct DecodeGuard {
     /// first revisit on the first action is the best non-STOP action after the one taken
     /// before: the 2nd, then the 3rd, alternating.
     pub revisits: usize,
-    /// STOP is masked at chunk positions below this: positions where the robot, even moving
-    /// straight at the goal, cannot be inside the success radius yet (`no_stop_before`).
-    pub no_stop_before: usize,
+    /// Where STOP is allowed in the chunk; `None`: everywhere.
+    pub stop: Option<StopCheck>,
 }
 
-impl DecodeGuard {
-    /// The chunk positions at which a STOP certainly fails: `l` such that the Euclidean
-    /// distance to the goal (a lower bound on the geodesic one) minus `l` forward steps is
-    /// still beyond the success radius.
-    pub fn no_stop_before(goal_distance_m: f64, success_radius_m: f64, forward_step_m: f64) -> usize {
-        if goal_distance_m <= success_radius_m || forward_step_m <= 0.0 {
-            return 0;
+/// STOP is allowed at a chunk position only where the pose dead-reckoned from the query
+/// pose through the chunk's earlier actions is inside the success radius. Without
+/// collisions that is the pose the robot reaches, so a masked STOP would have failed; a
+/// STOP the network calls a step early or late becomes the move it ranks next. An allowed
+/// STOP after the first position cuts the chunk before it (see `VntPa::decode_guarded`):
+/// the robot may have been blocked on the way, so the STOP is decided again at the next
+/// query, from the pose the robot really reached.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StopCheck {
+    /// Believed pose at the query: x, y (m), heading (rad).
+    pub robot: [f64; 3],
+    pub goal: [f64; 2],
+    pub success_radius_m: f64,
+    pub forward_step_m: f64,
+    pub turn_rad: f64,
+}
+
+impl StopCheck {
+    /// The pose after `actions` (indices: STOP, FORWARD, TURN_LEFT, TURN_RIGHT) from `robot`.
+    pub fn dead_reckon(&self, actions: &[usize]) -> [f64; 3] {
+        let [mut x, mut y, mut th] = self.robot;
+        for &a in actions {
+            match a {
+                1 => {
+                    x += self.forward_step_m * th.cos();
+                    y += self.forward_step_m * th.sin();
+                }
+                2 => th += self.turn_rad,
+                3 => th -= self.turn_rad,
+                _ => {}
+            }
         }
-        ((goal_distance_m - success_radius_m) / forward_step_m).ceil().min(1e6) as usize
+        [x, y, th]
+    }
+
+    /// Whether a STOP after `actions` would be inside the success radius.
+    pub fn allows_stop(&self, actions: &[usize]) -> bool {
+        let [x, y, _] = self.dead_reckon(actions);
+        (x - self.goal[0]).hypot(y - self.goal[1]) <= self.success_radius_m
     }
 }
 
@@ -791,11 +830,8 @@ impl LoopGuard {
 
     /// Records a query from `robot` (x, y, heading) towards `goal` and returns the guard
     /// to decode it under: the eval loop and the planner node both build it here.
-    pub fn decode_guard(&mut self, robot: [f64; 3], goal: [f64; 2], success_radius_m: f64, forward_step_m: f64) -> DecodeGuard {
-        DecodeGuard {
-            revisits: self.visit(robot),
-            no_stop_before: DecodeGuard::no_stop_before((robot[0] - goal[0]).hypot(robot[1] - goal[1]), success_radius_m, forward_step_m),
-        }
+    pub fn decode_guard(&mut self, robot: [f64; 3], goal: [f64; 2], success_radius_m: f64, forward_step_m: f64, turn_rad: f64) -> DecodeGuard {
+        DecodeGuard { revisits: self.visit(robot), stop: Some(StopCheck { robot, goal, success_radius_m, forward_step_m, turn_rad }) }
     }
 }
 
@@ -805,14 +841,20 @@ mod tests {
     use burn::module::Module;
 
     #[test]
-    fn decode_guard_masks_only_stops_that_cannot_succeed() {
-        assert_eq!(DecodeGuard::no_stop_before(0.15, 0.2, 0.25), 0);
-        assert_eq!(DecodeGuard::no_stop_before(0.2, 0.2, 0.25), 0);
-        // 0.3 m: one forward step could end 0.05 m away, so only position 0 is hopeless.
-        assert_eq!(DecodeGuard::no_stop_before(0.3, 0.2, 0.25), 1);
-        assert_eq!(DecodeGuard::no_stop_before(0.45, 0.2, 0.25), 1);
-        assert_eq!(DecodeGuard::no_stop_before(0.46, 0.2, 0.25), 2);
-        assert_eq!(DecodeGuard::no_stop_before(10.0, 0.2, 0.25), 40);
+    fn stop_check_dead_reckons_the_chunk() {
+        let c = StopCheck { robot: [0.0, 0.0, 0.0], goal: [0.5, 0.0], success_radius_m: 0.2, forward_step_m: 0.25, turn_rad: std::f64::consts::FRAC_PI_6 };
+        assert!(!c.allows_stop(&[]));
+        assert!(!c.allows_stop(&[1]), "0.25 m short");
+        assert!(c.allows_stop(&[1, 1]));
+        assert!(!c.allows_stop(&[1, 1, 1]), "0.25 m past the goal");
+        // Turning away and back leaves the robot where it was.
+        assert!(c.allows_stop(&[2, 3, 1, 1]));
+        // Three left turns face +y: two steps end at (0, 0.5), 0.71 m away.
+        let p = c.dead_reckon(&[2, 2, 2, 1, 1]);
+        assert!((p[0]).abs() < 1e-12 && (p[1] - 0.5).abs() < 1e-12, "{p:?}");
+        assert!(!c.allows_stop(&[2, 2, 2, 1, 1]));
+        // STOP and unknown indices do not move the robot.
+        assert_eq!(c.dead_reckon(&[0, 7]), [0.0, 0.0, 0.0]);
     }
 
     #[test]
@@ -843,9 +885,21 @@ mod tests {
         let m = VntPa::new(&cfg, &dev);
         let z = Tensor::<2>::random([16, cfg.d_model], burn::tensor::Distribution::Normal(0.0, 3.0), &dev);
         assert_eq!(m.decode_guarded(z.clone(), DecodeGuard::default()), m.decode_greedy(z.clone()));
-        let masked = m.decode_guarded(z.clone(), DecodeGuard { revisits: 0, no_stop_before: 3 });
-        assert!(masked.iter().all(|c| c[..3].iter().all(|&a| a != 0)), "{masked:?}");
-        let again = m.decode_guarded(z.clone(), DecodeGuard { revisits: 1, no_stop_before: 0 });
+        // Goal 1 m ahead: STOP is allowed only right after the 4th forward step.
+        let check = StopCheck { robot: [0.0, 0.0, 0.0], goal: [1.0, 0.0], success_radius_m: 0.2, forward_step_m: 0.25, turn_rad: std::f64::consts::FRAC_PI_6 };
+        let masked = m.decode_guarded(z.clone(), DecodeGuard { revisits: 0, stop: Some(check) });
+        for c in &masked {
+            assert!(!c.is_empty() && !c.contains(&0), "no STOP is in reach before the 4th step, and a later one cuts the chunk: {c:?}");
+            if c.len() < cfg.horizon {
+                assert!(check.allows_stop(c), "a chunk cut where STOP is out of reach: {c:?}");
+            }
+        }
+        // At the goal STOP may come first; it is then the whole chunk's first action.
+        let there = StopCheck { goal: [0.1, 0.0], ..check };
+        for c in m.decode_guarded(z.clone(), DecodeGuard { revisits: 0, stop: Some(there) }) {
+            assert!(c.iter().skip(1).all(|&a| a != 0), "{c:?}");
+        }
+        let again = m.decode_guarded(z.clone(), DecodeGuard { revisits: 1, stop: None });
         for (g, r) in m.decode_greedy(z).iter().zip(&again) {
             assert_ne!(r[0], 0);
             if g[0] != 0 {

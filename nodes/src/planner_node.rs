@@ -201,7 +201,7 @@ impl PlannerCore {
                     self.loops = None;
                 }
                 let (_, _, loops) = self.loops.get_or_insert_with(|| (goal_id, goal, LoopGuard::default()));
-                loops.decode_guard(robot, goal, sim::episodes::SUCCESS_RADIUS_M, sim::robot::FORWARD_STEP_M)
+                loops.decode_guard(robot, goal, sim::episodes::SUCCESS_RADIUS_M, sim::robot::FORWARD_STEP_M, sim::robot::TURN_ANGLE_RAD)
             }
             false => DecodeGuard::default(),
         };

@@ -29,11 +29,16 @@ pub struct DaggerConfig {
     /// Starts nearer than this to the goal (geodesic, m) are skipped.
     pub min_start_geodesic_m: f64,
     pub seed: u64,
+    /// Roll out under `models::planner::DecodeGuard`, as the planner is deployed, so the
+    /// states kept are the ones the deployed planner reaches. Off by default: rounds 1-3
+    /// were rolled out with plain greedy decoding (before the guard existed), and the
+    /// README's commands rebuild the shipped sets.
+    pub guard: bool,
 }
 
 impl Default for DaggerConfig {
     fn default() -> Self {
-        Self { goals: 2000, starts_per_goal: 1, keep_per_rollout: 16, min_start_geodesic_m: 2.0, seed: 0 }
+        Self { goals: 2000, starts_per_goal: 1, keep_per_rollout: 16, min_start_geodesic_m: 2.0, seed: 0, guard: false }
     }
 }
 
@@ -85,9 +90,7 @@ pub fn collect(model: &VntPa, samples: &SampleSet, bags: &BagSet, cache: &Featur
                     .collect();
                 for _ in 0..cfg.starts_per_goal.min(starts.len()) {
                     let start = starts[rng.below(starts.len())];
-                    // Plain greedy decoding, as DAgger rounds 1-3 were rolled out (before the
-                    // guard existed), so the README's commands rebuild the shipped sets.
-                    let opts = EvalOptions { guard: false, ..Default::default() };
+                    let opts = EvalOptions { guard: cfg.guard, ..Default::default() };
                     let r = policy_rollout(model, cache, gsample.bag, goal, &nav, start, &opts, None, &mut rng, dev);
                     let end = r.final_pose();
                     let success = r.called_stop && field.at(end.x, end.y) < sim::episodes::SUCCESS_RADIUS_M;

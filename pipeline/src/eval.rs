@@ -214,7 +214,7 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
         let z = model.read(&gc, &q);
         let d = z.dims()[2];
         let dg = match opts.guard {
-            true => guard.decode_guard([qpose.x, qpose.y, qpose.heading], goal, SUCCESS_RADIUS_M, FORWARD_STEP_M),
+            true => guard.decode_guard([qpose.x, qpose.y, qpose.heading], goal, SUCCESS_RADIUS_M, FORWARD_STEP_M, sim::robot::TURN_ANGLE_RAD),
             false => DecodeGuard::default(),
         };
         let chunk = model.decode_guarded(z.reshape([1, d]), dg);

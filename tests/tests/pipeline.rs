@@ -81,7 +81,7 @@ fn training_learns_resumes_exactly_and_evaluation_is_deterministic() {
     }
 
     // DAgger: the planner's own states, each labelled with the expert's next H actions.
-    let cfg = pipeline::dagger::DaggerConfig { goals: 4, starts_per_goal: 1, keep_per_rollout: 4, min_start_geodesic_m: 1.0, seed: 3 };
+    let cfg = pipeline::dagger::DaggerConfig { goals: 4, starts_per_goal: 1, keep_per_rollout: 4, min_start_geodesic_m: 1.0, seed: 3, guard: true };
     let (merged, stats) = pipeline::dagger::collect(&m, &samples, &bags, &cache, &cfg, &plain, &|_| {});
     assert_eq!(stats.rollouts, 4);
     assert!(stats.added_queries > 0 && stats.added_queries <= 16, "{stats:?}");

@@ -96,6 +96,10 @@ pub struct DaggerArgs {
     pub keep_per_rollout: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Roll out under the decoding guard, as the planner is deployed (rounds 1-3 were
+    /// rolled out without it, so it is off by default and their commands rebuild them).
+    #[arg(long)]
+    pub guard: bool,
     #[arg(long)]
     pub out: PathBuf,
 }
@@ -240,7 +244,7 @@ fn dagger(a: DaggerArgs) -> anyhow::Result<()> {
     if let Some(g) = samples.goals.iter().find(|g| g.bag >= cache.index.bags.len() || g.bag >= bags.bags.len()) {
         anyhow::bail!("{}: goal of bag {} but {} has {} bags and {} has {}", a.samples.display(), g.bag, a.bags.display(), bags.bags.len(), a.features.display(), cache.index.bags.len());
     }
-    let cfg = pipeline::dagger::DaggerConfig { goals: a.goals, starts_per_goal: a.starts_per_goal, keep_per_rollout: a.keep_per_rollout, seed: a.seed, ..Default::default() };
+    let cfg = pipeline::dagger::DaggerConfig { goals: a.goals, starts_per_goal: a.starts_per_goal, keep_per_rollout: a.keep_per_rollout, seed: a.seed, guard: a.guard, ..Default::default() };
     let pb = bar(a.goals.min(samples.goals.len()) as u64, "dagger");
     let t = std::time::Instant::now();
     let (merged, stats) = pipeline::dagger::collect(&model, &samples, &bags, &cache, &cfg, &dev, &|n| pb.set_position(n as u64));
