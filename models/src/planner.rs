@@ -803,15 +803,19 @@ impl StopCheck {
 }
 
 /// The query poses a robot has planned from towards one goal, to tell how often it is back
-/// at the same one (within 5 cm and 0.05 rad).
+/// at the same one: within 0.2 m and 0.4 rad, under one forward step (0.25 m) and one turn
+/// (30 degrees), so the poses one action apart stay apart, and wide enough that a return
+/// seen through noisy localisation (paper Sec. IV-E: up to 0.1 m per axis, 0.2 rad) mostly
+/// still counts. With exact poses 5 cm / 0.05 rad gave 91.1 / 84.0 SR / SPL on the
+/// validation set, these 91.8 / 84.3.
 #[derive(Clone, Debug, Default)]
 pub struct LoopGuard {
     poses: Vec<[f64; 3]>,
 }
 
 impl LoopGuard {
-    pub const POSITION_TOLERANCE_M: f64 = 0.05;
-    pub const HEADING_TOLERANCE_RAD: f64 = 0.05;
+    pub const POSITION_TOLERANCE_M: f64 = 0.2;
+    pub const HEADING_TOLERANCE_RAD: f64 = 0.4;
 
     /// How many earlier queries were made from `pose`; records it.
     pub fn visit(&mut self, pose: [f64; 3]) -> usize {
@@ -871,9 +875,11 @@ mod tests {
         let mut g = LoopGuard::default();
         assert_eq!(g.visit([1.0, 2.0, 3.1]), 0);
         assert_eq!(g.visit([1.0, 2.0, 0.0]), 0);
-        assert_eq!(g.visit([1.01, 2.0, 3.1 - 2.0 * std::f64::consts::PI]), 1);
+        assert_eq!(g.visit([1.1, 2.05, 3.1 - 2.0 * std::f64::consts::PI]), 1);
         assert_eq!(g.visit([1.0, 2.0, 3.1]), 2);
-        assert_eq!(g.visit([1.2, 2.0, 3.1]), 0);
+        // One forward step or one turn away is another pose.
+        assert_eq!(g.visit([0.75, 2.0, 3.1]), 0);
+        assert_eq!(g.visit([1.0, 2.0, 3.1 + std::f64::consts::FRAC_PI_6]), 0);
         g.clear();
         assert_eq!(g.visit([1.0, 2.0, 3.1]), 0);
     }
