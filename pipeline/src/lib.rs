@@ -9,6 +9,7 @@ pub mod cache;
 pub mod dagger;
 pub mod eval;
 pub mod mapplan;
+pub mod plot;
 
 pub mod samples;
 pub mod train;

@@ -400,29 +400,17 @@ pub fn plot_curve(metrics: &Path, out: &Path) -> Result<()> {
     if rows.is_empty() {
         return Err(PipelineError::Format { path: metrics.display().to_string(), msg: "no rows".into() });
     }
-    let (w, h) = (800u32, 400u32);
-    let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
     let max_step = rows.last().map(|r| r.0).unwrap_or(1.0).max(1.0);
     let max_loss = rows.iter().map(|r| r.1).fold(0.0, f64::max).max(1e-6);
     // Smooth over a window so that the trend is visible.
     let win = (rows.len() / 100).max(1);
-    for (series, colour) in [(1usize, [200u8, 40, 40]), (2, [40, 90, 200])] {
-        let mut prev: Option<(u32, u32)> = None;
-        for k in (0..rows.len()).step_by(win) {
+    let smooth = |f: &dyn Fn(&(f64, f64, f64)) -> f64| -> Vec<(f64, f64)> {
+        (0..rows.len()).step_by(win).map(|k| {
             let end = (k + win).min(rows.len());
-            let v = rows[k..end].iter().map(|r| if series == 1 { r.1 / max_loss } else { r.2 }).sum::<f64>() / (end - k) as f64;
-            let x = ((rows[k].0 / max_step) * (w - 20) as f64) as u32 + 10;
-            let y = h - 10 - (v.clamp(0.0, 1.0) * (h - 20) as f64) as u32;
-            if let Some((px, py)) = prev {
-                let n = (px.abs_diff(x)).max(py.abs_diff(y)).max(1);
-                for t in 0..=n {
-                    let xi = px as f64 + (x as f64 - px as f64) * t as f64 / n as f64;
-                    let yi = py as f64 + (y as f64 - py as f64) * t as f64 / n as f64;
-                    img.put_pixel((xi as u32).min(w - 1), (yi as u32).min(h - 1), image::Rgb(colour));
-                }
-            }
-            prev = Some((x, y));
-        }
-    }
-    img.save(out).map_err(|e| PipelineError::Format { path: out.display().to_string(), msg: e.to_string() })
+            (rows[k].0, rows[k..end].iter().map(f).sum::<f64>() / (end - k) as f64)
+        }).collect()
+    };
+    let loss = smooth(&|r| r.1 / max_loss);
+    let acc = smooth(&|r| r.2);
+    crate::plot::line_chart(800, 400, 0.0, max_step, &[crate::plot::Series { points: &loss, rgb: [200, 40, 40] }, crate::plot::Series { points: &acc, rgb: [40, 90, 200] }], &[], out)
 }

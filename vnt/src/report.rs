@@ -202,16 +202,31 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     table(&mut md, &t3, &load);
     if !fig3.is_empty() {
         md.push_str("\n## Fig. 3: closed-loop SPL of intermediate checkpoints\n\n| step | SR | SPL |\n|---|---|---|\n");
+        let mut spl = vec![];
         for (s, r) in &fig3 {
             match load(r) {
                 Some(res) => {
                     let o = &res.table[0];
                     let _ = writeln!(md, "| {s} | {:.1} | {:.1} |", o.sr, o.spl);
+                    spl.push((*s as f64, o.spl / 100.0));
                 }
                 None => {
                     let _ = writeln!(md, "| {s} | not run | |");
                 }
             }
+        }
+        match spl.iter().find(|p| p.1 >= 0.8) {
+            Some(p) => {
+                let _ = writeln!(md, "\nFirst checkpoint at 80% SPL or more: step {}.", p.0);
+            }
+            None => md.push_str("\nNo checkpoint reaches 80% SPL.\n"),
+        }
+        if spl.len() >= 2 {
+            std::fs::create_dir_all(&a.out)?;
+            let png = a.out.join("fig3-spl.png");
+            let (lo, hi) = (spl[0].0, spl[spl.len() - 1].0);
+            pipeline::plot::line_chart(800, 400, lo, hi, &[pipeline::plot::Series { points: &spl, rgb: [200, 30, 160] }], &[(0.8, [120, 120, 120])], &png)?;
+            let _ = writeln!(md, "\n![fig3-spl.png](fig3-spl.png)\n\nSPL (0 to 100%, magenta) against the training step, from step {lo} to {hi}; dashed: 80% SPL.");
         }
     }
     if a.attention > 0 {
