@@ -59,6 +59,14 @@ pub enum DataCmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Averages planner checkpoints of one run (same config) into one weights file; its
+    /// sidecar `OUT.json` is the last input's training record plus `averaged_from`.
+    Average {
+        #[arg(required = true, num_args = 2..)]
+        inputs: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
     Keyframes {
         #[arg(long)]
         bags: PathBuf,
@@ -143,6 +151,7 @@ pub fn run(cmd: DataCmd) -> anyhow::Result<()> {
             m.save(&out)?;
             println!("{}", serde_json::json!({"goals": m.goals.len(), "queries": m.queries(), "repeated_goals_dropped": dropped}));
         }
+        DataCmd::Average { inputs, out } => average(&inputs, &out)?,
         DataCmd::Samples { bags, goals_per_bag, starts_per_goal, poses_per_start, seed, perturb, perturb_m, out } => {
             if !(0.0..=1.0).contains(&perturb) {
                 anyhow::bail!("--perturb must be a fraction in [0, 1], got {perturb}");
@@ -254,5 +263,27 @@ fn dagger(a: DaggerArgs) -> anyhow::Result<()> {
         "{}",
         serde_json::json!({"rollouts": stats.rollouts, "train_success_rate": stats.successes as f64 / stats.rollouts.max(1) as f64, "timeouts": stats.timeouts, "added_queries": stats.added_queries, "goals_extended": stats.goals_extended, "queries": merged.queries(), "wall_s": t.elapsed().as_secs_f64()})
     );
+    Ok(())
+}
+
+fn average(inputs: &[PathBuf], out: &std::path::Path) -> anyhow::Result<()> {
+    use models::burn::module::Module;
+    let dev = models::cpu_device();
+    let cfg = models::planner::config_for_weights(&inputs[0])?;
+    let mut nets = vec![];
+    for p in inputs {
+        let c = models::planner::config_for_weights(p)?;
+        anyhow::ensure!(c == cfg, "{}: planner config {} differs from that of {} ({})", p.display(), c.name, inputs[0].display(), cfg.name);
+        nets.push(models::planner::VntPa::load(p, &dev)?);
+    }
+    let mean = models::average::average(nets).with_context(|| format!("averaging {} checkpoints", inputs.len()))?;
+    let last = inputs.last().context("no inputs")?;
+    let sidecar = models::planner::sidecar_of(last);
+    let mut record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&sidecar).with_context(|| format!("{}", sidecar.display()))?).with_context(|| format!("{}", sidecar.display()))?;
+    record["averaged_from"] = serde_json::json!(inputs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>());
+    mean.save_file(out).map_err(|e| anyhow::anyhow!("{}: {e:?}", out.display()))?;
+    let side = out.with_extension("json");
+    std::fs::write(&side, serde_json::to_string(&record)?).with_context(|| format!("{}", side.display()))?;
+    println!("{}", serde_json::json!({"averaged": inputs.len(), "out": out.display().to_string(), "config": cfg.name}));
     Ok(())
 }
