@@ -215,9 +215,14 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
                 }
             }
         }
-        match spl.iter().find(|p| p.1 >= 0.8) {
-            Some(p) => {
-                let _ = writeln!(md, "\nFirst checkpoint at 80% SPL or more: step {}.", p.0);
+        match spl.iter().position(|p| p.1 >= 0.8) {
+            // Where the earliest checkpoint is already there, the curve starts too late to
+            // place the crossing: say so rather than report a step that is only a bound.
+            Some(0) => {
+                let _ = writeln!(md, "\nAlready at 80% SPL or more at the earliest checkpoint evaluated (step {}): 80% was first reached at or before it.", spl[0].0);
+            }
+            Some(k) => {
+                let _ = writeln!(md, "\nFirst checkpoint at 80% SPL or more: step {} (the one before, step {}, is below).", spl[k].0, spl[k - 1].0);
             }
             None => md.push_str("\nNo checkpoint reaches 80% SPL.\n"),
         }
