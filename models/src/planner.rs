@@ -607,7 +607,8 @@ impl VntPa {
 
     /// Greedy decoding under the two rules of `DecodeGuard`; with the default guard it is
     /// plain greedy decoding. The GRU is conditioned on the actions chosen, so a replaced
-    /// action steers the rest of the chunk.
+    /// action steers the rest of the chunk. With a `StopCheck` a chunk can come out shorter
+    /// than H: it ends before a STOP that follows its first action.
     pub fn decode_guarded(&self, z: Tensor<2>, guard: DecodeGuard) -> Vec<Vec<usize>> {
         let nz = z.dims()[0];
         let dev = z.device();
