@@ -67,6 +67,7 @@ pub fn collect(model: &VntPa, samples: &SampleSet, bags: &BagSet, cache: &Featur
     }
     let done = std::sync::atomic::AtomicUsize::new(0);
     let h = samples.horizon;
+    let opts = EvalOptions { guard: cfg.guard, ..Default::default() };
     let found: Vec<(usize, Vec<Query>, DaggerStats)> = by_world
         .par_iter()
         .enumerate()
@@ -90,7 +91,6 @@ pub fn collect(model: &VntPa, samples: &SampleSet, bags: &BagSet, cache: &Featur
                     .collect();
                 for _ in 0..cfg.starts_per_goal.min(starts.len()) {
                     let start = starts[rng.below(starts.len())];
-                    let opts = EvalOptions { guard: cfg.guard, ..Default::default() };
                     let r = policy_rollout(model, cache, gsample.bag, goal, &nav, start, &opts, None, &mut rng, dev);
                     let end = r.final_pose();
                     let success = r.called_stop && field.at(end.x, end.y) < sim::episodes::SUCCESS_RADIUS_M;

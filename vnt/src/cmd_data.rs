@@ -269,13 +269,15 @@ fn dagger(a: DaggerArgs) -> anyhow::Result<()> {
 fn average(inputs: &[PathBuf], out: &std::path::Path) -> anyhow::Result<()> {
     use models::burn::module::Module;
     let dev = models::cpu_device();
-    let cfg = models::planner::config_for_weights(&inputs[0])?;
-    let mut nets = vec![];
+    let mut nets: Vec<models::planner::VntPa> = vec![];
     for p in inputs {
-        let c = models::planner::config_for_weights(p)?;
-        anyhow::ensure!(c == cfg, "{}: planner config {} differs from that of {} ({})", p.display(), c.name, inputs[0].display(), cfg.name);
-        nets.push(models::planner::VntPa::load(p, &dev)?);
+        let net = models::planner::VntPa::load(p, &dev)?;
+        if let Some(first) = nets.first() {
+            anyhow::ensure!(net.config == first.config, "{}: planner config {} differs from that of {} ({})", p.display(), net.config.name, inputs[0].display(), first.config.name);
+        }
+        nets.push(net);
     }
+    let cfg = nets.first().map(|n| n.config.name.clone()).unwrap_or_default();
     let mean = models::average::average(nets).with_context(|| format!("averaging {} checkpoints", inputs.len()))?;
     let last = inputs.last().context("no inputs")?;
     let sidecar = models::planner::sidecar_of(last);
@@ -284,6 +286,6 @@ fn average(inputs: &[PathBuf], out: &std::path::Path) -> anyhow::Result<()> {
     mean.save_file(out).map_err(|e| anyhow::anyhow!("{}: {e:?}", out.display()))?;
     let side = out.with_extension("json");
     std::fs::write(&side, serde_json::to_string(&record)?).with_context(|| format!("{}", side.display()))?;
-    println!("{}", serde_json::json!({"averaged": inputs.len(), "out": out.display().to_string(), "config": cfg.name}));
+    println!("{}", serde_json::json!({"averaged": inputs.len(), "out": out.display().to_string(), "config": cfg}));
     Ok(())
 }
