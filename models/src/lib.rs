@@ -4,6 +4,7 @@
 //! - [`layers`]: attention with rotary embeddings, pre-norm blocks, a fused GRU cell;
 //! - [`planner`]: VNT-PA itself (summarizer, goal-aware context, query read-out, action decoder);
 //! - [`encoder`]: the project's small frozen depth encoder and its masked-patch pretraining.
+//! - [`ensemble`]: the test-time rotation ensemble;
 //! - [`average`]: weight averaging of a run's checkpoints;
 //! - [`vit`]: DeFM's ViT-S/14 (DINOv2-style) encoder and its PyTorch checkpoint loader.
 //!
@@ -12,6 +13,7 @@
 pub mod average;
 pub mod device;
 pub mod encoder;
+pub mod ensemble;
 pub mod layers;
 pub mod planner;
 pub mod rope;

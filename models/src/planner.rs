@@ -26,7 +26,7 @@ use burn::tensor::activation::{gelu, log_softmax, softmax};
 use serde::{Deserialize, Serialize};
 
 pub const N_ACTIONS: usize = 4;
-const START_TOKEN: i64 = N_ACTIONS as i64;
+pub(crate) const START_TOKEN: i64 = N_ACTIONS as i64;
 
 /// How positions enter attention.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -457,9 +457,17 @@ impl VntPa {
     /// Steps 1-2: the goal-aware context.
     pub fn goal_context(&self, ctx: &ContextInput) -> GoalContext {
         let [b, n, _] = ctx.poses.dims();
+        let e = self.summarize(ctx.tokens.clone()).reshape([b, n, self.config.d_model]);
+        self.goal_context_from(e, ctx)
+    }
+
+    /// [`VntPa::goal_context`] from the keyframe summaries `e` `[B, N, d]`; of `ctx` only
+    /// the poses, order, padding and goal are read (the tokens are already summarized).
+    pub(crate) fn goal_context_from(&self, e: Tensor<3>, ctx: &ContextInput) -> GoalContext {
+        let [b, n, _] = ctx.poses.dims();
         let d = self.config.d_model;
         let dev = ctx.poses.device();
-        let mut e = self.summarize(ctx.tokens.clone()).reshape([b, n, d]);
+        let mut e = e;
         if self.config.poses_only {
             e = e.zeros_like();
         }
@@ -610,15 +618,28 @@ impl VntPa {
     /// action steers the rest of the chunk. With a `StopCheck` a chunk can come out shorter
     /// than H: it ends before a STOP that follows its first action.
     pub fn decode_guarded(&self, z: Tensor<2>, guard: DecodeGuard) -> Vec<Vec<usize>> {
-        let nz = z.dims()[0];
+        self.decode_ensemble(z, guard, 1)
+    }
+
+    /// [`VntPa::decode_guarded`] over groups of `copies` consecutive rows of `z` (see
+    /// [`crate::ensemble`]): each group decodes one chunk from the mean of its rows' action
+    /// log-probabilities, and every row is conditioned on the actions chosen for its group.
+    /// One copy is plain guarded decoding.
+    pub fn decode_ensemble(&self, z: Tensor<2>, guard: DecodeGuard, copies: usize) -> Vec<Vec<usize>> {
+        let copies = copies.max(1);
+        let rows = z.dims()[0];
+        let nz = rows / copies;
         let dev = z.device();
-        let mut prev = Tensor::<2, Int>::full([nz, 1], START_TOKEN, &dev);
+        let mut prev = Tensor::<2, Int>::full([rows, 1], START_TOKEN, &dev);
         let mut state = z;
         let mut out = vec![Vec::with_capacity(self.config.horizon); nz];
         for l in 0..self.config.horizon {
             let x = self.action_embed.forward(prev).squeeze_dim::<2>(1);
             state = self.gru.forward(x, state);
             let mut logits = self.head.forward(state.clone());
+            if copies > 1 {
+                logits = log_softmax(logits, 1).reshape([nz, copies, N_ACTIONS]).mean_dim(1).reshape([nz, N_ACTIONS]);
+            }
             // Built only when a STOP is to be masked: plain greedy decoding stays as it was.
             if let Some(check) = guard.stop {
                 let blocked: Vec<bool> = out.iter().map(|chosen| !check.allows_stop(chosen)).collect();
@@ -636,10 +657,13 @@ impl VntPa {
                 _ => logits.argmax(1), // [N, 1]
             };
             let vals: Vec<i64> = a.clone().into_data().convert::<i64>().try_to_vec::<i64>().unwrap_or_default();
-            for (o, v) in out.iter_mut().zip(vals) {
+            for (o, &v) in out.iter_mut().zip(&vals) {
                 o.push(v as usize);
             }
-            prev = a;
+            prev = match copies {
+                1 => a,
+                _ => Tensor::<2, Int>::from_data(TensorData::new(vals.iter().flat_map(|&v| std::iter::repeat_n(v, copies)).collect::<Vec<i64>>(), [rows, 1]), &dev),
+            };
         }
         if guard.stop.is_some() {
             // Only the pose at a query is known for sure (a blocked step moves the robot

@@ -24,6 +24,8 @@ pub struct PlannerCore {
     /// Decode under `DecodeGuard` (as `vnt eval` does by default): loops broken, STOP masked
     /// where the goal is out of reach.
     pub decode_guard: bool,
+    /// The rotation ensemble's size (`models::ensemble`); 1: the network alone.
+    pub rotations: usize,
     /// The query poses of the current goal, for the loop rule.
     loops: Option<(u64, [f64; 2], LoopGuard)>,
 }
@@ -49,7 +51,7 @@ const SHARED: u64 = 1 << 63;
 impl PlannerCore {
     pub fn new(model: VntPa, dev: Device, tokens: usize) -> Self {
         let dim = model.config.d_token;
-        Self { model, dev, tokens, dim, poses: vec![], features: vec![], frame_seqs: vec![], cached: None, contexts_built: 0, max_goal_distance_m: 10.0, decode_guard: true, loops: None }
+        Self { model, dev, tokens, dim, poses: vec![], features: vec![], frame_seqs: vec![], cached: None, contexts_built: 0, max_goal_distance_m: 10.0, decode_guard: true, rotations: models::ensemble::DEFAULT_COPIES, loops: None }
     }
 
     pub fn context_len(&self) -> usize {
@@ -165,7 +167,7 @@ impl PlannerCore {
             pad: Tensor::from_data(TensorData::new(vec![false; n], [1, n]), dev),
             goal: Tensor::from_data(TensorData::new(vec![goal[0] as f32, goal[1] as f32], [1, 2]), dev),
         };
-        let gc = self.model.goal_context(&ctx);
+        let gc = self.model.goal_context_ensemble(&ctx, self.rotations);
         self.contexts_built += 1;
         self.cached = Some((goal_id, goal, n, gc.clone()));
         Ok(gc)
@@ -192,8 +194,7 @@ impl PlannerCore {
             robot: Tensor::from_data(TensorData::new(vec![robot[0] as f32, robot[1] as f32, robot[2] as f32], [1, 1, 3]), &self.dev),
             features: Tensor::from_data(TensorData::new(f.to_vec(), [1, 1, 3]), &self.dev),
         };
-        let z = self.model.read(&gc, &q);
-        let d = z.dims()[2];
+        let z = self.model.read_ensemble(&gc, &q, self.rotations);
         let guard = match self.decode_guard {
             true => {
                 // A new goal starts a fresh history.
@@ -205,7 +206,7 @@ impl PlannerCore {
             }
             false => DecodeGuard::default(),
         };
-        let chunk = self.model.decode_guarded(z.reshape([1, d]), guard);
+        let chunk = self.model.decode_ensemble(z, guard, self.rotations);
         Ok(chunk.into_iter().next().unwrap_or_default().into_iter().map(|a| a as u8).collect())
     }
 }
@@ -242,6 +243,34 @@ mod tests {
         assert_eq!(p.keep_frames_up_to(5), 1);
         assert_eq!(p.context_len(), 1);
         assert_eq!(p.plan(1, [2.0, 0.0], [0.0, 0.0, 0.0]).expect("plan"), a);
+    }
+
+    #[test]
+    fn the_rotation_ensemble_decodes_as_the_model_does_and_keeps_its_contexts() {
+        let mut p = core();
+        let tokens: Vec<f32> = (0..256 * 32).map(|i| (i % 13) as f32 * 0.02).collect();
+        p.add_keyframe(1, [0.5, 0.2, 0.3], &tokens).expect("keyframe");
+        p.decode_guard = false;
+        p.rotations = 3;
+        let (goal, robot) = ([2.0, 1.0], [0.0, 0.0, 0.5]);
+        let got = p.plan(1, goal, robot).expect("plan");
+        let dev = p.dev.clone();
+        let ctx = ContextInput {
+            tokens: Tensor::from_data(TensorData::new(tokens, [1, 256, 32]), &dev),
+            poses: Tensor::from_data(TensorData::new(vec![0.5f32, 0.2, 0.3], [1, 1, 3]), &dev),
+            order: Tensor::from_data(TensorData::new(vec![0.0f32], [1, 1]), &dev),
+            pad: Tensor::from_data(TensorData::new(vec![false], [1, 1]), &dev),
+            goal: Tensor::from_data(TensorData::new(vec![2.0f32, 1.0], [1, 2]), &dev),
+        };
+        let q = QueryInput {
+            robot: Tensor::from_data(TensorData::new(vec![0.0f32, 0.0, 0.5], [1, 1, 3]), &dev),
+            features: Tensor::from_data(TensorData::new(query_features(robot, goal).to_vec(), [1, 1, 3]), &dev),
+        };
+        let z = p.model.read_ensemble(&p.model.goal_context_ensemble(&ctx, 3), &q, 3);
+        let want: Vec<u8> = p.model.decode_ensemble(z, DecodeGuard::default(), 3).remove(0).into_iter().map(|a| a as u8).collect();
+        assert_eq!(got, want);
+        p.plan(1, goal, [0.25, 0.0, 0.5]).expect("plan");
+        assert_eq!(p.contexts_built, 1, "one ensemble of contexts per goal and context");
     }
 
     #[test]

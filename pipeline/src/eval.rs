@@ -23,11 +23,19 @@ pub struct EvalOptions {
     /// VNT-PA: decode under `models::planner::DecodeGuard` (loops broken, STOP masked where
     /// it cannot succeed), as the planner node does; false: plain greedy decoding.
     pub guard: bool,
+    /// VNT-PA: plan in this many rotated world frames and decode from their mean
+    /// (`models::ensemble`); 1 is the network as trained.
+    #[serde(default = "one")]
+    pub rotations: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0, guard: true }
+        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0, guard: true, rotations: models::ensemble::DEFAULT_COPIES }
     }
 }
 
@@ -179,7 +187,7 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
     let h = model.config.execute;
     let noisy = opts.pose_noise_m > 0.0 || opts.heading_noise_rad > 0.0;
     let mut seen: Vec<(Vec<f32>, [f32; 3])> = vec![];
-    let mut gc = model.goal_context(&context_of(cache, bag, goal, dev, None, &seen));
+    let mut gc = model.goal_context_ensemble(&context_of(cache, bag, goal, dev, None, &seen), opts.rotations);
     let mut out = PolicyRollout::new(start);
     let mut guard = LoopGuard::default();
     'episode: while out.steps < MAX_EPISODE_STEPS {
@@ -189,7 +197,7 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
         if noisy {
             // With views the context is rebuilt (and perturbed) once, after this query's view.
             if views.is_none() {
-                gc = model.goal_context(&context_of(cache, bag, goal, dev, Some((&mut *rng, opts.pose_noise_m, opts.heading_noise_rad)), &seen));
+                gc = model.goal_context_ensemble(&context_of(cache, bag, goal, dev, Some((&mut *rng, opts.pose_noise_m, opts.heading_noise_rad)), &seen), opts.rotations);
             }
             qpose = opts.jitter(rng, pose);
         }
@@ -203,7 +211,7 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
             }
             if added || noisy {
                 let noise = noisy.then_some((&mut *rng, opts.pose_noise_m, opts.heading_noise_rad));
-                gc = model.goal_context(&context_of(cache, bag, goal, dev, noise, &seen));
+                gc = model.goal_context_ensemble(&context_of(cache, bag, goal, dev, noise, &seen), opts.rotations);
             }
         }
         let f = query_features([qpose.x, qpose.y, qpose.heading], goal);
@@ -211,13 +219,12 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
             robot: Tensor::from_data(TensorData::new(vec![qpose.x as f32, qpose.y as f32, qpose.heading as f32], [1, 1, 3]), dev),
             features: Tensor::from_data(TensorData::new(f.to_vec(), [1, 1, 3]), dev),
         };
-        let z = model.read(&gc, &q);
-        let d = z.dims()[2];
+        let z = model.read_ensemble(&gc, &q, opts.rotations);
         let dg = match opts.guard {
             true => guard.decode_guard([qpose.x, qpose.y, qpose.heading], goal, SUCCESS_RADIUS_M, FORWARD_STEP_M, sim::robot::TURN_ANGLE_RAD),
             false => DecodeGuard::default(),
         };
-        let chunk = model.decode_guarded(z.reshape([1, d]), dg);
+        let chunk = model.decode_ensemble(z, dg, opts.rotations);
         for &a in chunk[0].iter().take(h) {
             if !out.act(nav, Action::from_index(a).unwrap_or(Action::Stop)) {
                 break 'episode;

@@ -181,6 +181,10 @@ pub struct EvalArgs {
     /// is still out of reach.
     #[arg(long)]
     pub no_guard: bool,
+    /// VNT-PA: plan in this many world frames rotated about the origin and decode from the
+    /// mean of their action log-probabilities (`models::ensemble`); 1: the network alone.
+    #[arg(long, default_value_t = models::ensemble::DEFAULT_COPIES)]
+    pub rotations: usize,
     /// octomap-astar: every Nth pixel in each direction casts a ray (1 = all, the paper's).
     #[arg(long, default_value_t = 1)]
     pub pixel_stride: usize,
@@ -204,7 +208,8 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     if let Some(n) = a.limit {
         eps.episodes.truncate(n);
     }
-    let opts = pipeline::eval::EvalOptions { pose_noise_m: a.pose_noise, heading_noise_rad: a.heading_noise, seed: 0, guard: !a.no_guard };
+    let opts = pipeline::eval::EvalOptions { pose_noise_m: a.pose_noise, heading_noise_rad: a.heading_noise, seed: 0, guard: !a.no_guard, rotations: a.rotations };
+    anyhow::ensure!(a.rotations >= 1, "--rotations must be at least 1");
     let pb = bar(eps.episodes.len() as u64, "eval");
     let t = std::time::Instant::now();
     let mut method = a.method.clone().unwrap_or_else(|| "OctoMap + A*".into());

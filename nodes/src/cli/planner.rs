@@ -40,6 +40,10 @@ struct Args {
     /// anywhere): the planner as trained, for ablations.
     #[arg(long)]
     no_guard: bool,
+    /// Plan in this many world frames rotated about the origin and decode from the mean of
+    /// their action log-probabilities (`models::ensemble`), as `vnt eval --rotations` does.
+    #[arg(long, default_value_t = models::ensemble::DEFAULT_COPIES)]
+    rotations: usize,
 }
 
 /// A keyframe's planar pose `[x, y, heading]` as the planner stores it.
@@ -61,6 +65,8 @@ fn run(a: Args) -> anyhow::Result<()> {
     anyhow::ensure!(a.max_goal_distance_m > 0.0, "--max-goal-distance-m must be > 0, got {}", a.max_goal_distance_m);
     core.max_goal_distance_m = a.max_goal_distance_m;
     core.decode_guard = !a.no_guard;
+    anyhow::ensure!(a.rotations >= 1, "--rotations must be at least 1, got {}", a.rotations);
+    core.rotations = a.rotations;
     let ctx = a.common.context("planner")?;
     let c = &a.common;
     let embeddings = ctx.subscriber::<KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
