@@ -14,7 +14,8 @@ pub struct PlannerCore {
     poses: Vec<[f32; 3]>,
     features: Vec<f32>,
     frame_seqs: Vec<u64>,
-    cached: Option<(u64, [f64; 2], usize, GoalContext)>,
+    /// (goal id, goal, context size, ensemble size) and the goal-aware context(s).
+    cached: Option<(u64, [f64; 2], usize, usize, GoalContext)>,
     /// Goal-aware contexts computed (for tests and logs).
     pub contexts_built: usize,
     /// A goal farther than this from every keyframe lies outside what the robot has seen:
@@ -154,8 +155,8 @@ impl PlannerCore {
 
     fn goal_context(&mut self, goal_id: u64, goal: [f64; 2]) -> Result<GoalContext, PlanError> {
         let n = self.poses.len();
-        if let Some((id, g, len, gc)) = &self.cached {
-            if *id == goal_id && *g == goal && *len == n {
+        if let Some((id, g, len, copies, gc)) = &self.cached {
+            if *id == goal_id && *g == goal && *len == n && *copies == self.rotations {
                 return Ok(gc.clone());
             }
         }
@@ -169,7 +170,7 @@ impl PlannerCore {
         };
         let gc = self.model.goal_context_ensemble(&ctx, self.rotations);
         self.contexts_built += 1;
-        self.cached = Some((goal_id, goal, n, gc.clone()));
+        self.cached = Some((goal_id, goal, n, self.rotations, gc.clone()));
         Ok(gc)
     }
 
@@ -271,6 +272,10 @@ mod tests {
         assert_eq!(got, want);
         p.plan(1, goal, [0.25, 0.0, 0.5]).expect("plan");
         assert_eq!(p.contexts_built, 1, "one ensemble of contexts per goal and context");
+        // Another ensemble size needs its own contexts.
+        p.rotations = 1;
+        assert_eq!(p.plan(1, goal, robot).expect("plan").len(), 8);
+        assert_eq!(p.contexts_built, 2);
     }
 
     #[test]
