@@ -32,7 +32,8 @@ pub fn rotate(points: Tensor<3>, copies: usize) -> Tensor<3> {
         return points;
     }
     let dev = points.device();
-    let (cos, sin): (Vec<f32>, Vec<f32>) = angles(copies).iter().map(|g| (g.cos() as f32, g.sin() as f32)).unzip();
+    let gammas = angles(copies);
+    let (cos, sin): (Vec<f32>, Vec<f32>) = gammas.iter().map(|g| (g.cos() as f32, g.sin() as f32)).unzip();
     let col = |v: Vec<f32>| Tensor::<4>::from_data(TensorData::new(v, [1, copies, 1, 1]), &dev);
     let (cos, sin) = (col(cos), col(sin));
     let p = points.reshape([b, 1, m, c]).expand([b, copies, m, c]);
@@ -40,8 +41,7 @@ pub fn rotate(points: Tensor<3>, copies: usize) -> Tensor<3> {
     let y = p.clone().narrow(3, 1, 1);
     let mut parts = vec![x.clone() * cos.clone() - y.clone() * sin.clone(), x * sin + y * cos];
     if c > 2 {
-        let g: Vec<f32> = angles(copies).iter().map(|&g| g as f32).collect();
-        parts.push(p.clone().narrow(3, 2, 1) + col(g));
+        parts.push(p.clone().narrow(3, 2, 1) + col(gammas.iter().map(|&g| g as f32).collect()));
     }
     if c > 3 {
         parts.push(p.narrow(3, 3, c - 3));

@@ -25,7 +25,7 @@ pub struct PlannerCore {
     /// Decode under `DecodeGuard` (as `vnt eval` does by default): loops broken, STOP masked
     /// where the goal is out of reach.
     pub decode_guard: bool,
-    /// The rotation ensemble's size (`models::ensemble`); 1: the network alone.
+    /// The rotation ensemble's size (`models::ensemble`); 1: no ensemble.
     pub rotations: usize,
     /// The query poses of the current goal, for the loop rule.
     loops: Option<(u64, [f64; 2], LoopGuard)>,

@@ -182,7 +182,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub no_guard: bool,
     /// VNT-PA: plan in this many world frames rotated about the origin and decode from the
-    /// mean of their action log-probabilities (`models::ensemble`); 1: the network alone.
+    /// mean of their action log-probabilities (`models::ensemble`); 1: no ensemble.
     #[arg(long, default_value_t = models::ensemble::DEFAULT_COPIES)]
     pub rotations: usize,
     /// octomap-astar: every Nth pixel in each direction casts a ray (1 = all, the paper's).
@@ -200,6 +200,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     if a.pixel_stride == 0 {
         anyhow::bail!("--pixel-stride must be at least 1");
     }
+    anyhow::ensure!(a.rotations >= 1, "--rotations must be at least 1, got {}", a.rotations);
     let (bags, mut eps, cache) = match (&a.maps, octomap) {
         (Some(dir), _) => map_benchmark(&a, dir, !octomap, &dev)?,
         (None, false) => (BagSet::load(&a.bags)?, EpisodeSet::load(&a.episodes)?, Some(FeatureCache::load(&a.features)?)),
@@ -209,7 +210,6 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         eps.episodes.truncate(n);
     }
     let opts = pipeline::eval::EvalOptions { pose_noise_m: a.pose_noise, heading_noise_rad: a.heading_noise, seed: 0, guard: !a.no_guard, rotations: a.rotations };
-    anyhow::ensure!(a.rotations >= 1, "--rotations must be at least 1");
     let pb = bar(eps.episodes.len() as u64, "eval");
     let t = std::time::Instant::now();
     let mut method = a.method.clone().unwrap_or_else(|| "OctoMap + A*".into());
