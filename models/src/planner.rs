@@ -23,6 +23,7 @@ use burn::module::Param;
 use burn::nn::{Embedding, EmbeddingConfig, Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{gelu, log_softmax, softmax};
+use burn::tensor::IndexingUpdateOp;
 use serde::{Deserialize, Serialize};
 
 pub const N_ACTIONS: usize = 4;
@@ -456,9 +457,26 @@ impl VntPa {
 
     /// Steps 1-2: the goal-aware context.
     pub fn goal_context(&self, ctx: &ContextInput) -> GoalContext {
-        let [b, n, _] = ctx.poses.dims();
-        let e = self.summarize(ctx.tokens.clone()).reshape([b, n, self.config.d_model]);
+        let e = self.summarize_context(ctx);
         self.goal_context_from(e, ctx)
+    }
+
+    /// The keyframe summaries `[B, N, d]` of a context. Only the real keyframes are
+    /// summarized: a training batch pads every context to its longest, and the summarizer
+    /// reads all 256 tokens of every frame, so padding would cost as much as a keyframe.
+    /// Padded rows come out zero; every later stage masks them.
+    pub fn summarize_context(&self, ctx: &ContextInput) -> Tensor<3> {
+        let [b, n, _] = ctx.poses.dims();
+        let d = self.config.d_model;
+        let pad: Vec<bool> = ctx.pad.clone().into_data().try_into_vec::<bool>().unwrap_or_default();
+        let real: Vec<i64> = pad.iter().enumerate().filter(|(_, &p)| !p).map(|(k, _)| k as i64).collect();
+        if pad.len() != b * n || real.len() == b * n || real.is_empty() {
+            return self.summarize(ctx.tokens.clone()).reshape([b, n, d]);
+        }
+        let dev = ctx.poses.device();
+        let idx = Tensor::<1, Int>::from_data(TensorData::new(real.clone(), [real.len()]), &dev);
+        let summaries = self.summarize(ctx.tokens.clone().select(0, idx.clone()));
+        Tensor::<2>::zeros([b * n, d], &dev).select_assign(0, idx, summaries, IndexingUpdateOp::Add).reshape([b, n, d])
     }
 
     /// [`VntPa::goal_context`] from the keyframe summaries `e` `[B, N, d]`; of `ctx` only
@@ -1039,6 +1057,39 @@ mod tests {
         let (a, b) = (vals(gc.memory.clone()), vals(m.goal_context(&ctx2).memory));
         assert!(a[..4 * d].iter().zip(&b[..4 * d]).all(|(u, v)| (u - v).abs() < 1e-5), "an earlier token saw a later keyframe");
         assert!(a[4 * d..].iter().zip(&b[4 * d..]).any(|(u, v)| (u - v).abs() > 1e-4), "the changed keyframes changed nothing");
+    }
+
+    /// A batch of two contexts, the second half padding: the real keyframes get the
+    /// summaries of `summarize`, the padded ones none (zero), so skipping them is exact.
+    #[test]
+    fn summarize_context_summarizes_only_real_keyframes() {
+        let dev = crate::cpu_device();
+        dev.seed(5);
+        let cfg = small(Arch::Vnt);
+        let m = VntPa::new(&cfg, &dev);
+        let (a, _) = inputs(&cfg, 4, 0, 1, None, &dev);
+        let (b, _) = inputs(&cfg, 4, 2, 1, Some(0), &dev);
+        let ctx = ContextInput {
+            tokens: Tensor::cat(vec![a.tokens.clone(), b.tokens.clone()], 0),
+            poses: Tensor::cat(vec![a.poses.clone(), b.poses.clone()], 0),
+            order: Tensor::cat(vec![a.order.clone(), b.order.clone()], 0),
+            pad: Tensor::cat(vec![a.pad.clone(), b.pad.clone()], 0),
+            goal: Tensor::cat(vec![a.goal.clone(), b.goal.clone()], 0),
+        };
+        let d = cfg.d_model;
+        let packed = vals(m.summarize_context(&ctx));
+        let all = vals(m.summarize(ctx.tokens.clone()));
+        assert_eq!(packed.len(), 8 * d);
+        for row in 0..8 {
+            let (p, f) = (&packed[row * d..(row + 1) * d], &all[row * d..(row + 1) * d]);
+            if row >= 6 {
+                assert!(p.iter().all(|&x| x == 0.0), "padded row {row} was summarized");
+            } else {
+                let diff = p.iter().zip(f).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+                assert!(diff < 1e-5, "row {row}: {diff}");
+                assert!(f.iter().any(|&x| x != 0.0));
+            }
+        }
     }
 
     /// Padding keyframes changes nothing for any architecture; the recurrent and causal

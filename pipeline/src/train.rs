@@ -234,6 +234,39 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
     hb
 }
 
+/// The loss of one training batch, and what is logged of it.
+pub struct StepLoss {
+    /// Eq. 6 plus `aux_weight` times the auxiliary losses: what is differentiated.
+    pub loss: Tensor<1>,
+    /// Eq. 6 alone, logged as the run's loss so that runs with and without aux heads compare.
+    pub cross_entropy: f32,
+    pub aux: f32,
+    pub accuracy: f32,
+}
+
+/// The forward pass of a training step: one goal-aware context per goal, read by all its
+/// queries, teacher-forced decoding, Eq. 6 and the auxiliary losses.
+pub fn step_loss(model: &VntPa, ctx: &ContextInput, q: &QueryInput, actions: Tensor<2, Int>, aux: &AuxTargets, aux_weight: f64) -> StepLoss {
+    let gc = model.goal_context(ctx);
+    let z = model.read(&gc, q);
+    let [b, nq, d] = z.dims();
+    let aux_loss = model.aux_loss(&gc, &z, aux);
+    let logits = model.decode_teacher(z.reshape([b * nq, d]), actions.clone());
+    let [n, h, _] = logits.dims();
+    let logp = models::burn::tensor::activation::log_softmax(logits.clone(), 2);
+    let ce = logp.gather(2, actions.clone().reshape([n, h, 1])).mean().neg();
+    let cross_entropy = ce.clone().into_scalar::<f32>();
+    let (loss, aux) = match aux_loss {
+        Some(a) => {
+            let av = a.clone().into_scalar::<f32>();
+            (ce + a.mul_scalar(aux_weight), av)
+        }
+        None => (ce, 0.0),
+    };
+    let accuracy = model.accuracy(logits.detach(), actions);
+    StepLoss { loss, cross_entropy, aux, accuracy }
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TrainState {
     pub step: usize,
@@ -327,24 +360,7 @@ pub fn train(
     for step in start..end {
         let hb = make_batch(cfg, samples, cache, step);
         let (ctx, q, actions, aux) = hb.tensors(dev, tokens, dim);
-        let gc = model.goal_context(&ctx);
-        let z = model.read(&gc, &q);
-        let [b, nq, d] = z.dims();
-        let aux_loss = model.aux_loss(&gc, &z, &aux);
-        let logits = model.decode_teacher(z.reshape([b * nq, d]), actions.clone());
-        let [n, h, _] = logits.dims();
-        let logp = models::burn::tensor::activation::log_softmax(logits.clone(), 2);
-        let ce = logp.gather(2, actions.clone().reshape([n, h, 1])).mean().neg();
-        // The logged loss stays Eq. 6 (comparable across runs); the aux term is logged apart.
-        let lv = ce.clone().into_scalar::<f32>();
-        let (loss, av) = match aux_loss {
-            Some(a) => {
-                let av = a.clone().into_scalar::<f32>();
-                (ce + a.mul_scalar(cfg.aux_weight), av)
-            }
-            None => (ce, 0.0),
-        };
-        let acc = model.accuracy(logits.detach(), actions);
+        let StepLoss { loss, cross_entropy: lv, aux: av, accuracy: acc } = step_loss(&model, &ctx, &q, actions, &aux, cfg.aux_weight);
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         let lr = learning_rate_from(cfg, step, first);
         model = optim.step(lr, model, grads);

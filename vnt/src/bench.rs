@@ -25,6 +25,26 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 5)]
         repeats: usize,
     },
+    /// One training step of the planner (forward, backward, AdamW) on a synthetic batch of
+    /// the training run's shapes, and the forward passes of its stages apart.
+    Train {
+        #[arg(long, default_value = "cpu-rv")]
+        config: String,
+        /// Contexts (goals) per batch.
+        #[arg(long, default_value_t = 8)]
+        contexts: usize,
+        /// Keyframes of the longest context: every context is padded to it.
+        #[arg(long, default_value_t = 160)]
+        keyframes: usize,
+        /// Keyframes of the other contexts (the rest is padding), as in a batch of bags
+        /// of different lengths.
+        #[arg(long, default_value_t = 110)]
+        mean_keyframes: usize,
+        #[arg(long, default_value_t = 96)]
+        queries: usize,
+        #[arg(long, default_value_t = 5)]
+        steps: usize,
+    },
     /// One-way latency (p50, p99) of 174 KB / 600 KB / 4 MB depth frames over iceoryx2,
     /// zenoh on loopback and a Unix-domain-socket copy.
     Ipc {
@@ -52,6 +72,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             pool.install(|| bench_perception(frames, &encoder, defm.as_deref(), vit_frames))?
         },
         BenchCmd::Planner { repeats } => bench_planner(repeats)?,
+        BenchCmd::Train { config, contexts, keyframes, mean_keyframes, queries, steps } => bench_train(&config, contexts, keyframes, mean_keyframes, queries, steps)?,
         BenchCmd::Stack(a) => crate::cmd_stack::bench_stack(a)?,
         BenchCmd::Ipc { messages, rate_hz } => crate::bench_ipc::bench_ipc(messages, rate_hz)?,
         BenchCmd::Sim { frames, runs } => {
@@ -198,4 +219,76 @@ fn bench_planner_on(dev: &models::burn::tensor::Device, backend: &str, repeats: 
             rows.push(serde_json::json!({"backend": backend, "config": cfg.name, "params": params, "context_frames": n, "decision_ms_full": full, "decision_ms_cached_context": cached}));
         }
     }
+}
+
+fn bench_train(config: &str, b: usize, n: usize, mean_n: usize, q: usize, steps: usize) -> anyhow::Result<()> {
+    use models::burn::optim::{AdamWConfig, GradientsParams};
+    use models::burn::prelude::*;
+    use models::planner::{AuxTargets, ContextInput, PlannerConfig, QueryInput, VntPa, SCAN_RAYS};
+    let cfg = PlannerConfig::by_name(config).ok_or_else(|| anyhow::anyhow!("--config {config:?}: not one of {:?}", PlannerConfig::NAMES))?;
+    anyhow::ensure!(b >= 1 && q >= 1 && steps >= 1, "--contexts, --queries and --steps must be >= 1");
+    anyhow::ensure!((1..=n).contains(&mean_n), "--mean-keyframes {mean_n} must be in 1..=--keyframes {n}");
+    let dev = models::cpu_device().autodiff();
+    dev.seed(0);
+    let mut model = VntPa::new(&cfg, &dev);
+    let mut optim = AdamWConfig::new().with_beta_1(0.9).with_beta_2(0.95).with_weight_decay(0.05).init();
+    // The first context is the longest; the others hold `mean_n` keyframes and padding.
+    let real = |bi: usize| if bi == 0 { n } else { mean_n };
+    let pad: Vec<bool> = (0..b).flat_map(|bi| (0..n).map(move |j| j >= real(bi))).collect();
+    let uniform = |shape: Vec<usize>, lo: f64, hi: f64| Tensor::<3>::random(shape, burn::tensor::Distribution::Uniform(lo, hi), &dev);
+    let ctx = ContextInput {
+        tokens: Tensor::random([b * n, 256, cfg.d_token], burn::tensor::Distribution::Normal(0.0, 1.0), &dev),
+        poses: uniform(vec![b, n, 3], -10.0, 10.0),
+        order: Tensor::<1, Int>::arange(0..n as i64, &dev).float().reshape([1, n]).expand([b, n]),
+        pad: Tensor::from_data(TensorData::new(pad, [b, n]), &dev),
+        goal: Tensor::random([b, 2], burn::tensor::Distribution::Uniform(-10.0, 10.0), &dev),
+    };
+    let qi = QueryInput { robot: uniform(vec![b, q, 3], -10.0, 10.0), features: uniform(vec![b, q, 3], -1.0, 1.0) };
+    let actions = Tensor::<2, Int>::random([b * q, cfg.horizon], burn::tensor::Distribution::Uniform(0.0, 4.0), &dev);
+    let aux = AuxTargets {
+        map: Tensor::random([b, n], burn::tensor::Distribution::Uniform(0.0, 2.0), &dev),
+        map_weight: Tensor::ones([b, n], &dev),
+        query: Tensor::random([b, q], burn::tensor::Distribution::Uniform(0.0, 2.0), &dev),
+        query_weight: Tensor::ones([b, q], &dev),
+        scan: uniform(vec![b, q, SCAN_RAYS], 0.0, 1.0),
+        scan_weight: Tensor::ones([b, q], &dev),
+    };
+    let time = |f: &mut dyn FnMut()| {
+        f();
+        let t = Instant::now();
+        for _ in 0..steps {
+            f();
+        }
+        t.elapsed().as_secs_f64() / steps as f64 * 1e3
+    };
+    let summarize_all_ms = time(&mut || {
+        model.summarize(ctx.tokens.clone()).into_data();
+    });
+    let summarize_ms = time(&mut || {
+        model.summarize_context(&ctx).into_data();
+    });
+    let goal_context_ms = time(&mut || {
+        model.goal_context(&ctx).memory.into_data();
+    });
+    let gc = model.goal_context(&ctx);
+    let read_ms = time(&mut || {
+        model.read(&gc, &qi).into_data();
+    });
+    let forward_ms = time(&mut || {
+        pipeline::train::step_loss(&model, &ctx, &qi, actions.clone(), &aux, 2.0).loss.into_data();
+    });
+    let step_ms = time(&mut || {
+        let out = pipeline::train::step_loss(&model, &ctx, &qi, actions.clone(), &aux, 2.0);
+        let grads = GradientsParams::from_grads(out.loss.backward(), &model);
+        model = optim.step(1e-4, model.clone(), grads);
+    });
+    println!(
+        "{}",
+        serde_json::json!({"bench": "train", "config": cfg.name, "backend": "flex", "rayon_threads": rayon::current_num_threads(),
+            "contexts": b, "keyframes_padded": n, "keyframes_mean_other": mean_n, "queries_per_context": q, "steps": steps,
+            "forward_ms": {"summarize_padded_rows_too": summarize_all_ms, "summarize": summarize_ms, "goal_context_incl_summarize": goal_context_ms, "read": read_ms, "loss_incl_all": forward_ms},
+            "step_ms": step_ms, "backward_and_optimizer_ms": step_ms - forward_ms,
+            "queries_per_second": (b * q) as f64 / step_ms * 1e3})
+    );
+    Ok(())
 }

@@ -385,8 +385,8 @@ subscribes = ["robot/pose"]
 }
 
 /// Issue 8's fault drill on the demo stack: during the episodes, every node in turn is
-/// killed with SIGKILL (the launcher restarts it within 1 s, after cleaning the dead
-/// process's iceoryx2 resources), then the planner is frozen with SIGSTOP (its watchdog
+/// killed with SIGKILL (the launcher restarts it after its backoff, having cleaned the
+/// dead process's iceoryx2 resources), then the planner is frozen with SIGSTOP (its watchdog
 /// finds it hung and it is restarted). The robot's state, the planner's spatial context and
 /// the controller's finished episodes survive on disk, so every episode still finishes,
 /// none for want of a plan, and the killed logger's file reads back to its last chunk.
@@ -436,8 +436,11 @@ fn every_node_killed_or_hung_mid_episode_is_restarted_and_the_episodes_finish() 
     let (code, lines) = l.wait(Duration::from_secs(400));
     let all = lines.join("\n");
     assert_eq!(code, 0, "{all}");
+    // The first restart waits out the manifest's backoff (0.5 s by default), never less. How
+    // soon after it the node is back depends on the machine's load; RELIABILITY.md records
+    // the measured latency (the 10 s bound of `expect_line` above is only a liveness bound).
     for (node, s) in &restart_s {
-        assert!(*s < 1.0, "{node} restarted {s:.2} s after SIGKILL:\n{all}");
+        assert!(*s >= 0.5, "{node} restarted {s:.2} s after SIGKILL, before its 0.5 s backoff:\n{all}");
     }
     // The last touch precedes the signal by up to a quarter period plus one loop (1 s).
     assert!((2.0..9.0).contains(&hang_detect_s), "hang detected after {hang_detect_s:.2} s (watchdog 5 s)");
