@@ -23,6 +23,13 @@ pub struct ReportArgs {
     /// Fig. 3 points: `STEP=WEIGHTS` of intermediate checkpoints.
     #[arg(long)]
     pub checkpoint: Vec<String>,
+    /// From-scratch Fig. 3 curves, one per model: `LABEL:STEP=WEIGHTS` for each kept
+    /// checkpoint of each seed (the same LABEL and STEP from several seeds give mean ± std).
+    #[arg(long)]
+    pub curve: Vec<String>,
+    /// Evaluate the `--curve` checkpoints on the first N validation episodes only.
+    #[arg(long)]
+    pub curve_limit: Option<usize>,
     /// Run the evaluations that have no results yet.
     #[arg(long)]
     pub run: bool,
@@ -147,6 +154,18 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
         fig3.push((step, Row { key: format!("fig3-step-{step}"), label: format!("step {step}"), args: vec!["--weights".into(), path.clone()], needs: vec![path.into()] }));
     }
     fig3.sort_by_key(|(s, _)| *s);
+    let curve_lim: Vec<String> = a.curve_limit.map(|n| vec!["--limit".to_string(), n.to_string()]).unwrap_or_default();
+    let curve_suffix = a.curve_limit.map(|n| format!("-first{n}")).unwrap_or_default();
+    // (label, step, row): one row per weights file, so seeds of a label and step stay apart.
+    let mut curves: Vec<(String, usize, Row)> = vec![];
+    for c in &a.curve {
+        let (at, path) = split_pair(c, "curve")?;
+        let (label, step) = at.rsplit_once(':').with_context(|| format!("--curve {c}: expected LABEL:STEP=WEIGHTS"))?;
+        let step: usize = step.parse().with_context(|| format!("--curve {c}: STEP must be a number"))?;
+        let key = format!("curve-{}{curve_suffix}", slug(path.trim_end_matches(".bpk")));
+        let args = [vec!["--weights".to_string(), path.clone()], curve_lim.clone()].concat();
+        curves.push((label.to_string(), step, Row { key, label: format!("{label} step {step}"), args, needs: vec![path.into()] }));
+    }
     let maps = a.maps.display().to_string();
     let real = if a.maps.is_dir() {
         vec![
@@ -158,7 +177,7 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     };
 
     let runs = a.out.join("runs");
-    let every: Vec<&Row> = t1.iter().chain(&t2).chain(&t3).chain(fig3.iter().map(|(_, r)| r)).chain(&real).collect();
+    let every: Vec<&Row> = t1.iter().chain(&t2).chain(&t3).chain(fig3.iter().map(|(_, r)| r)).chain(curves.iter().map(|(_, _, r)| r)).chain(&real).collect();
     if a.run {
         let mut done = std::collections::HashSet::new();
         for r in &every {
@@ -215,17 +234,7 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
                 }
             }
         }
-        match spl.iter().position(|p| p.1 >= 0.8) {
-            // Where the earliest checkpoint is already there, the curve starts too late to
-            // place the crossing: say so rather than report a step that is only a bound.
-            Some(0) => {
-                let _ = writeln!(md, "\nAlready at 80% SPL or more at the earliest checkpoint evaluated (step {}): 80% was first reached at or before it.", spl[0].0);
-            }
-            Some(k) => {
-                let _ = writeln!(md, "\nFirst checkpoint at 80% SPL or more: step {} (the one before, step {}, is below).", spl[k].0, spl[k - 1].0);
-            }
-            None => md.push_str("\nNo checkpoint reaches 80% SPL.\n"),
-        }
+        let _ = writeln!(md, "\n{}", crossing_80(&spl));
         if spl.len() >= 2 {
             std::fs::create_dir_all(&a.out)?;
             let png = a.out.join("fig3-spl.png");
@@ -233,6 +242,9 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
             pipeline::plot::line_chart(800, 400, lo, hi, &[pipeline::plot::Series { points: &spl, rgb: [200, 30, 160] }], &[(0.8, [120, 120, 120])], &png)?;
             let _ = writeln!(md, "\n![fig3-spl.png](fig3-spl.png)\n\nSPL (0 to 100%, magenta) against the training step, from step {lo} to {hi}; dashed: 80% SPL.");
         }
+    }
+    if !curves.is_empty() {
+        curve_section(&mut md, &curves, &load, a.curve_limit, &a.out)?;
     }
     if a.attention > 0 {
         md.push_str("\n## Fig. 4: the summarizer's attention over patch tokens\n\n");
@@ -271,6 +283,78 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     let p = a.out.join("REPORT.md");
     std::fs::write(&p, &md).with_context(|| format!("{}", p.display()))?;
     println!("{md}");
+    Ok(())
+}
+
+/// Where a curve of `(step, SPL in [0, 1])` points first reaches 80% SPL, in words.
+fn crossing_80(spl: &[(f64, f64)]) -> String {
+    match spl.iter().position(|p| p.1 >= 0.8) {
+        // Where the earliest checkpoint is already there, the curve starts too late to
+        // place the crossing: say so rather than report a step that is only a bound.
+        Some(0) => format!("Already at 80% SPL or more at the earliest checkpoint evaluated (step {}): 80% was first reached at or before it.", spl[0].0),
+        Some(k) => format!("First checkpoint at 80% SPL or more: step {} (the one before, step {}, is below).", spl[k].0, spl[k - 1].0),
+        None => format!("No checkpoint up to step {} reaches 80% SPL.", spl.last().map_or(0.0, |p| p.0)),
+    }
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = if v.len() > 1 { v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+    (m, var.sqrt())
+}
+
+/// Fig. 3 from scratch: per model and step, SR and SPL as mean ± std over the seeds that
+/// have results, the first step at 80% SPL, and one line per model in a PNG.
+fn curve_section(md: &mut String, curves: &[(String, usize, Row)], load: &dyn Fn(&Row) -> Option<Results>, limit: Option<usize>, out: &Path) -> anyhow::Result<()> {
+    const COLOURS: [[u8; 3]; 6] = [[200, 30, 160], [30, 110, 200], [230, 120, 20], [40, 160, 60], [120, 60, 180], [120, 120, 120]];
+    md.push_str("\n## Fig. 3 from scratch: closed-loop SR and SPL of kept checkpoints, per model\n\n");
+    let episodes = limit.map_or("all validation episodes".to_string(), |n| format!("the first {n} validation episodes"));
+    let _ = writeln!(md, "Every model trained from a random init with the same command, data and seed schedule (`vnt train --keep-every`); every checkpoint evaluated on {episodes} with the decoding guard. With several seeds: mean ± std.\n");
+    md.push_str("| model | step | SR | SPL | seeds |\n|---|---|---|---|---|\n");
+    let mut labels: Vec<&str> = vec![];
+    for (l, _, _) in curves {
+        if !labels.contains(&l.as_str()) {
+            labels.push(l);
+        }
+    }
+    let mut series: Vec<(String, Vec<(f64, f64)>)> = vec![];
+    for label in &labels {
+        let mut steps: Vec<usize> = curves.iter().filter(|c| c.0 == *label).map(|c| c.1).collect();
+        steps.sort_unstable();
+        steps.dedup();
+        let mut spl = vec![];
+        for step in steps {
+            let res: Vec<Results> = curves.iter().filter(|c| c.0 == *label && c.1 == step).filter_map(|c| load(&c.2)).collect();
+            if res.is_empty() {
+                let _ = writeln!(md, "| {label} | {step} | not run | | 0 |");
+                continue;
+            }
+            let (sr, sr_sd) = mean_std(&res.iter().map(|r| r.table[0].sr).collect::<Vec<_>>());
+            let (sp, sp_sd) = mean_std(&res.iter().map(|r| r.table[0].spl).collect::<Vec<_>>());
+            let pm = |m: f64, sd: f64| if res.len() > 1 { format!("{m:.1} ± {sd:.1}") } else { format!("{m:.1}") };
+            let _ = writeln!(md, "| {label} | {step} | {} | {} | {} |", pm(sr, sr_sd), pm(sp, sp_sd), res.len());
+            spl.push((step as f64, sp / 100.0));
+        }
+        series.push((label.to_string(), spl));
+    }
+    md.push('\n');
+    for (label, spl) in &series {
+        if !spl.is_empty() {
+            let _ = writeln!(md, "- {label}: {}", crossing_80(spl));
+        }
+    }
+    let drawn: Vec<&(String, Vec<(f64, f64)>)> = series.iter().filter(|(_, p)| p.len() >= 2).collect();
+    if !drawn.is_empty() {
+        let lo = drawn.iter().flat_map(|(_, p)| p.iter().map(|q| q.0)).fold(f64::INFINITY, f64::min);
+        let hi = drawn.iter().flat_map(|(_, p)| p.iter().map(|q| q.0)).fold(0.0, f64::max);
+        let lines: Vec<pipeline::plot::Series> = drawn.iter().enumerate().map(|(k, (_, p))| pipeline::plot::Series { points: p, rgb: COLOURS[k % COLOURS.len()] }).collect();
+        std::fs::create_dir_all(out)?;
+        pipeline::plot::line_chart(800, 400, lo, hi, &lines, &[(0.8, [160, 160, 160])], &out.join("fig3-from-scratch.png"))?;
+        let names = ["magenta", "blue", "orange", "green", "purple", "grey"];
+        let legend: Vec<String> = drawn.iter().enumerate().map(|(k, (l, _))| format!("{l} ({})", names[k % names.len()])).collect();
+        let _ = writeln!(md, "\n![fig3-from-scratch.png](fig3-from-scratch.png)\n\nSPL (0 to 100%) against the training step, from step {lo} to {hi}: {}; dashed: 80% SPL.", legend.join(", "));
+    }
     Ok(())
 }
 
@@ -358,4 +442,49 @@ fn attention_figures(weights: &Path, bags: &Path, features: &Path, n: usize, out
         pngs.push(path);
     }
     Ok(pngs)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn results(sr: f64, spl: f64) -> Results {
+        Results { table: vec![Group { group: "overall".into(), episodes: 300, sr, spl }], wall_s: 1.0 }
+    }
+
+    #[test]
+    fn the_80_percent_crossing_is_placed_between_checkpoints_or_bounded() {
+        assert!(crossing_80(&[(250.0, 0.5), (500.0, 0.79), (750.0, 0.81)]).contains("step 750 (the one before, step 500"));
+        assert!(crossing_80(&[(250.0, 0.85), (500.0, 0.9)]).contains("at or before it"));
+        assert!(crossing_80(&[(250.0, 0.5), (500.0, 0.6)]).contains("No checkpoint up to step 500"));
+        let (m, sd) = mean_std(&[80.0, 82.0, 84.0]);
+        assert!((m - 82.0).abs() < 1e-12 && (sd - 2.0).abs() < 1e-12, "{m} {sd}");
+        assert_eq!(mean_std(&[70.0]), (70.0, 0.0));
+    }
+
+    #[test]
+    fn curves_average_seeds_per_step_and_name_what_was_not_run() {
+        let mk = |label: &str, step: usize, key: &str| (label.to_string(), step, Row { key: key.into(), label: String::new(), args: vec![], needs: vec![] });
+        let curves = vec![mk("VNT-PA", 500, "pa-s0-500"), mk("VNT-PA", 500, "pa-s1-500"), mk("VNT-PA", 250, "pa-s0-250"), mk("VNT-TA", 500, "ta-s0-500"), mk("VNT-TA", 250, "ta-s0-250")];
+        let load = |r: &Row| match r.key.as_str() {
+            "pa-s0-500" => Some(results(90.0, 80.0)),
+            "pa-s1-500" => Some(results(92.0, 82.0)),
+            "pa-s0-250" => Some(results(60.0, 50.0)),
+            "ta-s0-500" => Some(results(40.0, 30.0)),
+            _ => None,
+        };
+        let out = std::env::temp_dir().join(format!("vnt-report-test-{}", std::process::id()));
+        let mut md = String::new();
+        curve_section(&mut md, &curves, &load, Some(300), &out).expect("section");
+        assert!(md.contains("| VNT-PA | 250 | 60.0 | 50.0 | 1 |"), "{md}");
+        assert!(md.contains("| VNT-PA | 500 | 91.0 ± 1.4 | 81.0 ± 1.4 | 2 |"), "{md}");
+        assert!(md.contains("| VNT-TA | 250 | not run | | 0 |"), "{md}");
+        assert!(md.contains("- VNT-PA: First checkpoint at 80% SPL or more: step 500"), "{md}");
+        assert!(md.contains("- VNT-TA: No checkpoint up to step 500"), "{md}");
+        assert!(md.contains("first 300 validation episodes"), "{md}");
+        // Only VNT-PA has two evaluated points: it alone is drawn.
+        assert!(md.contains("VNT-PA (magenta)") && !md.contains("VNT-TA (blue)"), "{md}");
+        assert!(out.join("fig3-from-scratch.png").is_file());
+        let _ = std::fs::remove_dir_all(&out);
+    }
 }
