@@ -64,7 +64,7 @@ impl VntPa {
         }
         let [b, n, _] = ctx.poses.dims();
         let d = self.config.d_model;
-        let e = self.summarize(ctx.tokens.clone()).reshape([b, 1, n, d]).expand([b, copies, n, d]).reshape([b * copies, n, d]);
+        let e = self.summarize_context(ctx).reshape([b, 1, n, d]).expand([b, copies, n, d]).reshape([b * copies, n, d]);
         let rotated = ContextInput {
             // Already summarized: `goal_context_from` does not read them.
             tokens: ctx.tokens.clone(),

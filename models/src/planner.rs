@@ -474,7 +474,8 @@ impl VntPa {
             return self.summarize(ctx.tokens.clone()).reshape([b, n, d]);
         }
         let dev = ctx.poses.device();
-        let idx = Tensor::<1, Int>::from_data(TensorData::new(real.clone(), [real.len()]), &dev);
+        let count = real.len();
+        let idx = Tensor::<1, Int>::from_data(TensorData::new(real, [count]), &dev);
         let summaries = self.summarize(ctx.tokens.clone().select(0, idx.clone()));
         Tensor::<2>::zeros([b * n, d], &dev).select_assign(0, idx, summaries, IndexingUpdateOp::Add).reshape([b, n, d])
     }

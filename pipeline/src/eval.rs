@@ -25,17 +25,17 @@ pub struct EvalOptions {
     pub guard: bool,
     /// VNT-PA: plan in this many rotated world frames and decode from their mean
     /// (`models::ensemble`); 1 is the network as trained.
-    #[serde(default = "one")]
+    #[serde(default = "default_rotations")]
     pub rotations: usize,
 }
 
-fn one() -> usize {
-    1
+fn default_rotations() -> usize {
+    models::ensemble::DEFAULT_COPIES
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0, guard: true, rotations: models::ensemble::DEFAULT_COPIES }
+        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0, guard: true, rotations: default_rotations() }
     }
 }
 
