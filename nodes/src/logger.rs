@@ -65,6 +65,11 @@ pub trait Loggable {
     fn seq(&self) -> u64 {
         self.header().seq
     }
+    /// Which numbering `seq` belongs to, where several publishers share one topic and number
+    /// their messages independently: gaps are counted within a stream, never across.
+    fn seq_stream(&self) -> u8 {
+        0
+    }
 }
 
 /// Counts messages missing from a topic's sequence numbers. A number that goes back means
@@ -205,6 +210,30 @@ impl Loggable for EpisodeEvent {
     fn header(&self) -> &messages::Header {
         &self.header
     }
+    /// The controller numbers its episode events by goal, the camera or replay repeats a
+    /// latched `ContextReady` at 0, and the planner numbers its verdicts by goal request.
+    fn seq_stream(&self) -> u8 {
+        match self.kind {
+            messages::EpisodeEventKind::ContextReady => 1,
+            messages::EpisodeEventKind::GoalUnreachable => 2,
+            _ => 0,
+        }
+    }
+}
+
+/// [`GapCounter`]s of one topic, one per [`Loggable::seq_stream`].
+#[derive(Clone, Debug, Default)]
+pub struct TopicGaps {
+    streams: BTreeMap<u8, GapCounter>,
+}
+
+impl TopicGaps {
+    pub fn see<T: Loggable>(&mut self, m: &T) {
+        self.streams.entry(m.seq_stream()).or_default().see(m.seq());
+    }
+    pub fn missing(&self) -> u64 {
+        self.streams.values().map(|g| g.missing).sum()
+    }
 }
 
 /// An MCAP file being written.
@@ -322,6 +351,22 @@ mod tests {
             g.see(s);
         }
         assert_eq!(g.missing, 2 + 2 + 1);
+    }
+
+    #[test]
+    fn episode_events_of_several_publishers_are_not_gaps_but_a_lost_episode_is() {
+        use messages::EpisodeEventKind::*;
+        let ev = |seq, kind| EpisodeEvent { header: messages::Header { seq, ..Default::default() }, kind, ..Default::default() };
+        // The camera's latched ContextReady (seq 0) and a planner verdict (its own numbering)
+        // interleave with the controller's events, numbered by goal.
+        let mut t = TopicGaps::default();
+        for e in [ev(0, ContextReady), ev(1, Started), ev(0, ContextReady), ev(1, Finished), ev(7, GoalUnreachable), ev(2, Started), ev(0, ContextReady), ev(2, Aborted)] {
+            t.see(&e);
+        }
+        assert_eq!(t.missing(), 0);
+        // Goal 3's two events never arrived.
+        t.see(&ev(4, Started));
+        assert_eq!(t.missing(), 1);
     }
 
     #[test]

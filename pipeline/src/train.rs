@@ -350,6 +350,9 @@ pub fn train(
             return Err(PipelineError::Other(format!("--init {} is already at step {start}; ask for more --steps", init.display())));
         }
     }
+    if start > 0 && paths.metrics().exists() {
+        keep_metrics_through(&paths.metrics(), start)?;
+    }
     let mut csv = std::fs::OpenOptions::new().create(true).append(true).open(paths.metrics()).map_err(io_err(&paths.metrics()))?;
     if csv.metadata().map_err(io_err(&paths.metrics()))?.len() == 0 {
         writeln!(csv, "step,loss,accuracy,lr,elapsed_s,aux_loss").map_err(io_err(&paths.metrics()))?;
@@ -379,6 +382,34 @@ pub fn train(
         }
     }
     Ok(model)
+}
+
+/// Rewrites `metrics.csv` to one row per step up to the resumed checkpoint `step`: a run
+/// killed between checkpoints leaves rows for steps it will train again, and where an earlier
+/// resume already duplicated steps, the later row is the one the checkpoint descends from.
+/// The file is replaced by a rename, so an interruption here loses no rows.
+fn keep_metrics_through(path: &Path, step: usize) -> Result<()> {
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    let mut lines = text.lines();
+    let header = lines.next().unwrap_or("step,loss,accuracy,lr,elapsed_s,aux_loss");
+    let mut rows = std::collections::BTreeMap::new();
+    for (i, line) in lines.enumerate() {
+        let field = line.split(',').next().unwrap_or("");
+        let s: usize = field.parse().map_err(|_| PipelineError::Format { path: path.display().to_string(), msg: format!("line {}: step {field:?} is not a step number", i + 2) })?;
+        if s <= step {
+            rows.insert(s, line);
+        }
+    }
+    let mut out = String::with_capacity(text.len());
+    out.push_str(header);
+    out.push('\n');
+    for line in rows.values() {
+        out.push_str(line);
+        out.push('\n');
+    }
+    let tmp = path.with_extension("csv.tmp");
+    std::fs::write(&tmp, out).map_err(io_err(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io_err(path))
 }
 
 /// The training record of the run in `dir` (its `state.json`).

@@ -40,12 +40,22 @@ fn training_learns_resumes_exactly_and_evaluation_is_deterministic() {
     // Stop at step 20, resume to 40: the same losses as the uninterrupted run.
     let mut l1 = vec![];
     train(&planner, &cfg, &samples, &cache, &tmp.join("resumed"), &dev, Some(20), &mut |_, l, _, _| l1.push(l)).expect("first half");
+    // As if killed after steps 21-22 were logged but before their checkpoint: the resumed
+    // run logs them again, and the CSV keeps one row per step.
+    let metrics = tmp.join("resumed").join("metrics.csv");
+    let mut logged = std::fs::read_to_string(&metrics).expect("metrics");
+    logged.push_str("21,9.99999,0.0000,1.000e-3,1.0,0.00000\n22,9.99999,0.0000,1.000e-3,1.0,0.00000\n");
+    std::fs::write(&metrics, logged).expect("write metrics");
     let mut l2 = vec![];
     let model = train(&planner, &cfg, &samples, &cache, &tmp.join("resumed"), &dev, None, &mut |_, l, _, _| l2.push(l)).expect("resume");
     assert_eq!(l1.len() + l2.len(), losses.len());
     for (a, b) in l1.iter().chain(&l2).zip(&losses) {
         assert!((a - b).abs() < 1e-4, "resumed {a} vs uninterrupted {b}");
     }
+    let csv = std::fs::read_to_string(&metrics).expect("metrics");
+    let steps: Vec<usize> = csv.lines().skip(1).map(|l| l.split(',').next().and_then(|s| s.parse().ok()).expect("step")).collect();
+    assert_eq!(steps, (1..=40).collect::<Vec<_>>(), "one row per step after a resume");
+    assert!(!csv.contains("9.99999"), "the killed run's rows past the checkpoint are dropped");
 
     // A run from trained weights continues their step count with a warm-up of its own.
     let init_cfg = TrainConfig { steps: 50, init: Some(tmp.join("full").join("model.bpk")), keep_every: 10, checkpoint_every: 5, ..cfg.clone() };

@@ -52,11 +52,11 @@ type Drain = Box<dyn FnMut(&Queue, u64) -> anyhow::Result<Counts>>;
 fn recorder<T: Message + Loggable>(ctx: &Context, name: &'static str, ty: &str) -> anyhow::Result<Drain> {
     // A deep queue: samples wait here while the receive loop serves other topics.
     let sub = ctx.subscriber_with_queue::<T>(crate::topic_of(name, ty), Some(256))?;
-    let mut gaps = crate::logger::GapCounter::default();
+    let mut gaps = crate::logger::TopicGaps::default();
     let mut dropped = 0;
     Ok(Box::new(move |q, now| {
         while let Some(m) = sub.try_recv()? {
-            gaps.see(m.header().seq());
+            gaps.see(m.header());
             // Copy out of shared memory at once so that the sample goes back to the publisher.
             let size = std::mem::size_of::<T>() + m.payload().len() * 4;
             if q.bytes.load(Ordering::Acquire) + size > q.budget {
@@ -70,7 +70,7 @@ fn recorder<T: Message + Loggable>(ctx: &Context, name: &'static str, ty: &str) 
                 anyhow::bail!("logger: the writer thread stopped");
             }
         }
-        Ok(Counts { missing: gaps.missing, dropped })
+        Ok(Counts { missing: gaps.missing(), dropped })
     }))
 }
 
