@@ -99,7 +99,7 @@ fn seeds_wire() -> Vec<Vec<u8>> {
     let h = Header { seq: 7, stamp_ns: 123, frame_id: Name32::new("camera_optical") };
     let d = DepthFrameHeader { header: h, intrinsics: CameraIntrinsics { width: 4, height: 2, fx: 2.0, fy: 2.0, cx: 2.0, cy: 1.0 }, world_from_camera: Pose3::planar(1.0, 2.0, 0.6, 0.5) };
     let mut v = vec![encode(&d, &[1.0, 2.0, 0.0, f32::NAN, 3.0, f32::INFINITY, 4.0, 5.0])];
-    v.push(encode(&RobotPose { header: h, world_from_base: Pose3::planar(0.5, -1.0, 0.0, 2.0) }, &[]));
+    v.push(encode(&RobotPose { header: h, world_from_base: Pose3::planar(0.5, -1.0, 0.0, 2.0), command_stamp_ns: 41 }, &[]));
     v.push(encode(&Goal { header: h, goal_id: 9, position_m: [3.0, -4.0] }, &[]));
     if let Ok(c) = ActionChunk::new(h, 3, Pose3::planar(0.0, 0.0, 0.0, 1.0), &[1, 1, 2, 0]) {
         v.push(encode(&c, &[]));

@@ -7,7 +7,8 @@ use crate::types::*;
 use thiserror::Error;
 
 const MAGIC: &[u8; 3] = b"VNT";
-const VERSION: u8 = 1;
+/// 2: `RobotPose` carries `command_stamp_ns`.
+const VERSION: u8 = 2;
 
 #[derive(Debug, Error, PartialEq)]
 pub enum WireError {
@@ -187,11 +188,12 @@ impl WireMessage for RobotPose {
         let mut w = begin(Self::TAG);
         w.header(&self.header);
         w.pose(&self.world_from_base);
+        w.u64(self.command_stamp_ns);
         out.extend_from_slice(&w.0);
     }
     fn read(bytes: &[u8]) -> Result<(Self, Vec<f32>), WireError> {
         let mut r = open(bytes, Self::TAG, Self::NAME)?;
-        let m = Self { header: r.header()?, world_from_base: r.pose()? };
+        let m = Self { header: r.header()?, world_from_base: r.pose()?, command_stamp_ns: r.u64()? };
         r.end()?;
         m.world_from_base.validate()?;
         Ok((m, vec![]))
@@ -346,6 +348,8 @@ mod tests {
         assert_eq!(decode::<ActionChunk>(&encode(&c, &[])).expect("chunk").0.actions(), &[1, 1, 2, 0]);
         let g = Goal { header: h.header, goal_id: 9, position_m: [3.0, -4.0] };
         assert_eq!(decode::<Goal>(&encode(&g, &[])).expect("goal").0, g);
+        let r = RobotPose { header: h.header, world_from_base: Pose3::planar(1.0, 2.0, 0.0, 0.5), command_stamp_ns: 1_765_000_000_123_456_789 };
+        assert_eq!(decode::<RobotPose>(&encode(&r, &[])).expect("pose").0, r);
         let e = EpisodeEvent { kind: EpisodeEventKind::Finished, success: true, spl: 0.9, ..Default::default() };
         assert_eq!(decode::<EpisodeEvent>(&encode(&e, &[])).expect("event").0, e);
         let k = KeyframeEmbeddingHeader { tokens: 2, dim: 3, encoder: Name32::new("patch-cnn-v1"), ..Default::default() };
@@ -404,7 +408,7 @@ mod tests {
                     x as u8
                 })
                 .collect();
-            let mut framed = b"VNT\x01\x01".to_vec();
+            let mut framed = vec![b'V', b'N', b'T', 1, VERSION];
             framed.extend_from_slice(&bytes);
             let _ = decode::<DepthFrameHeader>(&bytes);
             let _ = decode::<DepthFrameHeader>(&framed);

@@ -173,6 +173,10 @@ impl DepthFrameHeader {
 pub struct RobotPose {
     pub header: Header,
     pub world_from_base: Pose3,
+    /// Stamp of the last action command the robot executed (0: none yet). A camera also
+    /// publishes poses of its own while the robot waits, so a controller takes the pose that
+    /// echoes its command for the one its command produced.
+    pub command_stamp_ns: u64,
 }
 
 /// A point goal in the world frame.

@@ -22,7 +22,7 @@ macro_rules! zero_copy {
 
 zero_copy! {
     DepthFrameHeader => "vnt.DepthFrameHeader.v1",
-    RobotPose => "vnt.RobotPose.v1",
+    RobotPose => "vnt.RobotPose.v2",
     Goal => "vnt.Goal.v1",
     ActionChunk => "vnt.ActionChunk.v1",
     KeyframeEmbeddingHeader => "vnt.KeyframeEmbeddingHeader.v1",

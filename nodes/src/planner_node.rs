@@ -29,6 +29,19 @@ pub struct PlannerCore {
     pub rotations: usize,
     /// The query poses of the current goal, for the loop rule.
     loops: Option<(u64, [f64; 2], LoopGuard)>,
+    /// The last request answered by [`PlannerCore::answer`] and its chunk.
+    answered: Option<(Request, Vec<u8>)>,
+    /// Requests answered again from `answered` (for tests and logs).
+    pub repeated_requests: usize,
+}
+
+/// One goal request as the controller numbers it; a retried request repeats all of it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Request {
+    seq: u64,
+    goal_id: u64,
+    goal: [f64; 2],
+    robot: [f64; 3],
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -52,7 +65,7 @@ const SHARED: u64 = 1 << 63;
 impl PlannerCore {
     pub fn new(model: VntPa, dev: Device, tokens: usize) -> Self {
         let dim = model.config.d_token;
-        Self { model, dev, tokens, dim, poses: vec![], features: vec![], frame_seqs: vec![], cached: None, contexts_built: 0, max_goal_distance_m: 10.0, decode_guard: true, rotations: models::ensemble::DEFAULT_COPIES, loops: None }
+        Self { model, dev, tokens, dim, poses: vec![], features: vec![], frame_seqs: vec![], cached: None, contexts_built: 0, max_goal_distance_m: 10.0, decode_guard: true, rotations: models::ensemble::DEFAULT_COPIES, loops: None, answered: None, repeated_requests: 0 }
     }
 
     pub fn context_len(&self) -> usize {
@@ -174,6 +187,23 @@ impl PlannerCore {
         Ok(gc)
     }
 
+    /// [`PlannerCore::plan`] for the goal request numbered `seq`. A request repeated from the
+    /// same pose (the controller retries when a chunk is late or lost) gets the chunk it was
+    /// given before: planning again would count the pose twice in the loop guard and steer
+    /// the rest of the episode away from what the same queries give in `vnt eval`.
+    pub fn answer(&mut self, seq: u64, goal_id: u64, goal: [f64; 2], robot: [f64; 3]) -> Result<Vec<u8>, PlanError> {
+        let req = Request { seq, goal_id, goal, robot };
+        if let Some((r, chunk)) = &self.answered {
+            if *r == req {
+                self.repeated_requests += 1;
+                return Ok(chunk.clone());
+            }
+        }
+        let chunk = self.plan(goal_id, goal, robot)?;
+        self.answered = Some((req, chunk.clone()));
+        Ok(chunk)
+    }
+
     /// The next chunk of H actions (indices of `sim::Action`) from `robot` towards `goal`.
     pub fn plan(&mut self, goal_id: u64, goal: [f64; 2], robot: [f64; 3]) -> Result<Vec<u8>, PlanError> {
         if !goal.iter().all(|v| v.is_finite()) {
@@ -292,6 +322,26 @@ mod tests {
         // A new goal starts a fresh history: the first query is plain greedy again.
         let c = p.plan(2, goal, [0.0, 0.0, 0.0]).expect("plan");
         assert_eq!(c[0], a[0]);
+    }
+
+    #[test]
+    fn a_retried_request_gets_its_chunk_again_without_touching_the_loop_guard() {
+        let setup = || {
+            let mut p = core();
+            p.add_keyframe(1, [0.0, 0.0, 0.0], &vec![0.1; 256 * 32]).expect("keyframe");
+            p
+        };
+        let (goal, robot) = ([3.0, 0.0], [0.0, 0.0, 0.0]);
+        let mut once = setup();
+        let mut retried = PlannerCore { model: once.model.clone(), ..setup() };
+        let first = once.answer(1, 1, goal, robot).expect("plan");
+        assert_eq!(retried.answer(1, 1, goal, robot).expect("plan"), first);
+        assert_eq!(retried.answer(1, 1, goal, robot).expect("retry"), first, "a retry is answered with the same chunk");
+        assert_eq!((retried.repeated_requests, retried.contexts_built), (1, 1));
+        // The next request from the same pose is a revisit for both: the retry was not counted.
+        let next = once.answer(2, 1, goal, robot).expect("plan");
+        assert_eq!(retried.answer(2, 1, goal, robot).expect("plan"), next);
+        assert_ne!(next[0], first[0], "the second request is a revisit under the guard");
     }
 
     #[test]

@@ -17,6 +17,7 @@ pub struct SimCamera {
     seq: u64,
     rng: Rng,
     noise: bool,
+    command_stamp_ns: u64,
 }
 
 /// One rendered observation.
@@ -29,7 +30,7 @@ pub struct Observation {
 impl SimCamera {
     pub fn new(world: World, start: Pose2, camera: CameraConfig, seed: u64, noise: bool) -> Self {
         let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
-        Self { world, nav, renderer: DepthRenderer::new(camera), pose: start, seq: 0, rng: Rng::new(seed), noise }
+        Self { world, nav, renderer: DepthRenderer::new(camera), pose: start, seq: 0, rng: Rng::new(seed), noise, command_stamp_ns: 0 }
     }
 
     pub fn pixels(&self) -> usize {
@@ -48,6 +49,27 @@ impl SimCamera {
         let s = sim::robot::step(&self.nav, self.pose, a);
         self.pose = s.pose;
         s.collided
+    }
+
+    /// Takes an action command stamped `stamp_ns`: whether it is new, and so to be executed,
+    /// rather than the last one again (a controller re-sends a command whose pose it did not
+    /// get). The poses rendered from now on echo the stamp.
+    pub fn command(&mut self, stamp_ns: u64) -> bool {
+        if stamp_ns != 0 && stamp_ns == self.command_stamp_ns {
+            return false;
+        }
+        self.command_stamp_ns = stamp_ns;
+        true
+    }
+
+    /// The stamp of the last command executed (see [`SimCamera::command`]).
+    pub fn command_stamp_ns(&self) -> u64 {
+        self.command_stamp_ns
+    }
+
+    /// Restores the last command's stamp (a restarted camera resuming its state).
+    pub fn resume_command(&mut self, stamp_ns: u64) {
+        self.command_stamp_ns = stamp_ns;
     }
 
     /// The number of the last frame rendered.
@@ -74,7 +96,7 @@ impl SimCamera {
                 world_from_camera,
             },
             pixels_m: img.depth_m,
-            pose: RobotPose { header: messages::Header { frame_id: messages::Name32::new("base_link"), ..h }, world_from_base: pose3(self.pose, 0.0) },
+            pose: RobotPose { header: messages::Header { frame_id: messages::Name32::new("base_link"), ..h }, world_from_base: pose3(self.pose, 0.0), command_stamp_ns: self.command_stamp_ns },
         }
     }
 }
@@ -101,5 +123,11 @@ mod tests {
         let o2 = cam.observe(&Clock::sim(6));
         assert_eq!(o2.depth.header.seq, o.depth.header.seq + 1);
         assert!((o2.pose.world_from_base.yaw() - (0.3 + 30f64.to_radians())).abs() < 1e-9);
+        assert_eq!(o2.pose.command_stamp_ns, 0, "no command yet");
+        // A command's poses echo its stamp; the same command again is not executed twice.
+        assert!(cam.command(77));
+        assert!(!cam.command(77), "a re-sent command is not new");
+        assert_eq!(cam.observe(&Clock::sim(7)).pose.command_stamp_ns, 77);
+        assert!(cam.command(78) && cam.command(0) && cam.command(0), "unstamped commands are always new");
     }
 }

@@ -60,6 +60,7 @@ pub struct ReportArgs {
 }
 
 /// One evaluation: where its results live, the table row it fills, and its `vnt eval` flags.
+#[derive(Clone)]
 struct Row {
     key: String,
     label: String,
@@ -355,6 +356,15 @@ fn curve_section(md: &mut String, curves: &[(String, usize, Row)], load: &dyn Fn
         let legend: Vec<String> = drawn.iter().enumerate().map(|(k, (l, _))| format!("{l} ({})", names[k % names.len()])).collect();
         let _ = writeln!(md, "\n![fig3-from-scratch.png](fig3-from-scratch.png)\n\nSPL (0 to 100%) against the training step, from step {lo} to {hi}: {}; dashed: 80% SPL.", legend.join(", "));
     }
+    // Table I's groups at the largest step every model was evaluated at: the paper's claims
+    // about distance and kappa compared at one training budget.
+    let evaluated = |label: &str, step: usize| curves.iter().any(|c| c.0 == label && c.1 == step && load(&c.2).is_some());
+    let common = curves.iter().map(|c| c.1).filter(|&s| labels.iter().all(|l| evaluated(l, s))).max();
+    if let Some(step) = common.filter(|_| labels.len() > 1) {
+        let rows: Vec<Row> = curves.iter().filter(|c| c.1 == step && load(&c.2).is_some()).map(|c| Row { label: c.0.clone(), ..c.2.clone() }).collect();
+        let _ = writeln!(md, "\n### The same budget for every model: step {step}, by kappa and geodesic distance\n");
+        table(md, &rows, load);
+    }
     Ok(())
 }
 
@@ -485,6 +495,10 @@ mod tests {
         // Only VNT-PA has two evaluated points: it alone is drawn.
         assert!(md.contains("VNT-PA (magenta)") && !md.contains("VNT-TA (blue)"), "{md}");
         assert!(out.join("fig3-from-scratch.png").is_file());
+        // Step 500 is the last one both models were evaluated at: one row per checkpoint.
+        assert!(md.contains("### The same budget for every model: step 500"), "{md}");
+        assert!(md.contains("| VNT-TA | 40.0 | 30.0 |") && md.contains("| VNT-PA | 90.0 | 80.0 |") && md.contains("| VNT-PA | 92.0 | 82.0 |"), "{md}");
+        assert!(!md.contains("| VNT-PA | 60.0 | 50.0 |"), "step 250 is not in the same-budget table: {md}");
         let _ = std::fs::remove_dir_all(&out);
     }
 }

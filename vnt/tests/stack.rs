@@ -260,11 +260,19 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
         .replace("name = \"demo\"", &format!("name = \"{stack}\""))
 
         .replace("\"runs/", &format!("\"{}/", dir.display()))
-        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()));
+        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()))
+        // Goal requests re-sent after 0.1 s: slower plans (every new goal's context) are
+        // retried, as a lost or late chunk would be, and must not change the episodes.
+        .replace("\"--results\"", "\"--goal-retry-s\", \"0.1\", \"--results\"")
+        // The camera repeats its frame whenever 20 ms pass without a message: repeats land
+        // while the controller waits for a plan, and must not be taken for an action's frame.
+        .replace("\"--playback-hz\", \"60\"", "\"--playback-hz\", \"60\", \"--idle-hz\", \"50\"");
     let l = Launched::start(&manifest, &dir);
     let (code, lines) = l.wait(Duration::from_secs(300));
     assert_eq!(code, 0, "{}", lines.join("\n"));
     assert!(lines.iter().any(|l| l.contains("exploration context complete")), "{}", lines.join("\n"));
+    let retried = lines.iter().filter(|l| l.contains("repeated; its chunk sent again")).count();
+    eprintln!("goal requests answered again: {retried}");
     // The logger records every message it was asked for at the demo's rates.
     let report = lines.iter().find(|l| l.contains("missed by sequence number")).unwrap_or_else(|| panic!("no logger report:\n{}", lines.join("\n")));
     let field = |name: &str| report.split(name).nth(1).and_then(|r| r.split(';').next()).map(str::trim).unwrap_or_else(|| panic!("{name} missing: {report}"));
@@ -537,7 +545,7 @@ subscribes = ["perception/embeddings", "robot/pose", "planner/goal", "controller
     let events = ctx.subscriber(topics::EPISODE_EVENTS).expect("events");
     std::thread::sleep(Duration::from_millis(1500)); // let the planner's subscriptions see us
     let h = |seq| Header { seq, stamp_ns: 0, frame_id: Name32::new("map") };
-    pose_pub.publish(&RobotPose { header: h(1), world_from_base: messages::Pose3::planar(0.5, 0.0, 0.0, 0.0) }, &[]).expect("pose");
+    pose_pub.publish(&RobotPose { header: h(1), world_from_base: messages::Pose3::planar(0.5, 0.0, 0.0, 0.0), ..Default::default() }, &[]).expect("pose");
     let send = |p: &mut transport::Publisher<Goal>, seq: u64, id: u64, xy: [f64; 2]| p.publish(&Goal { header: h(seq), goal_id: id, position_m: xy }, &[]).expect("goal");
     send(&mut goal_pub, 1, 1, [f64::NAN, 0.0]);
     send(&mut goal_pub, 2, 2, [30.0, 0.0]);
@@ -689,7 +697,7 @@ subscribes = ["robot/pose", "controller/episodes", "planner/actions", "planner/g
     let h = |seq| Header { seq, stamp_ns: 0, frame_id: Name32::new("map") };
     let p0 = b0.pose(0);
     let mut ask = |seq: u64| {
-        pose_pub.publish(&RobotPose { header: h(seq), world_from_base: messages::Pose3::planar(p0.x, p0.y, 0.0, p0.heading) }, &[]).expect("pose");
+        pose_pub.publish(&RobotPose { header: h(seq), world_from_base: messages::Pose3::planar(p0.x, p0.y, 0.0, p0.heading), ..Default::default() }, &[]).expect("pose");
         goal_pub.publish(&Goal { header: h(seq), goal_id: 1, position_m: [goal.x, goal.y] }, &[]).expect("goal");
     };
     // Before robot B shares anything: outside A's explored area.

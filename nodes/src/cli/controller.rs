@@ -6,7 +6,7 @@ use messages::{topics, ActionChunk, EpisodeEvent, EpisodeEventKind, Goal, Header
 use crate::controller::EpisodeTracker;
 use crate::{pose2, pose3, Common};
 use std::time::{Duration, Instant};
-use transport::{Clock, PublisherOptions, Subscriber};
+use transport::{Clock, Publisher, PublisherOptions, Subscriber};
 
 #[derive(Parser)]
 #[command(about = "Runs PointNav episodes through the stack and scores them")]
@@ -80,6 +80,27 @@ fn wait_pose(sub: &Subscriber<RobotPose>, after_seq: u64, timeout: Duration) -> 
     anyhow::bail!("no robot pose newer than #{after_seq} on {} within {:?}", sub.topic(), timeout)
 }
 
+/// Publishes `cmd` and returns the pose that echoes it (`RobotPose::command_stamp_ns`):
+/// the camera's other frames, published while the controller waited for a plan, predate
+/// it. Re-sent every second without an answer (a camera restarted before executing it never
+/// saw it; the camera runs a command once).
+fn command(publisher: &mut Publisher<ActionChunk>, cmd: &ActionChunk, sub: &Subscriber<RobotPose>, timeout: Duration) -> anyhow::Result<RobotPose> {
+    let t0 = Instant::now();
+    let mut sent: Option<Instant> = None;
+    while t0.elapsed() < timeout {
+        if sent.is_none_or(|s| s.elapsed() >= Duration::from_secs(1)) {
+            publisher.publish(cmd, &[])?;
+            sent = Some(Instant::now());
+        }
+        if let Some(m) = sub.recv_timeout(Duration::from_millis(200))? {
+            if m.header().command_stamp_ns == cmd.header.stamp_ns {
+                return Ok(*m.header());
+            }
+        }
+    }
+    anyhow::bail!("no robot pose answering command {} (stamp {}) on {} within {:?}", cmd.header.seq, cmd.header.stamp_ns, sub.topic(), timeout)
+}
+
 fn run(a: Args) -> anyhow::Result<()> {
     let bags = pipeline::bags::BagSet::load(&a.bags)?;
     let eps = pipeline::bags::EpisodeSet::load(&a.episodes)?;
@@ -125,6 +146,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     eprintln!("controller: context settled ({n_emb} embeddings seen here); running {} episodes of bag {}", episodes.len(), a.bag);
     let mut last_pose_seq = 0u64;
     let mut goal_seq = 0u64;
+    let mut cmd_stamp = 0u64;
     let (mut results, mut paths) = match &a.results {
         Some(p) if crate::restart_count() > 0 && p.exists() => resume(p, &episodes)?,
         _ => (vec![], vec![]),
@@ -135,7 +157,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     for (k, ep) in episodes.iter().enumerate().skip(results.len()) {
         let goal_id = k as u64 + 1;
         let h = Header { seq: goal_id, stamp_ns: clock.now_ns(), frame_id: messages::Name32::new("map") };
-        reset_pub.publish(&RobotPose { header: h, world_from_base: pose3(ep.start, 0.0) }, &[])?;
+        reset_pub.publish(&RobotPose { header: h, world_from_base: pose3(ep.start, 0.0), ..Default::default() }, &[])?;
         // The first pose after the reset is the start.
         let mut pose = loop {
             let p = wait_pose(&poses, last_pose_seq, Duration::from_secs(10))?;
@@ -185,9 +207,10 @@ fn run(a: Args) -> anyhow::Result<()> {
                     called_stop = true;
                     break 'episode;
                 }
-                let cmd = ActionChunk::new(Header { seq: tracker.steps as u64, stamp_ns: clock.now_ns(), ..g.header }, goal_id, pose.world_from_base, &[act])?;
-                act_pub.publish(&cmd, &[])?;
-                pose = wait_pose(&poses, last_pose_seq, Duration::from_secs(10))?;
+                // Stamps are the commands' identity: one wall-clock nanosecond apart at least.
+                cmd_stamp = clock.now_ns().max(cmd_stamp + 1);
+                let cmd = ActionChunk::new(Header { seq: tracker.steps as u64, stamp_ns: cmd_stamp, ..g.header }, goal_id, pose.world_from_base, &[act])?;
+                pose = command(&mut act_pub, &cmd, &poses, Duration::from_secs(10))?;
                 last_pose_seq = pose.header.seq;
                 tracker.moved_to(pose2(&pose.world_from_base));
                 if tracker.out_of_steps() {

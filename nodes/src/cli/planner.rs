@@ -162,7 +162,12 @@ fn run(a: Args) -> anyhow::Result<()> {
             robot = Some(pose);
             let p = &pose.world_from_base;
             let r = [p.position_m[0], p.position_m[1], p.yaw()];
-            match core.plan(g.goal_id, g.position_m, r) {
+            let repeated = core.repeated_requests;
+            let answer = core.answer(g.header.seq, g.goal_id, g.position_m, r);
+            if core.repeated_requests > repeated {
+                eprintln!("planner: goal {}: request {} repeated; its chunk sent again", g.goal_id, g.header.seq);
+            }
+            match answer {
                 Ok(actions) => {
                     let chunk = ActionChunk::new(crate::header(g.header.seq, &clock, "map"), g.goal_id, pose.world_from_base, &actions)?;
                     out.publish(&chunk, &[])?;

@@ -55,6 +55,9 @@ struct RobotState {
     pose: [f64; 3],
     seq: u64,
     playback_frames: usize,
+    /// The last command executed, so that a re-sent one is answered, not run twice.
+    #[serde(default)]
+    command_stamp_ns: u64,
 }
 
 fn load_state(path: &std::path::Path, world: &str, playback_frames: usize) -> anyhow::Result<RobotState> {
@@ -103,6 +106,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     if let Some(s) = &restored {
         cam.teleport(sim::Pose2::new(s.pose[0], s.pose[1], s.pose[2]));
         cam.resume_after(s.seq);
+        cam.resume_command(s.command_stamp_ns);
         eprintln!("sim_camera: restarted; resuming at frame {} from {}", s.seq, a.state_file.as_ref().map(|p| p.display().to_string()).unwrap_or_default());
     }
     let ctx = a.common.context("sim_camera")?;
@@ -128,7 +132,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         depth_pub.publish(&o.depth, &o.pixels_m)?;
         pose_pub.publish(&o.pose, &[])?;
         if let Some(p) = state_file.as_ref().filter(|_| save) {
-            let s = RobotState { world: world_name.clone(), pose: [cam.pose.x, cam.pose.y, cam.pose.heading], seq: cam.seq(), playback_frames: n_playback };
+            let s = RobotState { world: world_name.clone(), pose: [cam.pose.x, cam.pose.y, cam.pose.heading], seq: cam.seq(), playback_frames: n_playback, command_stamp_ns: cam.command_stamp_ns() };
             crate::write_atomic(p, &serde_json::to_vec(&s)?)?;
         }
         Ok(())
@@ -163,9 +167,15 @@ fn run(a: Args) -> anyhow::Result<()> {
         while let Some(m) = actions.try_recv()? {
             let chunk = *m.header();
             chunk.validate().with_context(|| format!("topic {}: invalid action chunk", actions.topic()))?;
-            for &i in chunk.actions() {
-                let act = sim::Action::from_index(i as usize).with_context(|| format!("topic {}: unknown action {i}", actions.topic()))?;
-                cam.execute(act);
+            let acts = chunk.actions().iter().map(|&i| sim::Action::from_index(i as usize).with_context(|| format!("topic {}: unknown action {i}", actions.topic()))).collect::<anyhow::Result<Vec<_>>>()?;
+            if cam.command(chunk.header.stamp_ns) {
+                // One frame per action, as the simulator steps.
+                for &act in &acts {
+                    cam.execute(act);
+                    publish(&mut cam, true)?;
+                }
+            } else {
+                // The last command re-sent: its pose again, not a second execution.
                 publish(&mut cam, true)?;
             }
         }
