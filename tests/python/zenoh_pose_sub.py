@@ -10,11 +10,16 @@ import zenoh
 
 
 def decode_pose(b: bytes):
-    # b"VNT" | tag u8 (2 = RobotPose) | version u8 | header (seq u64, stamp u64, frame 32 B) | pose
+    # b"VNT" | tag u8 (2 = RobotPose) | version u8 (2) | header (seq u64, stamp u64, frame 32 B)
+    # | pose (position 3 f64, orientation xyzw 4 f64) | command_stamp_ns u64
     assert b[:3] == b"VNT", b[:3]
     assert b[3] == 2, f"tag {b[3]}"
+    assert b[4] == 2, f"wire version {b[4]}"
+    assert len(b) == 5 + 48 + 56 + 8, f"{len(b)} bytes"
     seq, stamp = struct.unpack_from("<QQ", b, 5)
     x, y, z, qx, qy, qz, qw = struct.unpack_from("<7d", b, 5 + 16 + 32)
+    # The stamp of the last action command the robot executed (0: none yet).
+    struct.unpack_from("<Q", b, 5 + 48 + 56)
     return seq, stamp, (x, y, z), (qx, qy, qz, qw)
 
 
