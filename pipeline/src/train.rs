@@ -355,7 +355,7 @@ pub fn train(
     }
     let mut csv = std::fs::OpenOptions::new().create(true).append(true).open(paths.metrics()).map_err(io_err(&paths.metrics()))?;
     if csv.metadata().map_err(io_err(&paths.metrics()))?.len() == 0 {
-        writeln!(csv, "step,loss,accuracy,lr,elapsed_s,aux_loss").map_err(io_err(&paths.metrics()))?;
+        writeln!(csv, "{METRICS_HEADER}").map_err(io_err(&paths.metrics()))?;
     }
     let t0 = std::time::Instant::now();
     let (tokens, dim) = (cache.index.tokens, cache.index.dim);
@@ -384,6 +384,9 @@ pub fn train(
     Ok(model)
 }
 
+/// The columns of `metrics.csv`, one row per training step.
+const METRICS_HEADER: &str = "step,loss,accuracy,lr,elapsed_s,aux_loss";
+
 /// Rewrites `metrics.csv` to one row per step up to the resumed checkpoint `step`: a run
 /// killed between checkpoints leaves rows for steps it will train again, and where an earlier
 /// resume already duplicated steps, the later row is the one the checkpoint descends from.
@@ -391,7 +394,7 @@ pub fn train(
 fn keep_metrics_through(path: &Path, step: usize) -> Result<()> {
     let text = std::fs::read_to_string(path).map_err(io_err(path))?;
     let mut lines = text.lines();
-    let header = lines.next().unwrap_or("step,loss,accuracy,lr,elapsed_s,aux_loss");
+    let header = lines.next().unwrap_or(METRICS_HEADER);
     let mut rows = std::collections::BTreeMap::new();
     for (i, line) in lines.enumerate() {
         let field = line.split(',').next().unwrap_or("");

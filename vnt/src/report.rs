@@ -358,10 +358,12 @@ fn curve_section(md: &mut String, curves: &[(String, usize, Row)], load: &dyn Fn
     }
     // Table I's groups at the largest step every model was evaluated at: the paper's claims
     // about distance and kappa compared at one training budget.
-    let evaluated = |label: &str, step: usize| curves.iter().any(|c| c.0 == label && c.1 == step && load(&c.2).is_some());
-    let common = curves.iter().map(|c| c.1).filter(|&s| labels.iter().all(|l| evaluated(l, s))).max();
+    // Each checkpoint's results read once here, not once per (model, step) asked.
+    let done: Vec<&(String, usize, Row)> = curves.iter().filter(|c| load(&c.2).is_some()).collect();
+    let evaluated = |label: &str, step: usize| done.iter().any(|c| c.0 == label && c.1 == step);
+    let common = done.iter().map(|c| c.1).filter(|&s| labels.iter().all(|l| evaluated(l, s))).max();
     if let Some(step) = common.filter(|_| labels.len() > 1) {
-        let rows: Vec<Row> = curves.iter().filter(|c| c.1 == step && load(&c.2).is_some()).map(|c| Row { label: c.0.clone(), ..c.2.clone() }).collect();
+        let rows: Vec<Row> = done.iter().filter(|c| c.1 == step).map(|c| Row { label: c.0.clone(), ..c.2.clone() }).collect();
         let _ = writeln!(md, "\n### The same budget for every model: step {step}, by kappa and geodesic distance\n");
         table(md, &rows, load);
     }
