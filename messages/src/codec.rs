@@ -302,6 +302,8 @@ impl WireMessage for EpisodeEvent {
             2 => EpisodeEventKind::GoalUnreachable,
             3 => EpisodeEventKind::ContextReady,
             4 => EpisodeEventKind::Aborted,
+            5 => EpisodeEventKind::KeyframesSelected,
+            6 => EpisodeEventKind::ContextComplete,
             k => return Err(WireError::Kind(k)),
         };
         let success = r.u8()? != 0;
@@ -352,6 +354,16 @@ mod tests {
         assert_eq!(decode::<RobotPose>(&encode(&r, &[])).expect("pose").0, r);
         let e = EpisodeEvent { kind: EpisodeEventKind::Finished, success: true, spl: 0.9, ..Default::default() };
         assert_eq!(decode::<EpisodeEvent>(&encode(&e, &[])).expect("event").0, e);
+        for kind in [EpisodeEventKind::KeyframesSelected, EpisodeEventKind::ContextComplete] {
+            let m = EpisodeEvent { kind, success: true, steps: 107, ..Default::default() };
+            assert_eq!(decode::<EpisodeEvent>(&encode(&m, &[])).expect("marker").0, m);
+        }
+        // The first kind after the last is an error naming it, not a default.
+        let mut bad = encode(&EpisodeEvent { kind: EpisodeEventKind::ContextComplete, ..Default::default() }, &[]);
+        let at = 5 + 48 + 8;
+        assert_eq!(bad[at], 6);
+        bad[at] = 7;
+        assert!(matches!(decode::<EpisodeEvent>(&bad), Err(WireError::Kind(7))));
         let k = KeyframeEmbeddingHeader { tokens: 2, dim: 3, encoder: Name32::new("patch-cnn-v1"), ..Default::default() };
         let (k2, kp) = decode::<KeyframeEmbeddingHeader>(&encode(&k, &[1.0; 6])).expect("emb");
         assert_eq!((k2.encoder.as_str(), kp.len()), ("patch-cnn-v1", 6));

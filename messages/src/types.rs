@@ -283,6 +283,15 @@ pub enum EpisodeEventKind {
     ContextReady = 3,
     /// The episode ran out of steps or its controller gave up.
     Aborted = 4,
+    /// The keyframe filter has offered every frame of the exploration that `ContextReady`
+    /// announced: `steps` is the number of keyframes it kept among them; `success` is false
+    /// when it missed some of the exploration's frames (the context would not be the one
+    /// the exploration defines). Published by the filter, repeated with `ContextReady`.
+    KeyframesSelected = 5,
+    /// The planner holds every keyframe that `KeyframesSelected` counted: a goal sent now is
+    /// planned with the whole exploration context. `steps`: the keyframes in its context;
+    /// `success` false carries on the filter's "incomplete". Published by the planner.
+    ContextComplete = 6,
 }
 
 /// Start and end of an episode, with its score when it ends (from the simulator's ground truth).

@@ -26,5 +26,5 @@ zero_copy! {
     Goal => "vnt.Goal.v1",
     ActionChunk => "vnt.ActionChunk.v1",
     KeyframeEmbeddingHeader => "vnt.KeyframeEmbeddingHeader.v1",
-    EpisodeEvent => "vnt.EpisodeEvent.v1",
+    EpisodeEvent => "vnt.EpisodeEvent.v2",
 }

@@ -211,11 +211,14 @@ impl Loggable for EpisodeEvent {
         &self.header
     }
     /// The controller numbers its episode events by goal, the camera or replay repeats a
-    /// latched `ContextReady` at 0, and the planner numbers its verdicts by goal request.
+    /// latched `ContextReady` at 0 (the filter's and the planner's context markers follow it,
+    /// each at 0), and the planner numbers its verdicts by goal request.
     fn seq_stream(&self) -> u8 {
         match self.kind {
             messages::EpisodeEventKind::ContextReady => 1,
             messages::EpisodeEventKind::GoalUnreachable => 2,
+            messages::EpisodeEventKind::KeyframesSelected => 3,
+            messages::EpisodeEventKind::ContextComplete => 4,
             _ => 0,
         }
     }
@@ -360,7 +363,7 @@ mod tests {
         // The camera's latched ContextReady (seq 0) and a planner verdict (its own numbering)
         // interleave with the controller's events, numbered by goal.
         let mut t = TopicGaps::default();
-        for e in [ev(0, ContextReady), ev(1, Started), ev(0, ContextReady), ev(1, Finished), ev(7, GoalUnreachable), ev(2, Started), ev(0, ContextReady), ev(2, Aborted)] {
+        for e in [ev(0, ContextReady), ev(1, Started), ev(0, ContextReady), ev(1, Finished), ev(7, GoalUnreachable), ev(2, Started), ev(0, ContextReady), ev(0, KeyframesSelected), ev(0, ContextComplete), ev(2, Aborted), ev(0, KeyframesSelected)] {
             t.see(&e);
         }
         assert_eq!(t.missing(), 0);

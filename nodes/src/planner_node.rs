@@ -72,6 +72,11 @@ impl PlannerCore {
         self.poses.len()
     }
 
+    /// This robot's keyframes of its exploration, camera frames `1..=last_seq`.
+    pub fn exploration_len(&self, last_seq: u64) -> usize {
+        self.frame_seqs.iter().filter(|&&s| s & SHARED == 0 && s <= last_seq).count()
+    }
+
     /// Keyframes that came from other robots.
     pub fn shared_len(&self) -> usize {
         self.frame_seqs.iter().filter(|&&s| s & SHARED != 0).count()

@@ -33,10 +33,20 @@ def main() -> int:
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps([a.connect]))
-    session = zenoh.open(conf)
+    t0 = time.time()
+    # The bridge may still be starting: a client retries until it listens (zenoh.open in
+    # client mode fails at once when no endpoint answers).
+    while True:
+        try:
+            session = zenoh.open(conf)
+            break
+        except zenoh.ZError as e:
+            if time.time() - t0 > a.timeout:
+                print(f"zenoh (python): {a.connect} did not answer within {a.timeout} s: {e}", file=sys.stderr)
+                return 1
+            time.sleep(0.2)
     sub = session.declare_subscriber(f"vnt/{a.stack}/robot/pose")
     got = []
-    t0 = time.time()
     while len(got) < a.count and time.time() - t0 < a.timeout:
         s = sub.try_recv()
         if s is None:

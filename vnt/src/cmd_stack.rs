@@ -135,6 +135,7 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
     let mut counts = [0u64; 4];
     let mut last_tick = Instant::now();
     let (mut last_pose, mut last_event, mut last_preview) = (None, None, None);
+    let mut latched: Vec<(messages::EpisodeEventKind, u32, bool)> = vec![];
     loop {
         if a.seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s) {
             break;
@@ -172,9 +173,13 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
             if e.kind == messages::EpisodeEventKind::Started {
                 path_m = 0.0;
             }
-            // The camera repeats "context ready" for late joiners: say it once.
-            if e.kind == messages::EpisodeEventKind::ContextReady && last_event.is_some_and(|l: messages::EpisodeEvent| l.kind == e.kind && l.steps == e.steps) {
-                continue;
+            // The context markers are repeated for late joiners: say each once.
+            use messages::EpisodeEventKind::{ContextComplete, ContextReady, KeyframesSelected};
+            if matches!(e.kind, ContextReady | KeyframesSelected | ContextComplete) {
+                if latched.contains(&(e.kind, e.steps, e.success)) {
+                    continue;
+                }
+                latched.push((e.kind, e.steps, e.success));
             }
             println!("episode {}: {:?} success={} steps={} spl={:.3} path={:.2} m", e.goal_id, e.kind, e.success, e.steps, e.spl, path_m);
             last_event = Some(e);

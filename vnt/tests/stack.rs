@@ -270,7 +270,13 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
     let l = Launched::start(&manifest, &dir);
     let (code, lines) = l.wait(Duration::from_secs(300));
     assert_eq!(code, 0, "{}", lines.join("\n"));
-    assert!(lines.iter().any(|l| l.contains("exploration context complete")), "{}", lines.join("\n"));
+    // The context markers: the filter kept exactly the offline pipeline's keyframes of the
+    // exploration, and the planner held all of them before the first goal.
+    let bags = pipeline::bags::BagSet::load(&repo().join("data/val_bags_v1.json")).expect("bags");
+    let (offline, n_frames) = (bags.bags[0].keyframes.len(), bags.bags[0].poses.len());
+    let want = format!("keyframe_filter: exploration of {n_frames} frames complete: {offline} keyframes");
+    assert!(lines.iter().any(|l| l.contains(&want)), "no \"{want}\":\n{}", lines.join("\n"));
+    assert!(lines.iter().any(|l| l.contains(&format!("controller: context complete ({offline} keyframes"))), "{}", lines.join("\n"));
     let retried = lines.iter().filter(|l| l.contains("repeated; its chunk sent again")).count();
     eprintln!("goal requests answered again: {retried}");
     // The logger records every message it was asked for at the demo's rates.
@@ -286,7 +292,6 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
     assert_eq!(stack_eps.len(), 3);
 
     // The same three episodes in process, from a feature cache of the same bag.
-    let bags = pipeline::bags::BagSet::load(&repo().join("data/val_bags_v1.json")).expect("bags");
     let eps = pipeline::bags::EpisodeSet::load(&repo().join("data/val_episodes_v1.json")).expect("episodes");
     let sub = pipeline::bags::BagSet { bags: vec![bags.bags[0].clone()], ..bags.clone() };
     let chosen: Vec<sim::Episode> = eps.episodes.iter().filter(|e| e.bag == 0).take(3).map(|e| sim::Episode { bag: 0, ..e.clone() }).collect();
@@ -323,7 +328,7 @@ fn a_replayed_tum_sequence_builds_the_planners_context() {
         .replace("runs/tum-val0", &seq.display().to_string())
         .replace("runs/replay.mcap", &dir.join("replay.mcap").display().to_string());
     let mut l = Launched::start(&manifest, &dir);
-    let line = l.expect_line("exploration context complete", Duration::from_secs(120));
+    let line = l.expect_line("planner: context complete: ", Duration::from_secs(120));
     let n: usize = line.split("complete: ").nth(1).and_then(|s| s.split(' ').next()).and_then(|s| s.parse().ok()).expect("keyframe count");
     let bags = pipeline::bags::BagSet::load(&repo().join("data/val_bags_v1.json")).expect("bags");
     let offline = bags.bags[0].keyframes.len();
@@ -413,7 +418,7 @@ fn every_node_killed_or_hung_mid_episode_is_restarted_and_the_episodes_finish() 
         .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()));
     assert!(manifest.contains("watchdog_s = 5.0") && manifest.contains("--state-file") && manifest.contains("--context-file"), "the demo manifest is set up for recovery");
     let mut l = Launched::start(&manifest, &dir);
-    l.expect_line("context settled", Duration::from_secs(180));
+    l.expect_line("controller: context complete", Duration::from_secs(180));
     std::thread::sleep(Duration::from_millis(500));
     let mut restart_s = vec![];
     for node in ["keyframe_filter", "encoder", "logger", "bridge", "sim_camera", "planner", "controller"] {
@@ -636,8 +641,8 @@ external = ["camera/depth"]
 name = "kf"
 cmd = "{VNT}"
 args = ["node", "keyframe_filter"]
-publishes = ["perception/keyframes"]
-subscribes = ["camera/depth"]
+publishes = ["perception/keyframes", "controller/episodes"]
+subscribes = ["camera/depth", "controller/episodes"]
 after = ["enc"]
 
 [[node]]

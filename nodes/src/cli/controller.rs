@@ -29,10 +29,12 @@ struct Args {
     /// Actions executed per planner query (paper: h = 4).
     #[arg(long, default_value_t = 4)]
     execute: usize,
-    /// Wait for the camera's "context ready" event before the first episode.
+    /// Wait until the planner holds the whole exploration context (its `ContextComplete`
+    /// event) before the first episode.
     #[arg(long)]
     wait_context: bool,
-    /// Quiet time on the embeddings topic that counts as "context complete" (s).
+    /// Without --wait-context: quiet time on the embeddings topic that counts as "context
+    /// complete" (s).
     #[arg(long, default_value_t = 1.0)]
     settle_s: f64,
     /// Write the results (JSON) here, after every episode. A restarted controller
@@ -123,32 +125,52 @@ fn run(a: Args) -> anyhow::Result<()> {
     let events = ctx.subscriber::<EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
     let embeddings = ctx.subscriber::<messages::KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
     let clock = Clock::Wall;
-    if a.wait_context {
+    // A results file at first start is an earlier launch's: this run's restarts must not
+    // resume from it.
+    if let Some(p) = a.results.as_ref().filter(|p| crate::restart_count() == 0 && p.exists()) {
+        std::fs::remove_file(p).with_context(|| format!("removing the earlier run's {}", p.display()))?;
+    }
+    // A restarted controller whose predecessor saw the context complete (it wrote its results
+    // file then) goes on with the episodes.
+    let resumed = crate::restart_count() > 0 && a.results.as_ref().is_some_and(|p| p.exists());
+    if a.wait_context && !resumed {
+        // The camera announces the exploration (`ContextReady`), the keyframe filter counts
+        // its keyframes once it has seen all of its frames (`KeyframesSelected`) and the
+        // planner says when it holds every one of them (`ContextComplete`): no timing rule
+        // decides what context the first goal is planned with.
         let t0 = Instant::now();
-        loop {
-            anyhow::ensure!(t0.elapsed() < Duration::from_secs(600), "no context-ready event on {} within 600 s", events.topic());
+        let held = loop {
+            anyhow::ensure!(t0.elapsed() < Duration::from_secs(600), "no context-complete event on {} within 600 s: the camera announces the exploration, the keyframe filter counts its keyframes, the planner says when it holds them all", events.topic());
             if let Some(m) = events.recv_timeout(Duration::from_millis(500))? {
-                if m.header().kind == EpisodeEventKind::ContextReady {
-                    break;
+                let e = *m.header();
+                if e.kind == EpisodeEventKind::ContextComplete {
+                    anyhow::ensure!(e.success, "topic {}: the keyframe filter missed frames of the exploration, so the planner's context ({} keyframes) is not the exploration's (see the filter's log)", events.topic(), e.steps);
+                    break e.steps;
                 }
             }
+        };
+        eprintln!("controller: context complete ({held} keyframes in the planner's context); running {} episodes of bag {}", episodes.len(), a.bag);
+        if let Some(p) = &a.results {
+            save_results(p, &[], &[], a.bag)?;
         }
-    }
-    // The context is complete once the embeddings stop arriving.
-    let mut quiet = Instant::now();
-    let mut n_emb = 0usize;
-    while quiet.elapsed() < Duration::from_secs_f64(a.settle_s) {
-        if embeddings.recv_timeout(Duration::from_millis(100))?.is_some() {
-            n_emb += 1;
-            quiet = Instant::now();
+    } else if !resumed {
+        // No exploration to wait for (a live sensor): the context is taken as complete once
+        // the embeddings stop arriving.
+        let mut quiet = Instant::now();
+        let mut n_emb = 0usize;
+        while quiet.elapsed() < Duration::from_secs_f64(a.settle_s) {
+            if embeddings.recv_timeout(Duration::from_millis(100))?.is_some() {
+                n_emb += 1;
+                quiet = Instant::now();
+            }
         }
+        eprintln!("controller: context settled ({n_emb} embeddings seen here); running {} episodes of bag {}", episodes.len(), a.bag);
     }
-    eprintln!("controller: context settled ({n_emb} embeddings seen here); running {} episodes of bag {}", episodes.len(), a.bag);
     let mut last_pose_seq = 0u64;
     let mut goal_seq = 0u64;
     let mut cmd_stamp = 0u64;
     let (mut results, mut paths) = match &a.results {
-        Some(p) if crate::restart_count() > 0 && p.exists() => resume(p, &episodes)?,
+        Some(p) if resumed => resume(p, &episodes)?,
         _ => (vec![], vec![]),
     };
     if !results.is_empty() {

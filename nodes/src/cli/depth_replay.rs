@@ -67,9 +67,10 @@ fn run(a: Args) -> anyhow::Result<()> {
     }
     eprintln!("depth_replay: played {} frames of {}", frames.len(), a.sequence.display());
     let ev = EpisodeEvent { header: crate::header(0, &clock, "map"), kind: EpisodeEventKind::ContextReady, steps: frames.len() as u32, ..Default::default() };
-    events.publish(&ev, &[])?;
-    // Stay up (a driver would keep streaming) until the stack stops.
+    // Stay up (a driver would keep streaming) until the stack stops, repeating the event
+    // once a second (latched: a node that starts or restarts later hears it).
     loop {
+        events.publish(&ev, &[])?;
         ctx.sleep(Duration::from_secs(1))?;
     }
 }

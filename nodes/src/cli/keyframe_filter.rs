@@ -2,8 +2,8 @@
 
 use anyhow::Context as _;
 use clap::Parser;
-use messages::{topics, DepthFrameHeader};
-use crate::keyframe_node::KeyframeStage;
+use messages::{topics, DepthFrameHeader, EpisodeEvent, EpisodeEventKind};
+use crate::keyframe_node::{Exploration, KeyframeStage};
 use crate::Common;
 use std::time::Duration;
 use transport::PublisherOptions;
@@ -19,6 +19,11 @@ struct Args {
     /// Largest frame in pixels.
     #[arg(long, default_value_t = 640 * 480)]
     max_pixels: usize,
+    /// Depth frames queued for this filter (at most 256). Every frame of an exploration must
+    /// reach it for the context to be the exploration's, so the default is deep: 4 s of a
+    /// 60 Hz playback while the filter is starved of CPU.
+    #[arg(long, default_value_t = 256)]
+    queue: usize,
 }
 
 /// Runs the node with command-line `args` (the first is the program name).
@@ -29,9 +34,14 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
 
 fn run(a: Args) -> anyhow::Result<()> {
     let ctx = a.common.context("keyframe_filter")?;
-    let frames = ctx.subscriber::<DepthFrameHeader>(a.common.topic(topics::DEPTH)?)?;
+    let frames = ctx.subscriber_with_queue::<DepthFrameHeader>(a.common.topic(topics::DEPTH)?, Some(a.queue))?;
+    let events = ctx.subscriber::<EpisodeEvent>(a.common.topic(topics::EPISODE_EVENTS)?)?;
     let mut out = ctx.publisher(a.common.topic(topics::KEYFRAMES)?, PublisherOptions { max_payload: a.max_pixels })?;
+    let mut markers = ctx.publisher(a.common.topic(topics::EPISODE_EVENTS)?, PublisherOptions::default())?;
     let mut stage = KeyframeStage::new(perception::keyframe::KeyframeConfig { eta: a.eta, ..Default::default() });
+    // The exploration the camera announced, its frames `1..=n`, until the filter has answered it.
+    let mut announced: Option<u64> = None;
+    let mut reported: Option<Exploration> = None;
     loop {
         ctx.wait(Duration::from_secs(1))?;
         while let Some(m) = frames.try_recv()? {
@@ -45,5 +55,35 @@ fn run(a: Args) -> anyhow::Result<()> {
                 Err(e) => eprintln!("keyframe_filter: topic {}: frame {} skipped: {e}", frames.topic(), h.header.seq),
             }
         }
+        // Every keyframe of the exploration is published before the marker that counts them.
+        while let Some(m) = events.try_recv()? {
+            if m.header().kind == EpisodeEventKind::ContextReady {
+                announced = Some(m.header().steps as u64);
+            }
+        }
+        let Some(n) = announced else { continue };
+        let state = stage.exploration(n);
+        let (keyframes, complete) = match state {
+            Exploration::Pending => continue,
+            // A filter restarted after the exploration: the planner kept its context.
+            Exploration::Before => {
+                announced = None;
+                continue;
+            }
+            Exploration::Complete { keyframes } => (keyframes, true),
+            Exploration::Incomplete { keyframes, .. } => (keyframes, false),
+        };
+        if reported != Some(state) {
+            match state {
+                Exploration::Incomplete { in_order, .. } => eprintln!("keyframe_filter: exploration of {n} frames INCOMPLETE: frames after {in_order} were missed (topic {}); {keyframes} keyframes", frames.topic()),
+                _ => eprintln!("keyframe_filter: exploration of {n} frames complete: {keyframes} keyframes"),
+            }
+            reported = Some(state);
+        }
+        // Answered once per `ContextReady` heard: the camera repeats it while idle, so the
+        // marker is latched the same way for nodes that start later.
+        let ev = EpisodeEvent { header: crate::header(0, &transport::Clock::Wall, "map"), kind: EpisodeEventKind::KeyframesSelected, steps: keyframes, success: complete, ..Default::default() };
+        markers.publish(&ev, &[])?;
+        announced = None;
     }
 }

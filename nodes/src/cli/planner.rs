@@ -88,6 +88,10 @@ fn run(a: Args) -> anyhow::Result<()> {
     // stream in (the 1 s wait bounds what a crash can lose), and at once when it is complete.
     let mut dirty = false;
     let mut saved_at = std::time::Instant::now();
+    let mut selected: Option<messages::EpisodeEvent> = None;
+    // The exploration's frames `1..=n` (known also with --robot-views, which keeps later ones).
+    let mut exploration_frames: Option<u64> = exploration_end;
+    let mut announced_complete = false;
     loop {
         ctx.wait(Duration::from_secs(1))?;
         // Context first, so a goal is planned with every keyframe that arrived before it.
@@ -123,14 +127,34 @@ fn run(a: Args) -> anyhow::Result<()> {
         }
         while let Some(m) = events.try_recv()? {
             let e = *m.header();
+            if e.kind == messages::EpisodeEventKind::KeyframesSelected {
+                selected = Some(e);
+            }
+            if e.kind == messages::EpisodeEventKind::ContextReady {
+                exploration_frames = Some(e.steps as u64);
+            }
             // The camera repeats the event (a restarted controller must hear it too).
             if e.kind == messages::EpisodeEventKind::ContextReady && !a.robot_views && exploration_end != Some(e.steps as u64) {
                 // The camera numbers its frames from 1; the exploration was frames 1..=steps.
                 exploration_end = Some(e.steps as u64);
                 let dropped = core.keep_frames_up_to(e.steps as u64);
-                eprintln!("planner: exploration context complete: {} keyframes ({dropped} later views dropped)", core.context_len());
+                eprintln!("planner: exploration of {} frames announced: {} keyframes so far ({dropped} later views dropped)", e.steps, core.context_len());
                 complete = true;
                 dirty = true;
+            }
+        }
+        // The filter counted the exploration's keyframes; once all of them are here (the
+        // encoder's lag), say so: the controller sends no goal before.
+        if let (Some(sel), Some(end)) = (selected, exploration_frames) {
+            let held = core.exploration_len(end);
+            if held >= sel.steps as usize || !sel.success {
+                let ev = messages::EpisodeEvent { header: crate::header(0, &clock, "map"), kind: messages::EpisodeEventKind::ContextComplete, steps: held as u32, success: sel.success, ..Default::default() };
+                verdicts.publish(&ev, &[])?;
+                if !announced_complete {
+                    eprintln!("planner: context complete: {held} keyframes of the exploration's {} (the filter's count{})", sel.steps, if sel.success { "" } else { "; the filter missed frames" });
+                    announced_complete = true;
+                }
+                selected = None;
             }
         }
         dirty |= core.context_len() != before;
