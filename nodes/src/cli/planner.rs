@@ -151,7 +151,10 @@ fn run(a: Args) -> anyhow::Result<()> {
                 let ev = messages::EpisodeEvent { header: crate::header(0, &clock, "map"), kind: messages::EpisodeEventKind::ContextComplete, steps: held as u32, success: sel.success, ..Default::default() };
                 verdicts.publish(&ev, &[])?;
                 if !announced_complete {
-                    eprintln!("planner: context complete: {held} keyframes of the exploration's {} (the filter's count{})", sel.steps, if sel.success { "" } else { "; the filter missed frames" });
+                    match sel.success {
+                        true => eprintln!("planner: context complete: {held} keyframes of the exploration's {} (the filter's count)", sel.steps),
+                        false => eprintln!("planner: context INCOMPLETE: the keyframe filter missed frames of the exploration; {held} keyframes held"),
+                    }
                     announced_complete = true;
                 }
                 selected = None;

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Rewrites report/REPORT.md from the evaluations under report/runs/ (each row's results.json).
+# Pass --run to evaluate the rows whose results are missing and whose weights exist
+# (`vnt eval` with the row's arguments into report/runs/KEY).
+# Fig. 3 (the shipped lineage's late legs) and the from-scratch curves name the checkpoints
+# that `vnt train --keep-every` writes under runs/ (see README, Training).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+VNT="${VNT:-${CARGO_TARGET_DIR:-$HOME/.cache/vnt-target}/debug/vnt}"
+args=(report --subset 300 --pixel-stride 2 --curve-limit 300)
+for s in 18000 18500 19000 19500 20000 20500 21000; do
+  args+=(--checkpoint "$s=runs/rv-d3/model-$s.bpk")
+done
+# The leg's last checkpoint (before averaging), kept apart from the shipped average.
+args+=(--checkpoint "21250=runs/shipped-21250.bpk")
+for s in 21500 22000 22500 23000 23500 24000; do
+  args+=(--checkpoint "$s=runs/rv-d4/model-$s.bpk")
+done
+args+=(--checkpoint "24250=runs/rv-d4/model.bpk")
+# From scratch, the first-leg command with --keep-every 250 (README, Training), seed 0.
+for m in "VNT-PA:pa" "VNT-TA:ta" "VNT-PF:pf" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
+  label="${m%%:*}"; run="${m##*:}"
+  for s in 250 500 750 1000 1500 2000 2500 3000; do
+    w="runs/fs-$run-s0/model-$s.bpk"
+    if [ -e "$w" ] || [ -e "report/runs/curve-runs-fs-$run-s0-model-$s-first300/results.json" ]; then
+      args+=(--curve "$label:$s=$w")
+    fi
+  done
+done
+exec "$VNT" "${args[@]}" "$@"
