@@ -20,7 +20,7 @@ args+=(--checkpoint "24250=runs/rv-d4/model.bpk")
 # From scratch, the first-leg command with --keep-every 250 (README, Training), seed 0.
 for m in "VNT-PA:pa" "VNT-TA:ta" "VNT-PF:pf" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
   label="${m%%:*}"; run="${m##*:}"
-  for s in 250 500 750 1000 1500 2000 2500 3000; do
+  for s in 500 750 1000 1250 1500 1750 2000 2250 2500 2750 3000; do
     w="runs/fs-$run-s0/model-$s.bpk"
     if [ -e "$w" ] || [ -e "report/runs/curve-runs-fs-$run-s0-model-$s-first300/results.json" ]; then
       args+=(--curve "$label:$s=$w")
