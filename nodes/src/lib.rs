@@ -5,9 +5,9 @@
 //! | binary            | subscribes                                   | publishes                          |
 //! |-------------------|----------------------------------------------|------------------------------------|
 //! | `sim_camera`      | `robot/action`, `robot/reset`                | `camera/depth`, `robot/pose`, `controller/episodes` (context ready) |
-//! | `keyframe_filter` | `camera/depth`                               | `perception/keyframes`             |
+//! | `keyframe_filter` | `camera/depth`, `controller/episodes`        | `perception/keyframes`, `controller/episodes` (keyframes selected) |
 //! | `encoder`         | `perception/keyframes`                       | `perception/embeddings`            |
-//! | `planner`         | `perception/embeddings`, `robot/pose`, `planner/goal` | `planner/actions`         |
+//! | `planner`         | `perception/embeddings`, `robot/pose`, `planner/goal`, `controller/episodes` | `planner/actions`, `controller/episodes` (context complete, unreachable goals) |
 //! | `controller`      | `planner/actions`, `robot/pose`, `controller/episodes` | `planner/goal`, `robot/action`, `robot/reset`, `controller/episodes` |
 //! | `logger`          | any                                          | an MCAP file                       |
 //! | `bridge`          | any (iceoryx2 side)                          | the same topics on zenoh           |
