@@ -7,7 +7,6 @@ use perception::keyframe::{KeyframeConfig, KeyframeError, KeyframeFilter};
 pub struct KeyframeStage {
     filter: KeyframeFilter,
     pub offered: u64,
-    pub kept: u64,
     /// Frame numbers of the kept frames, in order.
     kept_seqs: Vec<u64>,
     /// Every frame `1..=in_order` was offered, in order (the camera numbers its frames from 1).
@@ -35,7 +34,12 @@ pub enum Exploration {
 
 impl KeyframeStage {
     pub fn new(config: KeyframeConfig) -> Self {
-        Self { filter: KeyframeFilter::new(config), offered: 0, kept: 0, kept_seqs: vec![], in_order: 0, last_seq: 0, first_seq: None }
+        Self { filter: KeyframeFilter::new(config), offered: 0, kept_seqs: vec![], in_order: 0, last_seq: 0, first_seq: None }
+    }
+
+    /// Frames kept so far.
+    pub fn kept(&self) -> u64 {
+        self.kept_seqs.len() as u64
     }
 
     /// Whether the keyframe set of frames `1..=last_frame` is final, and how large it is.
@@ -45,13 +49,10 @@ impl KeyframeStage {
             Exploration::Before
         } else if self.in_order >= last_frame {
             Exploration::Complete { keyframes }
-        } else if self.last_seq < last_frame {
-            // Frames still to come may close the sequence; once it is broken it stays broken.
-            if self.in_order == self.last_seq {
-                Exploration::Pending
-            } else {
-                Exploration::Incomplete { in_order: self.in_order, keyframes }
-            }
+        } else if self.in_order == self.last_seq {
+            // No gap yet and the last frame still to come. Once the sequence is broken it
+            // stays broken.
+            Exploration::Pending
         } else {
             Exploration::Incomplete { in_order: self.in_order, keyframes }
         }
@@ -64,7 +65,6 @@ impl KeyframeStage {
         let seq = h.header.seq;
         let d = self.filter.offer(seq, &k, depth_m, [p.position_m[0], p.position_m[1], p.position_m[2], p.yaw()])?;
         self.offered += 1;
-        self.kept += d.keep as u64;
         if d.keep {
             self.kept_seqs.push(seq);
         }
@@ -82,11 +82,15 @@ mod tests {
     use super::*;
     use crate::sim_camera::SimCamera;
 
+    fn val_bags() -> pipeline::bags::BagSet {
+        pipeline::bags::BagSet::load(&std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("../data/val_bags_v1.json")).expect("val bags")
+    }
+
     /// Streaming the frames of a recorded exploration through the node's stage keeps exactly
     /// the keyframes the offline pipeline stored with the validation bags.
     #[test]
     fn the_stream_stage_keeps_the_offline_keyframes_of_a_validation_bag() {
-        let bags = pipeline::bags::BagSet::load(&std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("../data/val_bags_v1.json")).expect("val bags");
+        let bags = val_bags();
         let bag = &bags.bags[0];
         let mut cam = SimCamera::new(bags.world(bag.world_index), bag.pose(0), sim::CameraConfig::default(), 0, false);
         let mut stage = KeyframeStage::new(KeyframeConfig::default());
@@ -100,7 +104,7 @@ mod tests {
             }
         }
         assert_eq!(kept, bag.keyframes);
-        assert_eq!((stage.offered as usize, stage.kept as usize), (bag.poses.len(), bag.keyframes.len()));
+        assert_eq!((stage.offered as usize, stage.kept() as usize), (bag.poses.len(), bag.keyframes.len()));
         let n = bag.poses.len() as u64;
         assert_eq!(stage.exploration(n), Exploration::Complete { keyframes: bag.keyframes.len() as u32 });
         assert_eq!(stage.exploration(n + 1), Exploration::Pending);
@@ -115,7 +119,7 @@ mod tests {
     /// played before the filter started, is reported, never taken for a complete context.
     #[test]
     fn a_missed_exploration_frame_makes_the_exploration_incomplete() {
-        let bags = pipeline::bags::BagSet::load(&std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("../data/val_bags_v1.json")).expect("val bags");
+        let bags = val_bags();
         let bag = &bags.bags[0];
         let clock = transport::Clock::sim(0);
         let run = |skip: Option<usize>, from: usize| {

@@ -127,20 +127,22 @@ fn run(a: Args) -> anyhow::Result<()> {
         }
         while let Some(m) = events.try_recv()? {
             let e = *m.header();
-            if e.kind == messages::EpisodeEventKind::KeyframesSelected {
-                selected = Some(e);
-            }
-            if e.kind == messages::EpisodeEventKind::ContextReady {
-                exploration_frames = Some(e.steps as u64);
-            }
-            // The camera repeats the event (a restarted controller must hear it too).
-            if e.kind == messages::EpisodeEventKind::ContextReady && !a.robot_views && exploration_end != Some(e.steps as u64) {
-                // The camera numbers its frames from 1; the exploration was frames 1..=steps.
-                exploration_end = Some(e.steps as u64);
-                let dropped = core.keep_frames_up_to(e.steps as u64);
-                eprintln!("planner: exploration of {} frames announced: {} keyframes so far ({dropped} later views dropped)", e.steps, core.context_len());
-                complete = true;
-                dirty = true;
+            match e.kind {
+                messages::EpisodeEventKind::KeyframesSelected => selected = Some(e),
+                messages::EpisodeEventKind::ContextReady => {
+                    // The camera numbers its frames from 1; the exploration was frames 1..=steps.
+                    let n = e.steps as u64;
+                    exploration_frames = Some(n);
+                    // The camera repeats the event (a restarted controller must hear it too).
+                    if !a.robot_views && exploration_end != Some(n) {
+                        exploration_end = Some(n);
+                        let dropped = core.keep_frames_up_to(n);
+                        eprintln!("planner: exploration of {n} frames announced: {} keyframes so far ({dropped} later views dropped)", core.context_len());
+                        complete = true;
+                        dirty = true;
+                    }
+                }
+                _ => {}
             }
         }
         // The filter counted the exploration's keyframes; once all of them are here (the
