@@ -295,6 +295,14 @@ pub struct AuxTargets {
     pub scan_weight: Tensor<2>,
 }
 
+/// The auxiliary losses of [`VntPa::aux_terms`]; `None` where the planner lacks the head.
+#[derive(Clone, Debug)]
+pub struct AuxTerms {
+    pub map: Option<Tensor<1>>,
+    pub query: Option<Tensor<1>>,
+    pub scan: Option<Tensor<1>>,
+}
+
 /// The goal-aware context, reusable for every query of the same (context, goal).
 #[derive(Clone, Debug)]
 pub struct GoalContext {
@@ -714,24 +722,32 @@ impl VntPa {
     /// for padding and unreachable keyframes) and from every query read-out. Scan: mean
     /// squared error of the query's free distances / 3 m along the scan rays.
     pub fn aux_loss(&self, gc: &GoalContext, z: &Tensor<3>, aux: &AuxTargets) -> Option<Tensor<1>> {
-        let mut terms = vec![];
+        let t = self.aux_terms(gc, z, aux);
+        [t.map, t.query, t.scan].into_iter().flatten().reduce(|a, b| a + b)
+    }
+
+    /// The terms of [`VntPa::aux_loss`] apart, each a weighted mean over its own targets
+    /// (divided by its weights' sum, at least 1): a data-parallel step rescales each term of a
+    /// part of the batch by that part's share of the weights.
+    pub fn aux_terms(&self, gc: &GoalContext, z: &Tensor<3>, aux: &AuxTargets) -> AuxTerms {
+        let mut terms = AuxTerms { map: None, query: None, scan: None };
         // A recurrent state is one token: no per-keyframe tokens to regress from.
         if let (Some(am), Some(aq), false) = (self.aux_map.as_ref(), self.aux_query.as_ref(), self.config.arch.recurrent()) {
             let [b, n1, _] = gc.memory.dims();
             let pm = am.forward(gc.memory.clone()).reshape([b, n1]).narrow(1, 1, n1 - 1);
-            terms.push(((pm - aux.map.clone()).square() * aux.map_weight.clone()).sum() / aux.map_weight.clone().sum().clamp_min(1.0));
+            terms.map = Some(((pm - aux.map.clone()).square() * aux.map_weight.clone()).sum() / aux.map_weight.clone().sum().clamp_min(1.0));
             let [bq, nq, _] = z.dims();
             let pq = aq.forward(z.clone()).reshape([bq, nq]);
-            terms.push(((pq - aux.query.clone()).square() * aux.query_weight.clone()).sum() / aux.query_weight.clone().sum().clamp_min(1.0));
+            terms.query = Some(((pq - aux.query.clone()).square() * aux.query_weight.clone()).sum() / aux.query_weight.clone().sum().clamp_min(1.0));
         }
         if let Some(sc) = self.aux_scan.as_ref() {
             let [bq, nq, _] = z.dims();
             let ps = sc.forward(z.clone());
             let w = aux.scan_weight.clone().reshape([bq, nq, 1]);
             let se = ((ps - aux.scan.clone()).square() * w).sum();
-            terms.push(se / aux.scan_weight.clone().sum().mul_scalar(SCAN_RAYS as f64).clamp_min(1.0));
+            terms.scan = Some(se / aux.scan_weight.clone().sum().mul_scalar(SCAN_RAYS as f64).clamp_min(1.0));
         }
-        terms.into_iter().reduce(|a, b| a + b)
+        terms
     }
 
     /// Per-action accuracy of the teacher-forced predictions (for logging).

@@ -43,10 +43,20 @@ pub struct TrainConfig {
     /// checkpoints; 0 keeps none). A multiple of `checkpoint_every`.
     #[serde(default)]
     pub keep_every: usize,
+    /// Data-parallel workers of one step: the batch's contexts are split into this many groups
+    /// by length, each group padded only to its own longest context and run forward and
+    /// backward on its own model replica, concurrently; the gradients are summed, each group's
+    /// loss weighted by its share of the batch. 1 runs the whole batch as one graph.
+    #[serde(default = "default_workers")]
+    pub workers: usize,
 }
 
 fn default_aux_weight() -> f64 {
     1.0
+}
+
+fn default_workers() -> usize {
+    1
 }
 
 impl Default for TrainConfig {
@@ -66,6 +76,7 @@ impl Default for TrainConfig {
             aux_weight: 1.0,
             init: None,
             keep_every: 0,
+            workers: 1,
         }
     }
 }
@@ -117,6 +128,66 @@ pub struct HostBatch {
 }
 
 impl HostBatch {
+    /// Keyframes of context `c` (its unpadded length).
+    fn context_len(&self, c: usize) -> usize {
+        self.pad[c * self.n..(c + 1) * self.n].iter().filter(|&&p| !p).count()
+    }
+
+    /// The contexts `ids` of this batch as a batch of their own, padded only to the longest of
+    /// them. Padded keyframes are masked everywhere, so a context's outputs do not depend on
+    /// how far it is padded (up to float summation order).
+    pub fn group(&self, ids: &[usize]) -> HostBatch {
+        let n = ids.iter().map(|&c| self.context_len(c)).max().unwrap_or(1).max(1);
+        let per = self.tokens.len() / (self.b * self.n).max(1);
+        let (q, h, r) = (self.q, self.horizon, SCAN_RAYS);
+        let ctx = |v: &[f32], w: usize| -> Vec<f32> { ids.iter().flat_map(|&c| v[c * self.n * w..(c * self.n + n) * w].iter().copied()).collect() };
+        let per_q = |v: &[f32], w: usize| -> Vec<f32> { ids.iter().flat_map(|&c| v[c * q * w..(c + 1) * q * w].iter().copied()).collect() };
+        HostBatch {
+            b: ids.len(),
+            n,
+            q,
+            tokens: ctx(&self.tokens, per),
+            poses: ctx(&self.poses, 3),
+            order: ctx(&self.order, 1),
+            pad: ids.iter().flat_map(|&c| self.pad[c * self.n..c * self.n + n].iter().copied()).collect(),
+            goal: ids.iter().flat_map(|&c| self.goal[c * 2..c * 2 + 2].iter().copied()).collect(),
+            robot: per_q(&self.robot, 3),
+            features: per_q(&self.features, 3),
+            actions: ids.iter().flat_map(|&c| self.actions[c * q * h..(c + 1) * q * h].iter().copied()).collect(),
+            horizon: h,
+            kf_geo: ctx(&self.kf_geo, 1),
+            kf_w: ctx(&self.kf_w, 1),
+            q_geo: per_q(&self.q_geo, 1),
+            q_w: per_q(&self.q_w, 1),
+            q_scan: per_q(&self.q_scan, r),
+            q_scan_w: per_q(&self.q_scan_w, 1),
+        }
+    }
+
+    /// This part's [`PartShare`] of `whole`, the batch it was grouped from. Each auxiliary
+    /// term is a weighted mean divided by its weights' sum (at least 1); rescaled by the
+    /// part's sum over the whole's, the parts' terms add up to the whole's term.
+    pub fn share(&self, whole: &HostBatch) -> PartShare {
+        let norm = |part: &[f32], all: &[f32]| part.iter().sum::<f32>().max(1.0) as f64 / all.iter().sum::<f32>().max(1.0) as f64;
+        PartShare {
+            actions: self.b as f64 / whole.b as f64,
+            map: norm(&self.kf_w, &whole.kf_w),
+            query: norm(&self.q_w, &whole.q_w),
+            // The scan's normaliser is its weight sum times the rays, the same factor in both.
+            scan: (self.q_scan_w.iter().sum::<f32>() as f64 * SCAN_RAYS as f64).max(1.0) / (whole.q_scan_w.iter().sum::<f32>() as f64 * SCAN_RAYS as f64).max(1.0),
+        }
+    }
+
+    /// Splits the batch into at most `k` groups of consecutive lengths (shortest first), cut
+    /// where the costliest group is cheapest: a group costs its contexts times its padded
+    /// length, and the groups run side by side, so the step waits for the costliest one.
+    pub fn split_by_length(&self, k: usize) -> Vec<HostBatch> {
+        let mut ids: Vec<usize> = (0..self.b).collect();
+        ids.sort_by_key(|&c| (self.context_len(c), c));
+        let lens: Vec<usize> = ids.iter().map(|&c| self.context_len(c).max(1)).collect();
+        balanced_cuts(&lens, k).windows(2).map(|w| self.group(&ids[w[0]..w[1]])).collect()
+    }
+
     /// Consumes the batch: its buffers move into the tensors instead of being copied.
     pub fn tensors(self, dev: &Device, tokens: usize, dim: usize) -> (ContextInput, QueryInput, Tensor<2, Int>, AuxTargets) {
         let (b, n, q) = (self.b, self.n, self.q);
@@ -234,6 +305,45 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
     hb
 }
 
+/// Cut points `0 = c_0 < c_1 < ... < c_g = len` of ascending `lens` into at most `k` runs,
+/// minimising the largest `(c_i+1 - c_i) * lens[c_i+1 - 1]` (ties: the earliest cuts).
+fn balanced_cuts(lens: &[usize], k: usize) -> Vec<usize> {
+    let b = lens.len();
+    let k = k.clamp(1, b.max(1));
+    if b == 0 {
+        return vec![0];
+    }
+    let cost = |i: usize, j: usize| (j - i) * lens[j - 1];
+    // best[g][j]: the least worst cost of the first j lengths in g runs, and its last cut.
+    let mut best = vec![vec![(usize::MAX, 0); b + 1]; k + 1];
+    best[0][0] = (0, 0);
+    for g in 1..=k {
+        for j in g..=b {
+            for i in (g - 1)..j {
+                let prev = best[g - 1][i].0;
+                if prev == usize::MAX {
+                    continue;
+                }
+                let c = prev.max(cost(i, j));
+                if c < best[g][j].0 {
+                    best[g][j] = (c, i);
+                }
+            }
+        }
+    }
+    // Fewer runs only where more would not lower the cost.
+    let g = (1..=k).min_by_key(|&g| (best[g][b].0, g)).unwrap_or(1);
+    let mut cuts = vec![b];
+    let (mut g, mut j) = (g, b);
+    while g > 0 {
+        j = best[g][j].1;
+        cuts.push(j);
+        g -= 1;
+    }
+    cuts.reverse();
+    cuts
+}
+
 /// The loss of one training batch, and what is logged of it.
 pub struct StepLoss {
     /// Eq. 6 plus `aux_weight` times the auxiliary losses: what is differentiated.
@@ -244,17 +354,39 @@ pub struct StepLoss {
     pub accuracy: f32,
 }
 
+/// How a part of a batch weighs its losses so that the parts' sum is the whole batch's loss:
+/// each mean is rescaled from the part's normaliser to the batch's (see [`HostBatch::share`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PartShare {
+    /// Of Eq. 6's actions (a context's share of the contexts: each has Q x H).
+    pub actions: f64,
+    /// Of the weights of the keyframe geodesic, query geodesic and scan targets.
+    pub map: f64,
+    pub query: f64,
+    pub scan: f64,
+}
+
 /// The forward pass of a training step: one goal-aware context per goal, read by all its
-/// queries, teacher-forced decoding, Eq. 6 and the auxiliary losses.
-pub fn step_loss(model: &VntPa, ctx: &ContextInput, q: &QueryInput, actions: Tensor<2, Int>, aux: &AuxTargets, aux_weight: f64) -> StepLoss {
+/// queries, teacher-forced decoding, Eq. 6 and the auxiliary losses. With a `share`, the batch
+/// is one part of a step's batch and every loss is rescaled to its share of that batch.
+pub fn step_loss(model: &VntPa, ctx: &ContextInput, q: &QueryInput, actions: Tensor<2, Int>, aux: &AuxTargets, aux_weight: f64, share: Option<PartShare>) -> StepLoss {
     let gc = model.goal_context(ctx);
     let z = model.read(&gc, q);
     let [b, nq, d] = z.dims();
-    let aux_loss = model.aux_loss(&gc, &z, aux);
+    let aux_loss = match share {
+        None => model.aux_loss(&gc, &z, aux),
+        Some(s) => {
+            let t = model.aux_terms(&gc, &z, aux);
+            [t.map.map(|m| m.mul_scalar(s.map)), t.query.map(|m| m.mul_scalar(s.query)), t.scan.map(|m| m.mul_scalar(s.scan))].into_iter().flatten().reduce(|a, b| a + b)
+        }
+    };
     let logits = model.decode_teacher(z.reshape([b * nq, d]), actions.clone());
     let [n, h, _] = logits.dims();
     let logp = models::burn::tensor::activation::log_softmax(logits.clone(), 2);
-    let ce = logp.gather(2, actions.clone().reshape([n, h, 1])).mean().neg();
+    let mut ce = logp.gather(2, actions.clone().reshape([n, h, 1])).mean().neg();
+    if let Some(s) = share {
+        ce = ce.mul_scalar(s.actions);
+    }
     let cross_entropy = ce.clone().into_scalar::<f32>();
     let (loss, aux) = match aux_loss {
         Some(a) => {
@@ -263,7 +395,7 @@ pub fn step_loss(model: &VntPa, ctx: &ContextInput, q: &QueryInput, actions: Ten
         }
         None => (ce, 0.0),
     };
-    let accuracy = model.accuracy(logits.detach(), actions);
+    let accuracy = model.accuracy(logits.detach(), actions) * share.map_or(1.0, |s| s.actions as f32);
     StepLoss { loss, cross_entropy, aux, accuracy }
 }
 
@@ -360,11 +492,23 @@ pub fn train(
     let t0 = std::time::Instant::now();
     let (tokens, dim) = (cache.index.tokens, cache.index.dim);
     let end = until.map_or(cfg.steps, |u| u.min(cfg.steps));
+    if cfg.workers > 1 && start == 0 && start < end {
+        // Burn initialises parameters lazily, at first use, from the device's RNG; forking
+        // the replicas would initialise them in module order instead. One forward pass of the
+        // first batch initialises them in the order of a one-worker run, so both start from
+        // the same weights.
+        let (ctx, q, actions, aux) = make_batch(cfg, samples, cache, start).tensors(dev, tokens, dim);
+        drop(step_loss(&model, &ctx, &q, actions, &aux, cfg.aux_weight, None));
+    }
     for step in start..end {
         let hb = make_batch(cfg, samples, cache, step);
-        let (ctx, q, actions, aux) = hb.tensors(dev, tokens, dim);
-        let StepLoss { loss, cross_entropy: lv, aux: av, accuracy: acc } = step_loss(&model, &ctx, &q, actions, &aux, cfg.aux_weight);
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        let (grads, lv, av, acc) = if cfg.workers <= 1 {
+            let (ctx, q, actions, aux) = hb.tensors(dev, tokens, dim);
+            let StepLoss { loss, cross_entropy, aux, accuracy } = step_loss(&model, &ctx, &q, actions, &aux, cfg.aux_weight, None);
+            (GradientsParams::from_grads(loss.backward(), &model), cross_entropy, aux, accuracy)
+        } else {
+            data_parallel_grads(&model, hb, cfg, dev, tokens, dim)
+        };
         let lr = learning_rate_from(cfg, step, first);
         model = optim.step(lr, model, grads);
         let elapsed = elapsed0 + t0.elapsed().as_secs_f64();
@@ -382,6 +526,38 @@ pub fn train(
         }
     }
     Ok(model)
+}
+
+/// One step's gradients from [`TrainConfig::workers`] groups of the batch, each run on its
+/// own replica of `model` (its own autodiff graph) in the rayon pool; with one thread per
+/// worker the groups run side by side. Returns the summed gradients and the logged values
+/// weighted by each group's share of the batch.
+fn data_parallel_grads(model: &VntPa, hb: HostBatch, cfg: &TrainConfig, dev: &Device, tokens: usize, dim: usize) -> (GradientsParams, f32, f32, f32) {
+    use rayon::prelude::*;
+    let groups: Vec<(HostBatch, PartShare)> = hb.split_by_length(cfg.workers).into_iter().map(|g| {
+        let s = g.share(&hb);
+        (g, s)
+    }).collect();
+    drop(hb);
+    let parts: Vec<(GradientsParams, StepLoss)> = groups
+        .into_par_iter()
+        .map(|(g, share)| {
+            let replica = model.clone().fork(dev);
+            let (ctx, q, actions, aux) = g.tensors(dev, tokens, dim);
+            let sl = step_loss(&replica, &ctx, &q, actions, &aux, cfg.aux_weight, Some(share));
+            let grads = GradientsParams::from_grads(sl.loss.backward(), &replica);
+            (grads, sl)
+        })
+        .collect();
+    let mut acc = models::burn::optim::GradientsAccumulator::<VntPa>::new();
+    let (mut lv, mut av, mut accuracy) = (0.0, 0.0, 0.0);
+    for (grads, sl) in parts {
+        acc.accumulate(model, grads);
+        lv += sl.cross_entropy;
+        av += sl.aux;
+        accuracy += sl.accuracy;
+    }
+    (acc.grads(), lv, av, accuracy)
 }
 
 /// The columns of `metrics.csv`, one row per training step.
@@ -463,4 +639,94 @@ pub fn plot_curve(metrics: &Path, out: &Path) -> Result<()> {
     let loss = smooth(&|r| r.1 / max_loss);
     let acc = smooth(&|r| r.2);
     crate::plot::line_chart(800, 400, 0.0, max_step, &[crate::plot::Series { points: &loss, rgb: [200, 40, 40] }, crate::plot::Series { points: &acc, rgb: [40, 90, 200] }], &[], out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A batch of contexts with `lens` keyframes, padded to the longest; every value names
+    /// its context so that a regrouping can be checked.
+    fn batch(lens: &[usize]) -> HostBatch {
+        let (b, n, q, h, per) = (lens.len(), *lens.iter().max().unwrap(), 2, 3, 4);
+        let mut hb = HostBatch {
+            b,
+            n,
+            q,
+            tokens: vec![0.0; b * n * per],
+            poses: vec![0.0; b * n * 3],
+            order: vec![0.0; b * n],
+            pad: vec![true; b * n],
+            goal: (0..b * 2).map(|i| (i / 2) as f32).collect(),
+            robot: (0..b * q * 3).map(|i| (i / (q * 3)) as f32).collect(),
+            features: (0..b * q * 3).map(|i| (i / (q * 3)) as f32).collect(),
+            actions: (0..b * q * h).map(|i| (i / (q * h)) as i64).collect(),
+            horizon: h,
+            kf_geo: vec![0.0; b * n],
+            kf_w: vec![0.0; b * n],
+            q_geo: (0..b * q).map(|i| (i / q) as f32).collect(),
+            q_w: vec![1.0; b * q],
+            q_scan: (0..b * q * SCAN_RAYS).map(|i| (i / (q * SCAN_RAYS)) as f32).collect(),
+            q_scan_w: vec![1.0; b * q],
+        };
+        for (c, &len) in lens.iter().enumerate() {
+            for j in 0..len {
+                let k = c * n + j;
+                hb.pad[k] = false;
+                hb.order[k] = j as f32;
+                hb.kf_geo[k] = c as f32;
+                hb.kf_w[k] = 1.0;
+                hb.tokens[k * per..(k + 1) * per].fill(c as f32 + 0.5);
+                hb.poses[k * 3..k * 3 + 3].fill(c as f32);
+            }
+        }
+        hb
+    }
+
+    #[test]
+    fn groups_are_contexts_by_length_padded_to_their_own_longest() {
+        let hb = batch(&[7, 2, 5, 3, 9]);
+        let groups = hb.split_by_length(2);
+        // Shortest first, 2 3 5 | 7 9 costs max(3 x 5, 2 x 9) = 18, against 28 for
+        // 2 3 5 7 | 9 and 27 for 2 3 | 5 7 9.
+        assert_eq!(groups.iter().map(|g| (g.b, g.n)).collect::<Vec<_>>(), vec![(3, 5), (2, 9)]);
+        let ids = [vec![1, 3, 2], vec![0, 4]];
+        for (g, ids) in groups.iter().zip(&ids) {
+            for (i, &c) in ids.iter().enumerate() {
+                let len = [7, 2, 5, 3, 9][c];
+                let pad = &g.pad[i * g.n..(i + 1) * g.n];
+                assert_eq!(pad.iter().filter(|&&p| !p).count(), len, "context {c} keeps its keyframes");
+                assert!(pad[..len].iter().all(|&p| !p) && pad[len..].iter().all(|&p| p));
+                assert!(g.tokens[i * g.n * 4..(i * g.n + len) * 4].iter().all(|&t| t == c as f32 + 0.5));
+                assert!(g.poses[i * g.n * 3..(i * g.n + len) * 3].iter().all(|&p| p == c as f32));
+                assert_eq!(&g.goal[i * 2..i * 2 + 2], &[c as f32, c as f32]);
+                assert!(g.actions[i * 6..(i + 1) * 6].iter().all(|&a| a == c as i64));
+                assert!(g.q_scan[i * 2 * SCAN_RAYS..(i + 1) * 2 * SCAN_RAYS].iter().all(|&s| s == c as f32));
+                assert!(g.robot[i * 6..(i + 1) * 6].iter().all(|&r| r == c as f32));
+            }
+            assert_eq!(g.tokens.len(), g.b * g.n * 4);
+            assert_eq!(g.q_geo.len(), g.b * g.q);
+        }
+        // More workers than contexts: one context each, none empty.
+        assert_eq!(batch(&[4, 1]).split_by_length(5).iter().map(|g| g.b).collect::<Vec<_>>(), vec![1, 1]);
+        assert_eq!(batch(&[4, 1, 2]).split_by_length(1)[0].n, 4);
+        // Equal lengths: two halves.
+        assert_eq!(balanced_cuts(&[5, 5, 5, 5], 2), vec![0, 2, 4]);
+        // One long context: it runs alone, the rest together.
+        assert_eq!(balanced_cuts(&[1, 1, 1, 1, 1, 1, 1, 50], 2), vec![0, 7, 8]);
+        assert_eq!(balanced_cuts(&[3, 4, 6, 8], 3), vec![0, 2, 3, 4]);
+        assert_eq!(balanced_cuts(&[], 2), vec![0]);
+    }
+
+    #[test]
+    fn parts_of_a_batch_share_its_losses_exactly() {
+        let mut hb = batch(&[7, 2, 5, 3, 9]);
+        hb.kf_w.iter_mut().step_by(3).for_each(|w| *w = 0.0);
+        hb.q_w[0] = 0.0;
+        let parts = hb.split_by_length(3);
+        let sum = |f: fn(&PartShare) -> f64| parts.iter().map(|p| f(&p.share(&hb))).sum::<f64>();
+        for (name, total) in [("actions", sum(|s| s.actions)), ("map", sum(|s| s.map)), ("query", sum(|s| s.query)), ("scan", sum(|s| s.scan))] {
+            assert!((total - 1.0).abs() < 1e-9, "{name} shares sum to {total}");
+        }
+    }
 }

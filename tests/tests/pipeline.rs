@@ -116,6 +116,40 @@ fn training_learns_resumes_exactly_and_evaluation_is_deterministic() {
 }
 
 #[test]
+fn data_parallel_workers_train_the_one_worker_run() {
+    // Groups padded to their own longest context, on replicas, gradients summed: the same
+    // run as one graph over the whole batch, up to float summation order.
+    let bags = tests::small_bags(3);
+    let cache = build_cache(&bags, &encoder(), false, &|_| {}).expect("cache");
+    let lens: std::collections::BTreeSet<usize> = cache.index.bags.iter().map(|b| b.1).collect();
+    assert!(lens.len() > 1, "bags of different lengths, so groups pad differently: {lens:?}");
+    let samples = generate_samples(&bags, &SampleConfig { goals_per_bag: 6, ..Default::default() }, 1, &|_| {});
+    let planner = PlannerConfig { l_map: 2, l_read: 1, ..PlannerConfig::cpu_aux() };
+    let cfg = TrainConfig { steps: 12, contexts_per_batch: 5, queries_per_context: 4, warmup_steps: 3, peak_lr: 2e-3, checkpoint_every: 12, ..Default::default() };
+    let dev = models::cpu_device().autodiff();
+    let tmp = std::env::temp_dir().join(format!("vnt-dp-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let run = |workers: usize| {
+        let mut log = vec![];
+        let c = TrainConfig { workers, ..cfg.clone() };
+        train(&planner, &c, &samples, &cache, &tmp.join(format!("w{workers}")), &dev, None, &mut |_, l, a, _| log.push((l, a))).expect("train");
+        log
+    };
+    let one = run(1);
+    assert!(one.last().expect("steps").0 < one[0].0, "the run learns: {one:?}");
+    // 2 and 3 workers cut the 5 contexts into groups by length.
+    for workers in [2, 3] {
+        let many = run(workers);
+        assert_eq!(many.len(), one.len());
+        for (step, (a, b)) in many.iter().zip(&one).enumerate() {
+            assert!((a.0 - b.0).abs() < 2e-4, "{workers} workers, step {}: loss {} vs {}", step + 1, a.0, b.0);
+            assert!((a.1 - b.1).abs() < 0.02, "{workers} workers, step {}: accuracy {} vs {}", step + 1, a.1, b.1);
+        }
+    }
+    let _ = std::fs::remove_dir_all(&tmp);
+}
+
+#[test]
 fn octomap_astar_solves_episodes_from_the_explorations_it_fuses() {
     let bags = tests::small_bags(2);
     let eps = generate_episodes(&bags, 3, 9);

@@ -275,10 +275,10 @@ fn bench_train(config: &str, b: usize, n: usize, mean_n: usize, q: usize, steps:
         model.read(&gc, &qi).into_data();
     });
     let forward_ms = time(&mut || {
-        pipeline::train::step_loss(&model, &ctx, &qi, actions.clone(), &aux, 2.0).loss.into_data();
+        pipeline::train::step_loss(&model, &ctx, &qi, actions.clone(), &aux, 2.0, None).loss.into_data();
     });
     let step_ms = time(&mut || {
-        let out = pipeline::train::step_loss(&model, &ctx, &qi, actions.clone(), &aux, 2.0);
+        let out = pipeline::train::step_loss(&model, &ctx, &qi, actions.clone(), &aux, 2.0, None);
         let grads = GradientsParams::from_grads(out.loss.backward(), &model);
         model = optim.step(1e-4, model.clone(), grads);
     });

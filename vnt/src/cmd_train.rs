@@ -63,6 +63,12 @@ pub struct TrainArgs {
     /// --checkpoint STEP=runs/X/model-STEP.bpk`); a multiple of 250, 0 keeps none.
     #[arg(long, default_value_t = 0)]
     pub keep_every: usize,
+    /// Data-parallel workers of each step: the batch's contexts split by length into this many
+    /// groups, run side by side on replicas of the model, their gradients summed. Set it to the
+    /// number of cores (with RAYON_NUM_THREADS unset or equal to it); 1 runs the batch as one
+    /// graph, the way every run before session 13 trained.
+    #[arg(long, default_value_t = 1)]
+    pub workers: usize,
 }
 
 pub fn device(name: &str) -> anyhow::Result<models::burn::tensor::Device> {
@@ -104,6 +110,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         aux_weight: a.aux_weight,
         init: a.init.clone(),
         keep_every: a.keep_every,
+        workers: a.workers,
         ..Default::default()
     };
     let dev = device(&a.backend)?.autodiff();
