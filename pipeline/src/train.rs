@@ -104,6 +104,7 @@ pub fn learning_rate_from(cfg: &TrainConfig, step: usize, first: usize) -> f64 {
 }
 
 /// A batch on the host, ready to become tensors.
+#[derive(Clone, Debug)]
 pub struct HostBatch {
     pub b: usize,
     pub n: usize,
@@ -502,13 +503,7 @@ pub fn train(
     }
     for step in start..end {
         let hb = make_batch(cfg, samples, cache, step);
-        let (grads, lv, av, acc) = if cfg.workers <= 1 {
-            let (ctx, q, actions, aux) = hb.tensors(dev, tokens, dim);
-            let StepLoss { loss, cross_entropy, aux, accuracy } = step_loss(&model, &ctx, &q, actions, &aux, cfg.aux_weight, None);
-            (GradientsParams::from_grads(loss.backward(), &model), cross_entropy, aux, accuracy)
-        } else {
-            data_parallel_grads(&model, hb, cfg, dev, tokens, dim)
-        };
+        let StepGrads { grads, cross_entropy: lv, aux: av, accuracy: acc } = step_grads(&model, hb, cfg.workers, cfg.aux_weight, dev, tokens, dim);
         let lr = learning_rate_from(cfg, step, first);
         model = optim.step(lr, model, grads);
         let elapsed = elapsed0 + t0.elapsed().as_secs_f64();
@@ -528,13 +523,27 @@ pub fn train(
     Ok(model)
 }
 
-/// One step's gradients from [`TrainConfig::workers`] groups of the batch, each run on its
-/// own replica of `model` (its own autodiff graph) in the rayon pool; with one thread per
-/// worker the groups run side by side. Returns the summed gradients and the logged values
-/// weighted by each group's share of the batch.
-fn data_parallel_grads(model: &VntPa, hb: HostBatch, cfg: &TrainConfig, dev: &Device, tokens: usize, dim: usize) -> (GradientsParams, f32, f32, f32) {
+/// A training step's gradients and what is logged of it.
+pub struct StepGrads {
+    pub grads: GradientsParams,
+    pub cross_entropy: f32,
+    pub aux: f32,
+    pub accuracy: f32,
+}
+
+/// The gradients of one batch: as one graph (`workers` <= 1), or data-parallel, from up to
+/// `workers` groups of the batch, each run on its own replica of `model` (its own autodiff
+/// graph) in the rayon pool, so that with one thread per worker the groups run side by side.
+/// The parts' losses are rescaled to their shares ([`HostBatch::share`]): the summed
+/// gradients and the logged values are the whole batch's.
+pub fn step_grads(model: &VntPa, hb: HostBatch, workers: usize, aux_weight: f64, dev: &Device, tokens: usize, dim: usize) -> StepGrads {
+    if workers <= 1 {
+        let (ctx, q, actions, aux) = hb.tensors(dev, tokens, dim);
+        let StepLoss { loss, cross_entropy, aux, accuracy } = step_loss(model, &ctx, &q, actions, &aux, aux_weight, None);
+        return StepGrads { grads: GradientsParams::from_grads(loss.backward(), model), cross_entropy, aux, accuracy };
+    }
     use rayon::prelude::*;
-    let groups: Vec<(HostBatch, PartShare)> = hb.split_by_length(cfg.workers).into_iter().map(|g| {
+    let groups: Vec<(HostBatch, PartShare)> = hb.split_by_length(workers).into_iter().map(|g| {
         let s = g.share(&hb);
         (g, s)
     }).collect();
@@ -544,20 +553,20 @@ fn data_parallel_grads(model: &VntPa, hb: HostBatch, cfg: &TrainConfig, dev: &De
         .map(|(g, share)| {
             let replica = model.clone().fork(dev);
             let (ctx, q, actions, aux) = g.tensors(dev, tokens, dim);
-            let sl = step_loss(&replica, &ctx, &q, actions, &aux, cfg.aux_weight, Some(share));
+            let sl = step_loss(&replica, &ctx, &q, actions, &aux, aux_weight, Some(share));
             let grads = GradientsParams::from_grads(sl.loss.backward(), &replica);
             (grads, sl)
         })
         .collect();
     let mut acc = models::burn::optim::GradientsAccumulator::<VntPa>::new();
-    let (mut lv, mut av, mut accuracy) = (0.0, 0.0, 0.0);
+    let (mut cross_entropy, mut aux, mut accuracy) = (0.0, 0.0, 0.0);
     for (grads, sl) in parts {
         acc.accumulate(model, grads);
-        lv += sl.cross_entropy;
-        av += sl.aux;
+        cross_entropy += sl.cross_entropy;
+        aux += sl.aux;
         accuracy += sl.accuracy;
     }
-    (acc.grads(), lv, av, accuracy)
+    StepGrads { grads: acc.grads(), cross_entropy, aux, accuracy }
 }
 
 /// The columns of `metrics.csv`, one row per training step.

@@ -221,6 +221,35 @@ fn bench_planner_on(dev: &models::burn::tensor::Device, backend: &str, repeats: 
     }
 }
 
+/// A host batch of `b` contexts (the first `n` keyframes long, the others `mean_n`), `q`
+/// queries each, filled with fixed pseudo-random values.
+fn synthetic_host_batch(b: usize, n: usize, mean_n: usize, q: usize, h: usize, dim: usize) -> pipeline::train::HostBatch {
+    use models::planner::SCAN_RAYS;
+    let mut rng = sim::rng::Rng::new(3);
+    let mut fill = |len: usize, lo: f64, hi: f64| -> Vec<f32> { (0..len).map(|_| rng.range(lo, hi) as f32).collect() };
+    let real = |bi: usize| if bi == 0 { n } else { mean_n };
+    pipeline::train::HostBatch {
+        b,
+        n,
+        q,
+        tokens: fill(b * n * 256 * dim, -2.0, 2.0),
+        poses: fill(b * n * 3, -10.0, 10.0),
+        order: (0..b * n).map(|k| (k % n) as f32).collect(),
+        pad: (0..b * n).map(|k| k % n >= real(k / n)).collect(),
+        goal: fill(b * 2, -10.0, 10.0),
+        robot: fill(b * q * 3, -10.0, 10.0),
+        features: fill(b * q * 3, -1.0, 1.0),
+        actions: (0..b * q * h).map(|k| (k * 7 % 4) as i64).collect(),
+        horizon: h,
+        kf_geo: fill(b * n, 0.0, 2.0),
+        kf_w: (0..b * n).map(|k| if k % n < real(k / n) { 1.0 } else { 0.0 }).collect(),
+        q_geo: fill(b * q, 0.0, 2.0),
+        q_w: vec![1.0; b * q],
+        q_scan: fill(b * q * SCAN_RAYS, 0.0, 1.0),
+        q_scan_w: vec![1.0; b * q],
+    }
+}
+
 fn bench_train(config: &str, b: usize, n: usize, mean_n: usize, q: usize, steps: usize) -> anyhow::Result<()> {
     use models::burn::optim::{AdamWConfig, GradientsParams};
     use models::burn::prelude::*;
@@ -282,12 +311,25 @@ fn bench_train(config: &str, b: usize, n: usize, mean_n: usize, q: usize, steps:
         let grads = GradientsParams::from_grads(out.loss.backward(), &model);
         model = optim.step(1e-4, model.clone(), grads);
     });
+    // The training loop's own step (`pipeline::train::step_grads`), from a host batch of the
+    // same shapes, as one graph and with one data-parallel worker per rayon thread.
+    let hb = synthetic_host_batch(b, n, mean_n, q, cfg.horizon, cfg.d_token);
+    let mut by_workers = serde_json::Map::new();
+    let threads = rayon::current_num_threads();
+    for workers in if threads > 1 { vec![1, threads] } else { vec![1] } {
+        let ms = time(&mut || {
+            let g = pipeline::train::step_grads(&model, hb.clone(), workers, 2.0, &dev, 256, cfg.d_token);
+            model = optim.step(1e-4, model.clone(), g.grads);
+        });
+        by_workers.insert(workers.to_string(), serde_json::json!(ms));
+    }
     println!(
         "{}",
-        serde_json::json!({"bench": "train", "config": cfg.name, "backend": "flex", "rayon_threads": rayon::current_num_threads(),
+        serde_json::json!({"bench": "train", "config": cfg.name, "backend": "flex", "rayon_threads": threads,
             "contexts": b, "keyframes_padded": n, "keyframes_mean_other": mean_n, "queries_per_context": q, "steps": steps,
             "forward_ms": {"summarize_padded_rows_too": summarize_all_ms, "summarize": summarize_ms, "goal_context_incl_summarize": goal_context_ms, "read": read_ms, "loss_incl_all": forward_ms},
             "step_ms": step_ms, "backward_and_optimizer_ms": step_ms - forward_ms,
+            "training_loop_step_ms_by_workers": by_workers,
             "queries_per_second": (b * q) as f64 / step_ms * 1e3})
     );
     Ok(())

@@ -63,11 +63,12 @@ pub struct TrainArgs {
     /// --checkpoint STEP=runs/X/model-STEP.bpk`); a multiple of 250, 0 keeps none.
     #[arg(long, default_value_t = 0)]
     pub keep_every: usize,
-    /// Data-parallel workers of each step: the batch's contexts split by length into this many
-    /// groups, run side by side on replicas of the model, their gradients summed. Set it to the
-    /// number of cores (with RAYON_NUM_THREADS unset or equal to it); 1 runs the batch as one
-    /// graph, the way every run before session 13 trained.
-    #[arg(long, default_value_t = 1)]
+    /// Data-parallel workers of each step: the batch's contexts cut by length into up to this
+    /// many groups, run side by side on replicas of the model, their gradients summed (the
+    /// same step as one graph, up to float summation order). 0: one per rayon thread (the
+    /// cores, or RAYON_NUM_THREADS); 1 runs the batch as one graph, as every run before
+    /// session 13 did.
+    #[arg(long, default_value_t = 0)]
     pub workers: usize,
 }
 
@@ -110,7 +111,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         aux_weight: a.aux_weight,
         init: a.init.clone(),
         keep_every: a.keep_every,
-        workers: a.workers,
+        workers: if a.workers == 0 { rayon::current_num_threads() } else { a.workers },
         ..Default::default()
     };
     let dev = device(&a.backend)?.autodiff();
