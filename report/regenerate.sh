@@ -27,4 +27,16 @@ for m in "VNT-PA:pa" "VNT-TA:ta" "VNT-PF:pf" "Causal Transformer:causal" "SRU:sr
     fi
   done
 done
+# The lineage's legs 2 and 3 from scratch (README, Training: --steps 6500 --lr 5e-4, then
+# --steps 9000 --lr 4e-4), session 13, two data-parallel workers: VNT-PA from its own first leg
+# in runs/dp-rv, VNT-TA continuing runs/fs-ta-s0.
+for m in "VNT-PA:runs/dp-rv" "VNT-TA:runs/fs-ta-s0"; do
+  label="${m%%:*}"; dir="${m##*:}"
+  for s in 6500 9000; do
+    w="$dir/model-$s.bpk"
+    if [ -e "$w" ] || [ -e "report/runs/curve-${dir//\//-}-model-$s-first300/results.json" ]; then
+      args+=(--curve "$label:$s=$w")
+    fi
+  done
+done
 exec "$VNT" "${args[@]}" "$@"
