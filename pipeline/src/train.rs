@@ -43,8 +43,8 @@ pub struct TrainConfig {
     /// checkpoints; 0 keeps none). A multiple of `checkpoint_every`.
     #[serde(default)]
     pub keep_every: usize,
-    /// Data-parallel workers of one step: the batch's contexts are split into this many groups
-    /// by length, each group padded only to its own longest context and run forward and
+    /// Data-parallel workers of one step: the batch's contexts are cut into up to this many
+    /// groups by length ([`HostBatch::split_by_length`]), each group padded only to its own longest context and run forward and
     /// backward on its own model replica, concurrently; the gradients are summed, each group's
     /// loss weighted by its share of the batch. 1 runs the whole batch as one graph.
     #[serde(default = "default_workers")]
@@ -169,13 +169,16 @@ impl HostBatch {
     /// term is a weighted mean divided by its weights' sum (at least 1); rescaled by the
     /// part's sum over the whole's, the parts' terms add up to the whole's term.
     pub fn share(&self, whole: &HostBatch) -> PartShare {
-        let norm = |part: &[f32], all: &[f32]| part.iter().sum::<f32>().max(1.0) as f64 / all.iter().sum::<f32>().max(1.0) as f64;
+        // A normaliser is the weights' sum times `per` (the scan's rays), at least 1.
+        let norm = |part: &[f32], all: &[f32], per: f64| {
+            let n = |w: &[f32]| (w.iter().sum::<f32>() as f64 * per).max(1.0);
+            n(part) / n(all)
+        };
         PartShare {
             actions: self.b as f64 / whole.b as f64,
-            map: norm(&self.kf_w, &whole.kf_w),
-            query: norm(&self.q_w, &whole.q_w),
-            // The scan's normaliser is its weight sum times the rays, the same factor in both.
-            scan: (self.q_scan_w.iter().sum::<f32>() as f64 * SCAN_RAYS as f64).max(1.0) / (whole.q_scan_w.iter().sum::<f32>() as f64 * SCAN_RAYS as f64).max(1.0),
+            map: norm(&self.kf_w, &whole.kf_w, 1.0),
+            query: norm(&self.q_w, &whole.q_w, 1.0),
+            scan: norm(&self.q_scan_w, &whole.q_scan_w, SCAN_RAYS as f64),
         }
     }
 
@@ -183,9 +186,10 @@ impl HostBatch {
     /// where the costliest group is cheapest: a group costs its contexts times its padded
     /// length, and the groups run side by side, so the step waits for the costliest one.
     pub fn split_by_length(&self, k: usize) -> Vec<HostBatch> {
+        let len: Vec<usize> = (0..self.b).map(|c| self.context_len(c)).collect();
         let mut ids: Vec<usize> = (0..self.b).collect();
-        ids.sort_by_key(|&c| (self.context_len(c), c));
-        let lens: Vec<usize> = ids.iter().map(|&c| self.context_len(c).max(1)).collect();
+        ids.sort_by_key(|&c| (len[c], c));
+        let lens: Vec<usize> = ids.iter().map(|&c| len[c].max(1)).collect();
         balanced_cuts(&lens, k).windows(2).map(|w| self.group(&ids[w[0]..w[1]])).collect()
     }
 
