@@ -361,10 +361,20 @@ fn curve_section(md: &mut String, curves: &[(String, usize, Row)], load: &dyn Fn
     // Each checkpoint's results read once here, not once per (model, step) asked.
     let done: Vec<&(String, usize, Row)> = curves.iter().filter(|c| load(&c.2).is_some()).collect();
     let evaluated = |label: &str, step: usize| done.iter().any(|c| c.0 == label && c.1 == step);
-    let common = done.iter().map(|c| c.1).filter(|&s| labels.iter().all(|l| evaluated(l, s))).max();
+    let reached = |s: usize| labels.iter().filter(|l| evaluated(l, s)).count();
+    let common = done.iter().map(|c| c.1).filter(|&s| reached(s) == labels.len()).max();
     if let Some(step) = common.filter(|_| labels.len() > 1) {
         let rows: Vec<Row> = done.iter().filter(|c| c.1 == step).map(|c| Row { label: c.0.clone(), ..c.2.clone() }).collect();
         let _ = writeln!(md, "\n### The same budget for every model: step {step}, by kappa and geodesic distance\n");
+        table(md, &rows, load);
+    }
+    // Models trained further than the slowest one are compared at the largest step that two
+    // or more of them reached as well.
+    let shared = done.iter().map(|c| c.1).filter(|&s| reached(s) >= 2).max();
+    if let Some(step) = shared.filter(|&s| Some(s) != common) {
+        let rows: Vec<Row> = done.iter().filter(|c| c.1 == step).map(|c| Row { label: c.0.clone(), ..c.2.clone() }).collect();
+        let names: Vec<&str> = labels.iter().copied().filter(|l| evaluated(l, step)).collect();
+        let _ = writeln!(md, "\n### The largest budget two or more models reached: step {step} ({}), by kappa and geodesic distance\n", names.join(", "));
         table(md, &rows, load);
     }
     Ok(())
@@ -501,6 +511,30 @@ mod tests {
         assert!(md.contains("### The same budget for every model: step 500"), "{md}");
         assert!(md.contains("| VNT-TA | 40.0 | 30.0 |") && md.contains("| VNT-PA | 90.0 | 80.0 |") && md.contains("| VNT-PA | 92.0 | 82.0 |"), "{md}");
         assert!(!md.contains("| VNT-PA | 60.0 | 50.0 |"), "step 250 is not in the same-budget table: {md}");
+        // Every model reached step 500 as well, so no second budget table.
+        assert!(!md.contains("### The largest budget two or more models reached"), "{md}");
+        let _ = std::fs::remove_dir_all(&out);
+    }
+
+    #[test]
+    fn models_trained_further_are_also_compared_at_their_largest_shared_step() {
+        let mk = |label: &str, step: usize, key: &str| (label.to_string(), step, Row { key: key.into(), label: String::new(), args: vec![], needs: vec![] });
+        let curves = vec![mk("VNT-PA", 500, "pa-500"), mk("VNT-PA", 9000, "pa-9000"), mk("VNT-TA", 500, "ta-500"), mk("VNT-TA", 9000, "ta-9000"), mk("SRU", 500, "sru-500"), mk("SRU", 9000, "sru-9000")];
+        let load = |r: &Row| match r.key.as_str() {
+            "pa-500" => Some(results(20.0, 15.0)),
+            "pa-9000" => Some(results(81.0, 73.0)),
+            "ta-500" => Some(results(6.0, 3.0)),
+            "ta-9000" => Some(results(25.0, 15.0)),
+            "sru-500" => Some(results(17.0, 10.0)),
+            _ => None, // SRU's 9,000-step checkpoint is not evaluated
+        };
+        let out = std::env::temp_dir().join(format!("vnt-report-test-shared-{}", std::process::id()));
+        let mut md = String::new();
+        curve_section(&mut md, &curves, &load, Some(300), &out).expect("section");
+        assert!(md.contains("### The same budget for every model: step 500"), "{md}");
+        let second = md.split("### The largest budget two or more models reached: step 9000 (VNT-PA, VNT-TA)").nth(1).unwrap_or_else(|| panic!("{md}"));
+        assert!(second.contains("| VNT-PA | 81.0 | 73.0 |") && second.contains("| VNT-TA | 25.0 | 15.0 |"), "{md}");
+        assert!(!second.contains("| SRU |") && !second.contains("| 20.0 | 15.0 |"), "{md}");
         let _ = std::fs::remove_dir_all(&out);
     }
 }
