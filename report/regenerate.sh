@@ -17,12 +17,13 @@ for s in 21500 22000 22500 23000 23500 24000; do
   args+=(--checkpoint "$s=runs/rv-d4/model-$s.bpk")
 done
 args+=(--checkpoint "24250=runs/rv-d4/model.bpk")
-# From scratch, the first-leg command with --keep-every 250 (README, Training), seed 0.
+# From scratch, the first-leg command with --keep-every 250 (README, Training), seed 0. A kept
+# checkpoint without results becomes a row (for --run) at every 500 steps only.
 for m in "VNT-PA:pa" "VNT-TA:ta" "VNT-PF:pf" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
   label="${m%%:*}"; run="${m##*:}"
   for s in 500 750 1000 1250 1500 1750 2000 2250 2500 2750 3000; do
     w="runs/fs-$run-s0/model-$s.bpk"
-    if [ -e "$w" ] || [ -e "report/runs/curve-runs-fs-$run-s0-model-$s-first300/results.json" ]; then
+    if { [ -e "$w" ] && [ $((s % 500)) -eq 0 ]; } || [ -e "report/runs/curve-runs-fs-$run-s0-model-$s-first300/results.json" ]; then
       args+=(--curve "$label:$s=$w")
     fi
   done

@@ -41,6 +41,44 @@ pub enum Positional {
     Feature,
 }
 
+/// How the baselines' poses become input features (VNT-PA has none: its poses are rotary).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseEncoding {
+    /// A linear map of (0.1 x, 0.1 y, cos psi, sin psi): the baselines trained before session
+    /// 14, and the value of every named config (VNT-PA's is unused, and its saved configs stay
+    /// as they were; a config without the field reads as this). Attention between two such tokens
+    /// cannot express their distance, only products of absolute coordinates.
+    #[default]
+    Linear,
+    /// A linear map of sinusoids at pose RoPE's own frequencies: cos and sin of omega_m x and
+    /// omega_m y, and of m psi (m = 1..n). The same information RoPE gives VNT-PA, stamped
+    /// absolutely: a dot product of two such features is a sum of cos(omega_m (x_i - x_j)),
+    /// as with sinusoidal position embeddings, so relative pose is within one layer's reach.
+    /// `vnt train`'s default for every baseline since session 14.
+    Fourier,
+}
+
+/// [`PoseEncoding::Fourier`]'s inputs, `[B, L, 6n]`, for positions `x`, `y` and headings
+/// `[B, L, 1]`: cos and sin of omega_m x, of omega_m y and of m psi (zero without a heading).
+pub fn fourier_pose_features(rope: &PoseRopeConfig, x: Tensor<3>, y: Tensor<3>, heading: Option<Tensor<3>>) -> Tensor<3> {
+    let dev = x.device();
+    let [b, l, _] = x.dims();
+    let n = rope.n;
+    let at = |v: Tensor<3>, freqs: Vec<f32>| v.expand([b, l, n]) * Tensor::<1>::from_data(TensorData::new(freqs, [n]), &dev).reshape([1, 1, n]).expand([b, l, n]);
+    let omega: Vec<f32> = rope.position_freqs().iter().map(|&w| w as f32).collect();
+    let (ax, ay) = (at(x, omega.clone()), at(y, omega));
+    // The goal has no heading: its heading features are zero, as its RoPE heading planes are.
+    let (hc, hs) = match heading {
+        Some(h) => {
+            let ah = at(h, (1..=n).map(|m| m as f32).collect());
+            (ah.clone().cos(), ah.sin())
+        }
+        None => (Tensor::zeros([b, l, n], &dev), Tensor::zeros([b, l, n], &dev)),
+    };
+    Tensor::cat(vec![ax.clone().cos(), ax.sin(), ay.clone().cos(), ay.sin(), hc, hs], 2)
+}
+
 /// What sits between the summarizer and the action decoder.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -123,6 +161,9 @@ pub struct PlannerConfig {
     pub rope_values: bool,
     #[serde(default)]
     pub arch: Arch,
+    /// The baselines' pose features ([`PoseEncoding`]); unused by VNT-PA.
+    #[serde(default)]
+    pub pose_encoding: PoseEncoding,
 }
 
 /// Rays of the auxiliary scan: every 30 degrees from the robot's heading, counter-clockwise.
@@ -154,6 +195,8 @@ impl PlannerConfig {
             aux_scan: false,
             rope_values: false,
             arch: Arch::Vnt,
+            // VNT-PA has no pose features; `vnt train` picks Fourier for the baselines.
+            pose_encoding: PoseEncoding::Linear,
         }
     }
 
@@ -236,6 +279,14 @@ impl PlannerConfig {
     /// never VNT-PA's.
     pub fn pose_as_feature(&self) -> bool {
         self.arch != Arch::Vnt || self.positional != Positional::Pose
+    }
+
+    /// Inputs of the pose feature's linear map.
+    pub fn pose_feature_inputs(&self) -> usize {
+        match self.pose_encoding {
+            PoseEncoding::Linear => 4,
+            PoseEncoding::Fourier => 6 * self.rope.n,
+        }
     }
 
     /// The paper's name for the planner this config describes (Table I's row label).
@@ -399,7 +450,7 @@ impl VntPa {
             query_hidden: LinearConfig::new(d, d).init(dev),
             read_blocks: (0..n_read).map(|_| CrossBlock::new(d, config.heads, ffn, config.dropout, dev)).collect(),
             read_norm: LayerNormConfig::new(d).init(dev),
-            pose_feature: config.pose_as_feature().then(|| LinearConfig::new(4, d).init(dev)),
+            pose_feature: config.pose_as_feature().then(|| LinearConfig::new(config.pose_feature_inputs(), d).init(dev)),
             rnn: if recurrent { (0..RNN_LAYERS).map(|l| LstmCell::new(if l == 0 { d } else { hr }, hr, config.arch == Arch::Sru, dev)).collect() } else { vec![] },
             rnn_out: recurrent.then(|| LinearConfig::new(hr, d).init(dev)),
             rnn_read: if recurrent { (0..config.l_read).map(|_| MlpBlock::new(d, ffn, config.dropout, dev)).collect() } else { vec![] },
@@ -447,11 +498,14 @@ impl VntPa {
         let lin = self.pose_feature.as_ref()?;
         let dev = x.device();
         let [b, l, _] = x.dims();
-        let (c, s) = match heading {
-            Some(h) => (h.clone().cos(), h.sin()),
-            None => (Tensor::zeros([b, l, 1], &dev), Tensor::zeros([b, l, 1], &dev)),
-        };
-        Some(lin.forward(Tensor::cat(vec![x.mul_scalar(0.1), y.mul_scalar(0.1), c, s], 2)))
+        if self.config.pose_encoding == PoseEncoding::Linear {
+            let (c, s) = match heading {
+                Some(h) => (h.clone().cos(), h.sin()),
+                None => (Tensor::zeros([b, l, 1], &dev), Tensor::zeros([b, l, 1], &dev)),
+            };
+            return Some(lin.forward(Tensor::cat(vec![x.mul_scalar(0.1), y.mul_scalar(0.1), c, s], 2)));
+        }
+        Some(lin.forward(fourier_pose_features(&self.config.rope, x, y, heading)))
     }
 
     /// [`VntPa::pose_feat`] of `[B, L, 3]` poses (x, y, heading).
@@ -1021,7 +1075,7 @@ mod tests {
     }
 
     fn small(arch: Arch) -> PlannerConfig {
-        PlannerConfig { arch, positional: if arch == Arch::Causal { Positional::Temporal } else { Positional::Pose }, l_map: 2, l_read: 1, ..PlannerConfig::cpu_rv() }
+        PlannerConfig { arch, positional: if arch == Arch::Causal { Positional::Temporal } else { Positional::Pose }, l_map: 2, l_read: 1, pose_encoding: PoseEncoding::Fourier, ..PlannerConfig::cpu_rv() }
     }
 
     #[test]
@@ -1034,6 +1088,42 @@ mod tests {
             eprintln!("cpu-rv {arch:?}: {n} parameters (VNT-PA {reference})");
             assert!((n / reference - 1.0).abs() < 0.2, "{arch:?}: {n} parameters vs VNT-PA's {reference}");
         }
+        // Fourier pose features add (6n - 4) x d weights: a fraction of a percent.
+        for positional in [Positional::Temporal, Positional::Feature] {
+            let lin = VntPa::new(&PlannerConfig { positional, ..PlannerConfig::cpu_rv() }, &dev).num_params();
+            let cfg = PlannerConfig { positional, pose_encoding: PoseEncoding::Fourier, ..PlannerConfig::cpu_rv() };
+            let four = VntPa::new(&cfg, &dev).num_params();
+            assert_eq!(four - lin, (6 * cfg.rope.n - 4) * cfg.d_model, "{positional:?}");
+            assert!((four as f64 / reference - 1.0).abs() < 0.05, "{positional:?}: {four} vs {reference}");
+        }
+    }
+
+    /// The inner product of two poses' Fourier features is a sum of cosines of their
+    /// differences: unchanged by a translation of the world frame or psi + 2 pi, so a
+    /// baseline's attention can read relative pose from absolute features.
+    #[test]
+    fn fourier_pose_features_relate_two_poses_through_their_difference() {
+        let dev = crate::cpu_device();
+        let rope = PoseRopeConfig::paper(4);
+        let feats = |p: [f32; 3], heading: bool| -> Vec<f32> {
+            let t = |v: f32| Tensor::<3>::from_data(TensorData::new(vec![v], [1, 1, 1]), &dev);
+            let f = fourier_pose_features(&rope, t(p[0]), t(p[1]), heading.then(|| t(p[2])));
+            assert_eq!(f.dims(), [1, 1, 24]);
+            f.into_data().convert::<f32>().try_to_vec::<f32>().expect("features")
+        };
+        let dot = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f32>();
+        let (p, q) = ([3.2f32, -1.5, 0.7], [-4.1f32, 6.3, 2.9]);
+        let omega = rope.position_freqs();
+        let expected: f64 = omega.iter().map(|w| (w * (p[0] - q[0]) as f64).cos() + (w * (p[1] - q[1]) as f64).cos()).sum::<f64>()
+            + (1..=4).map(|m| (m as f64 * (p[2] - q[2]) as f64).cos()).sum::<f64>();
+        let d0 = dot(&feats(p, true), &feats(q, true));
+        assert!((d0 as f64 - expected).abs() < 1e-4, "{d0} vs {expected}");
+        let shift = |r: [f32; 3]| [r[0] + 7.5, r[1] - 2.25, r[2] + std::f32::consts::TAU];
+        let d1 = dot(&feats(shift(p), true), &feats(shift(q), true));
+        assert!((d1 - d0).abs() < 1e-4, "translated: {d1} vs {d0}");
+        // No heading: its 2n features are zero.
+        let g = feats(p, false);
+        assert!(g[16..].iter().all(|&v| v == 0.0) && g[..16].iter().any(|&v| v != 0.0), "{g:?}");
     }
 
     /// The Causal Transformer's read-out of Q queries at once equals running each query as

@@ -470,7 +470,13 @@ pub fn train(
     if paths.state().exists() {
         let st: TrainState = read_json(&paths.state())?;
         if st.planner != *planner {
-            return Err(PipelineError::Other(format!("{} holds a run of another planner config; use a fresh --out", out_dir.display())));
+            // The one field a baseline's resume most often trips on since session 14.
+            let only_encoding = PlannerConfig { pose_encoding: planner.pose_encoding, ..st.planner.clone() } == *planner;
+            let hint = match only_encoding {
+                true => format!(" (its pose_encoding is {:?}: pass --pose-encoding {})", st.planner.pose_encoding, format!("{:?}", st.planner.pose_encoding).to_lowercase()),
+                false => String::new(),
+            };
+            return Err(PipelineError::Other(format!("{} holds a run of another planner config{hint}; use a fresh --out", out_dir.display())));
         }
         model = model.try_load_file(paths.model()).map_err(|e| PipelineError::Format { path: paths.model().display().to_string(), msg: format!("{e:?}") })?;
         optim = optim.load(paths.optim()).map_err(|e| PipelineError::Format { path: paths.optim().display().to_string(), msg: format!("{e:?}") })?;

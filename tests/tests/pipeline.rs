@@ -174,3 +174,27 @@ fn octomap_astar_solves_episodes_from_the_explorations_it_fuses() {
     let b = pipeline::mapplan::evaluate(&eps, &bags, &cfg, &noisy, &|_| {});
     assert!(a.iter().zip(&b).all(|(x, y)| x.result == y.result));
 }
+
+#[test]
+fn a_fourier_baseline_trains_and_its_run_resumes_only_with_its_own_pose_encoding() {
+    use models::planner::{Positional, PoseEncoding};
+    let bags = tests::small_bags(2);
+    let cache = build_cache(&bags, &encoder(), false, &|_| {}).expect("cache");
+    let samples = generate_samples(&bags, &SampleConfig { goals_per_bag: 4, ..Default::default() }, 1, &|_| {});
+    let planner = PlannerConfig { l_map: 1, l_read: 1, positional: Positional::Feature, pose_encoding: PoseEncoding::Fourier, ..PlannerConfig::cpu_rv() };
+    let cfg = TrainConfig { steps: 4, contexts_per_batch: 2, queries_per_context: 4, warmup_steps: 1, checkpoint_every: 4, ..Default::default() };
+    let dev = models::cpu_device().autodiff();
+    let dir = std::env::temp_dir().join(format!("vnt-fourier-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut losses = vec![];
+    train(&planner, &cfg, &samples, &cache, &dir, &dev, None, &mut |_, l, _, _| losses.push(l)).expect("train");
+    assert!(losses.len() == 4 && losses.iter().all(|l| l.is_finite()), "{losses:?}");
+    let state = std::fs::read_to_string(dir.join("state.json")).expect("state");
+    assert!(state.contains("\"pose_encoding\":\"fourier\""), "{state}");
+    // The same run asked for with the old linear features: refused, and told how to resume.
+    let linear = PlannerConfig { pose_encoding: PoseEncoding::Linear, ..planner.clone() };
+    let cfg8 = TrainConfig { steps: 8, ..cfg };
+    let err = train(&linear, &cfg8, &samples, &cache, &dir, &dev, None, &mut |_, _, _, _| {}).err().expect("refused").to_string();
+    assert!(err.contains("another planner config") && err.contains("--pose-encoding fourier"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -63,6 +63,11 @@ pub struct TrainArgs {
     /// --checkpoint STEP=runs/X/model-STEP.bpk`); a multiple of 250, 0 keeps none.
     #[arg(long, default_value_t = 0)]
     pub keep_every: usize,
+    /// The baselines' pose features: fourier (sinusoids at pose RoPE's frequencies, the
+    /// default) or linear (raw coordinates, the baselines trained before session 14; pass it to
+    /// resume one of those). VNT-PA has none.
+    #[arg(long, default_value = "fourier")]
+    pub pose_encoding: String,
     /// Data-parallel workers of each step: the batch's contexts cut by length into up to this
     /// many groups, run side by side on replicas of the model, their gradients summed (the
     /// same step as one graph, up to float summation order). 0: one per rayon thread (the
@@ -95,6 +100,13 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         planner.positional = models::planner::Positional::Temporal;
     }
     planner.poses_only = a.poses_only;
+    if planner.pose_as_feature() {
+        planner.pose_encoding = match a.pose_encoding.as_str() {
+            "fourier" => models::planner::PoseEncoding::Fourier,
+            "linear" => models::planner::PoseEncoding::Linear,
+            other => anyhow::bail!("--pose-encoding {other}: expected fourier or linear"),
+        };
+    }
     planner.aux_geodesic &= !a.no_aux;
     planner.aux_scan &= !a.no_aux;
     let cache = FeatureCache::load(&a.features)?;
