@@ -19,7 +19,9 @@ done
 args+=(--checkpoint "24250=runs/rv-d4/model.bpk")
 # From scratch, the first-leg command with --keep-every 250 (README, Training), seed 0. A kept
 # checkpoint without results becomes a row (for --run) at every 500 steps only.
-for m in "VNT-PA:pa" "VNT-TA:ta" "VNT-PF:pf" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
+# VNT-PF twice: session 11's linear pose features (pf) and session 14's Fourier ones (pff,
+# `--pose-encoding fourier`, the default since).
+for m in "VNT-PA:pa" "VNT-TA:ta" "VNT-PF:pf" "VNT-PF (Fourier):pff" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
   label="${m%%:*}"; run="${m##*:}"
   for s in 500 750 1000 1250 1500 1750 2000 2250 2500 2750 3000; do
     w="runs/fs-$run-s0/model-$s.bpk"
@@ -31,7 +33,7 @@ done
 # The lineage's legs 2 and 3 from scratch (README, Training: --steps 6500 --lr 5e-4, then
 # --steps 9000 --lr 4e-4), session 13, two data-parallel workers: VNT-PA from its own first leg
 # in runs/dp-rv, VNT-TA continuing runs/fs-ta-s0.
-for m in "VNT-PA:runs/dp-rv" "VNT-TA:runs/fs-ta-s0" "VNT-PF:runs/fs-pf-s0"; do
+for m in "VNT-PA:runs/dp-rv" "VNT-TA:runs/fs-ta-s0" "VNT-PF (Fourier):runs/fs-pff-s0"; do
   label="${m%%:*}"; dir="${m##*:}"
   for s in 6500 9000; do
     w="$dir/model-$s.bpk"
@@ -43,7 +45,7 @@ done
 # Table I at the baselines' step budget (the recipe's three legs, 9,000 steps, no DAgger), all
 # 1,000 episodes: VNT-PA's 9,000-step checkpoint (committed) and each baseline's.
 args+=(--model "VNT-PA, 9,000 steps=results/checkpoints/lineage-2workers-9000.bpk")
-for m in "VNT-TA:ta" "VNT-PF:pf" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
+for m in "VNT-TA:ta" "VNT-PF (Fourier):pff" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
   label="${m%%:*}"; run="${m##*:}"
   key="t1-$(echo "$label, 9,000 steps" | tr 'A-Z' 'a-z' | sed 's/[^a-z0-9]/-/g')"
   if [ -e "runs/fs-$run-s0/model-9000.bpk" ] || [ -e "report/runs/$key/results.json" ]; then
