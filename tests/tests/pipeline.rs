@@ -8,6 +8,17 @@ use pipeline::cache::build_cache;
 use pipeline::samples::{generate_samples, SampleConfig};
 use pipeline::train::{train, TrainConfig};
 
+/// Burn's device RNG is one per process: tests that seed it and then initialise or train a
+/// model must not interleave their draws, or a run's weights depend on what ran beside it
+/// (a second training test, added in session 14, made the resume and data-parallel checks
+/// fail that way whenever the harness overlapped them).
+static DEVICE_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn device_rng() -> std::sync::MutexGuard<'static, ()> {
+    // A test that failed while holding it leaves it poisoned; the RNG itself is fine.
+    DEVICE_RNG.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn encoder() -> PatchEncoder {
     let shipped = tests::weights_dir().join("encoder-patch-cnn-v1.bpk");
     if shipped.exists() {
@@ -20,6 +31,7 @@ fn encoder() -> PatchEncoder {
 
 #[test]
 fn training_learns_resumes_exactly_and_evaluation_is_deterministic() {
+    let _rng = device_rng();
     let bags = tests::small_bags(2);
     assert!(bags.bags.iter().all(|b| !b.keyframes.is_empty()));
     let cache = build_cache(&bags, &encoder(), false, &|_| {}).expect("cache");
@@ -117,6 +129,7 @@ fn training_learns_resumes_exactly_and_evaluation_is_deterministic() {
 
 #[test]
 fn data_parallel_workers_train_the_one_worker_run() {
+    let _rng = device_rng();
     // Groups padded to their own longest context, on replicas, gradients summed: the same
     // run as one graph over the whole batch, up to float summation order.
     let bags = tests::small_bags(3);
@@ -177,6 +190,7 @@ fn octomap_astar_solves_episodes_from_the_explorations_it_fuses() {
 
 #[test]
 fn a_fourier_baseline_trains_and_its_run_resumes_only_with_its_own_pose_encoding() {
+    let _rng = device_rng();
     use models::planner::{Positional, PoseEncoding};
     let bags = tests::small_bags(2);
     let cache = build_cache(&bags, &encoder(), false, &|_| {}).expect("cache");
