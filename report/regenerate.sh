@@ -17,17 +17,20 @@ for s in 21500 22000 22500 23000 23500 24000; do
   args+=(--checkpoint "$s=runs/rv-d4/model-$s.bpk")
 done
 args+=(--checkpoint "24250=runs/rv-d4/model.bpk")
-# From scratch, the first-leg command with --keep-every 250 (README, Training), seed 0. A kept
+# From scratch, the first-leg command with --keep-every 250 (README, Training), seed 0 (and more). A kept
 # checkpoint without results becomes a row (for --run) at every 500 steps only.
 # VNT-PF twice: session 11's linear pose features (pf) and session 14's Fourier ones (pff,
 # `--pose-encoding fourier`, the default since).
 for m in "VNT-PA:pa" "VNT-TA:ta" "VNT-PF:pf" "VNT-PF (Fourier):pff" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
   label="${m%%:*}"; run="${m##*:}"
-  for s in 500 750 1000 1250 1500 1750 2000 2250 2500 2750 3000; do
-    w="runs/fs-$run-s0/model-$s.bpk"
-    if { [ -e "$w" ] && [ $((s % 500)) -eq 0 ]; } || [ -e "report/runs/curve-runs-fs-$run-s0-model-$s-first300/results.json" ]; then
-      args+=(--curve "$label:$s=$w")
-    fi
+  # Other seeds (`--seed N`, runs/fs-RUN-sN) join a step's row as mean ± std.
+  for seed in 0 1 2; do
+    for s in 500 750 1000 1250 1500 1750 2000 2250 2500 2750 3000; do
+      w="runs/fs-$run-s$seed/model-$s.bpk"
+      if { [ -e "$w" ] && [ $((s % 500)) -eq 0 ]; } || [ -e "report/runs/curve-runs-fs-$run-s$seed-model-$s-first300/results.json" ]; then
+        args+=(--curve "$label:$s=$w")
+      fi
+    done
   done
 done
 # The lineage's legs 2 and 3 from scratch (README, Training: --steps 6500 --lr 5e-4, then
