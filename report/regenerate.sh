@@ -36,11 +36,10 @@ done
 # The lineage's legs 2 and 3 from scratch (README, Training: --steps 6500 --lr 5e-4, then
 # --steps 9000 --lr 4e-4), session 13, two data-parallel workers: VNT-PA from its own first leg
 # in runs/dp-rv, VNT-TA continuing runs/fs-ta-s0; the Causal Transformer (session 17) continuing
-# results/checkpoints/fs-causal-s0-6500 (the end of leg 2, session 17) copied to runs/fs-causal-s0.
+# results/checkpoints/fs-causal-s0-6500, the end of its leg 2, copied to runs/fs-causal-s0.
 for m in "VNT-PA:runs/dp-rv" "VNT-TA:runs/fs-ta-s0" "VNT-PF (Fourier):runs/fs-pff-s0" "Causal Transformer:runs/fs-causal-s0"; do
   label="${m%%:*}"; dir="${m##*:}"
-  # 4,000 and 5,000: points inside leg 2 (a leg cut short by a session's end is resumed from its
-  # committed run directory).
+  # 4,000 and 5,000: points inside leg 2.
   for s in 4000 5000 6500 9000; do
     w="$dir/model-$s.bpk"
     if [ -e "$w" ] || [ -e "report/runs/curve-${dir//\//-}-model-$s-first300/results.json" ]; then
