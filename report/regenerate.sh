@@ -35,8 +35,8 @@ for m in "VNT-PA:pa" "VNT-TA:ta" "VNT-PF:pf" "VNT-PF (Fourier):pff" "Causal Tran
 done
 # The lineage's legs 2 and 3 from scratch (README, Training: --steps 6500 --lr 5e-4, then
 # --steps 9000 --lr 4e-4), session 13, two data-parallel workers: VNT-PA from its own first leg
-# in runs/dp-rv, VNT-TA continuing runs/fs-ta-s0; the Causal Transformer (session 17) continuing
-# results/checkpoints/fs-causal-s0-6500, the end of its leg 2, copied to runs/fs-causal-s0.
+# in runs/dp-rv, VNT-TA continuing runs/fs-ta-s0; the Causal Transformer (sessions 16-18) in
+# runs/fs-causal-s0 (its 9,000-step weights: results/checkpoints/fs-causal-s0-9000.bpk).
 for m in "VNT-PA:runs/dp-rv" "VNT-TA:runs/fs-ta-s0" "VNT-PF (Fourier):runs/fs-pff-s0" "Causal Transformer:runs/fs-causal-s0"; do
   label="${m%%:*}"; dir="${m##*:}"
   # 4,000 and 5,000: points inside leg 2.

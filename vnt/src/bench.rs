@@ -44,6 +44,9 @@ pub enum BenchCmd {
         queries: usize,
         #[arg(long, default_value_t = 5)]
         steps: usize,
+        /// The architecture (`vnt train --arch`): vnt, causal, lstm or sru.
+        #[arg(long, default_value = "vnt")]
+        arch: String,
     },
     /// One-way latency (p50, p99) of 174 KB / 600 KB / 4 MB depth frames over iceoryx2,
     /// zenoh on loopback and a Unix-domain-socket copy.
@@ -72,7 +75,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             pool.install(|| bench_perception(frames, &encoder, defm.as_deref(), vit_frames))?
         },
         BenchCmd::Planner { repeats } => bench_planner(repeats)?,
-        BenchCmd::Train { config, contexts, keyframes, mean_keyframes, queries, steps } => bench_train(&config, contexts, keyframes, mean_keyframes, queries, steps)?,
+        BenchCmd::Train { config, contexts, keyframes, mean_keyframes, queries, steps, arch } => bench_train(&config, &arch, contexts, keyframes, mean_keyframes, queries, steps)?,
         BenchCmd::Stack(a) => crate::cmd_stack::bench_stack(a)?,
         BenchCmd::Ipc { messages, rate_hz } => crate::bench_ipc::bench_ipc(messages, rate_hz)?,
         BenchCmd::Sim { frames, runs } => {
@@ -250,11 +253,19 @@ fn synthetic_host_batch(b: usize, n: usize, mean_n: usize, q: usize, h: usize, d
     }
 }
 
-fn bench_train(config: &str, b: usize, n: usize, mean_n: usize, q: usize, steps: usize) -> anyhow::Result<()> {
+fn bench_train(config: &str, arch: &str, b: usize, n: usize, mean_n: usize, q: usize, steps: usize) -> anyhow::Result<()> {
     use models::burn::optim::{AdamWConfig, GradientsParams};
     use models::burn::prelude::*;
     use models::planner::{AuxTargets, ContextInput, PlannerConfig, QueryInput, VntPa, SCAN_RAYS};
-    let cfg = PlannerConfig::by_name(config).ok_or_else(|| anyhow::anyhow!("--config {config:?}: not one of {:?}", PlannerConfig::NAMES))?;
+    let mut cfg = PlannerConfig::by_name(config).ok_or_else(|| anyhow::anyhow!("--config {config:?}: not one of {:?}", PlannerConfig::NAMES))?;
+    cfg.arch = models::planner::Arch::parse(arch).ok_or_else(|| anyhow::anyhow!("--arch {arch:?}: not one of {:?}", models::planner::Arch::NAMES))?;
+    // As `vnt train` sets them for this architecture.
+    if cfg.arch == models::planner::Arch::Causal {
+        cfg.positional = models::planner::Positional::Temporal;
+    }
+    if cfg.pose_as_feature() {
+        cfg.pose_encoding = models::planner::PoseEncoding::Fourier;
+    }
     anyhow::ensure!(b >= 1 && q >= 1 && steps >= 1, "--contexts, --queries and --steps must be >= 1");
     anyhow::ensure!((1..=n).contains(&mean_n), "--mean-keyframes {mean_n} must be in 1..=--keyframes {n}");
     let dev = models::cpu_device().autodiff();
@@ -325,7 +336,7 @@ fn bench_train(config: &str, b: usize, n: usize, mean_n: usize, q: usize, steps:
     }
     println!(
         "{}",
-        serde_json::json!({"bench": "train", "config": cfg.name, "backend": "flex", "rayon_threads": threads,
+        serde_json::json!({"bench": "train", "config": cfg.name, "arch": arch, "backend": "flex", "rayon_threads": threads,
             "contexts": b, "keyframes_padded": n, "keyframes_mean_other": mean_n, "queries_per_context": q, "steps": steps,
             "forward_ms": {"summarize_padded_rows_too": summarize_all_ms, "summarize": summarize_ms, "goal_context_incl_summarize": goal_context_ms, "read": read_ms, "loss_incl_all": forward_ms},
             "step_ms": step_ms, "backward_and_optimizer_ms": step_ms - forward_ms,
