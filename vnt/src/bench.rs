@@ -256,16 +256,9 @@ fn synthetic_host_batch(b: usize, n: usize, mean_n: usize, q: usize, h: usize, d
 fn bench_train(config: &str, arch: &str, b: usize, n: usize, mean_n: usize, q: usize, steps: usize) -> anyhow::Result<()> {
     use models::burn::optim::{AdamWConfig, GradientsParams};
     use models::burn::prelude::*;
-    use models::planner::{AuxTargets, ContextInput, PlannerConfig, QueryInput, VntPa, SCAN_RAYS};
-    let mut cfg = PlannerConfig::by_name(config).ok_or_else(|| anyhow::anyhow!("--config {config:?}: not one of {:?}", PlannerConfig::NAMES))?;
-    cfg.arch = models::planner::Arch::parse(arch).ok_or_else(|| anyhow::anyhow!("--arch {arch:?}: not one of {:?}", models::planner::Arch::NAMES))?;
-    // As `vnt train` sets them for this architecture.
-    if cfg.arch == models::planner::Arch::Causal {
-        cfg.positional = models::planner::Positional::Temporal;
-    }
-    if cfg.pose_as_feature() {
-        cfg.pose_encoding = models::planner::PoseEncoding::Fourier;
-    }
+    use models::planner::{AuxTargets, ContextInput, QueryInput, VntPa, SCAN_RAYS};
+    // `vnt train`'s defaults for the other choices.
+    let cfg = crate::cmd_train::planner_config(config, "pose", arch, "fourier")?;
     anyhow::ensure!(b >= 1 && q >= 1 && steps >= 1, "--contexts, --queries and --steps must be >= 1");
     anyhow::ensure!((1..=n).contains(&mean_n), "--mean-keyframes {mean_n} must be in 1..=--keyframes {n}");
     let dev = models::cpu_device().autodiff();

@@ -92,21 +92,29 @@ fn positional(s: &str) -> anyhow::Result<models::planner::Positional> {
     })
 }
 
-pub fn train(a: TrainArgs) -> anyhow::Result<()> {
-    let mut planner = models::planner::PlannerConfig::by_name(&a.config).with_context(|| format!("--config {}: expected one of {}", a.config, models::planner::PlannerConfig::NAMES.join(", ")))?;
-    planner.positional = positional(&a.positional)?;
-    planner.arch = models::planner::Arch::parse(&a.arch).with_context(|| format!("--arch {}: expected one of {}", a.arch, models::planner::Arch::NAMES.join(", ")))?;
+/// The planner config named by `--config`, `--positional`, `--arch` and `--pose-encoding`, as
+/// `vnt train` and `vnt bench train` build it: the Causal Transformer always takes temporal
+/// RoPE, and the encoding only applies to models that take poses as features.
+pub(crate) fn planner_config(config: &str, positional_name: &str, arch: &str, pose_encoding: &str) -> anyhow::Result<models::planner::PlannerConfig> {
+    let mut planner = models::planner::PlannerConfig::by_name(config).with_context(|| format!("--config {config}: expected one of {}", models::planner::PlannerConfig::NAMES.join(", ")))?;
+    planner.positional = positional(positional_name)?;
+    planner.arch = models::planner::Arch::parse(arch).with_context(|| format!("--arch {arch}: expected one of {}", models::planner::Arch::NAMES.join(", ")))?;
     if planner.arch == models::planner::Arch::Causal {
         planner.positional = models::planner::Positional::Temporal;
     }
-    planner.poses_only = a.poses_only;
     if planner.pose_as_feature() {
-        planner.pose_encoding = match a.pose_encoding.as_str() {
+        planner.pose_encoding = match pose_encoding {
             "fourier" => models::planner::PoseEncoding::Fourier,
             "linear" => models::planner::PoseEncoding::Linear,
             other => anyhow::bail!("--pose-encoding {other}: expected fourier or linear"),
         };
     }
+    Ok(planner)
+}
+
+pub fn train(a: TrainArgs) -> anyhow::Result<()> {
+    let mut planner = planner_config(&a.config, &a.positional, &a.arch, &a.pose_encoding)?;
+    planner.poses_only = a.poses_only;
     planner.aux_geodesic &= !a.no_aux;
     planner.aux_scan &= !a.no_aux;
     let cache = FeatureCache::load(&a.features)?;
