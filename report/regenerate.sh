@@ -53,8 +53,11 @@ args+=(--model "VNT-PA, 9,000 steps=results/checkpoints/lineage-2workers-9000.bp
 for m in "VNT-TA:ta" "VNT-PF (Fourier):pff" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
   label="${m%%:*}"; run="${m##*:}"
   key="t1-$(echo "$label, 9,000 steps" | tr 'A-Z' 'a-z' | sed 's/[^a-z0-9]/-/g')"
-  if [ -e "runs/fs-$run-s0/model-9000.bpk" ] || [ -e "report/runs/$key/results.json" ]; then
-    args+=(--model "$label, 9,000 steps=runs/fs-$run-s0/model-9000.bpk")
+  # The committed 9,000-step weights (results/checkpoints) first: a fresh clone has them, not runs/.
+  w="runs/fs-$run-s0/model-9000.bpk"
+  [ -e "results/checkpoints/fs-$run-s0-9000.bpk" ] && w="results/checkpoints/fs-$run-s0-9000.bpk"
+  if [ -e "$w" ] || [ -e "report/runs/$key/results.json" ]; then
+    args+=(--model "$label, 9,000 steps=$w")
   fi
 done
 exec "$VNT" "${args[@]}" "$@"

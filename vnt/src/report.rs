@@ -168,11 +168,14 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
         curves.push((label.to_string(), step, Row { key, label: format!("{label} step {step}"), args, needs: vec![path.into()] }));
     }
     let maps = a.maps.display().to_string();
+    // Table I's rows again, each on the real maps (same weights and flags plus --maps).
     let real = if a.maps.is_dir() {
-        vec![
-            row("maps-vnt-pa", "VNT-PA", &["--weights", &w, "--maps", &maps], &[&a.weights]),
-            Row { key: "maps-octomap".into(), label: "OctoMap + A*".into(), args: [octo(&[]), vec!["--maps".into(), maps.clone()]].concat(), needs: vec![] },
-        ]
+        let mut v: Vec<Row> = t1
+            .iter()
+            .map(|r| Row { key: format!("maps-{}", r.key.trim_start_matches("t1-")), label: r.label.clone(), args: [r.args.clone(), vec!["--maps".into(), maps.clone()]].concat(), needs: r.needs.clone() })
+            .collect();
+        v.push(Row { key: "maps-octomap".into(), label: "OctoMap + A*".into(), args: [octo(&[]), vec!["--maps".into(), maps.clone()]].concat(), needs: vec![] });
+        v
     } else {
         vec![]
     };
@@ -207,7 +210,7 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     md.push_str("Rows that have not been run say so; `vnt report --run` runs them.\n\n");
     md.push_str("## Table I: success rate and SPL (%)\n\n");
     table(&mut md, &t1, &load);
-    md.push_str("\nSeeds: one training seed per model so far (the paper reports mean ± std over 3).\n\n## Table II: context extension at test time (no retraining)\n\n");
+    md.push_str("\nSeeds: one training seed per row (the paper reports mean ± std over 3); the from-scratch curves under Fig. 3 give mean ± std where a model has more seeds.\n\n## Table II: context extension at test time (no retraining)\n\n");
     if let Some(n) = a.subset {
         let _ = write!(md, "Every row of this table runs on the first {n} validation episodes.\n\n");
     }
