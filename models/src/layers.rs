@@ -191,11 +191,15 @@ impl MlpBlock {
     }
 }
 
+/// The bound on an SRU cell's state (see [`LstmCell::forward_seq`]): tanh(50) is 1 to f32
+/// precision, so the clip changes the output only of a cell that has already saturated.
+pub const SRU_CELL_CLIP: f64 = 50.0;
+
 /// An LSTM cell with fused gates, or, with `spatial`, the SRU of Yang et al. (2025): the
 /// previous cell state is multiplied element-wise by a learned linear transformation of the
 /// input, `c' = f * ((1 + W_s x) * c) + i * g`, so that an input (a keyframe and its pose)
 /// can transform the memory rather than only add to it. The `1 +` makes the cell an LSTM
-/// at initialization.
+/// at initialization. The SRU's cell is clipped to ±[`SRU_CELL_CLIP`].
 #[derive(Module, Debug)]
 pub struct LstmCell {
     pub ih: Linear,
@@ -235,7 +239,14 @@ impl LstmCell {
                 Some(s) => s.clone().narrow(1, t, 1).reshape([b, n]) * c.clone(),
                 None => c.clone(),
             };
-            let c_new = f * prev + i * cand;
+            let mut c_new = f * prev + i * cand;
+            if si.is_some() {
+                // The SRU's modulation 1 + W x is unbounded: where it exceeds 1 for the many
+                // keyframes of a long context the cell grows geometrically. Session 20's run
+                // overflowed to NaN at step 830 of the first leg. Clipping the cell (as
+                // LSTMs with a `cell_clip` do) keeps it finite; tanh is flat long before.
+                c_new = c_new.clamp(-SRU_CELL_CLIP, SRU_CELL_CLIP);
+            }
             let h_new = o * c_new.clone().tanh();
             let m = valid.clone().narrow(1, t, 1); // [B, 1]
             let keep = m.clone().neg().add_scalar(1.0);
@@ -300,5 +311,32 @@ impl GruCell {
         let c = (gi.narrow(1, 2 * n, n) + r * gh.narrow(1, 2 * n, n)).tanh();
         let one_minus_z = z.clone().neg().add_scalar(1.0);
         one_minus_z * c + z * h
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_sru_cell_stays_finite_where_its_modulation_exceeds_one_for_hundreds_of_steps() {
+        let dev = crate::cpu_device();
+        dev.seed(3);
+        let (d, hidden, steps) = (8, 16, 300);
+        let cell = LstmCell::new(d, hidden, true, &dev);
+        // Inputs this large saturate the gates and push |1 + W_s x| far past 1 on some
+        // channels: unclipped, those cells grow geometrically and overflow within a few
+        // dozen steps, and the padding mask's `c * 0` then turns them into NaN.
+        let x = Tensor::<3>::from_data(TensorData::new(vec![1000.0f32; steps * d], [1, steps, d]), &dev);
+        let valid = Tensor::<2>::ones([1, steps], &dev);
+        let h: Vec<f32> = cell.forward_seq(x, valid).into_data().try_to_vec::<f32>().expect("f32");
+        assert_eq!(h.len(), steps * hidden);
+        assert!(h.iter().all(|v| v.is_finite() && v.abs() <= 1.0), "an SRU output left [-1, 1]");
+        // The plain LSTM cell is not clipped (its runs predate the clip) and has no
+        // modulation to grow by: the same inputs keep it finite too.
+        let lstm = LstmCell::new(d, hidden, false, &dev);
+        let x = Tensor::<3>::from_data(TensorData::new(vec![1000.0f32; steps * d], [1, steps, d]), &dev);
+        let h: Vec<f32> = lstm.forward_seq(x, Tensor::<2>::ones([1, steps], &dev)).into_data().try_to_vec::<f32>().expect("f32");
+        assert!(h.iter().all(|v| v.is_finite()));
     }
 }

@@ -511,10 +511,22 @@ pub fn train(
         let (ctx, q, actions, aux) = make_batch(cfg, samples, cache, start).tensors(dev, tokens, dim);
         drop(step_loss(&model, &ctx, &q, actions, &aux, cfg.aux_weight, None));
     }
+    let mut saved = start;
     for step in start..end {
         let hb = make_batch(cfg, samples, cache, step);
         let StepGrads { grads, cross_entropy: lv, aux: av, accuracy: acc } = step_grads(&model, hb, cfg.workers, cfg.aux_weight, dev, tokens, dim);
         let lr = learning_rate_from(cfg, step, first);
+        if !(lv.is_finite() && av.is_finite()) {
+            // One NaN update makes every later weight NaN, and the next checkpoint would
+            // overwrite the last good one: stop before the update instead.
+            writeln!(csv, "{},{lv:.5},{acc:.4},{lr:.3e},{:.1},{av:.5}", step + 1, elapsed0 + t0.elapsed().as_secs_f64()).map_err(io_err(&paths.metrics()))?;
+            csv.flush().map_err(io_err(&paths.metrics()))?;
+            let kept = match saved {
+                0 => "no checkpoint was written yet: start again with a lower --lr".to_string(),
+                s => format!("the run's checkpoint of step {s} is intact: resume it with a lower --lr"),
+            };
+            return Err(PipelineError::Other(format!("{}: non-finite training loss at step {} (cross-entropy {lv}, auxiliary {av}, learning rate {lr:.3e}); the weights were not updated, and {kept}", out_dir.display(), step + 1)));
+        }
         model = optim.step(lr, model, grads);
         let elapsed = elapsed0 + t0.elapsed().as_secs_f64();
         writeln!(csv, "{},{lv:.5},{acc:.4},{lr:.3e},{elapsed:.1},{av:.5}", step + 1).map_err(io_err(&paths.metrics()))?;
@@ -523,6 +535,7 @@ pub fn train(
             model.clone().save_file(paths.model()).map_err(|e| PipelineError::Format { path: paths.model().display().to_string(), msg: format!("{e:?}") })?;
             optim.save(paths.optim()).map_err(|e| PipelineError::Format { path: paths.optim().display().to_string(), msg: format!("{e:?}") })?;
             write_json(&paths.state(), &TrainState { step: step + 1, planner: planner.clone(), train: cfg.clone(), elapsed_s: elapsed, first_step: first })?;
+            saved = step + 1;
             csv.flush().map_err(io_err(&paths.metrics()))?;
             if cfg.keep_every > 0 && (step + 1) % cfg.keep_every == 0 {
                 let kept = paths.kept(step + 1);

@@ -212,3 +212,34 @@ fn a_fourier_baseline_trains_and_its_run_resumes_only_with_its_own_pose_encoding
     assert!(err.contains("another planner config") && err.contains("--pose-encoding fourier"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_diverging_run_stops_before_its_nan_update_and_keeps_its_last_checkpoint() {
+    let _rng = device_rng();
+    let bags = tests::small_bags(2);
+    let cache = build_cache(&bags, &encoder(), false, &|_| {}).expect("cache");
+    let samples = generate_samples(&bags, &SampleConfig { goals_per_bag: 4, ..Default::default() }, 1, &|_| {});
+    let planner = PlannerConfig { l_map: 1, l_read: 1, ..PlannerConfig::cpu_rv() };
+    let cfg = TrainConfig { steps: 4, contexts_per_batch: 2, queries_per_context: 4, warmup_steps: 1, checkpoint_every: 4, ..Default::default() };
+    let dev = models::cpu_device().autodiff();
+    let dir = std::env::temp_dir().join(format!("vnt-diverge-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    train(&planner, &cfg, &samples, &cache, &dir, &dev, None, &mut |_, _, _, _| {}).expect("train");
+    let good = std::fs::read(dir.join("model.bpk")).expect("model");
+    // A learning rate no run would survive: AdamW's first update moves every weight by about
+    // 1e30, so the next forward pass overflows.
+    let wild = TrainConfig { steps: 12, peak_lr: 1e30, ..cfg.clone() };
+    let mut losses = vec![];
+    let err = train(&planner, &wild, &samples, &cache, &dir, &dev, None, &mut |_, l, _, _| losses.push(l)).err().expect("a NaN run must stop").to_string();
+    assert!(err.contains("non-finite training loss at step") && err.contains("checkpoint of step 4 is intact"), "{err}");
+    assert!(losses.iter().all(|l| l.is_finite()), "a non-finite step was reported as trained: {losses:?}");
+    assert!(losses.len() < 8, "it trained on past the blow-up: {losses:?}");
+    let state = std::fs::read_to_string(dir.join("state.json")).expect("state");
+    assert!(state.starts_with("{\"step\":4,"), "{state}");
+    assert_eq!(std::fs::read(dir.join("model.bpk")).expect("model"), good, "the last good checkpoint was overwritten");
+    // The intact checkpoint resumes at a sane learning rate.
+    let mut resumed = vec![];
+    train(&planner, &TrainConfig { steps: 6, ..cfg }, &samples, &cache, &dir, &dev, None, &mut |_, l, _, _| resumed.push(l)).expect("resume");
+    assert!(resumed.len() == 2 && resumed.iter().all(|l| l.is_finite()), "{resumed:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
