@@ -188,15 +188,26 @@ fn octomap_astar_solves_episodes_from_the_explorations_it_fuses() {
     assert!(a.iter().zip(&b).all(|(x, y)| x.result == y.result));
 }
 
+/// Two small worlds' feature cache and 4 goals a bag: enough for a few training steps.
+fn tiny_training_set() -> (pipeline::cache::FeatureCache, pipeline::samples::SampleSet) {
+    let bags = tests::small_bags(2);
+    let cache = build_cache(&bags, &encoder(), false, &|_| {}).expect("cache");
+    let samples = generate_samples(&bags, &SampleConfig { goals_per_bag: 4, ..Default::default() }, 1, &|_| {});
+    (cache, samples)
+}
+
+/// Four steps of two contexts, checkpointed at the end.
+fn tiny_train_config() -> TrainConfig {
+    TrainConfig { steps: 4, contexts_per_batch: 2, queries_per_context: 4, warmup_steps: 1, checkpoint_every: 4, ..Default::default() }
+}
+
 #[test]
 fn a_fourier_baseline_trains_and_its_run_resumes_only_with_its_own_pose_encoding() {
     let _rng = device_rng();
     use models::planner::{Positional, PoseEncoding};
-    let bags = tests::small_bags(2);
-    let cache = build_cache(&bags, &encoder(), false, &|_| {}).expect("cache");
-    let samples = generate_samples(&bags, &SampleConfig { goals_per_bag: 4, ..Default::default() }, 1, &|_| {});
+    let (cache, samples) = tiny_training_set();
     let planner = PlannerConfig { l_map: 1, l_read: 1, positional: Positional::Feature, pose_encoding: PoseEncoding::Fourier, ..PlannerConfig::cpu_rv() };
-    let cfg = TrainConfig { steps: 4, contexts_per_batch: 2, queries_per_context: 4, warmup_steps: 1, checkpoint_every: 4, ..Default::default() };
+    let cfg = tiny_train_config();
     let dev = models::cpu_device().autodiff();
     let dir = std::env::temp_dir().join(format!("vnt-fourier-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -216,11 +227,9 @@ fn a_fourier_baseline_trains_and_its_run_resumes_only_with_its_own_pose_encoding
 #[test]
 fn a_diverging_run_stops_before_its_nan_update_and_keeps_its_last_checkpoint() {
     let _rng = device_rng();
-    let bags = tests::small_bags(2);
-    let cache = build_cache(&bags, &encoder(), false, &|_| {}).expect("cache");
-    let samples = generate_samples(&bags, &SampleConfig { goals_per_bag: 4, ..Default::default() }, 1, &|_| {});
+    let (cache, samples) = tiny_training_set();
     let planner = PlannerConfig { l_map: 1, l_read: 1, ..PlannerConfig::cpu_rv() };
-    let cfg = TrainConfig { steps: 4, contexts_per_batch: 2, queries_per_context: 4, warmup_steps: 1, checkpoint_every: 4, ..Default::default() };
+    let cfg = tiny_train_config();
     let dev = models::cpu_device().autodiff();
     let dir = std::env::temp_dir().join(format!("vnt-diverge-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
