@@ -329,14 +329,13 @@ mod tests {
         // dozen steps, and the padding mask's `c * 0` then turns them into NaN.
         let x = Tensor::<3>::from_data(TensorData::new(vec![1000.0f32; steps * d], [1, steps, d]), &dev);
         let valid = Tensor::<2>::ones([1, steps], &dev);
-        let h: Vec<f32> = cell.forward_seq(x, valid).into_data().try_to_vec::<f32>().expect("f32");
+        let h: Vec<f32> = cell.forward_seq(x.clone(), valid.clone()).into_data().try_to_vec::<f32>().expect("f32");
         assert_eq!(h.len(), steps * hidden);
         assert!(h.iter().all(|v| v.is_finite() && v.abs() <= 1.0), "an SRU output left [-1, 1]");
         // The plain LSTM cell is not clipped (its runs predate the clip) and has no
         // modulation to grow by: the same inputs keep it finite too.
         let lstm = LstmCell::new(d, hidden, false, &dev);
-        let x = Tensor::<3>::from_data(TensorData::new(vec![1000.0f32; steps * d], [1, steps, d]), &dev);
-        let h: Vec<f32> = lstm.forward_seq(x, Tensor::<2>::ones([1, steps], &dev)).into_data().try_to_vec::<f32>().expect("f32");
+        let h: Vec<f32> = lstm.forward_seq(x, valid).into_data().try_to_vec::<f32>().expect("f32");
         assert!(h.iter().all(|v| v.is_finite()));
     }
 }

@@ -516,10 +516,11 @@ pub fn train(
         let hb = make_batch(cfg, samples, cache, step);
         let StepGrads { grads, cross_entropy: lv, aux: av, accuracy: acc } = step_grads(&model, hb, cfg.workers, cfg.aux_weight, dev, tokens, dim);
         let lr = learning_rate_from(cfg, step, first);
+        let log_row = |csv: &mut std::fs::File, elapsed: f64| writeln!(csv, "{},{lv:.5},{acc:.4},{lr:.3e},{elapsed:.1},{av:.5}", step + 1).map_err(io_err(&paths.metrics()));
         if !(lv.is_finite() && av.is_finite()) {
             // One NaN update makes every later weight NaN, and the next checkpoint would
             // overwrite the last good one: stop before the update instead.
-            writeln!(csv, "{},{lv:.5},{acc:.4},{lr:.3e},{:.1},{av:.5}", step + 1, elapsed0 + t0.elapsed().as_secs_f64()).map_err(io_err(&paths.metrics()))?;
+            log_row(&mut csv, elapsed0 + t0.elapsed().as_secs_f64())?;
             csv.flush().map_err(io_err(&paths.metrics()))?;
             let kept = match saved {
                 0 => "no checkpoint was written yet: start again with a lower --lr".to_string(),
@@ -529,7 +530,7 @@ pub fn train(
         }
         model = optim.step(lr, model, grads);
         let elapsed = elapsed0 + t0.elapsed().as_secs_f64();
-        writeln!(csv, "{},{lv:.5},{acc:.4},{lr:.3e},{elapsed:.1},{av:.5}", step + 1).map_err(io_err(&paths.metrics()))?;
+        log_row(&mut csv, elapsed)?;
         progress(step + 1, lv, acc, lr);
         if (step + 1) % cfg.checkpoint_every == 0 || step + 1 == end {
             model.clone().save_file(paths.model()).map_err(|e| PipelineError::Format { path: paths.model().display().to_string(), msg: format!("{e:?}") })?;
