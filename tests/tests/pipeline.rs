@@ -248,7 +248,16 @@ fn a_diverging_run_stops_before_its_nan_update_and_keeps_its_last_checkpoint() {
     assert_eq!(std::fs::read(dir.join("model.bpk")).expect("model"), good, "the last good checkpoint was overwritten");
     // The intact checkpoint resumes at a sane learning rate.
     let mut resumed = vec![];
-    train(&planner, &TrainConfig { steps: 6, ..cfg }, &samples, &cache, &dir, &dev, None, &mut |_, l, _, _| resumed.push(l)).expect("resume");
+    train(&planner, &TrainConfig { steps: 6, ..cfg.clone() }, &samples, &cache, &dir, &dev, None, &mut |_, l, _, _| resumed.push(l)).expect("resume");
     assert!(resumed.len() == 2 && resumed.iter().all(|l| l.is_finite()), "{resumed:?}");
+    // A step size past f32's range: the loss of that step is finite, its update is not. The
+    // weight check stops the run there, before step 8's checkpoint could save it.
+    let good = std::fs::read(dir.join("model.bpk")).expect("model");
+    let mut reported = vec![];
+    let err = train(&planner, &TrainConfig { steps: 12, peak_lr: 1e40, ..cfg }, &samples, &cache, &dir, &dev, None, &mut |s, _, _, _| reported.push(s)).err().expect("an infinite update must stop").to_string();
+    assert!(err.contains("weights non-finite") && err.contains("its loss was finite") && err.contains("checkpoint of step 6 is intact"), "{err}");
+    assert!(reported.is_empty(), "a step with non-finite weights was reported as trained: {reported:?}");
+    assert!(std::fs::read_to_string(dir.join("state.json")).expect("state").starts_with("{\"step\":6,"));
+    assert_eq!(std::fs::read(dir.join("model.bpk")).expect("model"), good, "the last good checkpoint was overwritten");
     let _ = std::fs::remove_dir_all(&dir);
 }
