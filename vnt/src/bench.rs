@@ -327,13 +327,17 @@ fn bench_train(config: &str, arch: &str, b: usize, n: usize, mean_n: usize, q: u
         });
         by_workers.insert(workers.to_string(), serde_json::json!(ms));
     }
+    // What `vnt train` adds to every step to catch a non-finite update before it is saved.
+    let weight_check_ms = time(&mut || {
+        std::hint::black_box(models::average::non_finite_elements(&model));
+    });
     println!(
         "{}",
         serde_json::json!({"bench": "train", "config": cfg.name, "arch": arch, "backend": "flex", "rayon_threads": threads,
             "contexts": b, "keyframes_padded": n, "keyframes_mean_other": mean_n, "queries_per_context": q, "steps": steps,
             "forward_ms": {"summarize_padded_rows_too": summarize_all_ms, "summarize": summarize_ms, "goal_context_incl_summarize": goal_context_ms, "read": read_ms, "loss_incl_all": forward_ms},
             "step_ms": step_ms, "backward_and_optimizer_ms": step_ms - forward_ms,
-            "training_loop_step_ms_by_workers": by_workers,
+            "training_loop_step_ms_by_workers": by_workers, "weight_check_ms": weight_check_ms,
             "queries_per_second": (b * q) as f64 / step_ms * 1e3})
     );
     Ok(())
