@@ -218,6 +218,20 @@ pub struct EvalArgs {
     pub pixel_stride: usize,
 }
 
+/// The encoder's features of the evaluation bags. A fresh clone has none (`data/cache` is not
+/// committed), so a missing cache names the command that makes it.
+fn validation_features(features: &std::path::Path, bags: &std::path::Path) -> anyhow::Result<FeatureCache> {
+    if !features.with_extension("json").exists() {
+        anyhow::bail!(
+            "{}: no feature cache here; make it with `vnt data features --bags {} --out {}` (under a minute)",
+            features.with_extension("json").display(),
+            bags.display(),
+            features.display()
+        );
+    }
+    Ok(FeatureCache::load(features)?)
+}
+
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let dev = models::cpu_device();
     let octomap = match a.planner.as_str() {
@@ -231,7 +245,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.rotations >= 1, "--rotations must be at least 1, got {}", a.rotations);
     let (bags, mut eps, cache) = match (&a.maps, octomap) {
         (Some(dir), _) => map_benchmark(&a, dir, !octomap, &dev)?,
-        (None, false) => (BagSet::load(&a.bags)?, EpisodeSet::load(&a.episodes)?, Some(FeatureCache::load(&a.features)?)),
+        (None, false) => (BagSet::load(&a.bags)?, EpisodeSet::load(&a.episodes)?, Some(validation_features(&a.features, &a.bags)?)),
         (None, true) => (BagSet::load(&a.bags)?, EpisodeSet::load(&a.episodes)?, None),
     };
     if let Some(n) = a.limit {
