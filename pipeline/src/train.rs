@@ -517,25 +517,27 @@ pub fn train(
         let StepGrads { grads, cross_entropy: lv, aux: av, accuracy: acc } = step_grads(&model, hb, cfg.workers, cfg.aux_weight, dev, tokens, dim);
         let lr = learning_rate_from(cfg, step, first);
         let log_row = |csv: &mut std::fs::File, elapsed: f64| writeln!(csv, "{},{lv:.5},{acc:.4},{lr:.3e},{elapsed:.1},{av:.5}", step + 1).map_err(io_err(&paths.metrics()));
-        let kept = || match saved {
-            0 => "no checkpoint was written yet: start again with a lower --lr".to_string(),
-            s => format!("the run's checkpoint of step {s} is intact: resume it with a lower --lr"),
+        // Logs the step that went non-finite and ends the run, naming what is still intact.
+        let stop = |csv: &mut std::fs::File, what: String| -> Result<VntPa> {
+            log_row(csv, elapsed0 + t0.elapsed().as_secs_f64())?;
+            csv.flush().map_err(io_err(&paths.metrics()))?;
+            let kept = match saved {
+                0 => "no checkpoint was written yet: start again with a lower --lr".to_string(),
+                s => format!("the run's checkpoint of step {s} is intact: resume it with a lower --lr"),
+            };
+            Err(PipelineError::Other(format!("{}: {what}, and {kept}", out_dir.display())))
         };
         if !(lv.is_finite() && av.is_finite()) {
             // One NaN update makes every later weight NaN, and the next checkpoint would
             // overwrite the last good one: stop before the update instead.
-            log_row(&mut csv, elapsed0 + t0.elapsed().as_secs_f64())?;
-            csv.flush().map_err(io_err(&paths.metrics()))?;
-            return Err(PipelineError::Other(format!("{}: non-finite training loss at step {} (cross-entropy {lv}, auxiliary {av}, learning rate {lr:.3e}); the weights were not updated, and {}", out_dir.display(), step + 1, kept())));
+            return stop(&mut csv, format!("non-finite training loss at step {} (cross-entropy {lv}, auxiliary {av}, learning rate {lr:.3e}); the weights were not updated", step + 1));
         }
         model = optim.step(lr, model, grads);
         // A finite loss can still give a non-finite update (an overflowing gradient or step
         // size); the weights are checked too, before this step could be saved.
         let bad = models::average::non_finite_elements(&model);
         if bad > 0 {
-            log_row(&mut csv, elapsed0 + t0.elapsed().as_secs_f64())?;
-            csv.flush().map_err(io_err(&paths.metrics()))?;
-            return Err(PipelineError::Other(format!("{}: the update of step {} made {bad} weights non-finite (its loss was finite: cross-entropy {lv}, learning rate {lr:.3e}); they were not saved, and {}", out_dir.display(), step + 1, kept())));
+            return stop(&mut csv, format!("the update of step {} made {bad} weights non-finite (its loss was finite: cross-entropy {lv}, learning rate {lr:.3e}); they were not saved", step + 1));
         }
         let elapsed = elapsed0 + t0.elapsed().as_secs_f64();
         log_row(&mut csv, elapsed)?;
