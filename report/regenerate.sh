@@ -38,7 +38,7 @@ done
 # in runs/dp-rv, VNT-TA continuing runs/fs-ta-s0; the Causal Transformer (sessions 16-18) in
 # runs/fs-causal-s0 (its 9,000-step weights: results/checkpoints/fs-causal-s0-9000.bpk); VNT-PF
 # (Fourier, session 19) in runs/fs-pff-s0; LSTM (from session 19) in runs/fs-lstm-s0; SRU (from
-# session 20, its run to step 8,000 in results/checkpoints/fs-sru-s0-8000) in runs/fs-sru-s0.
+# sessions 20-22, its 9,000-step weights in results/checkpoints/fs-sru-s0-9000.bpk) in runs/fs-sru-s0.
 for m in "VNT-PA:runs/dp-rv" "VNT-TA:runs/fs-ta-s0" "VNT-PF (Fourier):runs/fs-pff-s0" "Causal Transformer:runs/fs-causal-s0" "LSTM:runs/fs-lstm-s0" "SRU:runs/fs-sru-s0"; do
   label="${m%%:*}"; dir="${m##*:}"
   # 4,000 and 5,000: points inside leg 2.
