@@ -5,12 +5,14 @@
 //! - [`planner`]: VNT-PA itself (summarizer, goal-aware context, query read-out, action decoder);
 //! - [`encoder`]: the project's small frozen depth encoder and its masked-patch pretraining.
 //! - [`ensemble`]: the test-time rotation ensemble;
+//! - [`beam`]: beam search over the action chunk;
 //! - [`average`]: weight averaging of a run's checkpoints;
 //! - [`vit`]: DeFM's ViT-S/14 (DINOv2-style) encoder and its PyTorch checkpoint loader.
 //!
 //! Models never see transport messages: inputs are plain slices and tensors.
 
 pub mod average;
+pub mod beam;
 pub mod device;
 pub mod encoder;
 pub mod ensemble;

@@ -747,14 +747,7 @@ impl VntPa {
             };
         }
         if guard.stop.is_some() {
-            // Only the pose at a query is known for sure (a blocked step moves the robot
-            // less than dead reckoning says), so a STOP later in the chunk ends the chunk
-            // instead: the robot executes what comes before it and the next query decides.
-            for chunk in out.iter_mut() {
-                if let Some(l) = chunk.iter().skip(1).position(|&a| a == 0) {
-                    chunk.truncate(l + 1);
-                }
-            }
+            cut_at_later_stop(&mut out);
         }
         out
     }
@@ -853,7 +846,18 @@ impl VntPa {
 /// The first action at the `revisits`-th revisit of a query pose: the non-STOP actions
 /// (index 0 is STOP) ranked by logit, skipping the best, alternating between the 2nd and
 /// the 3rd.
-fn alternative_action(logits: &[f32], revisits: usize) -> usize {
+/// Only the pose at a query is known for sure (a blocked step moves the robot less than
+/// dead reckoning says), so a STOP after a chunk's first action ends the chunk instead: the
+/// robot executes what comes before it and the next query decides.
+pub(crate) fn cut_at_later_stop(chunks: &mut [Vec<usize>]) {
+    for chunk in chunks.iter_mut() {
+        if let Some(l) = chunk.iter().skip(1).position(|&a| a == 0) {
+            chunk.truncate(l + 1);
+        }
+    }
+}
+
+pub(crate) fn alternative_action(logits: &[f32], revisits: usize) -> usize {
     let mut moves: Vec<usize> = (1..logits.len()).collect();
     moves.sort_by(|&a, &b| logits[b].total_cmp(&logits[a]));
     moves[(1 + (revisits - 1) % 2).min(moves.len() - 1)]

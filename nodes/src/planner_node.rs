@@ -27,6 +27,8 @@ pub struct PlannerCore {
     pub decode_guard: bool,
     /// The rotation ensemble's size (`models::ensemble`); 1: no ensemble.
     pub rotations: usize,
+    /// Beam width over the action chunk (`models::beam`); 1: greedy decoding.
+    pub beam: usize,
     /// The query poses of the current goal, for the loop rule.
     loops: Option<(u64, [f64; 2], LoopGuard)>,
     /// The last request answered by [`PlannerCore::answer`] and its chunk.
@@ -65,7 +67,7 @@ const SHARED: u64 = 1 << 63;
 impl PlannerCore {
     pub fn new(model: VntPa, dev: Device, tokens: usize) -> Self {
         let dim = model.config.d_token;
-        Self { model, dev, tokens, dim, poses: vec![], features: vec![], frame_seqs: vec![], cached: None, contexts_built: 0, max_goal_distance_m: 10.0, decode_guard: true, rotations: models::ensemble::DEFAULT_COPIES, loops: None, answered: None, repeated_requests: 0 }
+        Self { model, dev, tokens, dim, poses: vec![], features: vec![], frame_seqs: vec![], cached: None, contexts_built: 0, max_goal_distance_m: 10.0, decode_guard: true, rotations: models::ensemble::DEFAULT_COPIES, beam: models::beam::DEFAULT_WIDTH, loops: None, answered: None, repeated_requests: 0 }
     }
 
     pub fn context_len(&self) -> usize {
@@ -242,7 +244,7 @@ impl PlannerCore {
             }
             false => DecodeGuard::default(),
         };
-        let chunk = self.model.decode_ensemble(z, guard, self.rotations);
+        let chunk = self.model.decode_chunks(z, guard, self.rotations, self.beam);
         Ok(chunk.into_iter().next().unwrap_or_default().into_iter().map(|a| a as u8).collect())
     }
 }
@@ -311,6 +313,32 @@ mod tests {
         p.rotations = 1;
         assert_eq!(p.plan(1, goal, robot).expect("plan").len(), 8);
         assert_eq!(p.contexts_built, 2);
+    }
+
+    #[test]
+    fn a_beam_decodes_as_the_model_does_under_the_guard() {
+        let mut p = core();
+        let tokens: Vec<f32> = (0..256 * 32).map(|i| (i % 11) as f32 * 0.03).collect();
+        p.add_keyframe(1, [0.5, 0.2, 0.3], &tokens).expect("keyframe");
+        p.beam = 4;
+        let (goal, robot) = ([1.0, 0.5], [0.0, 0.0, 0.5]);
+        let got = p.plan(1, goal, robot).expect("plan");
+        let dev = p.dev.clone();
+        let ctx = ContextInput {
+            tokens: Tensor::from_data(TensorData::new(tokens, [1, 256, 32]), &dev),
+            poses: Tensor::from_data(TensorData::new(vec![0.5f32, 0.2, 0.3], [1, 1, 3]), &dev),
+            order: Tensor::from_data(TensorData::new(vec![0.0f32], [1, 1]), &dev),
+            pad: Tensor::from_data(TensorData::new(vec![false], [1, 1]), &dev),
+            goal: Tensor::from_data(TensorData::new(vec![1.0f32, 0.5], [1, 2]), &dev),
+        };
+        let q = QueryInput {
+            robot: Tensor::from_data(TensorData::new(vec![0.0f32, 0.0, 0.5], [1, 1, 3]), &dev),
+            features: Tensor::from_data(TensorData::new(query_features(robot, goal).to_vec(), [1, 1, 3]), &dev),
+        };
+        let z = p.model.read(&p.model.goal_context(&ctx), &q).squeeze_dim::<2>(1);
+        let guard = LoopGuard::default().decode_guard(robot, goal, sim::episodes::SUCCESS_RADIUS_M, sim::robot::FORWARD_STEP_M, sim::robot::TURN_ANGLE_RAD);
+        let want: Vec<u8> = p.model.decode_beam(z, guard, 4).remove(0).into_iter().map(|a| a as u8).collect();
+        assert_eq!(got, want);
     }
 
     #[test]

@@ -27,6 +27,13 @@ pub struct EvalOptions {
     /// (`models::ensemble`); 1 is the network as trained.
     #[serde(default = "default_rotations")]
     pub rotations: usize,
+    /// VNT-PA: beam width over the action chunk (`models::beam`); 1 is greedy decoding.
+    #[serde(default = "default_beam")]
+    pub beam: usize,
+}
+
+fn default_beam() -> usize {
+    models::beam::DEFAULT_WIDTH
 }
 
 fn default_rotations() -> usize {
@@ -35,7 +42,7 @@ fn default_rotations() -> usize {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0, guard: true, rotations: default_rotations() }
+        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0, guard: true, rotations: default_rotations(), beam: default_beam() }
     }
 }
 
@@ -224,7 +231,7 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
             true => guard.decode_guard([qpose.x, qpose.y, qpose.heading], goal, SUCCESS_RADIUS_M, FORWARD_STEP_M, sim::robot::TURN_ANGLE_RAD),
             false => DecodeGuard::default(),
         };
-        let chunk = model.decode_ensemble(z, dg, opts.rotations);
+        let chunk = model.decode_chunks(z, dg, opts.rotations, opts.beam);
         for &a in chunk[0].iter().take(h) {
             if !out.act(nav, Action::from_index(a).unwrap_or(Action::Stop)) {
                 break 'episode;

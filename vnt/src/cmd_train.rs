@@ -213,6 +213,10 @@ pub struct EvalArgs {
     /// mean of their action log-probabilities (`models::ensemble`); 1: no ensemble.
     #[arg(long, default_value_t = models::ensemble::DEFAULT_COPIES)]
     pub rotations: usize,
+    /// VNT-PA: decode each chunk by beam search with this many hypotheses, ranked by the
+    /// chunk's log-probability (`models::beam`), under the same guard; 1: greedy decoding.
+    #[arg(long, default_value_t = models::beam::DEFAULT_WIDTH)]
+    pub beam: usize,
     /// octomap-astar: every Nth pixel in each direction casts a ray (1 = all, the paper's).
     #[arg(long, default_value_t = 1)]
     pub pixel_stride: usize,
@@ -242,7 +246,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     if a.pixel_stride == 0 {
         anyhow::bail!("--pixel-stride must be at least 1");
     }
-    anyhow::ensure!(a.rotations >= 1, "--rotations must be at least 1, got {}", a.rotations);
+    models::beam::check_decoding(a.rotations, a.beam).map_err(anyhow::Error::msg)?;
     let (bags, mut eps, cache) = match (&a.maps, octomap) {
         (Some(dir), _) => map_benchmark(&a, dir, !octomap, &dev)?,
         (None, false) => (BagSet::load(&a.bags)?, EpisodeSet::load(&a.episodes)?, Some(validation_features(&a.features, &a.bags)?)),
@@ -251,7 +255,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     if let Some(n) = a.limit {
         eps.episodes.truncate(n);
     }
-    let opts = pipeline::eval::EvalOptions { pose_noise_m: a.pose_noise, heading_noise_rad: a.heading_noise, seed: 0, guard: !a.no_guard, rotations: a.rotations };
+    let opts = pipeline::eval::EvalOptions { pose_noise_m: a.pose_noise, heading_noise_rad: a.heading_noise, seed: 0, guard: !a.no_guard, rotations: a.rotations, beam: a.beam };
     let pb = bar(eps.episodes.len() as u64, "eval");
     let t = std::time::Instant::now();
     let mut method = a.method.clone().unwrap_or_else(|| "OctoMap + A*".into());
@@ -263,6 +267,9 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
                 method = model.config.method_label();
                 if a.no_guard {
                     method.push_str(" (plain greedy)");
+                }
+                if a.beam > 1 {
+                    method.push_str(&format!(", beam {}", a.beam));
                 }
             }
             let enc = match a.current_views {

@@ -25,3 +25,13 @@ fn eval_without_its_feature_cache_names_the_command_that_makes_it() {
     assert!(err.contains(&format!("vnt data features --bags data/val_bags_v1.json --out {}", missing.display())), "{err}");
     assert!(!missing.with_extension("json").exists(), "the failed eval wrote a cache");
 }
+
+#[test]
+fn eval_rejects_a_beam_over_the_rotation_ensemble_and_a_zero_width_naming_the_flags() {
+    for (args, want) in [(["--beam", "2", "--rotations", "3"], "--beam 2 with --rotations 3"), (["--beam", "0", "--rotations", "1"], "--beam must be at least 1, got 0"), (["--beam", "1", "--rotations", "0"], "--rotations must be at least 1, got 0")] {
+        let out = Command::new(VNT).current_dir(repo()).args(["eval", "--limit", "1"]).args(args).output().expect("run vnt");
+        assert!(!out.status.success(), "eval ran with {args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+}

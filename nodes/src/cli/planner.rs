@@ -44,6 +44,10 @@ struct Args {
     /// their action log-probabilities (`models::ensemble`), as `vnt eval --rotations` does.
     #[arg(long, default_value_t = models::ensemble::DEFAULT_COPIES)]
     rotations: usize,
+    /// Decode each chunk by beam search with this many hypotheses (`models::beam`), as
+    /// `vnt eval --beam` does; 1: greedy decoding.
+    #[arg(long, default_value_t = models::beam::DEFAULT_WIDTH)]
+    beam: usize,
 }
 
 /// A keyframe's planar pose `[x, y, heading]` as the planner stores it.
@@ -65,8 +69,9 @@ fn run(a: Args) -> anyhow::Result<()> {
     anyhow::ensure!(a.max_goal_distance_m > 0.0, "--max-goal-distance-m must be > 0, got {}", a.max_goal_distance_m);
     core.max_goal_distance_m = a.max_goal_distance_m;
     core.decode_guard = !a.no_guard;
-    anyhow::ensure!(a.rotations >= 1, "--rotations must be at least 1, got {}", a.rotations);
+    models::beam::check_decoding(a.rotations, a.beam).map_err(anyhow::Error::msg)?;
     core.rotations = a.rotations;
+    core.beam = a.beam;
     let ctx = a.common.context("planner")?;
     let c = &a.common;
     let embeddings = ctx.subscriber::<KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
