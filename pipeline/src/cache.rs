@@ -73,6 +73,9 @@ impl FeatureCache {
 
     pub fn load(stem: &Path) -> Result<Self> {
         let (ij, fd) = Self::stem_paths(stem);
+        if !ij.exists() {
+            return Err(PipelineError::NoFeatureCache { index: ij.display().to_string(), stem: stem.display().to_string() });
+        }
         let index: CacheIndex = read_json(&ij)?;
         let bytes = std::fs::read(&fd).map_err(io_err(&fd))?;
         let per = index.tokens * index.dim;
@@ -131,4 +134,22 @@ pub fn build_cache(bags: &BagSet, encoder: &dyn FrameEncoder, all_frames: bool, 
         progress(bi + 1);
     }
     Ok(FeatureCache { index, data })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_missing_cache_names_its_index_and_the_command_that_makes_it() {
+        let stem = std::env::temp_dir().join(format!("vnt-absent-cache-{}", std::process::id()));
+        let err = FeatureCache::load(&stem).err().expect("no cache there").to_string();
+        assert!(err.contains(&format!("{}.json: no feature cache here", stem.display())), "{err}");
+        assert!(err.contains(&format!("vnt data features --bags <the bags it encodes> --out {}", stem.display())), "{err}");
+        // A cache whose index exists but is broken is a format error, not a missing one.
+        std::fs::write(stem.with_extension("json"), "{").expect("write");
+        let err = FeatureCache::load(&stem).err().expect("broken index").to_string();
+        std::fs::remove_file(stem.with_extension("json")).expect("clean up");
+        assert!(!err.contains("no feature cache here") && err.contains(&format!("{}.json", stem.display())), "{err}");
+    }
 }

@@ -21,6 +21,9 @@ pub enum PipelineError {
     Io { path: String, source: std::io::Error },
     #[error("{path}: {msg}")]
     Format { path: String, msg: String },
+    /// A feature cache that was never made: a fresh clone has none (`data/cache` is not committed).
+    #[error("{index}: no feature cache here; make it with `vnt data features --bags <the bags it encodes> --out {stem}`")]
+    NoFeatureCache { index: String, stem: String },
     #[error("{0}")]
     Other(String),
 }
