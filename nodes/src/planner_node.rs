@@ -283,6 +283,22 @@ mod tests {
         assert_eq!(p.plan(1, [2.0, 0.0], [0.0, 0.0, 0.0]).expect("plan"), a);
     }
 
+    /// The model's inputs for a context of one keyframe and one query, as the core builds them.
+    fn one_keyframe_query(tokens: Vec<f32>, pose: [f32; 3], goal: [f64; 2], robot: [f64; 3], dev: &Device) -> (ContextInput, QueryInput) {
+        let ctx = ContextInput {
+            tokens: Tensor::from_data(TensorData::new(tokens, [1, 256, 32]), dev),
+            poses: Tensor::from_data(TensorData::new(pose.to_vec(), [1, 1, 3]), dev),
+            order: Tensor::from_data(TensorData::new(vec![0.0f32], [1, 1]), dev),
+            pad: Tensor::from_data(TensorData::new(vec![false], [1, 1]), dev),
+            goal: Tensor::from_data(TensorData::new(vec![goal[0] as f32, goal[1] as f32], [1, 2]), dev),
+        };
+        let q = QueryInput {
+            robot: Tensor::from_data(TensorData::new(vec![robot[0] as f32, robot[1] as f32, robot[2] as f32], [1, 1, 3]), dev),
+            features: Tensor::from_data(TensorData::new(query_features(robot, goal).to_vec(), [1, 1, 3]), dev),
+        };
+        (ctx, q)
+    }
+
     #[test]
     fn the_rotation_ensemble_decodes_as_the_model_does_and_keeps_its_contexts() {
         let mut p = core();
@@ -292,18 +308,7 @@ mod tests {
         p.rotations = 3;
         let (goal, robot) = ([2.0, 1.0], [0.0, 0.0, 0.5]);
         let got = p.plan(1, goal, robot).expect("plan");
-        let dev = p.dev.clone();
-        let ctx = ContextInput {
-            tokens: Tensor::from_data(TensorData::new(tokens, [1, 256, 32]), &dev),
-            poses: Tensor::from_data(TensorData::new(vec![0.5f32, 0.2, 0.3], [1, 1, 3]), &dev),
-            order: Tensor::from_data(TensorData::new(vec![0.0f32], [1, 1]), &dev),
-            pad: Tensor::from_data(TensorData::new(vec![false], [1, 1]), &dev),
-            goal: Tensor::from_data(TensorData::new(vec![2.0f32, 1.0], [1, 2]), &dev),
-        };
-        let q = QueryInput {
-            robot: Tensor::from_data(TensorData::new(vec![0.0f32, 0.0, 0.5], [1, 1, 3]), &dev),
-            features: Tensor::from_data(TensorData::new(query_features(robot, goal).to_vec(), [1, 1, 3]), &dev),
-        };
+        let (ctx, q) = one_keyframe_query(tokens, [0.5, 0.2, 0.3], goal, robot, &p.dev);
         let z = p.model.read_ensemble(&p.model.goal_context_ensemble(&ctx, 3), &q, 3);
         let want: Vec<u8> = p.model.decode_ensemble(z, DecodeGuard::default(), 3).remove(0).into_iter().map(|a| a as u8).collect();
         assert_eq!(got, want);
@@ -323,18 +328,7 @@ mod tests {
         p.beam = 4;
         let (goal, robot) = ([1.0, 0.5], [0.0, 0.0, 0.5]);
         let got = p.plan(1, goal, robot).expect("plan");
-        let dev = p.dev.clone();
-        let ctx = ContextInput {
-            tokens: Tensor::from_data(TensorData::new(tokens, [1, 256, 32]), &dev),
-            poses: Tensor::from_data(TensorData::new(vec![0.5f32, 0.2, 0.3], [1, 1, 3]), &dev),
-            order: Tensor::from_data(TensorData::new(vec![0.0f32], [1, 1]), &dev),
-            pad: Tensor::from_data(TensorData::new(vec![false], [1, 1]), &dev),
-            goal: Tensor::from_data(TensorData::new(vec![1.0f32, 0.5], [1, 2]), &dev),
-        };
-        let q = QueryInput {
-            robot: Tensor::from_data(TensorData::new(vec![0.0f32, 0.0, 0.5], [1, 1, 3]), &dev),
-            features: Tensor::from_data(TensorData::new(query_features(robot, goal).to_vec(), [1, 1, 3]), &dev),
-        };
+        let (ctx, q) = one_keyframe_query(tokens, [0.5, 0.2, 0.3], goal, robot, &p.dev);
         let z = p.model.read(&p.model.goal_context(&ctx), &q).squeeze_dim::<2>(1);
         let guard = LoopGuard::default().decode_guard(robot, goal, sim::episodes::SUCCESS_RADIUS_M, sim::robot::FORWARD_STEP_M, sim::robot::TURN_ANGLE_RAD);
         let want: Vec<u8> = p.model.decode_beam(z, guard, 4).remove(0).into_iter().map(|a| a as u8).collect();
