@@ -214,7 +214,8 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = models::ensemble::DEFAULT_COPIES)]
     pub rotations: usize,
     /// VNT-PA: decode each chunk by beam search with this many hypotheses, ranked by the
-    /// chunk's log-probability (`models::beam`), under the same guard; 1: greedy decoding.
+    /// log-probability of the h actions executed (`models::beam`), under the same guard; 1:
+    /// greedy decoding (the default: a beam measured worse).
     #[arg(long, default_value_t = models::beam::DEFAULT_WIDTH)]
     pub beam: usize,
     /// octomap-astar: every Nth pixel in each direction casts a ray (1 = all, the paper's).
