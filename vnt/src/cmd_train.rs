@@ -224,17 +224,14 @@ pub struct EvalArgs {
 }
 
 /// The encoder's features of the evaluation bags. A fresh clone has none (`data/cache` is not
-/// committed), so a missing cache names the command that makes it.
+/// committed); the loader names the command that makes them, and here the bags are known too.
 fn validation_features(features: &std::path::Path, bags: &std::path::Path) -> anyhow::Result<FeatureCache> {
-    if !features.with_extension("json").exists() {
-        anyhow::bail!(
-            "{}: no feature cache here; make it with `vnt data features --bags {} --out {}` (under a minute)",
-            features.with_extension("json").display(),
-            bags.display(),
-            features.display()
-        );
+    match FeatureCache::load(features) {
+        Err(pipeline::PipelineError::NoFeatureCache { index, stem }) => {
+            anyhow::bail!("{index}: no feature cache here; make it with `vnt data features --bags {} --out {stem}` (under a minute)", bags.display())
+        }
+        loaded => Ok(loaded?),
     }
-    Ok(FeatureCache::load(features)?)
 }
 
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
