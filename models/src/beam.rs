@@ -174,7 +174,7 @@ mod tests {
         let (m, z) = model();
         let (h, e) = (m.config.horizon, m.config.execute);
         let greedy = m.decode_beam(z.clone(), DecodeGuard::default(), 1);
-        // 4^(h-1) = 64 hypotheses keep every prefix of the executed actions: the beam is exact there.
+        // 4^(e-1) = 64 hypotheses keep every prefix of the e = 4 executed actions: the beam is exact there.
         let wide = m.decode_beam(z.clone(), DecodeGuard::default(), 64);
         let mut better = 0;
         for n in 0..z.dims()[0] {
