@@ -21,6 +21,7 @@
 
 use crate::planner::{alternative_action, cut_at_later_stop, DecodeGuard, VntPa, N_ACTIONS, START_TOKEN};
 use burn::prelude::*;
+use serde::{Deserialize, Serialize};
 
 /// One partial chunk of a beam.
 #[derive(Clone, Debug)]
@@ -111,14 +112,13 @@ impl VntPa {
         out
     }
 
-    /// The chunks the planner executes: from the mean of `copies` rotated copies of each
-    /// row ([`VntPa::decode_ensemble`]) or, with one copy, by a beam of `beam` hypotheses.
-    /// Callers reject a beam over an ensemble (`copies` > 1 and `beam` > 1), which this
-    /// decodes as the ensemble alone.
-    pub fn decode_chunks(&self, z: Tensor<2>, guard: DecodeGuard, copies: usize, beam: usize) -> Vec<Vec<usize>> {
-        match (copies.max(1), beam.max(1)) {
-            (1, b) if b > 1 => self.decode_beam(z, guard, b),
-            (c, _) => self.decode_ensemble(z, guard, c),
+    /// The chunks the planner executes under `decoding`: greedy, from the mean of an
+    /// ensemble's rotated copies of each row ([`VntPa::decode_ensemble`]), or by a beam.
+    /// `z` holds `decoding.copies()` rows per query, as [`VntPa::read_ensemble`] gives them.
+    pub fn decode_chunks(&self, z: Tensor<2>, guard: DecodeGuard, decoding: Decoding) -> Vec<Vec<usize>> {
+        match decoding {
+            Decoding::Beam { width } => self.decode_beam(z, guard, width),
+            Decoding::Ensemble { copies } => self.decode_ensemble(z, guard, copies),
         }
     }
 }
@@ -126,13 +126,88 @@ impl VntPa {
 /// The beam width the planner node and `vnt eval` use unless told otherwise: greedy decoding.
 pub const DEFAULT_WIDTH: usize = 1;
 
-/// Checks a rotation-ensemble size and beam width given together, naming the flags.
-pub fn check_decoding(rotations: usize, beam: usize) -> Result<(), String> {
-    match (rotations, beam) {
-        (0, _) => Err(format!("--rotations must be at least 1, got {rotations}")),
-        (_, 0) => Err(format!("--beam must be at least 1, got {beam}")),
-        (r, b) if r > 1 && b > 1 => Err(format!("--beam {b} with --rotations {r}: a beam over the rotation ensemble is not implemented; use one of them")),
-        _ => Ok(()),
+/// How the planner turns its read-outs into chunks. A rotation ensemble and a beam are
+/// alternatives (a beam over the ensemble's mean is not implemented), so one value names
+/// exactly one of them and a combination the decoder cannot run cannot be built.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "DecodingFlags", into = "DecodingFlags")]
+pub enum Decoding {
+    /// Greedy decoding of the mean of `copies` rotated frames (`models::ensemble`); one copy
+    /// is the network as trained.
+    Ensemble { copies: usize },
+    /// A beam of `width` hypotheses over the executed actions, in one frame.
+    Beam { width: usize },
+}
+
+impl Default for Decoding {
+    fn default() -> Self {
+        Self::Ensemble { copies: crate::ensemble::DEFAULT_COPIES }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum DecodingError {
+    #[error("--rotations must be at least 1, got 0")]
+    NoRotations,
+    #[error("--beam must be at least 1, got 0")]
+    NoBeam,
+    #[error("--beam {beam} with --rotations {rotations}: a beam over the rotation ensemble is not implemented; use one of them")]
+    BeamOverEnsemble { rotations: usize, beam: usize },
+}
+
+impl Decoding {
+    /// The decoding that the command-line flags `--rotations` and `--beam` ask for.
+    pub fn new(rotations: usize, beam: usize) -> Result<Self, DecodingError> {
+        match (rotations, beam) {
+            (0, _) => Err(DecodingError::NoRotations),
+            (_, 0) => Err(DecodingError::NoBeam),
+            (r, b) if r > 1 && b > 1 => Err(DecodingError::BeamOverEnsemble { rotations: r, beam: b }),
+            (r, 1) => Ok(Self::Ensemble { copies: r }),
+            (_, b) => Ok(Self::Beam { width: b }),
+        }
+    }
+
+    /// The rotated frames the goal-aware context and the read-out are computed in.
+    pub fn copies(self) -> usize {
+        match self {
+            Self::Ensemble { copies } => copies,
+            Self::Beam { .. } => 1,
+        }
+    }
+
+    /// The beam width; 1 for greedy decoding and ensembles.
+    pub fn width(self) -> usize {
+        match self {
+            Self::Ensemble { .. } => 1,
+            Self::Beam { width } => width,
+        }
+    }
+}
+
+/// The record of a [`Decoding`] in evaluation files: the two flags it was made from, so
+/// files written before the type existed read the same.
+#[derive(Serialize, Deserialize)]
+struct DecodingFlags {
+    #[serde(default = "one")]
+    rotations: usize,
+    #[serde(default = "one")]
+    beam: usize,
+}
+
+fn one() -> usize {
+    1
+}
+
+impl TryFrom<DecodingFlags> for Decoding {
+    type Error = DecodingError;
+    fn try_from(f: DecodingFlags) -> Result<Self, DecodingError> {
+        Self::new(f.rotations, f.beam)
+    }
+}
+
+impl From<Decoding> for DecodingFlags {
+    fn from(d: Decoding) -> Self {
+        Self { rotations: d.copies(), beam: d.width() }
     }
 }
 
@@ -156,6 +231,37 @@ mod tests {
         let a = Tensor::<2, Int>::from_data(TensorData::new(chunk.iter().map(|&a| a as i64).collect::<Vec<_>>(), [1, chunk.len()]), &dev);
         let lp = log_softmax(m.decode_teacher(z, a), 2).into_data().try_to_vec::<f32>().unwrap();
         chunk.iter().take(n).enumerate().map(|(l, &k)| lp[l * N_ACTIONS + k]).sum()
+    }
+
+    #[test]
+    fn the_flags_name_one_decoding_and_reject_what_cannot_run() {
+        assert_eq!(Decoding::new(1, 1), Ok(Decoding::default()));
+        assert_eq!(Decoding::new(3, 1), Ok(Decoding::Ensemble { copies: 3 }));
+        assert_eq!(Decoding::new(1, 4), Ok(Decoding::Beam { width: 4 }));
+        assert_eq!(Decoding::new(0, 1), Err(DecodingError::NoRotations));
+        assert_eq!(Decoding::new(1, 0), Err(DecodingError::NoBeam));
+        let both = Decoding::new(2, 4).unwrap_err();
+        assert_eq!(both, DecodingError::BeamOverEnsemble { rotations: 2, beam: 4 });
+        assert!(both.to_string().contains("--beam 4 with --rotations 2"), "{both}");
+        assert_eq!((Decoding::Beam { width: 4 }.copies(), Decoding::Ensemble { copies: 3 }.width()), (1, 1));
+    }
+
+    #[test]
+    fn a_decoding_is_recorded_as_its_flags_and_old_records_read_as_greedy() {
+        #[derive(Serialize, Deserialize, PartialEq, Debug)]
+        struct Options {
+            guard: bool,
+            #[serde(flatten)]
+            decoding: Decoding,
+        }
+        let o = Options { guard: true, decoding: Decoding::Beam { width: 4 } };
+        let json = serde_json::to_string(&o).unwrap();
+        assert_eq!(json, r#"{"guard":true,"rotations":1,"beam":4}"#);
+        assert_eq!(serde_json::from_str::<Options>(&json).unwrap(), o);
+        let old: Options = serde_json::from_str(r#"{"guard":false}"#).unwrap();
+        assert_eq!(old.decoding, Decoding::default());
+        let bad = serde_json::from_str::<Options>(r#"{"guard":true,"rotations":2,"beam":3}"#).unwrap_err();
+        assert!(bad.to_string().contains("--beam 3 with --rotations 2"), "{bad}");
     }
 
     #[test]

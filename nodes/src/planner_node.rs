@@ -5,6 +5,7 @@
 
 use models::burn::prelude::*;
 use models::planner::{query_features, ContextInput, DecodeGuard, GoalContext, LoopGuard, QueryInput, VntPa};
+use models::beam::Decoding;
 
 pub struct PlannerCore {
     model: VntPa,
@@ -25,10 +26,8 @@ pub struct PlannerCore {
     /// Decode under `DecodeGuard` (as `vnt eval` does by default): loops broken, STOP masked
     /// where the goal is out of reach.
     pub decode_guard: bool,
-    /// The rotation ensemble's size (`models::ensemble`); 1: no ensemble.
-    pub rotations: usize,
-    /// Beam width over the action chunk (`models::beam`); 1: greedy decoding.
-    pub beam: usize,
+    /// Greedy decoding, a rotation ensemble (`models::ensemble`) or a beam (`models::beam`).
+    pub decoding: Decoding,
     /// The query poses of the current goal, for the loop rule.
     loops: Option<(u64, [f64; 2], LoopGuard)>,
     /// The last request answered by [`PlannerCore::answer`] and its chunk.
@@ -67,7 +66,7 @@ const SHARED: u64 = 1 << 63;
 impl PlannerCore {
     pub fn new(model: VntPa, dev: Device, tokens: usize) -> Self {
         let dim = model.config.d_token;
-        Self { model, dev, tokens, dim, poses: vec![], features: vec![], frame_seqs: vec![], cached: None, contexts_built: 0, max_goal_distance_m: 10.0, decode_guard: true, rotations: models::ensemble::DEFAULT_COPIES, beam: models::beam::DEFAULT_WIDTH, loops: None, answered: None, repeated_requests: 0 }
+        Self { model, dev, tokens, dim, poses: vec![], features: vec![], frame_seqs: vec![], cached: None, contexts_built: 0, max_goal_distance_m: 10.0, decode_guard: true, decoding: Decoding::default(), loops: None, answered: None, repeated_requests: 0 }
     }
 
     pub fn context_len(&self) -> usize {
@@ -176,7 +175,7 @@ impl PlannerCore {
     fn goal_context(&mut self, goal_id: u64, goal: [f64; 2]) -> Result<GoalContext, PlanError> {
         let n = self.poses.len();
         if let Some((id, g, len, copies, gc)) = &self.cached {
-            if *id == goal_id && *g == goal && *len == n && *copies == self.rotations {
+            if *id == goal_id && *g == goal && *len == n && *copies == self.decoding.copies() {
                 return Ok(gc.clone());
             }
         }
@@ -188,9 +187,9 @@ impl PlannerCore {
             pad: Tensor::from_data(TensorData::new(vec![false; n], [1, n]), dev),
             goal: Tensor::from_data(TensorData::new(vec![goal[0] as f32, goal[1] as f32], [1, 2]), dev),
         };
-        let gc = self.model.goal_context_ensemble(&ctx, self.rotations);
+        let gc = self.model.goal_context_ensemble(&ctx, self.decoding.copies());
         self.contexts_built += 1;
-        self.cached = Some((goal_id, goal, n, self.rotations, gc.clone()));
+        self.cached = Some((goal_id, goal, n, self.decoding.copies(), gc.clone()));
         Ok(gc)
     }
 
@@ -232,7 +231,7 @@ impl PlannerCore {
             robot: Tensor::from_data(TensorData::new(vec![robot[0] as f32, robot[1] as f32, robot[2] as f32], [1, 1, 3]), &self.dev),
             features: Tensor::from_data(TensorData::new(f.to_vec(), [1, 1, 3]), &self.dev),
         };
-        let z = self.model.read_ensemble(&gc, &q, self.rotations);
+        let z = self.model.read_ensemble(&gc, &q, self.decoding.copies());
         let guard = match self.decode_guard {
             true => {
                 // A new goal starts a fresh history.
@@ -244,7 +243,7 @@ impl PlannerCore {
             }
             false => DecodeGuard::default(),
         };
-        let chunk = self.model.decode_chunks(z, guard, self.rotations, self.beam);
+        let chunk = self.model.decode_chunks(z, guard, self.decoding);
         Ok(chunk.into_iter().next().unwrap_or_default().into_iter().map(|a| a as u8).collect())
     }
 }
@@ -305,7 +304,7 @@ mod tests {
         let tokens: Vec<f32> = (0..256 * 32).map(|i| (i % 13) as f32 * 0.02).collect();
         p.add_keyframe(1, [0.5, 0.2, 0.3], &tokens).expect("keyframe");
         p.decode_guard = false;
-        p.rotations = 3;
+        p.decoding = Decoding::Ensemble { copies: 3 };
         let (goal, robot) = ([2.0, 1.0], [0.0, 0.0, 0.5]);
         let got = p.plan(1, goal, robot).expect("plan");
         let (ctx, q) = one_keyframe_query(tokens, [0.5, 0.2, 0.3], goal, robot, &p.dev);
@@ -315,7 +314,7 @@ mod tests {
         p.plan(1, goal, [0.25, 0.0, 0.5]).expect("plan");
         assert_eq!(p.contexts_built, 1, "one ensemble of contexts per goal and context");
         // Another ensemble size needs its own contexts.
-        p.rotations = 1;
+        p.decoding = Decoding::default();
         assert_eq!(p.plan(1, goal, robot).expect("plan").len(), 8);
         assert_eq!(p.contexts_built, 2);
     }
@@ -325,7 +324,7 @@ mod tests {
         let mut p = core();
         let tokens: Vec<f32> = (0..256 * 32).map(|i| (i % 11) as f32 * 0.03).collect();
         p.add_keyframe(1, [0.5, 0.2, 0.3], &tokens).expect("keyframe");
-        p.beam = 4;
+        p.decoding = Decoding::Beam { width: 4 };
         let (goal, robot) = ([1.0, 0.5], [0.0, 0.0, 0.5]);
         let got = p.plan(1, goal, robot).expect("plan");
         let (ctx, q) = one_keyframe_query(tokens, [0.5, 0.2, 0.3], goal, robot, &p.dev);

@@ -23,26 +23,15 @@ pub struct EvalOptions {
     /// VNT-PA: decode under `models::planner::DecodeGuard` (loops broken, STOP masked where
     /// it cannot succeed), as the planner node does; false: plain greedy decoding.
     pub guard: bool,
-    /// VNT-PA: plan in this many rotated world frames and decode from their mean
-    /// (`models::ensemble`); 1 is the network as trained.
-    #[serde(default = "default_rotations")]
-    pub rotations: usize,
-    /// VNT-PA: beam width over the action chunk (`models::beam`); 1 is greedy decoding.
-    #[serde(default = "default_beam")]
-    pub beam: usize,
-}
-
-fn default_beam() -> usize {
-    models::beam::DEFAULT_WIDTH
-}
-
-fn default_rotations() -> usize {
-    models::ensemble::DEFAULT_COPIES
+    /// VNT-PA: greedy, a rotation ensemble (`models::ensemble`) or a beam (`models::beam`);
+    /// recorded as the `rotations` and `beam` flags.
+    #[serde(flatten)]
+    pub decoding: models::beam::Decoding,
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0, guard: true, rotations: default_rotations(), beam: default_beam() }
+        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0, guard: true, decoding: models::beam::Decoding::default() }
     }
 }
 
@@ -194,7 +183,7 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
     let h = model.config.execute;
     let noisy = opts.pose_noise_m > 0.0 || opts.heading_noise_rad > 0.0;
     let mut seen: Vec<(Vec<f32>, [f32; 3])> = vec![];
-    let mut gc = model.goal_context_ensemble(&context_of(cache, bag, goal, dev, None, &seen), opts.rotations);
+    let mut gc = model.goal_context_ensemble(&context_of(cache, bag, goal, dev, None, &seen), opts.decoding.copies());
     let mut out = PolicyRollout::new(start);
     let mut guard = LoopGuard::default();
     'episode: while out.steps < MAX_EPISODE_STEPS {
@@ -204,7 +193,7 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
         if noisy {
             // With views the context is rebuilt (and perturbed) once, after this query's view.
             if views.is_none() {
-                gc = model.goal_context_ensemble(&context_of(cache, bag, goal, dev, Some((&mut *rng, opts.pose_noise_m, opts.heading_noise_rad)), &seen), opts.rotations);
+                gc = model.goal_context_ensemble(&context_of(cache, bag, goal, dev, Some((&mut *rng, opts.pose_noise_m, opts.heading_noise_rad)), &seen), opts.decoding.copies());
             }
             qpose = opts.jitter(rng, pose);
         }
@@ -218,7 +207,7 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
             }
             if added || noisy {
                 let noise = noisy.then_some((&mut *rng, opts.pose_noise_m, opts.heading_noise_rad));
-                gc = model.goal_context_ensemble(&context_of(cache, bag, goal, dev, noise, &seen), opts.rotations);
+                gc = model.goal_context_ensemble(&context_of(cache, bag, goal, dev, noise, &seen), opts.decoding.copies());
             }
         }
         let f = query_features([qpose.x, qpose.y, qpose.heading], goal);
@@ -226,12 +215,12 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
             robot: Tensor::from_data(TensorData::new(vec![qpose.x as f32, qpose.y as f32, qpose.heading as f32], [1, 1, 3]), dev),
             features: Tensor::from_data(TensorData::new(f.to_vec(), [1, 1, 3]), dev),
         };
-        let z = model.read_ensemble(&gc, &q, opts.rotations);
+        let z = model.read_ensemble(&gc, &q, opts.decoding.copies());
         let dg = match opts.guard {
             true => guard.decode_guard([qpose.x, qpose.y, qpose.heading], goal, SUCCESS_RADIUS_M, FORWARD_STEP_M, sim::robot::TURN_ANGLE_RAD),
             false => DecodeGuard::default(),
         };
-        let chunk = model.decode_chunks(z, dg, opts.rotations, opts.beam);
+        let chunk = model.decode_chunks(z, dg, opts.decoding);
         for &a in chunk[0].iter().take(h) {
             if !out.act(nav, Action::from_index(a).unwrap_or(Action::Stop)) {
                 break 'episode;

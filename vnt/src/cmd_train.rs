@@ -244,7 +244,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     if a.pixel_stride == 0 {
         anyhow::bail!("--pixel-stride must be at least 1");
     }
-    models::beam::check_decoding(a.rotations, a.beam).map_err(anyhow::Error::msg)?;
+    let decoding = models::beam::Decoding::new(a.rotations, a.beam)?;
     let (bags, mut eps, cache) = match (&a.maps, octomap) {
         (Some(dir), _) => map_benchmark(&a, dir, !octomap, &dev)?,
         (None, false) => (BagSet::load(&a.bags)?, EpisodeSet::load(&a.episodes)?, Some(validation_features(&a.features, &a.bags)?)),
@@ -253,7 +253,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     if let Some(n) = a.limit {
         eps.episodes.truncate(n);
     }
-    let opts = pipeline::eval::EvalOptions { pose_noise_m: a.pose_noise, heading_noise_rad: a.heading_noise, seed: 0, guard: !a.no_guard, rotations: a.rotations, beam: a.beam };
+    let opts = pipeline::eval::EvalOptions { pose_noise_m: a.pose_noise, heading_noise_rad: a.heading_noise, seed: 0, guard: !a.no_guard, decoding };
     let pb = bar(eps.episodes.len() as u64, "eval");
     let t = std::time::Instant::now();
     let mut method = a.method.clone().unwrap_or_else(|| "OctoMap + A*".into());

@@ -69,9 +69,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     anyhow::ensure!(a.max_goal_distance_m > 0.0, "--max-goal-distance-m must be > 0, got {}", a.max_goal_distance_m);
     core.max_goal_distance_m = a.max_goal_distance_m;
     core.decode_guard = !a.no_guard;
-    models::beam::check_decoding(a.rotations, a.beam).map_err(anyhow::Error::msg)?;
-    core.rotations = a.rotations;
-    core.beam = a.beam;
+    core.decoding = models::beam::Decoding::new(a.rotations, a.beam)?;
     let ctx = a.common.context("planner")?;
     let c = &a.common;
     let embeddings = ctx.subscriber::<KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
