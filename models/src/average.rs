@@ -3,7 +3,8 @@
 //! (closed-loop SR moved by ±1 point from one kept checkpoint to the next), and their mean
 //! sits nearer its centre than any one of them.
 
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use crate::params::Collect;
+use burn::module::{Module, ModuleMapper, Param};
 use burn::prelude::*;
 
 #[derive(Debug, thiserror::Error)]
@@ -16,18 +17,7 @@ pub enum AverageError {
     Shape { index: usize, param: usize, got: Vec<usize>, want: Vec<usize> },
 }
 
-/// Every float parameter, flattened, in visiting order, with its shape.
-struct Collect(Vec<(Tensor<1>, Vec<usize>)>);
-
-impl ModuleVisitor for Collect {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let t = param.val();
-        let dims = t.dims().to_vec();
-        self.0.push((t.reshape([dims.iter().product::<usize>()]), dims));
-    }
-}
-
-/// Replaces the k-th float parameter by `values[k]` (same visiting order as [`Collect`]).
+/// Replaces the k-th float parameter by `values[k]` (same visiting order as [`crate::params::Collect`]).
 struct Replace {
     values: Vec<Tensor<1>>,
     next: usize,
@@ -72,23 +62,6 @@ pub fn average<M: Module>(models: Vec<M>) -> Result<M, AverageError> {
     Ok(first.map(&mut Replace { values, next: 0 }))
 }
 
-/// How many float parameter elements of `m` are NaN or infinite. A finite loss does not make
-/// a finite update (a gradient can overflow where the loss does not, and an overflowing
-/// learning rate makes every update infinite), so the trainer checks the weights themselves
-/// after each update, before a checkpoint could save them.
-pub fn non_finite_elements<M: Module>(m: &M) -> usize {
-    let mut c = Collect(vec![]);
-    m.visit(&mut c);
-    c.0.into_iter()
-        .map(|(t, dims)| {
-            let count = t.is_finite().bool_not().float().sum().into_data().convert::<f32>().try_to_vec::<f32>();
-            // A count that cannot be read back counts the whole parameter as bad: this check
-            // must never pass by failing.
-            count.ok().and_then(|v| v.first().copied()).map_or(dims.iter().product(), |n| n as usize)
-        })
-        .sum()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -118,37 +91,5 @@ mod tests {
         let deeper = VntPa::new(&PlannerConfig { l_map: 2, l_read: 1, ..PlannerConfig::cpu() }, &dev);
         assert!(matches!(average(vec![a, deeper]), Err(AverageError::Count { index: 1, .. })));
         assert!(matches!(average(Vec::<VntPa>::new()), Err(AverageError::Empty)));
-    }
-
-    #[test]
-    fn non_finite_weights_are_counted_element_by_element() {
-        let dev = crate::cpu_device();
-        let cfg = PlannerConfig { l_map: 1, l_read: 1, ..PlannerConfig::cpu() };
-        let m = VntPa::new(&cfg, &dev);
-        assert_eq!(non_finite_elements(&m), 0, "a fresh model is finite");
-        let bad = m.map(&mut Poison { done: false });
-        assert_eq!(non_finite_elements(&bad), 3, "one NaN, one +inf and one -inf in the first parameter");
-    }
-
-    /// Puts a NaN, +inf and -inf into the first three elements of the first float parameter.
-    struct Poison {
-        done: bool,
-    }
-
-    impl ModuleMapper for Poison {
-        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-            if std::mem::replace(&mut self.done, true) {
-                return param;
-            }
-            param.map(|t| {
-                let (dims, device) = (t.dims(), t.device());
-                let mut v = t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
-                assert!(v.len() >= 3);
-                v[0] = f32::NAN;
-                v[1] = f32::INFINITY;
-                v[2] = f32::NEG_INFINITY;
-                Tensor::from_data(TensorData::new(v, dims), &device)
-            })
-        }
     }
 }

@@ -17,6 +17,7 @@ pub mod device;
 pub mod encoder;
 pub mod ensemble;
 pub mod layers;
+pub mod params;
 pub mod planner;
 pub mod rope;
 pub mod vit;

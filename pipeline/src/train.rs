@@ -535,7 +535,7 @@ pub fn train(
         model = optim.step(lr, model, grads);
         // A finite loss can still give a non-finite update (an overflowing gradient or step
         // size); the weights are checked too, before this step could be saved.
-        let bad = models::average::non_finite_elements(&model);
+        let bad = models::params::non_finite_elements(&model);
         if bad > 0 {
             return stop(&mut csv, format!("the update of step {} made {bad} weights non-finite (its loss was finite: cross-entropy {lv}, learning rate {lr:.3e}); they were not saved", step + 1));
         }

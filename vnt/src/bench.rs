@@ -329,7 +329,7 @@ fn bench_train(config: &str, arch: &str, b: usize, n: usize, mean_n: usize, q: u
     }
     // What `vnt train` adds to every step to catch a non-finite update before it is saved.
     let weight_check_ms = time(&mut || {
-        std::hint::black_box(models::average::non_finite_elements(&model));
+        std::hint::black_box(models::params::non_finite_elements(&model));
     });
     println!(
         "{}",
