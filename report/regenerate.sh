@@ -7,7 +7,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VNT="${VNT:-${CARGO_TARGET_DIR:-$HOME/.cache/vnt-target}/debug/vnt}"
-args=(report --subset 300 --pixel-stride 2 --curve-limit 300)
+# The first leg's budget (3,000 steps, the recipe's first `vnt train`), where most models have three seeds.
+args=(report --subset 300 --pixel-stride 2 --curve-limit 300 --budget 3000)
 for s in 18000 18500 19000 19500 20000 20500 21000; do
   args+=(--checkpoint "$s=runs/rv-d3/model-$s.bpk")
 done

@@ -30,6 +30,10 @@ pub struct ReportArgs {
     /// Evaluate the `--curve` checkpoints on the first N validation episodes only.
     #[arg(long)]
     pub curve_limit: Option<usize>,
+    /// Also compare the `--curve` models at this training step (Table I's groups, mean ± std
+    /// over the seeds evaluated there), beside the two budgets chosen from the curves.
+    #[arg(long)]
+    pub budget: Vec<usize>,
     /// Run the evaluations that have no results yet.
     #[arg(long)]
     pub run: bool,
@@ -248,7 +252,7 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
         }
     }
     if !curves.is_empty() {
-        curve_section(&mut md, &curves, &load, a.curve_limit, &a.out)?;
+        curve_section(&mut md, &curves, &load, a.curve_limit, &a.budget, &a.out)?;
     }
     if a.attention > 0 {
         md.push_str("\n## Fig. 4: the summarizer's attention over patch tokens\n\n");
@@ -310,8 +314,9 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
 
 /// Fig. 3 from scratch: per model and step, SR and SPL as mean ± std over the seeds that
 /// have results, the first step at 80% SPL, and one line per model in a PNG.
-fn curve_section(md: &mut String, curves: &[(String, usize, Row)], load: &dyn Fn(&Row) -> Option<Results>, limit: Option<usize>, out: &Path) -> anyhow::Result<()> {
-    const COLOURS: [[u8; 3]; 6] = [[200, 30, 160], [30, 110, 200], [230, 120, 20], [40, 160, 60], [120, 60, 180], [120, 120, 120]];
+fn curve_section(md: &mut String, curves: &[(String, usize, Row)], load: &dyn Fn(&Row) -> Option<Results>, limit: Option<usize>, budgets: &[usize], out: &Path) -> anyhow::Result<()> {
+    // One colour per model, named for the legend (the PNG has no text).
+    const COLOURS: [(&str, [u8; 3]); 8] = [("magenta", [200, 30, 160]), ("blue", [30, 110, 200]), ("orange", [230, 120, 20]), ("green", [40, 160, 60]), ("purple", [120, 60, 180]), ("grey", [120, 120, 120]), ("brown", [140, 80, 20]), ("teal", [0, 170, 170])];
     md.push_str("\n## Fig. 3 from scratch: closed-loop SR and SPL of kept checkpoints, per model\n\n");
     let episodes = limit.map_or("all validation episodes".to_string(), |n| format!("the first {n} validation episodes"));
     let _ = writeln!(md, "Every model trained from a random init with the same command, data and seed schedule (`vnt train --keep-every`); every checkpoint evaluated on {episodes} with the decoding guard. With several seeds: mean ± std.\n");
@@ -352,11 +357,10 @@ fn curve_section(md: &mut String, curves: &[(String, usize, Row)], load: &dyn Fn
     if !drawn.is_empty() {
         let lo = drawn.iter().flat_map(|(_, p)| p.iter().map(|q| q.0)).fold(f64::INFINITY, f64::min);
         let hi = drawn.iter().flat_map(|(_, p)| p.iter().map(|q| q.0)).fold(0.0, f64::max);
-        let lines: Vec<pipeline::plot::Series> = drawn.iter().enumerate().map(|(k, (_, p))| pipeline::plot::Series { points: p, rgb: COLOURS[k % COLOURS.len()] }).collect();
+        let lines: Vec<pipeline::plot::Series> = drawn.iter().enumerate().map(|(k, (_, p))| pipeline::plot::Series { points: p, rgb: COLOURS[k % COLOURS.len()].1 }).collect();
         std::fs::create_dir_all(out)?;
         pipeline::plot::line_chart(800, 400, lo, hi, &lines, &[(0.8, [160, 160, 160])], &out.join("fig3-from-scratch.png"))?;
-        let names = ["magenta", "blue", "orange", "green", "purple", "grey"];
-        let legend: Vec<String> = drawn.iter().enumerate().map(|(k, (l, _))| format!("{l} ({})", names[k % names.len()])).collect();
+        let legend: Vec<String> = drawn.iter().enumerate().map(|(k, (l, _))| format!("{l} ({})", COLOURS[k % COLOURS.len()].0)).collect();
         let _ = writeln!(md, "\n![fig3-from-scratch.png](fig3-from-scratch.png)\n\nSPL (0 to 100%) against the training step, from step {lo} to {hi}: {}; dashed: 80% SPL.", legend.join(", "));
     }
     // Table I's groups at the largest step every model was evaluated at: the paper's claims
@@ -367,20 +371,65 @@ fn curve_section(md: &mut String, curves: &[(String, usize, Row)], load: &dyn Fn
     let reached = |s: usize| labels.iter().filter(|l| evaluated(l, s)).count();
     let common = done.iter().map(|c| c.1).filter(|&s| reached(s) == labels.len()).max();
     if let Some(step) = common.filter(|_| labels.len() > 1) {
-        let rows: Vec<Row> = done.iter().filter(|c| c.1 == step).map(|c| Row { label: c.0.clone(), ..c.2.clone() }).collect();
-        let _ = writeln!(md, "\n### The same budget for every model: step {step}, by kappa and geodesic distance\n");
-        table(md, &rows, load);
+        let _ = writeln!(md, "\n### The same budget for every model: step {step}, by kappa and geodesic distance (mean ± std over seeds)\n");
+        seed_table(md, &labels, &done, step, load);
     }
     // Models trained further than the slowest one are compared at the largest step that two
     // or more of them reached as well.
     let shared = done.iter().map(|c| c.1).filter(|&s| reached(s) >= 2).max();
     if let Some(step) = shared.filter(|&s| Some(s) != common) {
-        let rows: Vec<Row> = done.iter().filter(|c| c.1 == step).map(|c| Row { label: c.0.clone(), ..c.2.clone() }).collect();
         let names: Vec<&str> = labels.iter().copied().filter(|l| evaluated(l, step)).collect();
-        let _ = writeln!(md, "\n### The largest budget two or more models reached: step {step} ({}), by kappa and geodesic distance\n", names.join(", "));
-        table(md, &rows, load);
+        let _ = writeln!(md, "\n### The largest budget two or more models reached: step {step} ({}), by kappa and geodesic distance (mean ± std over seeds)\n", names.join(", "));
+        seed_table(md, &labels, &done, step, load);
+    }
+    for &step in budgets.iter().filter(|&&s| Some(s) != common && Some(s) != shared) {
+        let names: Vec<&str> = labels.iter().copied().filter(|l| evaluated(l, step)).collect();
+        match names.is_empty() {
+            true => {
+                let _ = writeln!(md, "\n### Step {step}: no model has an evaluated checkpoint there\n");
+            }
+            false => {
+                let _ = writeln!(md, "\n### Step {step} ({}), by kappa and geodesic distance (mean ± std over seeds)\n", names.join(", "));
+                seed_table(md, &labels, &done, step, load);
+            }
+        }
     }
     Ok(())
+}
+
+/// Table I's groups, SR and SPL in percent.
+const GROUPS: [&str; 7] = ["overall", "kappa<1.2", "kappa[1.2,1.5)", "kappa>=1.5", "d<10", "d[10,15)", "d>=15"];
+
+/// Table I's groups for each model at one training step: mean ± std over the seeds (one
+/// checkpoint each) evaluated there, the seed count in the last column.
+fn seed_table(md: &mut String, labels: &[&str], done: &[&(String, usize, Row)], step: usize, load: &dyn Fn(&Row) -> Option<Results>) {
+    md.push_str("| | ");
+    for g in GROUPS {
+        let _ = write!(md, "{g} SR | SPL | ");
+    }
+    md.push_str("episodes | seeds |\n|---|");
+    md.push_str(&"---|---|".repeat(GROUPS.len()));
+    md.push_str("---|---|\n");
+    for label in labels {
+        let res: Vec<Results> = done.iter().filter(|c| c.0 == *label && c.1 == step).filter_map(|c| load(&c.2)).collect();
+        if res.is_empty() {
+            continue;
+        }
+        let _ = write!(md, "| {label} |");
+        for g in GROUPS {
+            let cells: Vec<&Group> = res.iter().filter_map(|r| r.table.iter().find(|x| x.group == g && x.episodes > 0)).collect();
+            if cells.is_empty() {
+                md.push_str(" - | - |");
+                continue;
+            }
+            let pm = |v: Vec<f64>| match mean_std(&v) {
+                (m, sd) if v.len() > 1 => format!("{m:.1} ± {sd:.1}"),
+                (m, _) => format!("{m:.1}"),
+            };
+            let _ = write!(md, " {} | {} |", pm(cells.iter().map(|x| x.sr).collect()), pm(cells.iter().map(|x| x.spl).collect()));
+        }
+        let _ = writeln!(md, " {} | {} |", res[0].table.first().map_or(0, |x| x.episodes), res.len());
+    }
 }
 
 fn slug(s: &str) -> String {
@@ -388,7 +437,7 @@ fn slug(s: &str) -> String {
 }
 
 fn table(md: &mut String, rows: &[Row], load: &dyn Fn(&Row) -> Option<Results>) {
-    let groups = ["overall", "kappa<1.2", "kappa[1.2,1.5)", "kappa>=1.5", "d<10", "d[10,15)", "d>=15"];
+    let groups = GROUPS;
     md.push_str("| | ");
     for g in groups {
         let _ = write!(md, "{g} SR | SPL | ");
@@ -500,7 +549,7 @@ mod tests {
         };
         let out = std::env::temp_dir().join(format!("vnt-report-test-{}", std::process::id()));
         let mut md = String::new();
-        curve_section(&mut md, &curves, &load, Some(300), &out).expect("section");
+        curve_section(&mut md, &curves, &load, Some(300), &[250, 750], &out).expect("section");
         assert!(md.contains("| VNT-PA | 250 | 60.0 | 50.0 | 1 |"), "{md}");
         assert!(md.contains("| VNT-PA | 500 | 91.0 ± 1.4 | 81.0 ± 1.4 | 2 |"), "{md}");
         assert!(md.contains("| VNT-TA | 250 | not run | | 0 |"), "{md}");
@@ -510,12 +559,18 @@ mod tests {
         // Only VNT-PA has two evaluated points: it alone is drawn.
         assert!(md.contains("VNT-PA (magenta)") && !md.contains("VNT-TA (blue)"), "{md}");
         assert!(out.join("fig3-from-scratch.png").is_file());
-        // Step 500 is the last one both models were evaluated at: one row per checkpoint.
-        assert!(md.contains("### The same budget for every model: step 500"), "{md}");
-        assert!(md.contains("| VNT-TA | 40.0 | 30.0 |") && md.contains("| VNT-PA | 90.0 | 80.0 |") && md.contains("| VNT-PA | 92.0 | 82.0 |"), "{md}");
-        assert!(!md.contains("| VNT-PA | 60.0 | 50.0 |"), "step 250 is not in the same-budget table: {md}");
+        // Step 500 is the last one both models were evaluated at: one row per model, its seeds
+        // averaged, groups without results shown as such.
+        let same = md.split("### The same budget for every model: step 500").nth(1).and_then(|t| t.split("###").next()).unwrap_or_else(|| panic!("{md}"));
+        assert!(same.contains("| VNT-PA | 91.0 ± 1.4 | 81.0 ± 1.4 | - | - |") && same.contains(" 300 | 2 |"), "{md}");
+        assert!(same.contains("| VNT-TA | 40.0 | 30.0 | - | - |") && same.contains(" 300 | 1 |"), "{md}");
+        assert!(!same.contains("60.0"), "step 250 is not in the same-budget table: {md}");
         // Every model reached step 500 as well, so no second budget table.
         assert!(!md.contains("### The largest budget two or more models reached"), "{md}");
+        // Asked-for budgets: step 250 has VNT-PA alone (VNT-TA's is not run); step 750 nothing.
+        let asked = md.split("### Step 250 (VNT-PA)").nth(1).and_then(|t| t.split("###").next()).unwrap_or_else(|| panic!("{md}"));
+        assert!(asked.contains("| VNT-PA | 60.0 | 50.0 |") && !asked.contains("| VNT-TA |"), "{md}");
+        assert!(md.contains("### Step 750: no model has an evaluated checkpoint there"), "{md}");
         let _ = std::fs::remove_dir_all(&out);
     }
 
@@ -533,8 +588,9 @@ mod tests {
         };
         let out = std::env::temp_dir().join(format!("vnt-report-test-shared-{}", std::process::id()));
         let mut md = String::new();
-        curve_section(&mut md, &curves, &load, Some(300), &out).expect("section");
+        curve_section(&mut md, &curves, &load, Some(300), &[500], &out).expect("section");
         assert!(md.contains("### The same budget for every model: step 500"), "{md}");
+        assert_eq!(md.matches("### ").count(), 2, "a budget asked for that is already shown is not repeated: {md}");
         let second = md.split("### The largest budget two or more models reached: step 9000 (VNT-PA, VNT-TA)").nth(1).unwrap_or_else(|| panic!("{md}"));
         assert!(second.contains("| VNT-PA | 81.0 | 73.0 |") && second.contains("| VNT-TA | 25.0 | 15.0 |"), "{md}");
         assert!(!second.contains("| SRU |") && !second.contains("| 20.0 | 15.0 |"), "{md}");
