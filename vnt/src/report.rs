@@ -403,13 +403,7 @@ const GROUPS: [&str; 7] = ["overall", "kappa<1.2", "kappa[1.2,1.5)", "kappa>=1.5
 /// Table I's groups for each model at one training step: mean ± std over the seeds (one
 /// checkpoint each) evaluated there, the seed count in the last column.
 fn seed_table(md: &mut String, labels: &[&str], done: &[&(String, usize, Row)], step: usize, load: &dyn Fn(&Row) -> Option<Results>) {
-    md.push_str("| | ");
-    for g in GROUPS {
-        let _ = write!(md, "{g} SR | SPL | ");
-    }
-    md.push_str("episodes | seeds |\n|---|");
-    md.push_str(&"---|---|".repeat(GROUPS.len()));
-    md.push_str("---|---|\n");
+    group_header(md, &["episodes", "seeds"]);
     for label in labels {
         let res: Vec<Results> = done.iter().filter(|c| c.0 == *label && c.1 == step).filter_map(|c| load(&c.2)).collect();
         if res.is_empty() {
@@ -436,15 +430,22 @@ fn slug(s: &str) -> String {
     s.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '-' }).collect()
 }
 
-fn table(md: &mut String, rows: &[Row], load: &dyn Fn(&Row) -> Option<Results>) {
-    let groups = GROUPS;
+/// The header of a table of Table I's groups, with `extra` columns after them.
+fn group_header(md: &mut String, extra: &[&str]) {
     md.push_str("| | ");
-    for g in groups {
+    for g in GROUPS {
         let _ = write!(md, "{g} SR | SPL | ");
     }
-    md.push_str("episodes |\n|---|");
-    md.push_str(&"---|---|".repeat(groups.len()));
-    md.push_str("---|\n");
+    let _ = writeln!(md, "{} |", extra.join(" | "));
+    md.push_str("|---|");
+    md.push_str(&"---|---|".repeat(GROUPS.len()));
+    md.push_str(&"---|".repeat(extra.len()));
+    md.push('\n');
+}
+
+fn table(md: &mut String, rows: &[Row], load: &dyn Fn(&Row) -> Option<Results>) {
+    let groups = GROUPS;
+    group_header(md, &["episodes"]);
     for r in rows {
         let _ = write!(md, "| {} |", r.label);
         match load(r) {
