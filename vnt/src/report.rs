@@ -214,7 +214,7 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     md.push_str("Rows that have not been run say so; `vnt report --run` runs them.\n\n");
     md.push_str("## Table I: success rate and SPL (%)\n\n");
     table(&mut md, &t1, &load);
-    md.push_str("\nSeeds: one training seed per row (the paper reports mean ± std over 3); the from-scratch curves under Fig. 3 give mean ± std where a model has more seeds.\n\n## Table II: context extension at test time (no retraining)\n\n");
+    md.push_str("\nSeeds: one training seed per row (the paper reports mean ± std over 3). Where a model has more seeds, the from-scratch curves under Fig. 3 give mean ± std, and so do their tables by kappa and geodesic distance at one training budget (the first leg's 3,000 steps among them).\n\n## Table II: context extension at test time (no retraining)\n\n");
     if let Some(n) = a.subset {
         let _ = write!(md, "Every row of this table runs on the first {n} validation episodes.\n\n");
     }
