@@ -294,6 +294,10 @@ fn bench_train(config: &str, arch: &str, b: usize, n: usize, mean_n: usize, q: u
         }
         t.elapsed().as_secs_f64() / steps as f64 * 1e3
     };
+    // The stages' forward passes alone, on the autodiff device: each also builds and drops an
+    // unused autodiff graph, which costs more than the compute here (the whole loss this way:
+    // 0.78 s, against 0.26 s for the same forward pass inside a training step; session 23),
+    // so compare them with each other, and read the step's costs from `step_phases_ms`.
     let summarize_all_ms = time(&mut || {
         model.summarize(ctx.tokens.clone()).into_data();
     });
@@ -310,11 +314,26 @@ fn bench_train(config: &str, arch: &str, b: usize, n: usize, mean_n: usize, q: u
     let forward_ms = time(&mut || {
         pipeline::train::step_loss(&model, &ctx, &qi, actions.clone(), &aux, 2.0, None).loss.into_data();
     });
-    let step_ms = time(&mut || {
+    // The step's phases timed inside each step: a forward pass timed alone also pays for
+    // dropping its unused autodiff graph, so "step minus forward" undercounts the backward
+    // pass (it came out negative on a fast machine).
+    let mut phases = [0.0f64; 3];
+    for i in 0..=steps {
+        let t0 = Instant::now();
         let out = pipeline::train::step_loss(&model, &ctx, &qi, actions.clone(), &aux, 2.0, None);
+        let t1 = Instant::now();
         let grads = GradientsParams::from_grads(out.loss.backward(), &model);
+        let t2 = Instant::now();
         model = optim.step(1e-4, model.clone(), grads);
-    });
+        let t3 = Instant::now();
+        // The first step warms up, as in `time`.
+        if i > 0 {
+            for (p, d) in phases.iter_mut().zip([t1 - t0, t2 - t1, t3 - t2]) {
+                *p += d.as_secs_f64() * 1e3 / steps as f64;
+            }
+        }
+    }
+    let step_ms: f64 = phases.iter().sum();
     // The training loop's own step (`pipeline::train::step_grads`), from a host batch of the
     // same shapes, as one graph and with one data-parallel worker per rayon thread.
     let hb = synthetic_host_batch(b, n, mean_n, q, cfg.horizon, cfg.d_token);
@@ -336,7 +355,7 @@ fn bench_train(config: &str, arch: &str, b: usize, n: usize, mean_n: usize, q: u
         serde_json::json!({"bench": "train", "config": cfg.name, "arch": arch, "backend": "flex", "rayon_threads": threads,
             "contexts": b, "keyframes_padded": n, "keyframes_mean_other": mean_n, "queries_per_context": q, "steps": steps,
             "forward_ms": {"summarize_padded_rows_too": summarize_all_ms, "summarize": summarize_ms, "goal_context_incl_summarize": goal_context_ms, "read": read_ms, "loss_incl_all": forward_ms},
-            "step_ms": step_ms, "backward_and_optimizer_ms": step_ms - forward_ms,
+            "step_ms": step_ms, "step_phases_ms": {"forward": phases[0], "backward": phases[1], "optimizer": phases[2]},
             "training_loop_step_ms_by_workers": by_workers, "weight_check_ms": weight_check_ms,
             "queries_per_second": (b * q) as f64 / step_ms * 1e3})
     );
