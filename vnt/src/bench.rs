@@ -314,9 +314,8 @@ fn bench_train(config: &str, arch: &str, b: usize, n: usize, mean_n: usize, q: u
     let forward_ms = time(&mut || {
         pipeline::train::step_loss(&model, &ctx, &qi, actions.clone(), &aux, 2.0, None).loss.into_data();
     });
-    // The step's phases timed inside each step: a forward pass timed alone also pays for
-    // dropping its unused autodiff graph, so "step minus forward" undercounts the backward
-    // pass (it came out negative on a fast machine).
+    // The step's phases timed inside each step (see above: "step minus forward" came out
+    // negative).
     let mut phases = [0.0f64; 3];
     for i in 0..=steps {
         let t0 = Instant::now();

@@ -312,6 +312,14 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
     (m, var.sqrt())
 }
 
+/// `v`'s mean to one decimal, with "± std" where it has several values (seeds).
+fn mean_pm(v: &[f64]) -> String {
+    match mean_std(v) {
+        (m, sd) if v.len() > 1 => format!("{m:.1} ± {sd:.1}"),
+        (m, _) => format!("{m:.1}"),
+    }
+}
+
 /// Fig. 3 from scratch: per model and step, SR and SPL as mean ± std over the seeds that
 /// have results, the first step at 80% SPL, and one line per model in a PNG.
 fn curve_section(md: &mut String, curves: &[(String, usize, Row)], load: &dyn Fn(&Row) -> Option<Results>, limit: Option<usize>, budgets: &[usize], out: &Path) -> anyhow::Result<()> {
@@ -339,11 +347,10 @@ fn curve_section(md: &mut String, curves: &[(String, usize, Row)], load: &dyn Fn
                 let _ = writeln!(md, "| {label} | {step} | not run | | 0 |");
                 continue;
             }
-            let (sr, sr_sd) = mean_std(&res.iter().map(|r| r.table[0].sr).collect::<Vec<_>>());
-            let (sp, sp_sd) = mean_std(&res.iter().map(|r| r.table[0].spl).collect::<Vec<_>>());
-            let pm = |m: f64, sd: f64| if res.len() > 1 { format!("{m:.1} ± {sd:.1}") } else { format!("{m:.1}") };
-            let _ = writeln!(md, "| {label} | {step} | {} | {} | {} |", pm(sr, sr_sd), pm(sp, sp_sd), res.len());
-            spl.push((step as f64, sp / 100.0));
+            let srs: Vec<f64> = res.iter().map(|r| r.table[0].sr).collect();
+            let spls: Vec<f64> = res.iter().map(|r| r.table[0].spl).collect();
+            let _ = writeln!(md, "| {label} | {step} | {} | {} | {} |", mean_pm(&srs), mean_pm(&spls), res.len());
+            spl.push((step as f64, mean_std(&spls).0 / 100.0));
         }
         series.push((label.to_string(), spl));
     }
@@ -416,11 +423,7 @@ fn seed_table(md: &mut String, labels: &[&str], done: &[&(String, usize, Row)], 
                 md.push_str(" - | - |");
                 continue;
             }
-            let pm = |v: Vec<f64>| match mean_std(&v) {
-                (m, sd) if v.len() > 1 => format!("{m:.1} ± {sd:.1}"),
-                (m, _) => format!("{m:.1}"),
-            };
-            let _ = write!(md, " {} | {} |", pm(cells.iter().map(|x| x.sr).collect()), pm(cells.iter().map(|x| x.spl).collect()));
+            let _ = write!(md, " {} | {} |", mean_pm(&cells.iter().map(|x| x.sr).collect::<Vec<_>>()), mean_pm(&cells.iter().map(|x| x.spl).collect::<Vec<_>>()));
         }
         let _ = writeln!(md, " {} | {} |", res[0].table.first().map_or(0, |x| x.episodes), res.len());
     }
@@ -444,13 +447,12 @@ fn group_header(md: &mut String, extra: &[&str]) {
 }
 
 fn table(md: &mut String, rows: &[Row], load: &dyn Fn(&Row) -> Option<Results>) {
-    let groups = GROUPS;
     group_header(md, &["episodes"]);
     for r in rows {
         let _ = write!(md, "| {} |", r.label);
         match load(r) {
             Some(res) => {
-                for g in groups {
+                for g in GROUPS {
                     match res.table.iter().find(|x| x.group == g && x.episodes > 0) {
                         Some(x) => {
                             let _ = write!(md, " {:.1} | {:.1} |", x.sr, x.spl);
@@ -462,7 +464,7 @@ fn table(md: &mut String, rows: &[Row], load: &dyn Fn(&Row) -> Option<Results>) 
             }
             None => {
                 md.push_str(" not run |");
-                md.push_str(&" |".repeat(2 * groups.len()));
+                md.push_str(&" |".repeat(2 * GROUPS.len()));
                 md.push('\n');
             }
         }
