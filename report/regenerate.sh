@@ -39,8 +39,9 @@ done
 # in runs/dp-rv, VNT-TA continuing runs/fs-ta-s0; the Causal Transformer (sessions 16-18) in
 # runs/fs-causal-s0 (its 9,000-step weights: results/checkpoints/fs-causal-s0-9000.bpk); VNT-PF
 # (Fourier, session 19) in runs/fs-pff-s0; LSTM (from session 19) in runs/fs-lstm-s0; SRU (from
-# sessions 20-22, its 9,000-step weights in results/checkpoints/fs-sru-s0-9000.bpk) in runs/fs-sru-s0.
-for m in "VNT-PA:runs/dp-rv" "VNT-TA:runs/fs-ta-s0" "VNT-PF (Fourier):runs/fs-pff-s0" "Causal Transformer:runs/fs-causal-s0" "LSTM:runs/fs-lstm-s0" "SRU:runs/fs-sru-s0"; do
+# sessions 20-22, its 9,000-step weights in results/checkpoints/fs-sru-s0-9000.bpk) in runs/fs-sru-s0; VNT-TA seed 1
+# (session 24, its 9,000-step weights in results/checkpoints/fs-ta-s1-9000.bpk) in runs/fs-ta-s1.
+for m in "VNT-PA:runs/dp-rv" "VNT-TA:runs/fs-ta-s0" "VNT-TA:runs/fs-ta-s1" "VNT-PF (Fourier):runs/fs-pff-s0" "Causal Transformer:runs/fs-causal-s0" "LSTM:runs/fs-lstm-s0" "SRU:runs/fs-sru-s0"; do
   label="${m%%:*}"; dir="${m##*:}"
   # 4,000 and 5,000: points inside leg 2.
   for s in 4000 5000 6500 9000; do
@@ -63,4 +64,13 @@ for m in "VNT-TA:ta" "VNT-PF (Fourier):pff" "Causal Transformer:causal" "SRU:sru
     args+=(--model "$label, 9,000 steps=$w")
   fi
 done
+# VNT-TA's seed-0 weights at 9,000 steps were not kept (session 14), so its real-map row could not be run;
+# seed 1's (session 24) gives Table I and the real maps a VNT-TA row of their own.
+w="runs/fs-ta-s1/model-9000.bpk"
+[ -e "results/checkpoints/fs-ta-s1-9000.bpk" ] && w="results/checkpoints/fs-ta-s1-9000.bpk"
+label="VNT-TA, 9,000 steps, seed 1"
+key="t1-$(echo "$label" | tr 'A-Z' 'a-z' | sed 's/[^a-z0-9]/-/g')"
+if [ -e "$w" ] || [ -e "report/runs/$key/results.json" ]; then
+  args+=(--model "$label=$w")
+fi
 exec "$VNT" "${args[@]}" "$@"
