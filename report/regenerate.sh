@@ -54,23 +54,18 @@ done
 # Table I at the baselines' step budget (the recipe's three legs, 9,000 steps, no DAgger), all
 # 1,000 episodes: VNT-PA's 9,000-step checkpoint (committed) and each baseline's.
 args+=(--model "VNT-PA, 9,000 steps=results/checkpoints/lineage-2workers-9000.bpk")
-for m in "VNT-TA:ta" "VNT-PF (Fourier):pff" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
-  label="${m%%:*}"; run="${m##*:}"
-  key="t1-$(echo "$label, 9,000 steps" | tr 'A-Z' 'a-z' | sed 's/[^a-z0-9]/-/g')"
+# VNT-TA's seed-0 weights at 9,000 steps were not kept (session 14), so its real-map row could not
+# be run; seed 1's (session 24) gives Table I and the real maps a VNT-TA row of its own.
+for m in "VNT-TA:ta:0" "VNT-TA:ta:1" "VNT-PF (Fourier):pff:0" "Causal Transformer:causal:0" "SRU:sru:0" "LSTM:lstm:0"; do
+  label="${m%%:*}"; rest="${m#*:}"; run="${rest%%:*}"; seed="${rest##*:}"
+  label="$label, 9,000 steps"
+  [ "$seed" != 0 ] && label="$label, seed $seed"
+  key="t1-$(echo "$label" | tr 'A-Z' 'a-z' | sed 's/[^a-z0-9]/-/g')"
   # The committed 9,000-step weights (results/checkpoints) first: a fresh clone has them, not runs/.
-  w="runs/fs-$run-s0/model-9000.bpk"
-  [ -e "results/checkpoints/fs-$run-s0-9000.bpk" ] && w="results/checkpoints/fs-$run-s0-9000.bpk"
+  w="runs/fs-$run-s$seed/model-9000.bpk"
+  [ -e "results/checkpoints/fs-$run-s$seed-9000.bpk" ] && w="results/checkpoints/fs-$run-s$seed-9000.bpk"
   if [ -e "$w" ] || [ -e "report/runs/$key/results.json" ]; then
-    args+=(--model "$label, 9,000 steps=$w")
+    args+=(--model "$label=$w")
   fi
 done
-# VNT-TA's seed-0 weights at 9,000 steps were not kept (session 14), so its real-map row could not be run;
-# seed 1's (session 24) gives Table I and the real maps a VNT-TA row of their own.
-w="runs/fs-ta-s1/model-9000.bpk"
-[ -e "results/checkpoints/fs-ta-s1-9000.bpk" ] && w="results/checkpoints/fs-ta-s1-9000.bpk"
-label="VNT-TA, 9,000 steps, seed 1"
-key="t1-$(echo "$label" | tr 'A-Z' 'a-z' | sed 's/[^a-z0-9]/-/g')"
-if [ -e "$w" ] || [ -e "report/runs/$key/results.json" ]; then
-  args+=(--model "$label=$w")
-fi
 exec "$VNT" "${args[@]}" "$@"
