@@ -21,8 +21,9 @@ args+=(--checkpoint "24250=runs/rv-d4/model.bpk")
 # From scratch, the first-leg command with --keep-every 250 (README, Training), seed 0 (and more). A kept
 # checkpoint without results becomes a row (for --run) at every 500 steps only.
 # VNT-PF twice: session 11's linear pose features (pf) and session 14's Fourier ones (pff,
-# `--pose-encoding fourier`, the default since).
-for m in "VNT-PA:pa" "VNT-TA:ta" "VNT-PF:pf" "VNT-PF (Fourier):pff" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
+# `--pose-encoding fourier`, the default since). Poses only (po, session 25) is VNT-PA trained with
+# `--poses-only`, as the paper trains it, apart from Table I's row that zeroes the shipped model's features.
+for m in "VNT-PA:pa" "VNT-PA (poses only):po" "VNT-TA:ta" "VNT-PF:pf" "VNT-PF (Fourier):pff" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
   label="${m%%:*}"; run="${m##*:}"
   # Other seeds (`--seed N`, runs/fs-RUN-sN) join a step's row as mean ± std.
   for seed in 0 1 2; do

@@ -117,7 +117,9 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
         let (label, path) = split_pair(m, "model")?;
         t1.push(Row { key: format!("t1-{}", slug(&label)), label, args: vec!["--weights".into(), path.clone()], needs: vec![path.into()] });
     }
-    t1.push(row("t1-poses-only", "VNT-PA (poses only)", &["--weights", &w, "--zero-features"], &[&a.weights]));
+    // The shipped model with its features zeroed at test time; the paper trains poses only
+    // (`vnt train --poses-only`), whose from-scratch runs join the step-budget tables as curves.
+    t1.push(row("t1-poses-only", "VNT-PA (features zeroed at test)", &["--weights", &w, "--zero-features"], &[&a.weights]));
     // Tables II and III share their episodes: with --subset, runs of their own (keys say so).
     let (suffix, lim) = match a.subset {
         Some(n) => (format!("-first{n}"), vec!["--limit".to_string(), n.to_string()]),
