@@ -15,6 +15,7 @@
 
 mod clock;
 mod ipc;
+mod recovery;
 mod remote;
 pub mod watchdog;
 
@@ -292,6 +293,16 @@ impl<T: Message> Subscriber<T> {
                 SubInner::Ipc(s) => s.wait(left)?,
                 SubInner::Zenoh(s) => s.wait(left)?,
             }
+        }
+    }
+
+    /// Command messages this subscriber saw missing (a jump in their publisher's sequence
+    /// numbers) and could not get again from the publisher's history: 0 on iceoryx2, where
+    /// a command queue is never bypassed, and for streams, which are not recovered.
+    pub fn unrecovered(&self) -> u64 {
+        match &self.inner {
+            SubInner::Ipc(_) => 0,
+            SubInner::Zenoh(s) => s.unrecovered(),
         }
     }
 

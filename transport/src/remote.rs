@@ -1,13 +1,16 @@
 //! The zenoh backend: the same typed API over a zenoh session, with messages in the
 //! `messages::codec` wire format under `vnt/<stack>/<topic>`.
 
+use crate::recovery::{History, Reorder, Step, Tag};
 use crate::{Message, Received, RecvInner, Result, TransportError};
 use messages::{Qos, Topic};
 use std::collections::VecDeque;
 use std::marker::PhantomData;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
+use zenoh::bytes::ZBytes;
 use zenoh::qos::{CongestionControl, Priority};
+use zenoh::query::ConsolidationMode;
 use zenoh::Wait;
 
 /// Explicit endpoints; multicast scouting is always off (robot networks rarely allow it,
@@ -190,7 +193,39 @@ impl ZenohContext {
             .express(true)
             .wait()
             .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("zenoh publisher: {e}") })?;
-        Ok(ZenohPublisher { publisher, buf: Vec::new(), scratch: Vec::new(), _t: PhantomData })
+        let recovery = match topic.qos {
+            Qos::Stream => None,
+            Qos::Command => Some(self.history_queryable(topic.name)?),
+        };
+        Ok(ZenohPublisher { publisher, buf: Vec::new(), scratch: Vec::new(), recovery, _t: PhantomData })
+    }
+
+    /// The recent-samples cache of a new command publisher, answering `from`/`to` queries
+    /// on its own key (see [`crate::recovery`]).
+    fn history_queryable(&self, topic: &str) -> Result<PublisherRecovery> {
+        let source = new_source_id();
+        let history = Arc::new(Mutex::new(History::new(HISTORY_SAMPLES, HISTORY_BYTES)));
+        let key = history_key(&self.stack, source, topic);
+        let (h, reply_key) = (history.clone(), key.clone());
+        let queryable = self
+            .session
+            .declare_queryable(&key)
+            .callback(move |query| {
+                let p = query.parameters();
+                let bound = |name: &str| p.get(name).and_then(|v| v.parse::<u64>().ok());
+                let (Some(from), Some(to)) = (bound("from"), bound("to")) else { return };
+                let kept = match h.lock() {
+                    Ok(g) => g.range(from, to),
+                    Err(_) => return,
+                };
+                for (seq, bytes) in kept {
+                    // A reply that cannot be sent is a gap the subscriber counts as lost.
+                    let _ = query.reply(reply_key.as_str(), bytes).attachment(Tag { source, seq }.encode().to_vec()).wait();
+                }
+            })
+            .wait()
+            .map_err(|e| TransportError::Topic { topic: topic.to_string(), msg: format!("zenoh history queryable: {e}") })?;
+        Ok(PublisherRecovery { source, next_seq: 1, history, _queryable: queryable })
     }
 
     pub fn subscriber<T: Message>(&self, topic: Topic<T>, queue_len: Option<usize>) -> Result<ZenohSubscriber<T>> {
@@ -199,24 +234,40 @@ impl ZenohContext {
             Qos::Stream => 2,
             Qos::Command => 4096,
         });
-        let (q, bell) = (queue.clone(), self.doorbell.clone());
+        let inbox = Arc::new(Inbox { queue: queue.clone(), cap, bell: self.doorbell.clone(), reorder: Mutex::new(Reorder::default()) });
+        let (session, stack, name) = (self.session.clone(), self.stack.clone(), topic.name);
+        let ib = inbox.clone();
         let subscriber = self
             .session
             .declare_subscriber(key_of(&self.stack, topic.name))
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes().into_owned();
-                if let Ok(mut g) = q.0.lock() {
-                    if g.len() >= cap {
-                        g.pop_front();
+                let tag = sample.attachment().and_then(|a| Tag::decode(&a.to_bytes()));
+                let Some(tag) = tag else {
+                    ib.deliver(vec![bytes]);
+                    return;
+                };
+                let Ok(mut r) = ib.reorder.lock() else { return };
+                match r.on_sample(tag, bytes) {
+                    Step::Deliver(v) => ib.deliver(v),
+                    Step::Hold => {}
+                    Step::Recover { from, to } => {
+                        drop(r);
+                        // Never query from a zenoh callback thread: the replies need it.
+                        let (session, stack, ib) = (session.clone(), stack.clone(), ib.clone());
+                        std::thread::spawn(move || {
+                            let replies = fetch_history(&session, &history_key(&stack, tag.source, name), from, to);
+                            if let Ok(mut r) = ib.reorder.lock() {
+                                let v = r.recovered(tag.source, replies);
+                                ib.deliver(v);
+                            }
+                        });
                     }
-                    g.push_back(bytes);
-                    q.1.notify_all();
                 }
-                bell.ring();
             })
             .wait()
             .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("zenoh subscriber: {e}") })?;
-        Ok(ZenohSubscriber { _subscriber: subscriber, queue, topic: topic.name, _t: PhantomData })
+        Ok(ZenohSubscriber { _subscriber: subscriber, queue, inbox, topic: topic.name, _t: PhantomData })
     }
 
     pub fn wait(&self, timeout: Duration) -> Result<bool> {
@@ -259,7 +310,88 @@ pub(crate) struct ZenohPublisher<T: Message> {
     publisher: zenoh::pubsub::Publisher<'static>,
     buf: Vec<u8>,
     scratch: Vec<f32>,
+    /// Command topics only.
+    recovery: Option<PublisherRecovery>,
     _t: PhantomData<T>,
+}
+
+struct PublisherRecovery {
+    source: u64,
+    next_seq: u64,
+    history: Arc<Mutex<History<ZBytes>>>,
+    _queryable: zenoh::query::Queryable<()>,
+}
+
+/// Per command publisher: enough for several seconds of every command topic of the demo
+/// stack, and at most 16 MB however large its samples (keyframes carry depth images).
+const HISTORY_SAMPLES: usize = 1024;
+const HISTORY_BYTES: usize = 16 << 20;
+
+/// The key a command publisher's history answers on. `@` makes it a verbatim chunk, so no
+/// wildcard subscription on the stack's topics matches it.
+fn history_key(stack: &str, source: u64, topic: &str) -> String {
+    format!("vnt/{stack}/@history/{source:016x}/{topic}")
+}
+
+/// Unique enough across processes and restarts: a clock reading, the process and a counter.
+fn new_source_id() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u128(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0));
+    h.write_u32(std::process::id());
+    h.write_u64(NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed));
+    h.finish()
+}
+
+/// Asks a publisher's history for `from..=to`. A publisher that is reachable answers within
+/// milliseconds; its queryable may be routed a moment after its samples on a fresh link,
+/// so an empty answer is retried a few times before the gap is given up.
+fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64) -> Vec<(u64, Vec<u8>)> {
+    let selector = format!("{key}?from={from};to={to}");
+    let mut got = vec![];
+    for attempt in 0..4 {
+        if attempt > 0 {
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let Ok(replies) = session.get(&selector).consolidation(ConsolidationMode::None).timeout(Duration::from_millis(500)).wait() else { break };
+        while let Ok(reply) = replies.recv() {
+            let Ok(sample) = reply.result() else { continue };
+            if let Some(tag) = sample.attachment().and_then(|a| Tag::decode(&a.to_bytes())) {
+                got.push((tag.seq, sample.payload().to_bytes().into_owned()));
+            }
+        }
+        if !got.is_empty() {
+            break;
+        }
+    }
+    got
+}
+
+/// A subscriber's queue with the ordering state in front of it.
+struct Inbox {
+    queue: Arc<(Mutex<VecDeque<Vec<u8>>>, Condvar)>,
+    cap: usize,
+    bell: Arc<Doorbell>,
+    reorder: Mutex<Reorder<Vec<u8>>>,
+}
+
+impl Inbox {
+    fn deliver(&self, samples: Vec<Vec<u8>>) {
+        if samples.is_empty() {
+            return;
+        }
+        if let Ok(mut g) = self.queue.0.lock() {
+            for bytes in samples {
+                if g.len() >= self.cap {
+                    g.pop_front();
+                }
+                g.push_back(bytes);
+            }
+            self.queue.1.notify_all();
+        }
+        self.bell.ring();
+    }
 }
 
 impl<T: Message> ZenohPublisher<T> {
@@ -269,10 +401,20 @@ impl<T: Message> ZenohPublisher<T> {
         fill(&mut self.scratch);
         self.buf.clear();
         header.write(&self.scratch, &mut self.buf);
-        self.publisher
-            .put(self.buf.clone())
-            .wait()
-            .map_err(|e| TransportError::Zenoh { what: "put", msg: e.to_string() })?;
+        let bytes = ZBytes::from(self.buf.clone());
+        let put = match &mut self.recovery {
+            None => self.publisher.put(bytes),
+            Some(r) => {
+                let tag = Tag { source: r.source, seq: r.next_seq };
+                r.next_seq += 1;
+                // Kept before it is sent, so a subscriber that sees the next one can always ask.
+                if let Ok(mut h) = r.history.lock() {
+                    h.push(tag.seq, bytes.clone(), self.buf.len());
+                }
+                self.publisher.put(bytes).attachment(tag.encode().to_vec())
+            }
+        };
+        put.wait().map_err(|e| TransportError::Zenoh { what: "put", msg: e.to_string() })?;
         Ok(1)
     }
 }
@@ -280,6 +422,7 @@ impl<T: Message> ZenohPublisher<T> {
 pub(crate) struct ZenohSubscriber<T: Message> {
     _subscriber: zenoh::pubsub::Subscriber<()>,
     queue: Arc<(Mutex<VecDeque<Vec<u8>>>, Condvar)>,
+    inbox: Arc<Inbox>,
     topic: &'static str,
     _t: PhantomData<T>,
 }
@@ -293,6 +436,11 @@ impl<T: Message> ZenohSubscriber<T> {
         let Some(bytes) = bytes else { return Ok(None) };
         let (h, p) = T::read(&bytes).map_err(|source| TransportError::Decode { topic: self.topic.to_string(), source })?;
         Ok(Some(Received { inner: RecvInner::Owned(h, p) }))
+    }
+
+    /// Command samples seen missing that their publisher could not send again.
+    pub fn unrecovered(&self) -> u64 {
+        self.inbox.reorder.lock().map(|r| r.lost()).unwrap_or(0)
     }
 
     pub fn wait(&self, timeout: Duration) -> Result<()> {

@@ -1,0 +1,240 @@
+//! Gap recovery for zenoh command topics.
+//!
+//! zenoh drops a put that has no route at that moment: a link that is torn down and set up
+//! again (a lease that expires on a starved machine, a cable pulled for a second) loses the
+//! commands published in between, and `CongestionControl::Block` cannot help, since it only
+//! holds back a full queue. So every command sample carries a [`Tag`] (the publisher's
+//! random source id and a per-publisher sequence number) as its zenoh attachment, each
+//! command publisher keeps its recent samples in a [`History`] that answers queries, and a
+//! subscriber that sees a sequence number jump asks the publisher for the missing ones
+//! before it delivers anything newer ([`Reorder`]). Streams are not tagged: for them only
+//! the newest sample matters.
+
+use std::collections::{BTreeMap, HashMap, VecDeque};
+
+/// What a tagged sample's attachment holds: magic, source id, sequence number.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Tag {
+    pub source: u64,
+    pub seq: u64,
+}
+
+const MAGIC: &[u8; 4] = b"VNTs";
+pub(crate) const TAG_LEN: usize = 20;
+
+impl Tag {
+    pub fn encode(&self) -> [u8; TAG_LEN] {
+        let mut b = [0u8; TAG_LEN];
+        b[..4].copy_from_slice(MAGIC);
+        b[4..12].copy_from_slice(&self.source.to_le_bytes());
+        b[12..].copy_from_slice(&self.seq.to_le_bytes());
+        b
+    }
+
+    /// `None` for anything that is not one of our tags (a sample from a foreign zenoh
+    /// publisher is delivered as it comes).
+    pub fn decode(b: &[u8]) -> Option<Self> {
+        if b.len() != TAG_LEN || &b[..4] != MAGIC {
+            return None;
+        }
+        let word = |r: std::ops::Range<usize>| b.get(r).and_then(|s| <[u8; 8]>::try_from(s).ok()).map(u64::from_le_bytes);
+        Some(Self { source: word(4..12)?, seq: word(12..20)? })
+    }
+}
+
+/// A publisher's recent samples, bounded in count and in bytes (keyframes carry depth
+/// images), oldest evicted first.
+#[derive(Debug)]
+pub(crate) struct History<B> {
+    samples: VecDeque<(u64, B, usize)>,
+    bytes: usize,
+    max_samples: usize,
+    max_bytes: usize,
+}
+
+impl<B: Clone> History<B> {
+    pub fn new(max_samples: usize, max_bytes: usize) -> Self {
+        Self { samples: VecDeque::new(), bytes: 0, max_samples: max_samples.max(1), max_bytes }
+    }
+
+    pub fn push(&mut self, seq: u64, sample: B, len: usize) {
+        self.samples.push_back((seq, sample, len));
+        self.bytes += len;
+        while self.samples.len() > self.max_samples || (self.bytes > self.max_bytes && self.samples.len() > 1) {
+            if let Some((_, _, l)) = self.samples.pop_front() {
+                self.bytes -= l;
+            }
+        }
+    }
+
+    /// The kept samples with `from <= seq <= to`, in order.
+    pub fn range(&self, from: u64, to: u64) -> Vec<(u64, B)> {
+        self.samples.iter().filter(|(s, _, _)| (from..=to).contains(s)).map(|(s, b, _)| (*s, b.clone())).collect()
+    }
+}
+
+/// What the subscriber does with a tagged sample.
+#[derive(Debug, PartialEq)]
+pub(crate) enum Step<B> {
+    /// Deliver these, in this order.
+    Deliver(Vec<B>),
+    /// Held until a recovery under way ends.
+    Hold,
+    /// Held; ask the source for `from..=to`, then call [`Reorder::recovered`].
+    Recover { from: u64, to: u64 },
+}
+
+#[derive(Debug)]
+struct Source<B> {
+    next: u64,
+    held: BTreeMap<u64, B>,
+    recovering: bool,
+}
+
+/// Per-source ordering: delivers each source's samples once and in sequence order, holding
+/// newer ones while a gap is being recovered.
+#[derive(Debug)]
+pub(crate) struct Reorder<B> {
+    sources: HashMap<u64, Source<B>>,
+    lost: u64,
+}
+
+impl<B> Default for Reorder<B> {
+    fn default() -> Self {
+        Self { sources: HashMap::new(), lost: 0 }
+    }
+}
+
+impl<B> Reorder<B> {
+    pub fn on_sample(&mut self, tag: Tag, sample: B) -> Step<B> {
+        let Some(src) = self.sources.get_mut(&tag.source) else {
+            // A source first heard now: what it sent before is not ours to recover (a late
+            // joiner gets what comes next, as without recovery).
+            self.sources.insert(tag.source, Source { next: tag.seq + 1, held: BTreeMap::new(), recovering: false });
+            return Step::Deliver(vec![sample]);
+        };
+        if tag.seq < src.next {
+            return Step::Deliver(vec![]);
+        }
+        if src.recovering {
+            src.held.entry(tag.seq).or_insert(sample);
+            return Step::Hold;
+        }
+        if tag.seq == src.next {
+            src.next += 1;
+            return Step::Deliver(vec![sample]);
+        }
+        let from = src.next;
+        src.held.insert(tag.seq, sample);
+        src.recovering = true;
+        Step::Recover { from, to: tag.seq - 1 }
+    }
+
+    /// Ends a recovery of `source` with what the publisher sent back (any order, possibly
+    /// incomplete): returns every held sample in sequence order; what is still missing is
+    /// counted as lost and skipped.
+    pub fn recovered(&mut self, source: u64, replies: Vec<(u64, B)>) -> Vec<B> {
+        let Some(src) = self.sources.get_mut(&source) else { return vec![] };
+        for (seq, b) in replies {
+            if seq >= src.next {
+                src.held.entry(seq).or_insert(b);
+            }
+        }
+        let held = std::mem::take(&mut src.held);
+        let mut out = Vec::with_capacity(held.len());
+        for (seq, b) in held {
+            self.lost += seq - src.next;
+            src.next = seq + 1;
+            out.push(b);
+        }
+        src.recovering = false;
+        out
+    }
+
+    /// Samples seen missing that the publisher could not send again.
+    pub fn lost(&self) -> u64 {
+        self.lost
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(seq: u64) -> Tag {
+        Tag { source: 7, seq }
+    }
+
+    #[test]
+    fn tags_round_trip_and_foreign_attachments_are_not_tags() {
+        let tag = Tag { source: u64::MAX - 3, seq: 12_345 };
+        assert_eq!(Tag::decode(&tag.encode()), Some(tag));
+        assert_eq!(Tag::decode(b"hello"), None);
+        let mut other = tag.encode();
+        other[0] = b'X';
+        assert_eq!(Tag::decode(&other), None);
+        assert_eq!(Tag::decode(&tag.encode()[..TAG_LEN - 1]), None);
+    }
+
+    #[test]
+    fn in_order_samples_pass_and_duplicates_are_dropped() {
+        let mut r = Reorder::default();
+        assert_eq!(r.on_sample(t(5), "a"), Step::Deliver(vec!["a"]));
+        assert_eq!(r.on_sample(t(6), "b"), Step::Deliver(vec!["b"]));
+        assert_eq!(r.on_sample(t(6), "b again"), Step::Deliver(vec![]));
+        assert_eq!(r.on_sample(t(2), "old"), Step::Deliver(vec![]));
+        assert_eq!(r.lost(), 0);
+    }
+
+    #[test]
+    fn a_gap_holds_newer_samples_until_the_missing_ones_come_back() {
+        let mut r = Reorder::default();
+        r.on_sample(t(1), 1);
+        assert_eq!(r.on_sample(t(5), 5), Step::Recover { from: 2, to: 4 });
+        assert_eq!(r.on_sample(t(6), 6), Step::Hold);
+        // Replies arrive in any order, with a duplicate of a held one.
+        assert_eq!(r.recovered(7, vec![(4, 4), (2, 2), (3, 3), (6, 60)]), vec![2, 3, 4, 5, 6]);
+        assert_eq!(r.lost(), 0);
+        assert_eq!(r.on_sample(t(7), 7), Step::Deliver(vec![7]));
+    }
+
+    #[test]
+    fn what_the_publisher_no_longer_has_is_counted_lost_and_skipped() {
+        let mut r = Reorder::default();
+        r.on_sample(t(10), 10);
+        assert_eq!(r.on_sample(t(20), 20), Step::Recover { from: 11, to: 19 });
+        assert_eq!(r.recovered(7, vec![(18, 18), (19, 19)]), vec![18, 19, 20]);
+        assert_eq!(r.lost(), 7);
+        // A second gap starts a second recovery.
+        assert_eq!(r.on_sample(t(23), 23), Step::Recover { from: 21, to: 22 });
+        assert_eq!(r.recovered(7, vec![]), vec![23]);
+        assert_eq!(r.lost(), 9);
+    }
+
+    #[test]
+    fn sources_are_ordered_independently() {
+        let mut r = Reorder::default();
+        r.on_sample(t(1), "a1");
+        r.on_sample(Tag { source: 8, seq: 100 }, "b100");
+        assert_eq!(r.on_sample(t(3), "a3"), Step::Recover { from: 2, to: 2 });
+        assert_eq!(r.on_sample(Tag { source: 8, seq: 101 }, "b101"), Step::Deliver(vec!["b101"]));
+    }
+
+    #[test]
+    fn history_is_bounded_in_samples_and_bytes() {
+        let mut h = History::new(3, 1_000);
+        for s in 1..=5 {
+            h.push(s, s, 10);
+        }
+        assert_eq!(h.range(0, 99), vec![(3, 3), (4, 4), (5, 5)]);
+        assert_eq!(h.range(4, 4), vec![(4, 4)]);
+        let mut h = History::new(100, 25);
+        for s in 1..=5 {
+            h.push(s, s, 10);
+        }
+        assert_eq!(h.range(0, 99), vec![(4, 4), (5, 5)]);
+        // One sample larger than the byte bound is still kept.
+        h.push(6, 6, 400);
+        assert_eq!(h.range(0, 99), vec![(6, 6)]);
+    }
+}
