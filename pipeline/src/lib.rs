@@ -7,6 +7,7 @@
 pub mod bags;
 pub mod cache;
 pub mod dagger;
+pub mod denormal;
 pub mod eval;
 pub mod mapplan;
 pub mod plot;
