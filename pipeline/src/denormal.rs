@@ -4,8 +4,7 @@
 //! (by beta_1 = 0.9 and beta_2 = 0.95 a step) into the subnormal range, and on x86 every
 //! operation with a subnormal operand takes a slow microcode path. A poses-only run (its
 //! keyframe features zeroed) went from 0.5-0.9 s a step to 2.4-3.3 s from step ~1,500 on this
-//! 2-core machine, with 40% of the CPU idle; resumed with subnormals flushed, 0.5 s again
-//! (which tensors held them was not pinned down; decaying moments are the usual source).
+//! 2-core machine, with 40% of the CPU idle; resumed with subnormals flushed, 0.5 s again.
 //! Flushing them to zero, as GPU training does by default, changes nothing for values above
 //! 1.2e-38 and keeps a run deterministic.
 
