@@ -7,7 +7,6 @@
 pub mod bags;
 pub mod cache;
 pub mod dagger;
-pub mod denormal;
 pub mod eval;
 pub mod mapplan;
 pub mod plot;

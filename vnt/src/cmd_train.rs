@@ -113,7 +113,6 @@ pub(crate) fn planner_config(config: &str, positional_name: &str, arch: &str, po
 }
 
 pub fn train(a: TrainArgs) -> anyhow::Result<()> {
-    pipeline::denormal::flush_subnormals();
     let mut planner = planner_config(&a.config, &a.positional, &a.arch, &a.pose_encoding)?;
     planner.poses_only = a.poses_only;
     planner.aux_geodesic &= !a.no_aux;
