@@ -229,12 +229,12 @@ impl ZenohContext {
     }
 
     pub fn subscriber<T: Message>(&self, topic: Topic<T>, queue_len: Option<usize>) -> Result<ZenohSubscriber<T>> {
-        let queue: Arc<(Mutex<VecDeque<Vec<u8>>>, Condvar)> = Arc::new((Mutex::new(VecDeque::new()), Condvar::new()));
+        let queue = (Mutex::new(VecDeque::new()), Condvar::new());
         let cap = queue_len.unwrap_or(match topic.qos {
             Qos::Stream => 2,
             Qos::Command => 4096,
         });
-        let inbox = Arc::new(Inbox { queue: queue.clone(), cap, bell: self.doorbell.clone(), reorder: Mutex::new(Reorder::default()) });
+        let inbox = Arc::new(Inbox { queue, cap, bell: self.doorbell.clone(), reorder: Mutex::new(Reorder::default()) });
         let (session, stack, name) = (self.session.clone(), self.stack.clone(), topic.name);
         let ib = inbox.clone();
         let subscriber = self
@@ -242,7 +242,7 @@ impl ZenohContext {
             .declare_subscriber(key_of(&self.stack, topic.name))
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes().into_owned();
-                let tag = sample.attachment().and_then(|a| Tag::decode(&a.to_bytes()));
+                let tag = tag_of(&sample);
                 let Some(tag) = tag else {
                     ib.deliver(vec![bytes]);
                     return;
@@ -267,7 +267,7 @@ impl ZenohContext {
             })
             .wait()
             .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("zenoh subscriber: {e}") })?;
-        Ok(ZenohSubscriber { _subscriber: subscriber, queue, inbox, topic: topic.name, _t: PhantomData })
+        Ok(ZenohSubscriber { _subscriber: subscriber, inbox, topic: topic.name, _t: PhantomData })
     }
 
     pub fn wait(&self, timeout: Duration) -> Result<bool> {
@@ -357,7 +357,7 @@ fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64) -> Vec
         let Ok(replies) = session.get(&selector).consolidation(ConsolidationMode::None).timeout(Duration::from_millis(500)).wait() else { break };
         while let Ok(reply) = replies.recv() {
             let Ok(sample) = reply.result() else { continue };
-            if let Some(tag) = sample.attachment().and_then(|a| Tag::decode(&a.to_bytes())) {
+            if let Some(tag) = tag_of(&sample) {
                 got.push((tag.seq, sample.payload().to_bytes().into_owned()));
             }
         }
@@ -368,9 +368,14 @@ fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64) -> Vec
     got
 }
 
+/// The recovery tag of a sample, if it carries one of ours.
+fn tag_of(sample: &zenoh::sample::Sample) -> Option<Tag> {
+    sample.attachment().and_then(|a| Tag::decode(&a.to_bytes()))
+}
+
 /// A subscriber's queue with the ordering state in front of it.
 struct Inbox {
-    queue: Arc<(Mutex<VecDeque<Vec<u8>>>, Condvar)>,
+    queue: (Mutex<VecDeque<Vec<u8>>>, Condvar),
     cap: usize,
     bell: Arc<Doorbell>,
     reorder: Mutex<Reorder<Vec<u8>>>,
@@ -421,7 +426,6 @@ impl<T: Message> ZenohPublisher<T> {
 
 pub(crate) struct ZenohSubscriber<T: Message> {
     _subscriber: zenoh::pubsub::Subscriber<()>,
-    queue: Arc<(Mutex<VecDeque<Vec<u8>>>, Condvar)>,
     inbox: Arc<Inbox>,
     topic: &'static str,
     _t: PhantomData<T>,
@@ -429,7 +433,7 @@ pub(crate) struct ZenohSubscriber<T: Message> {
 
 impl<T: Message> ZenohSubscriber<T> {
     pub fn try_recv(&self) -> Result<Option<Received<T>>> {
-        let bytes = match self.queue.0.lock() {
+        let bytes = match self.inbox.queue.0.lock() {
             Ok(mut g) => g.pop_front(),
             Err(_) => None,
         };
@@ -444,8 +448,8 @@ impl<T: Message> ZenohSubscriber<T> {
     }
 
     pub fn wait(&self, timeout: Duration) -> Result<()> {
-        let Ok(g) = self.queue.0.lock() else { return Ok(()) };
-        let _ = self.queue.1.wait_timeout_while(g, timeout, |q| q.is_empty());
+        let Ok(g) = self.inbox.queue.0.lock() else { return Ok(()) };
+        let _ = self.inbox.queue.1.wait_timeout_while(g, timeout, |q| q.is_empty());
         Ok(())
     }
 }
