@@ -7,8 +7,11 @@
 //! random source id and a per-publisher sequence number) as its zenoh attachment, each
 //! command publisher keeps its recent samples in a [`History`] that answers queries, and a
 //! subscriber that sees a sequence number jump asks the publisher for the missing ones
-//! before it delivers anything newer ([`Reorder`]). Streams are not tagged: for them only
-//! the newest sample matters.
+//! before it delivers anything newer ([`Reorder`]). A loss at the end of a burst has no
+//! later sample to reveal it, so each command publisher also sends a heartbeat, a tag
+//! holding the last sequence number it sent, a few times a second on a key of its own; a
+//! subscriber behind that number asks for the rest ([`Reorder::on_heartbeat`]). Streams are
+//! not tagged: for them only the newest sample matters.
 
 use std::collections::{BTreeMap, HashMap, VecDeque};
 
@@ -88,7 +91,8 @@ pub(crate) enum Step<B> {
 struct Source<B> {
     next: u64,
     held: BTreeMap<u64, B>,
-    recovering: bool,
+    /// The last sequence number of the recovery under way.
+    recovering: Option<u64>,
 }
 
 /// Per-source ordering: delivers each source's samples once and in sequence order, holding
@@ -110,13 +114,13 @@ impl<B> Reorder<B> {
         let Some(src) = self.sources.get_mut(&tag.source) else {
             // A source first heard now: what it sent before is not ours to recover (a late
             // joiner gets what comes next, as without recovery).
-            self.sources.insert(tag.source, Source { next: tag.seq + 1, held: BTreeMap::new(), recovering: false });
+            self.sources.insert(tag.source, Source { next: tag.seq + 1, held: BTreeMap::new(), recovering: None });
             return Step::Deliver(vec![sample]);
         };
         if tag.seq < src.next {
             return Step::Deliver(vec![]);
         }
-        if src.recovering {
+        if src.recovering.is_some() {
             src.held.entry(tag.seq).or_insert(sample);
             return Step::Hold;
         }
@@ -126,29 +130,60 @@ impl<B> Reorder<B> {
         }
         let from = src.next;
         src.held.insert(tag.seq, sample);
-        src.recovering = true;
+        src.recovering = Some(tag.seq - 1);
         Step::Recover { from, to: tag.seq - 1 }
     }
 
+    /// A heartbeat: `last.seq` is the last sample `last.source` has sent. `Some((from, to))`
+    /// when this subscriber has not seen all of them: ask for them, then call
+    /// [`Reorder::recovered`]. Sources not heard yet are left alone (a late joiner starts with
+    /// the next sample), as are sources already being recovered.
+    pub fn on_heartbeat(&mut self, last: Tag) -> Option<(u64, u64)> {
+        let src = self.sources.get_mut(&last.source)?;
+        if src.recovering.is_some() || last.seq < src.next {
+            return None;
+        }
+        src.recovering = Some(last.seq);
+        Some((src.next, last.seq))
+    }
+
     /// Ends a recovery of `source` with what the publisher sent back (any order, possibly
-    /// incomplete): returns every held sample in sequence order; what is still missing is
-    /// counted as lost and skipped.
-    pub fn recovered(&mut self, source: u64, replies: Vec<(u64, B)>) -> Vec<B> {
-        let Some(src) = self.sources.get_mut(&source) else { return vec![] };
+    /// incomplete): returns the held samples that can now go, in sequence order; what is still
+    /// missing of the range asked for is counted as lost and skipped. A gap past that range
+    /// (a heartbeat's recovery, and then a later sample lost too) is not skipped: the second
+    /// value is the next range to ask for, with the samples after it still held.
+    pub fn recovered(&mut self, source: u64, replies: Vec<(u64, B)>) -> (Vec<B>, Option<(u64, u64)>) {
+        let Some(src) = self.sources.get_mut(&source) else { return (vec![], None) };
+        let Some(to) = src.recovering.take() else { return (vec![], None) };
         for (seq, b) in replies {
-            if seq >= src.next {
+            if (src.next..=to).contains(&seq) {
                 src.held.entry(seq).or_insert(b);
             }
         }
-        let held = std::mem::take(&mut src.held);
-        let mut out = Vec::with_capacity(held.len());
-        for (seq, b) in held {
+        let mut out = Vec::with_capacity(src.held.len());
+        while let Some(entry) = src.held.first_entry() {
+            let seq = *entry.key();
+            if seq > to && seq > src.next {
+                if src.next <= to {
+                    self.lost += to + 1 - src.next;
+                    src.next = to + 1;
+                }
+                if seq > src.next {
+                    let from = src.next;
+                    src.recovering = Some(seq - 1);
+                    return (out, Some((from, seq - 1)));
+                }
+            }
             self.lost += seq - src.next;
             src.next = seq + 1;
-            out.push(b);
+            out.push(entry.remove());
         }
-        src.recovering = false;
-        out
+        // A heartbeat's recovery holds no newer sample that would move `next` past the gap.
+        if src.next <= to {
+            self.lost += to + 1 - src.next;
+            src.next = to + 1;
+        }
+        (out, None)
     }
 
     /// Samples seen missing that the publisher could not send again.
@@ -193,7 +228,7 @@ mod tests {
         assert_eq!(r.on_sample(t(5), 5), Step::Recover { from: 2, to: 4 });
         assert_eq!(r.on_sample(t(6), 6), Step::Hold);
         // Replies arrive in any order, with a duplicate of a held one.
-        assert_eq!(r.recovered(7, vec![(4, 4), (2, 2), (3, 3), (6, 60)]), vec![2, 3, 4, 5, 6]);
+        assert_eq!(r.recovered(7, vec![(4, 4), (2, 2), (3, 3), (6, 60)]), (vec![2, 3, 4, 5, 6], None));
         assert_eq!(r.lost(), 0);
         assert_eq!(r.on_sample(t(7), 7), Step::Deliver(vec![7]));
     }
@@ -203,12 +238,67 @@ mod tests {
         let mut r = Reorder::default();
         r.on_sample(t(10), 10);
         assert_eq!(r.on_sample(t(20), 20), Step::Recover { from: 11, to: 19 });
-        assert_eq!(r.recovered(7, vec![(18, 18), (19, 19)]), vec![18, 19, 20]);
+        assert_eq!(r.recovered(7, vec![(18, 18), (19, 19)]), (vec![18, 19, 20], None));
         assert_eq!(r.lost(), 7);
         // A second gap starts a second recovery.
         assert_eq!(r.on_sample(t(23), 23), Step::Recover { from: 21, to: 22 });
-        assert_eq!(r.recovered(7, vec![]), vec![23]);
+        assert_eq!(r.recovered(7, vec![]), (vec![23], None));
         assert_eq!(r.lost(), 9);
+    }
+
+    #[test]
+    fn a_heartbeat_ahead_of_what_arrived_recovers_the_tail_of_a_burst() {
+        let mut r = Reorder::default();
+        r.on_sample(t(1), 1);
+        r.on_sample(t(2), 2);
+        // In step, behind, or from a source never heard: nothing to do.
+        assert_eq!(r.on_heartbeat(t(2)), None);
+        assert_eq!(r.on_heartbeat(t(1)), None);
+        assert_eq!(r.on_heartbeat(Tag { source: 9, seq: 50 }), None);
+        // Samples 3-5 were lost and nothing came after them.
+        assert_eq!(r.on_heartbeat(t(5)), Some((3, 5)));
+        // One recovery at a time: a second heartbeat, and samples, wait for it.
+        assert_eq!(r.on_heartbeat(t(6)), None);
+        assert_eq!(r.on_sample(t(6), 6), Step::Hold);
+        assert_eq!(r.recovered(7, vec![(5, 5), (3, 3), (4, 4)]), (vec![3, 4, 5, 6], None));
+        assert_eq!(r.lost(), 0);
+        assert_eq!(r.on_heartbeat(t(6)), None);
+    }
+
+    #[test]
+    fn a_gap_past_a_heartbeats_range_is_asked_for_not_skipped() {
+        let mut r = Reorder::default();
+        r.on_sample(t(1), 1);
+        assert_eq!(r.on_heartbeat(t(3)), Some((2, 3)));
+        // While 2-3 are fetched, 4 is lost too and 5 arrives.
+        assert_eq!(r.on_sample(t(5), 5), Step::Hold);
+        assert_eq!(r.recovered(7, vec![(2, 2), (3, 3)]), (vec![2, 3], Some((4, 4))));
+        assert_eq!(r.on_sample(t(6), 6), Step::Hold);
+        assert_eq!(r.recovered(7, vec![(4, 4)]), (vec![4, 5, 6], None));
+        assert_eq!(r.lost(), 0);
+        // The same with part of the first range gone from the publisher: that part is lost,
+        // the later gap still asked for.
+        assert_eq!(r.on_heartbeat(t(9)), Some((7, 9)));
+        r.on_sample(t(11), 11);
+        assert_eq!(r.recovered(7, vec![(9, 9)]), (vec![9], Some((10, 10))));
+        assert_eq!(r.lost(), 2);
+        assert_eq!(r.recovered(7, vec![(10, 10)]), (vec![10, 11], None));
+    }
+
+    #[test]
+    fn a_tail_the_publisher_no_longer_has_is_given_up_once() {
+        let mut r = Reorder::default();
+        r.on_sample(t(1), 1);
+        assert_eq!(r.on_heartbeat(t(4)), Some((2, 4)));
+        assert_eq!(r.recovered(7, vec![(2, 2)]), (vec![2], None));
+        assert_eq!(r.lost(), 2);
+        // Counted once: the next heartbeat finds the subscriber in step.
+        assert_eq!(r.on_heartbeat(t(4)), None);
+        assert_eq!(r.on_sample(t(5), 5), Step::Deliver(vec![5]));
+        // A reply outside the range asked for is not taken.
+        assert_eq!(r.on_heartbeat(t(6)), Some((6, 6)));
+        assert_eq!(r.recovered(7, vec![(6, 6), (7, 7)]), (vec![6], None));
+        assert_eq!(r.on_sample(t(7), 7), Step::Deliver(vec![7]));
     }
 
     #[test]

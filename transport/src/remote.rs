@@ -6,6 +6,7 @@ use crate::{Message, Received, RecvInner, Result, TransportError};
 use messages::{Qos, Topic};
 use std::collections::VecDeque;
 use std::marker::PhantomData;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::bytes::ZBytes;
@@ -195,14 +196,14 @@ impl ZenohContext {
             .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("zenoh publisher: {e}") })?;
         let recovery = match topic.qos {
             Qos::Stream => None,
-            Qos::Command => Some(self.history_queryable(topic.name)?),
+            Qos::Command => Some(self.command_recovery(topic.name)?),
         };
         Ok(ZenohPublisher { publisher, buf: Vec::new(), scratch: Vec::new(), recovery, _t: PhantomData })
     }
 
-    /// The recent-samples cache of a new command publisher, answering `from`/`to` queries
-    /// on its own key (see [`crate::recovery`]).
-    fn history_queryable(&self, topic: &str) -> Result<PublisherRecovery> {
+    /// What a new command publisher needs to be recovered from (see [`crate::recovery`]): its
+    /// recent-samples cache, answering `from`/`to` queries on its own key, and its heartbeat.
+    fn command_recovery(&self, topic: &str) -> Result<PublisherRecovery> {
         let source = new_source_id();
         let history = Arc::new(Mutex::new(History::new(HISTORY_SAMPLES, HISTORY_BYTES)));
         let key = history_key(&self.stack, source, topic);
@@ -225,7 +226,33 @@ impl ZenohContext {
             })
             .wait()
             .map_err(|e| TransportError::Topic { topic: topic.to_string(), msg: format!("zenoh history queryable: {e}") })?;
-        Ok(PublisherRecovery { source, next_seq: 1, history, _queryable: queryable })
+        let beat = self
+            .session
+            .declare_publisher(heartbeat_key(&self.stack, source, topic))
+            .congestion_control(CongestionControl::Drop)
+            // The commands' own priority: one queue, so a heartbeat cannot overtake the sample
+            // it announces.
+            .priority(Priority::InteractiveHigh)
+            .express(true)
+            .wait()
+            .map_err(|e| TransportError::Topic { topic: topic.to_string(), msg: format!("zenoh heartbeat publisher: {e}") })?;
+        let last_sent = Arc::new(AtomicU64::new(0));
+        let (stop, stopped) = std::sync::mpsc::channel::<()>();
+        let last = last_sent.clone();
+        let thread = std::thread::Builder::new()
+            .name("vnt-heartbeat".into())
+            .spawn(move || {
+                // Until the publisher is dropped (its end of the channel with it).
+                while let Err(std::sync::mpsc::RecvTimeoutError::Timeout) = stopped.recv_timeout(HEARTBEAT_PERIOD) {
+                    let seq = last.load(Ordering::Acquire);
+                    if seq > 0 {
+                        // A lost heartbeat is followed by the next one.
+                        let _ = beat.put(Tag { source, seq }.encode().to_vec()).wait();
+                    }
+                }
+            })
+            .map_err(|e| TransportError::Topic { topic: topic.to_string(), msg: format!("heartbeat thread: {e}") })?;
+        Ok(PublisherRecovery { source, next_seq: 1, history, last_sent, heartbeat: Some((stop, thread)), _queryable: queryable })
     }
 
     pub fn subscriber<T: Message>(&self, topic: Topic<T>, queue_len: Option<usize>) -> Result<ZenohSubscriber<T>> {
@@ -237,6 +264,7 @@ impl ZenohContext {
         let inbox = Arc::new(Inbox { queue, cap, bell: self.doorbell.clone(), reorder: Mutex::new(Reorder::default()) });
         let (session, stack, name) = (self.session.clone(), self.stack.clone(), topic.name);
         let ib = inbox.clone();
+        let (session2, stack2, ib2) = (session.clone(), stack.clone(), inbox.clone());
         let subscriber = self
             .session
             .declare_subscriber(key_of(&self.stack, topic.name))
@@ -253,21 +281,30 @@ impl ZenohContext {
                     Step::Hold => {}
                     Step::Recover { from, to } => {
                         drop(r);
-                        // Never query from a zenoh callback thread: the replies need it.
-                        let (session, stack, ib) = (session.clone(), stack.clone(), ib.clone());
-                        std::thread::spawn(move || {
-                            let replies = fetch_history(&session, &history_key(&stack, tag.source, name), from, to);
-                            if let Ok(mut r) = ib.reorder.lock() {
-                                let v = r.recovered(tag.source, replies);
-                                ib.deliver(v);
-                            }
-                        });
+                        spawn_recovery(&session, &stack, name, &ib, tag.source, from, to);
                     }
                 }
             })
             .wait()
             .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("zenoh subscriber: {e}") })?;
-        Ok(ZenohSubscriber { _subscriber: subscriber, inbox, topic: topic.name, _t: PhantomData })
+        let heartbeats = match topic.qos {
+            Qos::Stream => None,
+            Qos::Command => Some(
+                self.session
+                    .declare_subscriber(heartbeat_key_any(&self.stack, topic.name))
+                    .callback(move |sample| {
+                        let Some(last) = Tag::decode(&sample.payload().to_bytes()) else { return };
+                        let Ok(mut r) = ib2.reorder.lock() else { return };
+                        if let Some((from, to)) = r.on_heartbeat(last) {
+                            drop(r);
+                            spawn_recovery(&session2, &stack2, name, &ib2, last.source, from, to);
+                        }
+                    })
+                    .wait()
+                    .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("zenoh heartbeat subscriber: {e}") })?,
+            ),
+        };
+        Ok(ZenohSubscriber { _subscriber: subscriber, _heartbeats: heartbeats, inbox, topic: topic.name, _t: PhantomData })
     }
 
     pub fn wait(&self, timeout: Duration) -> Result<bool> {
@@ -319,8 +356,25 @@ struct PublisherRecovery {
     source: u64,
     next_seq: u64,
     history: Arc<Mutex<History<ZBytes>>>,
+    /// The last sequence number put, which the heartbeat announces.
+    last_sent: Arc<AtomicU64>,
+    /// Dropping the sender stops the thread.
+    heartbeat: Option<(std::sync::mpsc::Sender<()>, std::thread::JoinHandle<()>)>,
     _queryable: zenoh::query::Queryable<()>,
 }
+
+impl Drop for PublisherRecovery {
+    fn drop(&mut self) {
+        if let Some((stop, thread)) = self.heartbeat.take() {
+            drop(stop);
+            let _ = thread.join();
+        }
+    }
+}
+
+/// How often a command publisher announces its last sequence number: the longest a loss at
+/// the end of a burst waits, once the link is back, before it is asked for.
+const HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
 
 /// Per command publisher: enough for several seconds of every command topic of the demo
 /// stack, and at most 16 MB however large its samples (keyframes carry depth images).
@@ -331,6 +385,34 @@ const HISTORY_BYTES: usize = 16 << 20;
 /// wildcard subscription on the stack's topics matches it.
 fn history_key(stack: &str, source: u64, topic: &str) -> String {
     format!("vnt/{stack}/@history/{source:016x}/{topic}")
+}
+
+/// The key a command publisher's heartbeat is put on, and the expression that matches every
+/// publisher's heartbeat for `topic`.
+fn heartbeat_key(stack: &str, source: u64, topic: &str) -> String {
+    format!("vnt/{stack}/@heartbeat/{source:016x}/{topic}")
+}
+
+fn heartbeat_key_any(stack: &str, topic: &str) -> String {
+    format!("vnt/{stack}/@heartbeat/*/{topic}")
+}
+
+/// Asks `source` for `from..=to` and hands the outcome to the subscriber's ordering, from a
+/// thread of its own: never query from a zenoh callback thread, the replies need it.
+fn spawn_recovery(session: &zenoh::Session, stack: &str, topic: &'static str, ib: &Arc<Inbox>, source: u64, from: u64, to: u64) {
+    let (session, stack, key, ib) = (session.clone(), stack.to_string(), history_key(stack, source, topic), ib.clone());
+    std::thread::spawn(move || {
+        let replies = fetch_history(&session, &key, from, to);
+        let Ok(mut r) = ib.reorder.lock() else { return };
+        let (v, next) = r.recovered(source, replies);
+        // Delivered under the lock, as the subscriber's callback does, so a sample that
+        // arrives meanwhile cannot go ahead of these.
+        ib.deliver(v);
+        drop(r);
+        if let Some((from, to)) = next {
+            spawn_recovery(&session, &stack, topic, &ib, source, from, to);
+        }
+    });
 }
 
 /// Unique enough across processes and restarts: a clock reading, the process and a counter.
@@ -420,12 +502,17 @@ impl<T: Message> ZenohPublisher<T> {
             }
         };
         put.wait().map_err(|e| TransportError::Zenoh { what: "put", msg: e.to_string() })?;
+        if let Some(r) = &self.recovery {
+            r.last_sent.store(r.next_seq - 1, Ordering::Release);
+        }
         Ok(1)
     }
 }
 
 pub(crate) struct ZenohSubscriber<T: Message> {
     _subscriber: zenoh::pubsub::Subscriber<()>,
+    /// Command topics only.
+    _heartbeats: Option<zenoh::pubsub::Subscriber<()>>,
     inbox: Arc<Inbox>,
     topic: &'static str,
     _t: PhantomData<T>,

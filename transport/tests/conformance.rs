@@ -12,9 +12,8 @@ fn unique_stack(tag: &str) -> String {
     format!("t{}-{}-{}", std::process::id() % 100_000, tag, NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed))
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("free port")
-}
+mod common;
+use common::free_port;
 
 #[derive(Clone, Copy, Debug)]
 enum Kind {

@@ -1,6 +1,7 @@
 //! zenoh command topics get back what a broken link lost: a TCP proxy between two sessions
 //! is cut in the middle of a stream of goals, the subscriber's session reconnects through
-//! it, and every goal arrives once and in order.
+//! it, and every goal arrives once and in order, whether later goals reveal the gap or
+//! nothing is published after it (the publisher's heartbeat does).
 
 use messages::{topics, Goal, Header};
 use std::io::Read;
@@ -58,66 +59,107 @@ fn pipe(mut from: TcpStream, mut to: TcpStream) {
     });
 }
 
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("free port")
-}
+mod common;
+use common::free_port;
 
 fn goal(id: u64) -> Goal {
     Goal { header: Header { seq: id, ..Default::default() }, goal_id: id, position_m: [id as f64, 0.5] }
 }
 
+/// A publisher session and a subscriber session that reaches it through a proxy.
+struct Link {
+    // Fields drop in order: the endpoints before their sessions.
+    p: transport::Publisher<Goal>,
+    s: transport::Subscriber<Goal>,
+    _b: Context,
+    _a: Context,
+    proxy: Proxy,
+}
+
+impl Link {
+    fn new(name: &str) -> Self {
+        let stack = format!("t{}-{name}", std::process::id() % 100_000);
+        let port = free_port();
+        let proxy = Proxy::start(port);
+        let listen = format!("tcp/127.0.0.1:{port}");
+        let via_proxy = format!("tcp/127.0.0.1:{}", proxy.port);
+        let a = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[&listen], &[])), &stack, "pub").expect("pub ctx");
+        let b = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[], &[&via_proxy])), &stack, "sub").expect("sub ctx");
+        let p = a.publisher(topics::GOAL, PublisherOptions::default()).expect("publisher");
+        let s = b.subscriber(topics::GOAL).expect("subscriber");
+        let mut link = Self { p, s, _b: b, _a: a, proxy };
+        // Connected once goal 0 (sent until one arrives) is through.
+        let t0 = Instant::now();
+        loop {
+            link.send(0);
+            if link.recv(Duration::from_millis(50)).is_some() {
+                break;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(10), "never connected");
+        }
+        while link.s.try_recv().expect("drain").is_some() {}
+        link
+    }
+
+    fn send(&mut self, id: u64) {
+        self.p.publish(&goal(id), &[]).expect("publish");
+    }
+
+    fn recv(&self, within: Duration) -> Option<u64> {
+        self.s.recv_timeout(within).expect("recv").map(|m| m.header().goal_id)
+    }
+
+    /// Goals 1-20 over the intact link, then 21-40 while it is cut: zenoh has no route for
+    /// those.
+    fn send_then_cut(&mut self) {
+        for id in 1..=20 {
+            self.send(id);
+        }
+        let mut before = vec![];
+        while before.len() < 20 {
+            before.push(self.recv(Duration::from_secs(5)).expect("goals 1-20 over the intact link"));
+        }
+        assert_eq!(before, (1..=20).collect::<Vec<_>>());
+        assert!(self.proxy.cut() >= 2, "the proxy carried no connection");
+        for id in 21..=40 {
+            self.send(id);
+        }
+    }
+}
+
 #[test]
 fn commands_published_while_a_link_is_down_arrive_once_in_order_after_it_is_back() {
-    let stack = format!("t{}-recover", std::process::id() % 100_000);
-    let port = free_port();
-    let proxy = Proxy::start(port);
-    let listen = format!("tcp/127.0.0.1:{port}");
-    let via_proxy = format!("tcp/127.0.0.1:{}", proxy.port);
-    let a = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[&listen], &[])), &stack, "pub").expect("pub ctx");
-    let b = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[], &[&via_proxy])), &stack, "sub").expect("sub ctx");
-    let mut p = a.publisher(topics::GOAL, PublisherOptions::default()).expect("publisher");
-    let s = b.subscriber(topics::GOAL).expect("subscriber");
-    let recv = |within: Duration| s.recv_timeout(within).expect("recv").map(|m| m.header().goal_id);
-
-    // Connected once goal 0 (sent until one arrives) is through.
-    let t0 = Instant::now();
-    loop {
-        p.publish(&goal(0), &[]).expect("publish");
-        if recv(Duration::from_millis(50)).is_some() {
-            break;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(10), "never connected");
-    }
-    while s.try_recv().expect("drain").is_some() {}
-    for id in 1..=20 {
-        p.publish(&goal(id), &[]).expect("publish");
-    }
-    let mut before = vec![];
-    while before.len() < 20 {
-        before.push(recv(Duration::from_secs(5)).expect("goals 1-20 over the intact link"));
-    }
-    assert_eq!(before, (1..=20).collect::<Vec<_>>());
-
-    // Goals 21-40 go out while the link is broken: zenoh has no route for them.
-    assert!(proxy.cut() >= 2, "the proxy carried no connection");
-    for id in 21..=40 {
-        p.publish(&goal(id), &[]).expect("publish");
-    }
+    let mut link = Link::new("recover");
+    link.send_then_cut();
     // Then one goal every 50 ms until the session has reconnected and anything arrives.
     let (mut last, mut got) = (40, vec![]);
     let t1 = Instant::now();
     while got.is_empty() {
         assert!(t1.elapsed() < Duration::from_secs(20), "the link never came back");
         last += 1;
-        p.publish(&goal(last), &[]).expect("publish");
-        got.extend(recv(Duration::from_millis(50)));
+        link.send(last);
+        got.extend(link.recv(Duration::from_millis(50)));
     }
     while got.last() != Some(&last) {
-        match recv(Duration::from_secs(5)) {
+        match link.recv(Duration::from_secs(5)) {
             Some(id) => got.push(id),
             None => break,
         }
     }
     assert_eq!(got, (21..=last).collect::<Vec<_>>(), "after the cut");
-    assert_eq!(s.unrecovered(), 0);
+    assert_eq!(link.s.unrecovered(), 0);
+}
+
+#[test]
+fn commands_lost_at_the_end_of_a_burst_arrive_without_a_later_one() {
+    let mut link = Link::new("tail");
+    link.send_then_cut();
+    // Nothing more is published: only the heartbeat tells the subscriber it is behind.
+    let mut got = vec![];
+    let t1 = Instant::now();
+    while got.last() != Some(&40) && t1.elapsed() < Duration::from_secs(20) {
+        got.extend(link.recv(Duration::from_millis(100)));
+    }
+    assert_eq!(got, (21..=40).collect::<Vec<_>>(), "after the cut, with nothing published after it");
+    assert_eq!(link.s.unrecovered(), 0);
 }

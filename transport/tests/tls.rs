@@ -8,9 +8,8 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 use transport::{Backend, Context, TlsConfig, ZenohConfig};
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("free port")
-}
+mod common;
+use common::free_port;
 
 fn openssl(dir: &Path, args: &[&str]) {
     let out = Command::new("openssl").args(args).current_dir(dir).output().expect("openssl must be installed for the TLS tests");
