@@ -435,7 +435,7 @@ impl VntPa {
             Arch::Lstm | Arch::Sru => (0, 0),
         };
         let hr = config.rnn_hidden();
-        Self {
+        let m = Self {
             pool_query: Initializer::Normal { mean: 0.0, std: 1.0 }.init([hs, d / hs], dev),
             pool_wk: Initializer::Normal { mean: 0.0, std: std_tok }.init([config.d_token, d], dev),
             pool_wv: Initializer::Normal { mean: 0.0, std: std_tok }.init([config.d_token, d], dev),
@@ -461,6 +461,24 @@ impl VntPa {
             aux_query: config.aux_geodesic.then(|| LinearConfig::new(d, 1).init(dev)),
             aux_scan: config.aux_scan.then(|| LinearConfig::new(d, SCAN_RAYS).init(dev)),
             config: config.clone(),
+        };
+        if config.poses_only {
+            m.init_summarizer();
+        }
+        m
+    }
+
+    /// Burn draws a parameter's initial values when it is first used. Poses only never runs
+    /// the summarizer, so its weights would be drawn last and every other weight's draw would
+    /// move: drawing them first, in the order the summarizer uses them, keeps the
+    /// initialization that poses-only runs trained with before it was skipped (sessions 25-26).
+    fn init_summarizer(&self) {
+        if let Some(p) = &self.pool_pos {
+            let _ = p.val();
+        }
+        let _ = (self.pool_wk.val(), self.pool_query.val(), self.pool_wv.val(), self.pool_bv.val(), self.pool_out.weight.val());
+        if let Some(b) = &self.pool_out.bias {
+            let _ = b.val();
         }
     }
 
@@ -530,6 +548,13 @@ impl VntPa {
     pub fn summarize_context(&self, ctx: &ContextInput) -> Tensor<3> {
         let [b, n, _] = ctx.poses.dims();
         let d = self.config.d_model;
+        if self.config.poses_only {
+            // Every e_i is zero, so the summarizer is not run. Run and thrown away, it left
+            // autodiff a graph per step that no backward ever reached, and Burn sweeps every
+            // graph it holds after each backward: poses-only training slowed from 0.5 to over
+            // 1.2 s a step by step ~1,500, half of it in that sweep (session 26).
+            return Tensor::zeros([b, n, d], &ctx.poses.device());
+        }
         let pad: Vec<bool> = ctx.pad.clone().into_data().try_into_vec::<bool>().unwrap_or_default();
         let real: Vec<i64> = pad.iter().enumerate().filter(|(_, &p)| !p).map(|(k, _)| k as i64).collect();
         if pad.len() != b * n || real.len() == b * n || real.is_empty() {
