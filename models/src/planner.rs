@@ -573,10 +573,8 @@ impl VntPa {
         let [b, n, _] = ctx.poses.dims();
         let d = self.config.d_model;
         let dev = ctx.poses.device();
+        // Poses only: `e` is zero already (`summarize_context`).
         let mut e = e;
-        if self.config.poses_only {
-            e = e.zeros_like();
-        }
         let mut goal_tok = self.goal_token.val().reshape([1, 1, d]).expand([b, 1, d]);
         if self.pose_feature.is_some() {
             if let Some(f) = self.pose_feat3(&ctx.poses) {

@@ -161,27 +161,24 @@ impl<B> Reorder<B> {
             }
         }
         let mut out = Vec::with_capacity(src.held.len());
-        while let Some(entry) = src.held.first_entry() {
-            let seq = *entry.key();
-            if seq > to && seq > src.next {
-                if src.next <= to {
-                    self.lost += to + 1 - src.next;
-                    src.next = to + 1;
-                }
-                if seq > src.next {
+        loop {
+            let first = src.held.first_key_value().map(|(seq, _)| *seq);
+            // Past the range asked for, what did not come back of it is lost.
+            if first.is_none_or(|seq| seq > to) && src.next <= to {
+                self.lost += to + 1 - src.next;
+                src.next = to + 1;
+            }
+            let Some(seq) = first else { break };
+            if seq > src.next {
+                if seq > to {
                     let from = src.next;
                     src.recovering = Some(seq - 1);
                     return (out, Some((from, seq - 1)));
                 }
+                self.lost += seq - src.next;
             }
-            self.lost += seq - src.next;
             src.next = seq + 1;
-            out.push(entry.remove());
-        }
-        // A heartbeat's recovery holds no newer sample that would move `next` past the gap.
-        if src.next <= to {
-            self.lost += to + 1 - src.next;
-            src.next = to + 1;
+            out.extend(src.held.remove(&seq));
         }
         (out, None)
     }
