@@ -10,7 +10,12 @@ pub(crate) struct Collect(pub(crate) Vec<(Tensor<1>, Vec<usize>)>);
 
 impl ModuleVisitor for Collect {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let t = param.val();
+        // Untracked (`detach` would keep the parameter's require_grad and start a graph of its
+        // own): on an autodiff device the reshape below would otherwise join the parameter's graph. A parameter no backward reaches (the summarizer's under poses
+        // only) keeps its graph, and the trainer's check after every update grew it by one node
+        // a step, which Burn's sweep after each backward walks: 0.55 s a step became 0.9 by
+        // step 4,700 of a poses-only run (session 27, 39% of the time in that sweep).
+        let t = param.val().set_require_grad(false);
         let dims = t.dims().to_vec();
         self.0.push((t.reshape([dims.iter().product::<usize>()]), dims));
     }
@@ -47,6 +52,22 @@ mod tests {
         assert_eq!(non_finite_elements(&m), 0, "a fresh model is finite");
         let bad = m.map(&mut Poison { done: false });
         assert_eq!(non_finite_elements(&bad), 3, "one NaN, one +inf and one -inf in the first parameter");
+    }
+
+    /// The check runs after every training update on the autodiff device: what it reads must
+    /// stay out of the graph, or every parameter that no backward reaches gains a node per step.
+    #[test]
+    fn collected_parameters_are_not_tracked_by_autodiff() {
+        let dev = crate::cpu_device().autodiff();
+        let cfg = PlannerConfig { l_map: 1, l_read: 1, poses_only: true, ..PlannerConfig::cpu() };
+        let m = VntPa::new(&cfg, &dev);
+        let mut c = Collect(vec![]);
+        m.visit(&mut c);
+        assert!(!c.0.is_empty());
+        for (k, (t, _)) in c.0.iter().enumerate() {
+            assert!(!t.is_tracked(), "parameter {k} is read into the autodiff graph");
+        }
+        assert_eq!(non_finite_elements(&m), 0);
     }
 
     /// Puts a NaN, +inf and -inf into the first three elements of the first float parameter.

@@ -435,7 +435,7 @@ impl VntPa {
             Arch::Lstm | Arch::Sru => (0, 0),
         };
         let hr = config.rnn_hidden();
-        let m = Self {
+        let mut m = Self {
             pool_query: Initializer::Normal { mean: 0.0, std: 1.0 }.init([hs, d / hs], dev),
             pool_wk: Initializer::Normal { mean: 0.0, std: std_tok }.init([config.d_token, d], dev),
             pool_wv: Initializer::Normal { mean: 0.0, std: std_tok }.init([config.d_token, d], dev),
@@ -464,8 +464,26 @@ impl VntPa {
         };
         if config.poses_only {
             m.init_summarizer();
+            m = m.freeze_summarizer();
         }
         m
+    }
+
+    /// Poses only trains everything but the summarizer, which no backward reaches. A tracked
+    /// weight that no backward reaches leaks: every fork of a training replica moves it to the
+    /// device through a tracked op, recorded in a graph autodiff keeps while the weight lives
+    /// (the optimizer never replaces it), and Burn walks every recorded node after each
+    /// backward. Poses-only training slowed from 0.55 s a step to 0.8 within 1,500 steps of a
+    /// restart (session 27). Untracked, the weights are read as plain values; the optimizer
+    /// never updated them anyway, so training is unchanged.
+    fn freeze_summarizer(mut self) -> Self {
+        self.pool_query = self.pool_query.set_require_grad(false);
+        self.pool_wk = self.pool_wk.set_require_grad(false);
+        self.pool_wv = self.pool_wv.set_require_grad(false);
+        self.pool_bv = self.pool_bv.set_require_grad(false);
+        self.pool_out = self.pool_out.no_grad();
+        self.pool_pos = self.pool_pos.map(|p| p.set_require_grad(false));
+        self
     }
 
     /// Burn draws a parameter's initial values when it is first used. Poses only never runs
@@ -1191,6 +1209,31 @@ mod tests {
         let (a, b) = (vals(gc.memory.clone()), vals(m.goal_context(&ctx2).memory));
         assert!(a[..4 * d].iter().zip(&b[..4 * d]).all(|(u, v)| (u - v).abs() < 1e-5), "an earlier token saw a later keyframe");
         assert!(a[4 * d..].iter().zip(&b[4 * d..]).any(|(u, v)| (u - v).abs() > 1e-4), "the changed keyframes changed nothing");
+    }
+
+    /// Under poses only the summarizer's weights stay out of autodiff through everything a
+    /// training run does to them: construction, a replica's fork, a checkpoint's reload.
+    #[test]
+    fn poses_only_leaves_the_summarizer_untracked() {
+        let dev = crate::cpu_device().autodiff();
+        let summarizer = |m: &VntPa| {
+            let mut w = vec![m.pool_query.val(), m.pool_wk.val(), m.pool_wv.val(), m.pool_out.weight.val()];
+            w.extend(m.pool_pos.as_ref().map(|p| p.val()));
+            (w, m.pool_bv.val().is_tracked(), m.goal_token.val().is_tracked())
+        };
+        let cfg = PlannerConfig { l_map: 1, l_read: 1, poses_only: true, ..PlannerConfig::cpu_rv() };
+        let path = std::env::temp_dir().join(format!("vnt-poses-only-{}.bpk", std::process::id()));
+        let m = VntPa::new(&cfg, &dev);
+        m.clone().save_file(&path).unwrap();
+        let reloaded = VntPa::new(&cfg, &dev).try_load_file(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        for (what, model) in [("new", m.clone()), ("forked", m.fork(&dev)), ("reloaded", reloaded)] {
+            let (w, bv, goal) = summarizer(&model);
+            assert!(w.iter().all(|t| !t.is_tracked()) && !bv, "{what}: a summarizer weight is tracked");
+            assert!(goal, "{what}: the goal token must still train");
+        }
+        let full = VntPa::new(&PlannerConfig { poses_only: false, ..cfg }, &dev);
+        assert!(summarizer(&full).0.iter().all(|t| t.is_tracked()), "the full model trains its summarizer");
     }
 
     /// A batch of two contexts, the second half padding: the real keyframes get the
