@@ -41,8 +41,9 @@ done
 # runs/fs-causal-s0 (its 9,000-step weights: results/checkpoints/fs-causal-s0-9000.bpk); VNT-PF
 # (Fourier, session 19) in runs/fs-pff-s0; LSTM (from session 19) in runs/fs-lstm-s0; SRU (from
 # sessions 20-22, its 9,000-step weights in results/checkpoints/fs-sru-s0-9000.bpk) in runs/fs-sru-s0; VNT-TA seed 1
-# (session 24, its 9,000-step weights in results/checkpoints/fs-ta-s1-9000.bpk) in runs/fs-ta-s1.
-for m in "VNT-PA:runs/dp-rv" "VNT-TA:runs/fs-ta-s0" "VNT-TA:runs/fs-ta-s1" "VNT-PF (Fourier):runs/fs-pff-s0" "Causal Transformer:runs/fs-causal-s0" "LSTM:runs/fs-lstm-s0" "SRU:runs/fs-sru-s0"; do
+# (session 24, its 9,000-step weights in results/checkpoints/fs-ta-s1-9000.bpk) in runs/fs-ta-s1; VNT-PA (poses
+# only) seed 2 (session 27, its 9,000-step weights in results/checkpoints/fs-po-s2-9000.bpk) in runs/fs-po-s2.
+for m in "VNT-PA:runs/dp-rv" "VNT-PA (poses only):runs/fs-po-s2" "VNT-TA:runs/fs-ta-s0" "VNT-TA:runs/fs-ta-s1" "VNT-PF (Fourier):runs/fs-pff-s0" "Causal Transformer:runs/fs-causal-s0" "LSTM:runs/fs-lstm-s0" "SRU:runs/fs-sru-s0"; do
   label="${m%%:*}"; dir="${m##*:}"
   # 4,000 and 5,000: points inside leg 2.
   for s in 4000 5000 6500 9000; do
@@ -56,8 +57,9 @@ done
 # 1,000 episodes: VNT-PA's 9,000-step checkpoint (committed) and each baseline's.
 args+=(--model "VNT-PA, 9,000 steps=results/checkpoints/lineage-2workers-9000.bpk")
 # VNT-TA's seed-0 weights at 9,000 steps were not kept (session 14), so its real-map row could not
-# be run; seed 1's (session 24) gives Table I and the real maps a VNT-TA row of its own.
-for m in "VNT-TA:ta:0" "VNT-TA:ta:1" "VNT-PF (Fourier):pff:0" "Causal Transformer:causal:0" "SRU:sru:0" "LSTM:lstm:0"; do
+# be run; seed 1's (session 24) gives Table I and the real maps a VNT-TA row of its own. Poses only: seed 2,
+# trained with --poses-only (session 27), beside the shipped model's features-zeroed row.
+for m in "VNT-PA (poses only):po:2" "VNT-TA:ta:0" "VNT-TA:ta:1" "VNT-PF (Fourier):pff:0" "Causal Transformer:causal:0" "SRU:sru:0" "LSTM:lstm:0"; do
   label="${m%%:*}"; rest="${m#*:}"; run="${rest%%:*}"; seed="${rest##*:}"
   label="$label, 9,000 steps"
   [ "$seed" != 0 ] && label="$label, seed $seed"
