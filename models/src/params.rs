@@ -11,10 +11,10 @@ pub(crate) struct Collect(pub(crate) Vec<(Tensor<1>, Vec<usize>)>);
 impl ModuleVisitor for Collect {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
         // Untracked (`detach` would keep the parameter's require_grad and start a graph of its
-        // own): on an autodiff device the reshape below would otherwise join the parameter's graph. A parameter no backward reaches (the summarizer's under poses
-        // only) keeps its graph, and the trainer's check after every update grew it by one node
-        // a step, which Burn's sweep after each backward walks: 0.55 s a step became 0.9 by
-        // step 4,700 of a poses-only run (session 27, 39% of the time in that sweep).
+        // own): on an autodiff device the reshape below would otherwise join the parameter's
+        // graph. A parameter no backward reaches (the summarizer's under poses only) keeps its
+        // graph, and the trainer's check after every update grew it by a node a step, which
+        // Burn's sweep after each backward walks (session 27).
         let t = param.val().set_require_grad(false);
         let dims = t.dims().to_vec();
         self.0.push((t.reshape([dims.iter().product::<usize>()]), dims));
