@@ -239,7 +239,7 @@ impl PlannerCore {
                     self.loops = None;
                 }
                 let (_, _, loops) = self.loops.get_or_insert_with(|| (goal_id, goal, LoopGuard::default()));
-                loops.decode_guard(robot, goal, sim::episodes::SUCCESS_RADIUS_M, sim::robot::FORWARD_STEP_M, sim::robot::TURN_ANGLE_RAD)
+                loops.decode_guard(robot, goal, sim::episodes::STOP_RADIUS_M, sim::robot::FORWARD_STEP_M, sim::robot::TURN_ANGLE_RAD)
             }
             false => DecodeGuard::default(),
         };
@@ -329,7 +329,7 @@ mod tests {
         let got = p.plan(1, goal, robot).expect("plan");
         let (ctx, q) = one_keyframe_query(tokens, [0.5, 0.2, 0.3], goal, robot, &p.dev);
         let z = p.model.read(&p.model.goal_context(&ctx), &q).squeeze_dim::<2>(1);
-        let guard = LoopGuard::default().decode_guard(robot, goal, sim::episodes::SUCCESS_RADIUS_M, sim::robot::FORWARD_STEP_M, sim::robot::TURN_ANGLE_RAD);
+        let guard = LoopGuard::default().decode_guard(robot, goal, sim::episodes::STOP_RADIUS_M, sim::robot::FORWARD_STEP_M, sim::robot::TURN_ANGLE_RAD);
         let want: Vec<u8> = p.model.decode_beam(z, guard, 4).remove(0).into_iter().map(|a| a as u8).collect();
         assert_eq!(got, want);
     }

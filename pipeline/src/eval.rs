@@ -10,7 +10,7 @@ use models::encoder::FrameEncoder;
 use models::planner::{query_features, ContextInput, DecodeGuard, LoopGuard, QueryInput, VntPa};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use sim::episodes::{EpisodeResult, MAX_EPISODE_STEPS, SUCCESS_RADIUS_M};
+use sim::episodes::{EpisodeResult, MAX_EPISODE_STEPS, STOP_RADIUS_M};
 use sim::robot::{step, Action, FORWARD_STEP_M};
 use sim::{DistanceField, Pose2, ROBOT_RADIUS_M};
 
@@ -217,7 +217,7 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
         };
         let z = model.read_ensemble(&gc, &q, opts.decoding.copies());
         let dg = match opts.guard {
-            true => guard.decode_guard([qpose.x, qpose.y, qpose.heading], goal, SUCCESS_RADIUS_M, FORWARD_STEP_M, sim::robot::TURN_ANGLE_RAD),
+            true => guard.decode_guard([qpose.x, qpose.y, qpose.heading], goal, STOP_RADIUS_M, FORWARD_STEP_M, sim::robot::TURN_ANGLE_RAD),
             false => DecodeGuard::default(),
         };
         let chunk = model.decode_chunks(z, dg, opts.decoding);

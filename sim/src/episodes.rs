@@ -12,6 +12,15 @@ use serde::{Deserialize, Serialize};
 
 /// The paper's success radius (m) and step limit.
 pub const SUCCESS_RADIUS_M: f64 = 0.2;
+/// The most by which the geodesic field that judges success overestimates the straight-line
+/// distance within [`SUCCESS_RADIUS_M`] of the goal on open floor (bilinear interpolation of
+/// fast-marching values; `geodesic` tests measure it). A planner that wants its STOP to count
+/// stops this far inside the radius.
+pub const SUCCESS_MARGIN_BOUND_M: f64 = 0.008;
+/// Where a planner that knows its pose may STOP and count on success: the success radius less
+/// the field's overestimate. A STOP from 0.193-0.2 m straight-line can be judged 0.200-0.207 m
+/// away, a miss.
+pub const STOP_RADIUS_M: f64 = SUCCESS_RADIUS_M - SUCCESS_MARGIN_BOUND_M;
 pub const MAX_EPISODE_STEPS: usize = 500;
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]

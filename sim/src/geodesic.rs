@@ -299,6 +299,35 @@ mod tests {
         }
     }
 
+    /// Where success is judged (0.2 m from the goal) the field is interpolated, not exact,
+    /// and bilinear interpolation of a cone overestimates it. The planner's STOP guard
+    /// keeps [`SUCCESS_MARGIN_BOUND_M`] inside the radius on account of this bound.
+    #[test]
+    fn near_the_source_the_field_overestimates_the_straight_line_by_under_eight_millimetres() {
+        let w = open(60); // 3 m
+        let nav = w.nav_grid(0.0);
+        let mut worst: f64 = 0.0;
+        let mut by_r = [0.0f64; 4];
+        for s in 0..25 {
+            // Sources anywhere within a cell, points at every bearing, 0.15-0.2 m out.
+            let src = (1.5 + 0.01 * (s % 5) as f64, 1.5 + 0.01 * (s / 5) as f64);
+            let f = DistanceField::compute(&nav, src);
+            for k in 0..72 {
+                let a = k as f64 * std::f64::consts::TAU / 72.0;
+                for (n, r) in [0.15, 0.175, 0.19, 0.2].into_iter().enumerate() {
+                    let d = f.at(src.0 + r * a.cos(), src.1 + r * a.sin());
+                    assert!(d >= r - 1e-9, "below the straight line: {d} < {r}");
+                    worst = worst.max(d - r);
+                    by_r[n] = by_r[n].max(d - r);
+                }
+            }
+        }
+        eprintln!("largest overestimate within 0.2 m of the source: {:.2} mm (at 0.15 / 0.175 / 0.19 / 0.2 m: {:?})", worst * 1e3, by_r.map(|e| (e * 1e4).round() / 10.0));
+        assert!(worst < crate::episodes::SUCCESS_MARGIN_BOUND_M, "{worst}");
+        // It is not zero: a stop 0.2 m from the goal in a straight line can be judged a miss.
+        assert!(worst > 1e-3, "{worst}");
+    }
+
     #[test]
     fn known_maze_distance_matches_the_exact_value() {
         // 10 m x 10 m room split by a wall at y = 5 m from x = 0 to 8 m (a 2 m gap on the east).
