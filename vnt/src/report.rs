@@ -214,6 +214,9 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     let mut md = String::from("# VNT-PA on the project's benchmark: the paper's Sec. IV experiments\n\n");
     md.push_str("Written by `vnt report`. Every row is one closed-loop `vnt eval` over the fixed validation set (1,000 episodes, 50 worlds), T = 500, success radius 0.2 m. ");
     md.push_str("Rows that have not been run say so; `vnt report --run` runs them.\n\n");
+    // Session 28 moved the guard's STOP radius inside the distance field's bias; only rows whose
+    // weights are still here could be run again.
+    md.push_str("The decoding guard allows STOP within 0.192 m (`sim::episodes::STOP_RADIUS_M`, since session 28: the distance field that judges success reads up to 7.3 mm long at 0.2 m). Table I's validation rows and Table II and III's VNT-PA rows were run with it, except VNT-TA seed 0's row (its weights were not kept); the real-map rows, Fig. 3 and the from-scratch curves (their checkpoints under runs/ are not kept) were run with STOP allowed within 0.2 m. On the shipped planner the change is 91.8 / 84.6 -> 92.2 / 84.9 over the 1,000 episodes.\n\n");
     md.push_str("## Table I: success rate and SPL (%)\n\n");
     table(&mut md, &t1, &load);
     md.push_str("\nSeeds: one training seed per row (the paper reports mean ± std over 3). Where a model has more seeds, the from-scratch curves under Fig. 3 give mean ± std, and so do their tables by kappa and geodesic distance at one training budget (the first leg's 3,000 steps among them).\n\n## Table II: context extension at test time (no retraining)\n\n");
