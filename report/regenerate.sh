@@ -8,7 +8,11 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 VNT="${VNT:-${CARGO_TARGET_DIR:-$HOME/.cache/vnt-target}/debug/vnt}"
 # The first leg's budget (3,000 steps, the recipe's first `vnt train`), where most models have three seeds.
-args=(report --subset 300 --pixel-stride 2 --curve-limit 300 --budget 3000)
+# Every table was run with the 21,250-step planner shipped in sessions 8-31 (kept in results/checkpoints):
+# the report stays on it. The planner shipped since session 32 (the 3 h lineage, models/README.md) is a
+# Table I and real-map row of its own.
+args=(report --weights results/checkpoints/vnt-pa-cpu-21250avg.bpk --subset 300 --pixel-stride 2 --curve-limit 300 --budget 3000)
+args+=(--model "VNT-PA, 10,500 steps in 2.9 h (shipped)=models/weights/vnt-pa-cpu.bpk")
 for s in 18000 18500 19000 19500 20000 20500 21000; do
   args+=(--checkpoint "$s=runs/rv-d3/model-$s.bpk")
 done
