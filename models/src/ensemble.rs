@@ -57,10 +57,12 @@ fn repeat_rows<K: burn::tensor::kind::Basic>(t: Tensor<2, K>, copies: usize) -> 
 
 impl VntPa {
     /// The goal-aware contexts of `ctx` in the ensemble's `copies` frames, `B * copies`
-    /// of them (the copies of each context together). One copy is [`VntPa::goal_context`].
+    /// of them (the copies of each context together), with their read-out keys and values
+    /// cached ([`VntPa::with_read_cache`]): what a planner keeps for every query of a goal.
+    /// One copy is [`VntPa::goal_context`].
     pub fn goal_context_ensemble(&self, ctx: &ContextInput, copies: usize) -> GoalContext {
         if copies <= 1 {
-            return self.goal_context(ctx);
+            return self.with_read_cache(self.goal_context(ctx));
         }
         let [b, n, _] = ctx.poses.dims();
         let d = self.config.d_model;
@@ -73,7 +75,7 @@ impl VntPa {
             pad: repeat_rows(ctx.pad.clone(), copies),
             goal: rotate(ctx.goal.clone().reshape([b, 1, 2]), copies).reshape([b * copies, 2]),
         };
-        self.goal_context_from(e, &rotated)
+        self.with_read_cache(self.goal_context_from(e, &rotated))
     }
 
     /// The read-outs of `q` against contexts from [`VntPa::goal_context_ensemble`], as

@@ -6,6 +6,10 @@ use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, Linea
 use burn::prelude::*;
 use burn::tensor::activation::{gelu, sigmoid, softmax};
 
+/// What a padded key's score becomes: far below any real score, so its weight is exactly 0
+/// after the softmax (f32 `exp` underflows long before).
+pub const MASKED_SCORE: f64 = -1.0e9;
+
 /// Multi-head attention whose queries and keys can be rotated (Burn's built-in
 /// `MultiHeadAttention` has no hook between projection and scores).
 #[derive(Module, Debug)]
@@ -42,24 +46,51 @@ impl RopeAttention {
     /// [`RopeAttention::forward`]; with `causal`, query `i` sees keys `0..=i` only (a
     /// decoder-only transformer's mask; `xq` and `xkv` are then the same sequence).
     pub fn forward_masked(&self, xq: Tensor<3>, xkv: Tensor<3>, rq: Option<&Rotation>, rk: Option<&Rotation>, key_mask: Option<&Tensor<2, Bool>>, causal: bool) -> Tensor<3> {
-        let [b, lq, d] = xq.dims();
-        let lk = xkv.dims()[1];
-        let dh = d / self.n_heads;
-        let mut q = self.heads(self.q.forward(xq));
+        // The query projection first: Burn draws a weight's initial values at its first use,
+        // and runs trained from scratch drew `q` before `kv`.
+        let q = self.heads(self.q.forward(xq));
+        let (k, v) = self.keys_values(xkv, rk);
+        self.attend(q, &k, &v, rq, key_mask, causal)
+    }
+
+    /// The rotated keys and values `[B, H, Lk, dh]` of `xkv`: all that attention reads of
+    /// its memory, so a memory read by many queries can keep them ([`RopeAttention::forward_kv`]).
+    pub fn keys_values(&self, xkv: Tensor<3>, rk: Option<&Rotation>) -> (Tensor<4>, Tensor<4>) {
+        let d = xkv.dims()[2];
         let kv = self.kv.forward(xkv);
         let mut k = self.heads(kv.clone().narrow(2, 0, d));
         let mut v = self.heads(kv.narrow(2, d, d));
-        if let Some(r) = rq {
-            q = r.apply(q);
-        }
         if let Some(r) = rk {
             k = r.apply(k);
             v = r.apply_values(v);
         }
-        let mut s = q.matmul(k.swap_dims(2, 3)).mul_scalar(1.0 / (dh as f64).sqrt());
+        (k, v)
+    }
+
+    /// [`RopeAttention::forward`] against keys and values from [`RopeAttention::keys_values`].
+    pub fn forward_kv(&self, xq: Tensor<3>, k: &Tensor<4>, v: &Tensor<4>, rq: Option<&Rotation>, key_mask: Option<&Tensor<2, Bool>>) -> Tensor<3> {
+        let q = self.heads(self.q.forward(xq));
+        self.attend(q, k, v, rq, key_mask, false)
+    }
+
+    fn attend(&self, q: Tensor<4>, k: &Tensor<4>, v: &Tensor<4>, rq: Option<&Rotation>, key_mask: Option<&Tensor<2, Bool>>, causal: bool) -> Tensor<3> {
+        let [b, _, lq, dh] = q.dims();
+        let lk = k.dims()[2];
+        let d = dh * self.n_heads;
+        if !causal && !q.is_autodiff() {
+            return self.attend_fused(q, k, v, rq, key_mask);
+        }
+        // The scale goes on the queries and padding enters as an additive bias broadcast over
+        // heads and queries: the score matrix, the step's largest tensor, then takes one
+        // product and one add, and the bias, untracked, costs the backward nothing.
+        let q = q.mul_scalar(1.0 / (dh as f64).sqrt());
+        let q = match rq {
+            Some(r) => r.apply(q),
+            None => q,
+        };
+        let mut s = q.matmul(k.clone().swap_dims(2, 3));
         if let Some(m) = key_mask {
-            let m4 = m.clone().reshape([b, 1, 1, lk]).expand([b, self.n_heads, lq, lk]);
-            s = s.mask_fill(m4, -1.0e9);
+            s = s + m.clone().float().mul_scalar(MASKED_SCORE).reshape([b, 1, 1, lk]);
         }
         if causal {
             // `tril_mask` is true above the diagonal: the future keys.
@@ -67,12 +98,32 @@ impl RopeAttention {
             s = s.mask_fill(future, -1.0e9);
         }
         let a = self.dropout.forward(softmax(s, 3));
-        let mut ctx = a.matmul(v);
+        let mut ctx = a.matmul(v.clone());
         if let Some(r) = rq {
             ctx = r.unapply_values(ctx);
         }
         let ctx = ctx.swap_dims(1, 2).reshape([b, lq, d]);
         self.o.forward(ctx)
+    }
+
+    /// [`RopeAttention::attend`] without a gradient to keep (planning, evaluation): the
+    /// backend's fused kernel, which never materializes the score matrix as separate ops
+    /// (Burn's autodiff runs the same op as its decomposition, so training keeps the other).
+    fn attend_fused(&self, q: Tensor<4>, k: &Tensor<4>, v: &Tensor<4>, rq: Option<&Rotation>, key_mask: Option<&Tensor<2, Bool>>) -> Tensor<3> {
+        let [b, _, lq, dh] = q.dims();
+        let lk = k.dims()[2];
+        let q = match rq {
+            Some(r) => r.apply(q),
+            None => q,
+        };
+        // Expanded to the scores' shape: backends without a fused kernel mask_fill with it.
+        let mask = key_mask.map(|m| m.clone().reshape([b, 1, 1, lk]).expand([b, self.n_heads, lq, lk]));
+        let options = burn::tensor::ops::AttentionModuleOptions { scale: Some(1.0 / (dh as f64).sqrt()), softcap: None, is_causal: false };
+        let mut ctx = burn::tensor::module::attention(q, k.clone(), v.clone(), mask, None, options);
+        if let Some(r) = rq {
+            ctx = r.unapply_values(ctx);
+        }
+        self.o.forward(ctx.swap_dims(1, 2).reshape([b, lq, dh * self.n_heads]))
     }
 
     /// Queries `xq` `[B, Q, D]` that each attend to a shared prefix `xkv` `[B, L, D]` and to
@@ -286,6 +337,20 @@ impl CrossBlock {
         let h = self.norm2.forward(q.clone());
         q + self.ffn.forward(h)
     }
+
+    /// The memory's rotated keys and values for this block: what [`CrossBlock::forward_kv`]
+    /// reads instead of the memory, computed once for every query of a goal-aware context.
+    pub fn memory_kv(&self, mem: Tensor<3>, rk: Option<&Rotation>) -> (Tensor<4>, Tensor<4>) {
+        self.attn.keys_values(self.norm_kv.forward(mem), rk)
+    }
+
+    /// [`CrossBlock::forward`] against [`CrossBlock::memory_kv`] of its memory: the same values.
+    pub fn forward_kv(&self, q: Tensor<3>, kv: &(Tensor<4>, Tensor<4>), rq: Option<&Rotation>, key_mask: Option<&Tensor<2, Bool>>) -> Tensor<3> {
+        let hq = self.norm_q.forward(q.clone());
+        let q = q + self.attn.forward_kv(hq, &kv.0, &kv.1, rq, key_mask);
+        let h = self.norm2.forward(q.clone());
+        q + self.ffn.forward(h)
+    }
 }
 
 /// GRU cell (PyTorch's formulation with the reset gate applied after the hidden matmul).
@@ -317,6 +382,53 @@ impl GruCell {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The attention as written before its scale moved onto the queries and its mask became
+    /// a bias: project, rotate, score, scale, mask, softmax, read, rotate back, project.
+    fn attention_written_out(att: &RopeAttention, x: Tensor<3>, r: &Rotation, mask: &Tensor<2, Bool>) -> Tensor<3> {
+        let [b, l, d] = x.dims();
+        let h = att.n_heads;
+        let dh = d / h;
+        let heads = |t: Tensor<3>| t.reshape([b, l, h, dh]).swap_dims(1, 2);
+        let q = r.apply(heads(att.q.forward(x.clone())));
+        let kv = att.kv.forward(x);
+        let k = r.apply(heads(kv.clone().narrow(2, 0, d)));
+        let v = r.apply_values(heads(kv.narrow(2, d, d)));
+        let s = q.matmul(k.swap_dims(2, 3)).mul_scalar(1.0 / (dh as f64).sqrt());
+        let s = s.mask_fill(mask.clone().reshape([b, 1, 1, l]).expand([b, h, l, l]), -1.0e9);
+        let ctx = r.unapply_values(softmax(s, 3).matmul(v));
+        att.o.forward(ctx.swap_dims(1, 2).reshape([b, l, d]))
+    }
+
+    #[test]
+    fn attention_equals_its_written_out_form_with_rotations_and_padding() {
+        let dev = crate::cpu_device();
+        dev.seed(41);
+        let cfg = crate::rope::PoseRopeConfig::paper(2);
+        let (b, l, h) = (2, 7, 3);
+        let d = h * cfg.head_dim();
+        let att = RopeAttention::new(d, h, 0.0, &dev);
+        let x = Tensor::<3>::random([b, l, d], burn::tensor::Distribution::Normal(0.0, 1.0), &dev);
+        let poses = Tensor::<3>::random([b, l, 3], burn::tensor::Distribution::Uniform(-5.0, 5.0), &dev);
+        let r = Rotation::pose(&cfg, poses.clone(), Tensor::ones([b, l], &dev));
+        let pad: Vec<bool> = (0..b * l).map(|k| k % l >= l - 1 - k / l).collect();
+        let mask = Tensor::<2, Bool>::from_data(TensorData::new(pad, [b, l]), &dev);
+        let want: Vec<f32> = attention_written_out(&att, x.clone(), &r, &mask).into_data().try_to_vec::<f32>().expect("f32");
+        // Without autodiff the fused kernel runs; with it, the decomposition training uses.
+        let ad = dev.clone().autodiff();
+        let (att_ad, x_ad) = (att.clone().fork(&ad), Tensor::<3>::from_data(x.to_data(), &ad));
+        let r_ad = Rotation::pose(&cfg, Tensor::from_data(poses.to_data(), &ad), Tensor::ones([b, l], &ad));
+        let mask_ad = Tensor::<2, Bool>::from_data(mask.to_data(), &ad);
+        assert!(x_ad.is_autodiff() && !x.is_autodiff());
+        let fused: Vec<f32> = att.forward(x.clone(), x, Some(&r), Some(&r), Some(&mask)).into_data().try_to_vec::<f32>().expect("f32");
+        let tracked: Vec<f32> = att_ad.forward(x_ad.clone(), x_ad, Some(&r_ad), Some(&r_ad), Some(&mask_ad)).into_data().try_to_vec::<f32>().expect("f32");
+        for got in [fused, tracked] {
+            assert_eq!(want.len(), got.len());
+            for (a, w) in got.iter().zip(&want) {
+                assert!((a - w).abs() < 1e-4 * (1.0 + w.abs()), "{a} vs {w}");
+            }
+        }
+    }
 
     #[test]
     fn an_sru_cell_stays_finite_where_its_modulation_exceeds_one_for_hundreds_of_steps() {

@@ -6,6 +6,7 @@
 //! - [`encoder`]: the project's small frozen depth encoder and its masked-patch pretraining.
 //! - [`ensemble`]: the test-time rotation ensemble;
 //! - [`beam`]: beam search over the action chunk;
+//! - [`flops`]: matmul FLOP counts of the planner's stages (the benchmarks' floor);
 //! - [`average`]: weight averaging of a run's checkpoints;
 //! - [`vit`]: DeFM's ViT-S/14 (DINOv2-style) encoder and its PyTorch checkpoint loader.
 //!
@@ -16,6 +17,7 @@ pub mod beam;
 pub mod device;
 pub mod encoder;
 pub mod ensemble;
+pub mod flops;
 pub mod layers;
 pub mod params;
 pub mod planner;

@@ -364,6 +364,10 @@ pub struct GoalContext {
     /// reads layer by layer, and the query's temporal position `[B, 1]`.
     pub layers: Vec<Tensor<3>>,
     pub query_pos: Option<Tensor<2>>,
+    /// Each read-out block's rotated keys and values of `memory` ([`VntPa::with_read_cache`]);
+    /// empty until cached. They depend on the context only, so a planner that reads one goal
+    /// context from many robot poses computes them once.
+    pub read_kv: Vec<(Tensor<4>, Tensor<4>)>,
 }
 
 /// Queries against B goal-aware contexts, Q per context.
@@ -514,17 +518,25 @@ impl VntPa {
         let d = self.config.d_model;
         let hs = self.config.summarizer_heads;
         let dhs = d / hs;
-        let tokens = match &self.pool_pos {
-            Some(pos) => tokens + pos.val().unsqueeze_dim::<3>(0),
-            None => tokens,
-        };
+        // Read first: Burn draws a weight at its first use, and runs drew the positions first.
+        let pos = self.pool_pos.as_ref().map(|p| p.val());
         let u = (self.pool_wk.val().reshape([de, hs, dhs]) * self.pool_query.val().reshape([1, hs, dhs]))
             .sum_dim(2)
             .reshape([de, hs])
             .mul_scalar(1.0 / (dhs as f64).sqrt());
-        let logits = tokens.clone().reshape([bn * t, de]).matmul(u).reshape([bn, t, hs]);
+        let mut logits = tokens.clone().reshape([bn * t, de]).matmul(u.clone()).reshape([bn, t, hs]);
+        // The positional embeddings are shared by every frame, so they enter the logits and
+        // the pooled tokens through two products of their own: the tokens, most of the
+        // planner's input, are never added to (nor is a gradient of their size kept).
+        if let Some(p) = &pos {
+            logits = logits + p.clone().matmul(u).unsqueeze_dim::<3>(0);
+        }
         let attn = softmax(logits, 1);
-        let pooled = attn.clone().swap_dims(1, 2).matmul(tokens); // [bn, hs, de]
+        let attn_t = attn.clone().swap_dims(1, 2); // [bn, hs, t]
+        let mut pooled = attn_t.clone().matmul(tokens); // [bn, hs, de]
+        if let Some(p) = pos {
+            pooled = pooled + attn_t.reshape([bn * hs, t]).matmul(p).reshape([bn, hs, de]);
+        }
         let wv = self.pool_wv.val().reshape([de, hs, dhs]).permute([1, 0, 2]); // [hs, de, dhs]
         let vals = pooled.swap_dims(0, 1).matmul(wv).swap_dims(0, 1).reshape([bn, d]) + self.pool_bv.val().unsqueeze_dim::<2>(0);
         (self.pool_out.forward(gelu(vals)), attn)
@@ -628,7 +640,7 @@ impl VntPa {
         for blk in &self.map_blocks {
             memory = blk.forward(memory, rotation.as_ref(), Some(&pad));
         }
-        GoalContext { memory, rotation, pad, layers: vec![], query_pos: None }
+        GoalContext { memory, rotation, pad, layers: vec![], query_pos: None, read_kv: vec![] }
     }
 
     /// The Causal Transformer's prefix: goal at time 0, keyframe `j` of the exploration at
@@ -647,7 +659,7 @@ impl VntPa {
         }
         // The query comes right after the last real token.
         let query_pos = pad.clone().bool_not().float().sum_dim(1);
-        GoalContext { memory, rotation, pad, layers, query_pos: Some(query_pos) }
+        GoalContext { memory, rotation, pad, layers, query_pos: Some(query_pos), read_kv: vec![] }
     }
 
     /// The recurrent baselines' state after goal and keyframes, as one `[B, 1, d]` token.
@@ -666,7 +678,7 @@ impl VntPa {
             None => last.reshape([b, 1, hr]),
         };
         let pad = Tensor::<2, Bool>::from_data(TensorData::new(vec![false; b], [b, 1]), &dev);
-        GoalContext { memory, rotation: None, pad, layers: vec![], query_pos: None }
+        GoalContext { memory, rotation: None, pad, layers: vec![], query_pos: None, read_kv: vec![] }
     }
 
     /// Step 3: the query read-out, `[B, Q, d]`.
@@ -706,10 +718,27 @@ impl VntPa {
             }
             Positional::Feature => None,
         };
-        for blk in &self.read_blocks {
-            z = blk.forward(z, gc.memory.clone(), rq.as_ref(), gc.rotation.as_ref(), Some(&gc.pad));
+        if gc.read_kv.len() == self.read_blocks.len() {
+            for (blk, kv) in self.read_blocks.iter().zip(&gc.read_kv) {
+                z = blk.forward_kv(z, kv, rq.as_ref(), Some(&gc.pad));
+            }
+        } else {
+            for blk in &self.read_blocks {
+                z = blk.forward(z, gc.memory.clone(), rq.as_ref(), gc.rotation.as_ref(), Some(&gc.pad));
+            }
         }
         self.read_norm.forward(z)
+    }
+
+    /// `gc` with every read-out block's keys and values of its memory computed
+    /// ([`GoalContext::read_kv`]): [`VntPa::read`] then costs a query's own projections and
+    /// attention only, the same values as without. A no-op for the baselines without
+    /// read-out blocks.
+    pub fn with_read_cache(&self, mut gc: GoalContext) -> GoalContext {
+        if self.config.arch == Arch::Vnt && gc.read_kv.is_empty() {
+            gc.read_kv = self.read_blocks.iter().map(|blk| blk.memory_kv(gc.memory.clone(), gc.rotation.as_ref())).collect();
+        }
+        gc
     }
 
     /// Step 4, teacher-forced: logits `[N, H, 4]` for expert actions `[N, H]`.
@@ -1169,6 +1198,57 @@ mod tests {
         // No heading: its 2n features are zero.
         let g = feats(p, false);
         assert!(g[16..].iter().all(|&v| v == 0.0) && g[..16].iter().any(|&v| v != 0.0), "{g:?}");
+    }
+
+    /// The summarizer's folded products (key projection folded into the query, values
+    /// projected after pooling, positional embeddings pooled apart) give the attention pool
+    /// written out: every token projected to keys and values, scored, pooled.
+    #[test]
+    fn folded_summarizer_equals_the_attention_pool_written_out() {
+        let dev = crate::cpu_device();
+        dev.seed(31);
+        let cfg = PlannerConfig::cpu_rv();
+        assert!(cfg.summarizer_pos);
+        let m = VntPa::new(&cfg, &dev);
+        let (ctx, _) = inputs(&cfg, 3, 0, 1, None, &dev);
+        let fast = vals(m.summarize(ctx.tokens.clone()));
+        let [bn, t, de] = ctx.tokens.dims();
+        let (d, hs) = (cfg.d_model, cfg.summarizer_heads);
+        let dhs = d / hs;
+        let pos = m.pool_pos.as_ref().expect("summarizer_pos").val();
+        let x = (ctx.tokens.clone() + pos.unsqueeze_dim::<3>(0)).reshape([bn * t, de]);
+        let keys = x.clone().matmul(m.pool_wk.val()).reshape([bn, t, hs, dhs]);
+        let values = (x.matmul(m.pool_wv.val()) + m.pool_bv.val().unsqueeze_dim::<2>(0)).reshape([bn, t, hs, dhs]);
+        let logits = (keys * m.pool_query.val().reshape([1, 1, hs, dhs])).sum_dim(3).mul_scalar(1.0 / (dhs as f64).sqrt()); // [bn, t, hs, 1]
+        let attn = softmax(logits, 1);
+        let pooled = (attn * values).sum_dim(1).reshape([bn, d]);
+        let slow = vals(m.pool_out.forward(gelu(pooled)));
+        assert_eq!(fast.len(), slow.len());
+        for (a, b) in fast.iter().zip(&slow) {
+            assert!((a - b).abs() < 1e-4 * (1.0 + b.abs()), "{a} vs {b}");
+        }
+    }
+
+    /// The read-out from cached keys and values is the read-out from the memory, on padded
+    /// contexts, for every positional scheme of VNT.
+    #[test]
+    fn cached_read_equals_the_read_from_memory() {
+        let dev = crate::cpu_device();
+        for (seed, positional) in [(21, Positional::Pose), (22, Positional::Temporal), (23, Positional::Feature)] {
+            dev.seed(seed);
+            let cfg = PlannerConfig { positional, l_read: 2, ..small(Arch::Vnt) };
+            let m = VntPa::new(&cfg, &dev);
+            let (ctx, q) = inputs(&cfg, 6, 2, 4, None, &dev);
+            let gc = m.goal_context(&ctx);
+            let plain = vals(m.read(&gc, &q));
+            let cached = m.with_read_cache(gc);
+            assert_eq!(cached.read_kv.len(), 2);
+            let fast = vals(m.read(&cached, &q));
+            assert_eq!(plain.len(), fast.len());
+            for (a, b) in plain.iter().zip(&fast) {
+                assert!((a - b).abs() < 1e-5, "{positional:?}: {a} vs {b}");
+            }
+        }
     }
 
     /// The Causal Transformer's read-out of Q queries at once equals running each query as

@@ -19,8 +19,9 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 8)]
         vit_frames: usize,
     },
-    /// Planner decision latency at 50 / 100 / 300 / 838 context frames, with and without the
-    /// cached goal-aware context.
+    /// Planner decision latency at 50 / 100 / 300 / 838 / 1000 context frames: a new goal
+    /// (goal-aware context and read-out cache built), and a decision from the cached context
+    /// (with and without the read-out keys and values cached).
     Planner {
         #[arg(long, default_value_t = 5)]
         repeats: usize,
@@ -56,6 +57,12 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 100.0)]
         rate_hz: f64,
     },
+    /// This machine's fp32 matmul throughput: a 1024-square product (the peak) and the
+    /// planner's own products, through `gemm` and through Burn flex, on 1 and all threads.
+    Matmul {
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+    },
     /// Latency of every hop and end to end inside the running demo stack.
     Stack(crate::cmd_stack::BenchStackArgs),
     /// Depth frames per second on one core and exploration runs per minute.
@@ -76,6 +83,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
         },
         BenchCmd::Planner { repeats } => bench_planner(repeats)?,
         BenchCmd::Train { config, contexts, keyframes, mean_keyframes, queries, steps, arch } => bench_train(&config, &arch, contexts, keyframes, mean_keyframes, queries, steps)?,
+        BenchCmd::Matmul { repeats } => crate::bench_matmul::bench_matmul(repeats)?,
         BenchCmd::Stack(a) => crate::cmd_stack::bench_stack(a)?,
         BenchCmd::Ipc { messages, rate_hz } => crate::bench_ipc::bench_ipc(messages, rate_hz)?,
         BenchCmd::Sim { frames, runs } => {
@@ -178,7 +186,8 @@ fn bench_planner(repeats: usize) -> anyhow::Result<()> {
         let dev = choice.device();
         bench_planner_on(&dev, backend, repeats, &mut rows);
     }
-    println!("{}", serde_json::json!({"bench": "planner", "device": "cpu", "rayon_threads": rayon::current_num_threads(), "rows": rows}));
+    let peak = crate::bench_matmul::measured_peak_gflops();
+    println!("{}", serde_json::json!({"bench": "planner", "device": "cpu", "rayon_threads": rayon::current_num_threads(), "peak_gflops_measured": peak, "rows": rows}));
     Ok(())
 }
 
@@ -190,7 +199,7 @@ fn bench_planner_on(dev: &models::burn::tensor::Device, backend: &str, repeats: 
         dev.seed(0);
         let m = VntPa::new(&cfg, &dev);
         let params = burn::module::Module::num_params(&m);
-        for n in [50usize, 100, 300, 838] {
+        for n in [50usize, 100, 300, 838, 1000] {
             let ctx = ContextInput {
                 tokens: Tensor::random([n, 256, cfg.d_token], burn::tensor::Distribution::Normal(0.0, 1.0), &dev),
                 poses: Tensor::random([1, n, 3], burn::tensor::Distribution::Uniform(-10.0, 10.0), &dev),
@@ -207,19 +216,31 @@ fn bench_planner_on(dev: &models::burn::tensor::Device, backend: &str, repeats: 
                 }
                 t.elapsed().as_secs_f64() / repeats as f64 * 1e3
             };
+            // A new goal: the goal-aware context and its read-out keys and values, as the
+            // planner node and `vnt eval` build them, then one decision.
             let full = time(&|| {
-                let gc = m.goal_context(&ctx);
+                let gc = m.with_read_cache(m.goal_context(&ctx));
                 let z = m.read(&gc, &q);
                 let d = z.dims()[2];
                 m.decode_greedy(z.reshape([1, d]));
             });
             let gc = m.goal_context(&ctx);
+            // The path before the read-out cache: every decision projects the memory again.
+            let cached_no_kv = time(&|| {
+                let z = m.read(&gc, &q);
+                let d = z.dims()[2];
+                m.decode_greedy(z.reshape([1, d]));
+            });
+            let gc = m.with_read_cache(gc);
             let cached = time(&|| {
                 let z = m.read(&gc, &q);
                 let d = z.dims()[2];
                 m.decode_greedy(z.reshape([1, d]));
             });
-            rows.push(serde_json::json!({"backend": backend, "config": cfg.name, "params": params, "context_frames": n, "decision_ms_full": full, "decision_ms_cached_context": cached}));
+            let fl = models::flops::forward(&cfg, &models::flops::Shapes { real_keyframes: vec![n], padded_keyframes: vec![n], queries: 1, tokens_per_keyframe: 256 });
+            rows.push(serde_json::json!({"backend": backend, "config": cfg.name, "params": params, "context_frames": n,
+                "decision_ms_full": full, "decision_ms_cached_context": cached, "decision_ms_cached_context_no_kv_cache": cached_no_kv,
+                "full_gflop": fl.total() / 1e9, "full_gflops_achieved": fl.total() / full / 1e6}));
         }
     }
 }
@@ -349,9 +370,24 @@ fn bench_train(config: &str, arch: &str, b: usize, n: usize, mean_n: usize, q: u
     let weight_check_ms = time(&mut || {
         std::hint::black_box(models::params::non_finite_elements(&model));
     });
+    // The FLOP floor: the step's matmuls on the real keyframes only (no padding), at the
+    // machine's measured peak.
+    let reals: Vec<usize> = (0..b).map(real).collect();
+    let shapes = |padded: Vec<usize>| models::flops::Shapes { real_keyframes: reals.clone(), padded_keyframes: padded, queries: q, tokens_per_keyframe: 256 };
+    let unpadded = models::flops::forward(&cfg, &shapes(reals.clone()));
+    let padded = models::flops::forward(&cfg, &shapes(vec![n; b]));
+    let peak = crate::bench_matmul::measured_peak_gflops();
+    let floor_ms = unpadded.training_step() / peak / 1e6;
+    let best_ms = by_workers.values().filter_map(|v| v.as_f64()).fold(step_ms, f64::min);
+    let gflops = |fl: f64, ms: f64| fl / ms / 1e6;
     println!(
         "{}",
         serde_json::json!({"bench": "train", "config": cfg.name, "arch": arch, "backend": "flex", "rayon_threads": threads,
+            "forward_flop_unpadded": unpadded, "forward_flop_padded_one_graph": padded,
+            "step_gflop_unpadded": unpadded.training_step() / 1e9, "peak_gflops_measured": peak, "floor_ms": floor_ms,
+            "best_step_ms": best_ms, "best_step_over_floor": best_ms / floor_ms, "contexts_per_second": b as f64 / best_ms * 1e3,
+            "gflops_achieved": {"step_one_graph": gflops(padded.training_step(), step_ms), "forward_one_graph": gflops(padded.total(), phases[0]),
+                "backward_one_graph": gflops(2.0 * padded.total(), phases[1]), "best_step_unpadded_work": gflops(unpadded.training_step(), best_ms)},
             "contexts": b, "keyframes_padded": n, "keyframes_mean_other": mean_n, "queries_per_context": q, "steps": steps,
             "forward_ms": {"summarize_padded_rows_too": summarize_all_ms, "summarize": summarize_ms, "goal_context_incl_summarize": goal_context_ms, "read": read_ms, "loss_incl_all": forward_ms},
             "step_ms": step_ms, "step_phases_ms": {"forward": phases[0], "backward": phases[1], "optimizer": phases[2]},

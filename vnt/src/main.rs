@@ -1,7 +1,9 @@
 //! `vnt`: the project's command line.
 
+mod alloc;
 mod bench;
 mod bench_ipc;
+mod bench_matmul;
 mod cmd_data;
 mod cmd_sim;
 mod cmd_stack;
@@ -94,6 +96,7 @@ fn fuzz_cmd(target: &str, seconds: f64, seed: u64, crashes: &std::path::Path) ->
 }
 
 fn main() -> anyhow::Result<()> {
+    alloc::keep_freed_memory();
     tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into())).with_writer(std::io::stderr).init();
     let cli = Cli::parse();
     match cli.cmd {
