@@ -12,7 +12,7 @@
 //! 22): greedy 91.8 / 84.6 SR / SPL, a beam of 4 over the executed actions 89.0 / 82.5, and a
 //! beam of 4 over the whole chunk of 8 88.0 / 81.6, losing successes as time-outs. The more
 //! likely chunks are worse plans, so the planner decodes greedily by default
-//! ([`DEFAULT_WIDTH`]); the beam stays for ablations (models/README.md, session 22).
+//! ([`DEFAULT_WIDTH`]); the beam stays for ablations (models/README.md).
 //!
 //! The decoding guard applies to every hypothesis: a STOP is masked (and the remaining
 //! actions renormalised) where the hypothesis' dead-reckoned pose is outside the success

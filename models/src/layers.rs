@@ -293,8 +293,8 @@ impl LstmCell {
             let mut c_new = f * prev + i * cand;
             if si.is_some() {
                 // The SRU's modulation 1 + W x is unbounded: where it exceeds 1 for the many
-                // keyframes of a long context the cell grows geometrically. Session 20's run
-                // overflowed to NaN at step 830 of the first leg. Clipping the cell (as
+                // keyframes of a long context the cell grows geometrically until it overflows to
+                // NaN (the model card has the run). Clipping the cell (as
                 // LSTMs with a `cell_clip` do) keeps it finite; tanh is flat long before.
                 c_new = c_new.clamp(-SRU_CELL_CLIP, SRU_CELL_CLIP);
             }

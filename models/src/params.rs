@@ -14,7 +14,7 @@ impl ModuleVisitor for Collect {
         // own): on an autodiff device the reshape below would otherwise join the parameter's
         // graph. A parameter no backward reaches (the summarizer's under poses only) keeps its
         // graph, and the trainer's check after every update grew it by a node a step, which
-        // Burn's sweep after each backward walks (session 27).
+        // Burn's sweep after each backward walks.
         let t = param.val().set_require_grad(false);
         let dims = t.dims().to_vec();
         self.0.push((t.reshape([dims.iter().product::<usize>()]), dims));

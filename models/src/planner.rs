@@ -55,7 +55,7 @@ pub enum PoseEncoding {
     /// omega_m y, and of m psi (m = 1..n). The same information RoPE gives VNT-PA, stamped
     /// absolutely: a dot product of two such features is a sum of cos(omega_m (x_i - x_j)),
     /// as with sinusoidal position embeddings, so relative pose is within one layer's reach.
-    /// `vnt train`'s default for every baseline since session 14.
+    /// `vnt train`'s default for every baseline.
     Fourier,
 }
 
@@ -219,8 +219,8 @@ impl PlannerConfig {
     }
 
     /// `cpu` plus positional embeddings and 6 heads in the summarizer's pooling and the
-    /// training-only geodesic heads (session 2's experiment: 7.2% SR against `cpu`'s 10.2%,
-    /// see the model card).
+    /// training-only geodesic heads (an experiment that did worse than `cpu`; see the model
+    /// card).
     pub fn cpu_aux() -> Self {
         Self { name: "cpu-aux".into(), summarizer_heads: 6, summarizer_pos: true, aux_geodesic: true, ..Self::cpu() }
     }
@@ -477,9 +477,9 @@ impl VntPa {
     /// weight that no backward reaches leaks: every fork of a training replica moves it to the
     /// device through a tracked op, recorded in a graph autodiff keeps while the weight lives
     /// (the optimizer never replaces it), and Burn walks every recorded node after each
-    /// backward. Poses-only training slowed from 0.55 s a step to 0.8 within 1,500 steps of a
-    /// restart (session 27). Untracked, the weights are read as plain values; the optimizer
-    /// never updated them anyway, so training is unchanged.
+    /// backward, so steps slow as training goes (the model card has the figures). Untracked,
+    /// the weights are read as plain values; the optimizer never updated them anyway, so
+    /// training is unchanged.
     fn freeze_summarizer(mut self) -> Self {
         self.pool_query = self.pool_query.set_require_grad(false);
         self.pool_wk = self.pool_wk.set_require_grad(false);
@@ -493,7 +493,7 @@ impl VntPa {
     /// Burn draws a parameter's initial values when it is first used. Poses only never runs
     /// the summarizer, so its weights would be drawn last and every other weight's draw would
     /// move: drawing them first, in the order the summarizer uses them, keeps the
-    /// initialization that poses-only runs trained with before it was skipped (sessions 25-26).
+    /// initialization that earlier poses-only runs trained with.
     fn init_summarizer(&self) {
         if let Some(p) = &self.pool_pos {
             let _ = p.val();
@@ -581,8 +581,7 @@ impl VntPa {
         if self.config.poses_only {
             // Every e_i is zero, so the summarizer is not run. Run and thrown away, it left
             // autodiff a graph per step that no backward ever reached, and Burn sweeps every
-            // graph it holds after each backward: poses-only training slowed from 0.5 to over
-            // 1.2 s a step by step ~1,500, half of it in that sweep (session 26).
+            // graph it holds after each backward, so poses-only steps slowed as training went.
             return Tensor::zeros([b, n, d], &ctx.poses.device());
         }
         let pad: Vec<bool> = ctx.pad.clone().into_data().try_into_vec::<bool>().unwrap_or_default();
@@ -723,6 +722,8 @@ impl VntPa {
                 z = blk.forward_kv(z, kv, rq.as_ref(), Some(&gc.pad));
             }
         } else {
+            // Training reads each memory once; `forward` also keeps the q-before-kv order in
+            // which a fresh model draws its weights.
             for blk in &self.read_blocks {
                 z = blk.forward(z, gc.memory.clone(), rq.as_ref(), gc.rotation.as_ref(), Some(&gc.pad));
             }

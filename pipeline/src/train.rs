@@ -470,7 +470,7 @@ pub fn train(
     if paths.state().exists() {
         let st: TrainState = read_json(&paths.state())?;
         if st.planner != *planner {
-            // The one field a baseline's resume most often trips on since session 14.
+            // The one field a baseline's resume most often trips on.
             let only_encoding = PlannerConfig { pose_encoding: planner.pose_encoding, ..st.planner.clone() } == *planner;
             let hint = match only_encoding {
                 true => format!(" (its pose_encoding is {:?}: pass --pose-encoding {})", st.planner.pose_encoding, format!("{:?}", st.planner.pose_encoding).to_lowercase()),

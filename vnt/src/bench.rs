@@ -316,9 +316,8 @@ fn bench_train(config: &str, arch: &str, b: usize, n: usize, mean_n: usize, q: u
         t.elapsed().as_secs_f64() / steps as f64 * 1e3
     };
     // The stages' forward passes alone, on the autodiff device: each also builds and drops an
-    // unused autodiff graph, which costs more than the compute here (the whole loss this way:
-    // 0.78 s, against 0.26 s for the same forward pass inside a training step; session 23),
-    // so compare them with each other, and read the step's costs from `step_phases_ms`.
+    // unused autodiff graph, which costs more than the compute here (about three times the
+    // same pass inside a training step), so compare them with each other, and read the step's costs from `step_phases_ms`.
     let summarize_all_ms = time(&mut || {
         model.summarize(ctx.tokens.clone()).into_data();
     });
