@@ -131,23 +131,11 @@ pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()>
     std::fs::rename(&tmp, path).map_err(named(format!("renaming {} to {}", tmp.display(), path.display())))
 }
 
-/// A world named on the command line: `procgen:val:IDX`, `procgen:train:IDX` or
-/// `map:PATH.yaml` (a ROS map_server map).
+/// A world named on the command line: a `sim::spec` world spec (`val:3`,
+/// `buildings:test:7`, `PATH.yaml`), also written `procgen:val:IDX` or `map:PATH.yaml`.
 pub fn load_world(spec: &str) -> anyhow::Result<sim::World> {
-    let parts: Vec<&str> = spec.splitn(3, ':').collect();
-    match parts.as_slice() {
-        ["procgen", split, idx] => {
-            let split = match *split {
-                "train" => sim::procgen::Split::Train,
-                "val" => sim::procgen::Split::Val,
-                other => anyhow::bail!("world {spec}: split {other:?}, expected train or val"),
-            };
-            let idx: u32 = idx.parse().with_context(|| format!("world {spec}: index {idx:?} is not a number"))?;
-            Ok(sim::procgen::generate(split, idx, &sim::procgen::ProcgenConfig::default()))
-        }
-        ["map", path] => sim::mapserver::load_world(std::path::Path::new(path), 2.6).with_context(|| format!("world {spec}")),
-        _ => anyhow::bail!("world {spec:?}: expected procgen:val:IDX, procgen:train:IDX or map:PATH.yaml"),
-    }
+    let bare = spec.strip_prefix("procgen:").or_else(|| spec.strip_prefix("map:")).unwrap_or(spec);
+    Ok(sim::spec::world(bare)?)
 }
 
 pub fn pose3(p: sim::Pose2, z: f64) -> messages::Pose3 {

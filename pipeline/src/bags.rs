@@ -7,6 +7,7 @@ use sim::episodes::{random_free_point, sample_episode};
 use sim::explore::{explore, ExploreConfig};
 use sim::procgen::{generate, ProcgenConfig, Split};
 use sim::rng::Rng;
+use sim::spec::WorldSpec;
 use sim::{CameraConfig, DepthRenderer, Episode, Pose2, World, ROBOT_RADIUS_M};
 use std::path::Path;
 
@@ -40,25 +41,39 @@ pub struct BagSet {
     pub bags_per_world: usize,
     pub seed: u64,
     pub bags: Vec<Bag>,
-    /// map_server YAML files, when the worlds are real maps (world index = position here)
-    /// rather than procedural ones.
+    /// World specs (`sim::spec`: map_server YAML files, `buildings:train:N`, ...), world
+    /// index = position here; empty for the room plans of `split` (generator 1).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub maps: Vec<String>,
     #[serde(skip)]
-    pub map_worlds: std::sync::Arc<Vec<World>>,
+    pub map_worlds: std::sync::Arc<Vec<WorldSource>>,
 }
 
-/// Ceiling height given to map_server maps (2-D maps carry none).
-pub const MAP_CEILING_M: f32 = 2.6;
+/// A world of a spec list: map files are read once, procedural worlds made when asked for.
+#[derive(Clone, Debug)]
+pub enum WorldSource {
+    Loaded(World),
+    Procedural(WorldSpec),
+}
 
-fn load_maps(maps: &[String]) -> Result<Vec<World>> {
-    maps.iter().map(|m| sim::mapserver::load_world(Path::new(m), MAP_CEILING_M).map_err(|e| PipelineError::Other(e.to_string()))).collect()
+/// Parses every spec and reads the map files among them.
+pub fn load_worlds(specs: &[String]) -> Result<Vec<WorldSource>> {
+    specs
+        .par_iter()
+        .map(|s| {
+            let spec = WorldSpec::parse(s)?;
+            Ok(if spec.is_map() { WorldSource::Loaded(spec.world()?) } else { WorldSource::Procedural(spec) })
+        })
+        .collect()
 }
 
 impl BagSet {
     pub fn load(path: &Path) -> Result<Self> {
         let mut set: Self = read_json(path)?;
-        set.map_worlds = std::sync::Arc::new(load_maps(&set.maps)?);
+        set.map_worlds = std::sync::Arc::new(load_worlds(&set.maps).map_err(|e| match e {
+            PipelineError::World(source) => PipelineError::WorldIn { path: path.display().to_string(), source },
+            other => other,
+        })?);
         Ok(set)
     }
 
@@ -68,7 +83,8 @@ impl BagSet {
 
     pub fn world(&self, world_index: u32) -> World {
         match self.map_worlds.get(world_index as usize) {
-            Some(w) => w.clone(),
+            Some(WorldSource::Loaded(w)) => w.clone(),
+            Some(WorldSource::Procedural(spec)) => spec.procedural_world(),
             None => generate(self.split, world_index, &ProcgenConfig::default()),
         }
     }
@@ -115,21 +131,33 @@ fn explore_world(world: &World, wi: u32, n: usize, seed: u64, cfg: &ExploreConfi
     for b in 0..n {
         let Some(s) = random_free_point(&nav, comp, &mut rng) else { break };
         let start = Pose2::new(s.0, s.1, rng.range(-std::f64::consts::PI, std::f64::consts::PI));
-        let run = explore(world, &nav, &renderer, start, cfg);
-        if run.path_length_m < min_path_m {
-            continue;
-        }
-        out.push(Bag {
-            world: world.name.clone(),
-            world_index: wi,
-            bag: b,
-            path_length_m: run.path_length_m,
-            coverage: run.coverage,
-            poses: run.poses.iter().map(|p| [p.x as f32, p.y as f32, p.heading as f32]).collect(),
-            keyframes: vec![],
-        });
+        out.extend(run_bag(world, &nav, &renderer, wi, b, start, cfg, min_path_m));
     }
     out
+}
+
+/// Bag `b` of a spec world, from a start drawn on its own stream (`seed`, world, bag).
+fn explore_one(world: &World, nav: &sim::NavGrid, wi: u32, b: usize, seed: u64, cfg: &ExploreConfig, min_path_m: f64) -> Option<Bag> {
+    let renderer = DepthRenderer::new(CameraConfig::default());
+    let comp = nav.largest_component()?;
+    let mut rng = Rng::derive(Rng::derive(seed, wi as u64).next_u64(), b as u64);
+    let s = random_free_point(nav, comp, &mut rng)?;
+    let start = Pose2::new(s.0, s.1, rng.range(-std::f64::consts::PI, std::f64::consts::PI));
+    run_bag(world, nav, &renderer, wi, b, start, cfg, min_path_m)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_bag(world: &World, nav: &sim::NavGrid, renderer: &DepthRenderer, wi: u32, b: usize, start: Pose2, cfg: &ExploreConfig, min_path_m: f64) -> Option<Bag> {
+    let run = explore(world, nav, renderer, start, cfg);
+    (run.path_length_m >= min_path_m).then(|| Bag {
+        world: world.name.clone(),
+        world_index: wi,
+        bag: b,
+        path_length_m: run.path_length_m,
+        coverage: run.coverage,
+        poses: run.poses.iter().map(|p| [p.x as f32, p.y as f32, p.heading as f32]).collect(),
+        keyframes: vec![],
+    })
 }
 
 /// Explores `bags_per_world` random starts in each of `worlds` worlds, in parallel.
@@ -150,11 +178,84 @@ pub fn generate_bags(split: Split, worlds: u32, bags_per_world: usize, seed: u64
 
 /// Frontier explorations of real map_server maps (world index = position in `maps`).
 pub fn generate_map_bags(maps: &[String], bags_per_world: usize, seed: u64, max_steps: usize) -> Result<BagSet> {
-    let worlds = load_maps(maps)?;
+    let worlds: Vec<World> = maps.iter().map(|m| sim::spec::world(m)).collect::<std::result::Result<_, _>>()?;
     let cfg = ExploreConfig { max_steps, ..ExploreConfig::default() };
     let mut bags: Vec<Bag> = worlds.par_iter().enumerate().flat_map_iter(|(wi, w)| explore_world(w, wi as u32, bags_per_world, seed, &cfg, 0.0)).collect();
     bags.sort_by_key(|b| (b.world_index, b.bag));
-    Ok(BagSet { version: 1, split: Split::Val, worlds: maps.len() as u32, bags_per_world, seed, bags, maps: maps.to_vec(), map_worlds: std::sync::Arc::new(worlds) })
+    let map_worlds = worlds.into_iter().map(WorldSource::Loaded).collect();
+    Ok(BagSet { version: 1, split: Split::Val, worlds: maps.len() as u32, bags_per_world, seed, bags, maps: maps.to_vec(), map_worlds: std::sync::Arc::new(map_worlds) })
+}
+
+/// The specs of every map_server map in `dir` (sorted), each also at `rotations` angles
+/// evenly spaced from an offset drawn from the map's name (`map.yaml@DEG`).
+pub fn map_specs(dir: &Path, rotations: usize) -> Result<Vec<String>> {
+    let mut maps: Vec<String> = std::fs::read_dir(dir)
+        .map_err(crate::io_err(dir))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "yaml"))
+        .map(|p| p.display().to_string())
+        .collect();
+    maps.sort();
+    if maps.is_empty() {
+        return Err(PipelineError::Format { path: dir.display().to_string(), msg: "no map_server .yaml here".into() });
+    }
+    let mut out = Vec::new();
+    for m in maps {
+        let offset = m.bytes().fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(b as u64)) % 360;
+        for r in 0..rotations {
+            let deg = (offset as f64 + r as f64 * 360.0 / rotations as f64) % 360.0;
+            out.push(format!("{m}@{deg}"));
+        }
+        out.insert(out.len() - rotations, m);
+    }
+    Ok(out)
+}
+
+/// How many steps an exploration may take.
+#[derive(Clone, Copy, Debug)]
+pub enum Budget {
+    Fixed(usize),
+    /// Scaled with the world's navigable area (`explore_budget`).
+    ByArea,
+}
+
+/// How far past the robot an exploration on an area budget plans (`ExploreConfig`).
+pub const GOAL_FIELD_MARGIN_M: f64 = 3.0;
+
+/// Exploration steps for a world: the default 1,200, or more in buildings whose navigable area
+/// needs them (about 8 steps per square metre).
+pub fn explore_budget(nav: &sim::NavGrid) -> usize {
+    (nav.free_area_m2() * 8.0).round().max(ExploreConfig::default().max_steps as f64) as usize
+}
+
+/// Explores `bags_per_world` random starts in every world of a spec list, in parallel (world
+/// index = position in `specs`); runs shorter than `min_path_m` are dropped.
+pub fn generate_spec_bags(split: Split, specs: &[(String, usize)], seed: u64, budget: Budget, min_path_m: f64, progress: &(dyn Fn(usize) + Sync)) -> Result<BagSet> {
+    let names: Vec<String> = specs.iter().map(|s| s.0.clone()).collect();
+    let worlds = load_worlds(&names)?;
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    // One task per bag: a few large buildings would otherwise keep one core busy alone.
+    let tasks: Vec<(usize, usize)> = specs.iter().enumerate().flat_map(|(w, s)| (0..s.1).map(move |b| (w, b))).collect();
+    let mut bags: Vec<Bag> = tasks
+        .par_iter()
+        .flat_map_iter(|&(wi, b)| {
+            let world = match &worlds[wi] {
+                WorldSource::Loaded(w) => w.clone(),
+                WorldSource::Procedural(s) => s.procedural_world(),
+            };
+            let nav = world.nav_grid(ROBOT_RADIUS_M);
+            let cfg = match budget {
+                Budget::Fixed(max_steps) => ExploreConfig { max_steps, ..ExploreConfig::default() },
+                Budget::ByArea => ExploreConfig { max_steps: explore_budget(&nav), goal_field_margin_m: Some(GOAL_FIELD_MARGIN_M), ..ExploreConfig::default() },
+            };
+            let out = explore_one(&world, &nav, wi as u32, b, seed, &cfg, min_path_m);
+            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+            out
+        })
+        .collect();
+    bags.sort_by_key(|b| (b.world_index, b.bag));
+    let bags_per_world = specs.iter().map(|s| s.1).max().unwrap_or(0);
+    Ok(BagSet { version: 1, split, worlds: specs.len() as u32, bags_per_world, seed, bags, maps: names, map_worlds: std::sync::Arc::new(worlds) })
 }
 
 /// The fixed episode set: `per_bag` episodes per bag, on the bag's navigable component.

@@ -24,6 +24,10 @@ pub enum PipelineError {
     /// A feature cache that was never made: a fresh clone has none (`data/cache` is not committed).
     #[error("{index}: no feature cache here; make it with `vnt data features --bags <the bags it encodes> --out {stem}`")]
     NoFeatureCache { index: String, stem: String },
+    #[error(transparent)]
+    World(#[from] sim::spec::SpecError),
+    #[error("{path}: {source}")]
+    WorldIn { path: String, source: sim::spec::SpecError },
     #[error("{0}")]
     Other(String),
 }

@@ -29,11 +29,15 @@ pub struct ExploreConfig {
     /// Heights (m) above the floor that count as obstacles in the robot's map.
     pub obstacle_min_m: f64,
     pub obstacle_max_m: f64,
+    /// Plan to a frontier only over cells up to this much further from it than the robot
+    /// (building-scale maps); `None` plans over the whole known map.
+    #[serde(default)]
+    pub goal_field_margin_m: Option<f64>,
 }
 
 impl Default for ExploreConfig {
     fn default() -> Self {
-        Self { max_steps: 1200, min_frontier_m: 0.75, goal_timeout_steps: 60, obstacle_min_m: 0.08, obstacle_max_m: 2.0 }
+        Self { max_steps: 1200, min_frontier_m: 0.75, goal_timeout_steps: 60, obstacle_min_m: 0.08, obstacle_max_m: 2.0, goal_field_margin_m: None }
     }
 }
 
@@ -111,15 +115,30 @@ impl KnownMap {
     }
 
     /// The robot's navigability belief: known-free cells clear of known obstacles.
+    /// Clearance is computed over the bounding box of the known cells (every known obstacle
+    /// lies in it, so the values there are exact); outside it, where all is unknown, it is 0.
     pub fn nav_grid(&self, radius_m: f64) -> NavGrid {
         let g = &self.cells;
-        let d = distance_transform(g.width, g.height, |i, j| *g.at(i, j) == OCCUPIED);
         let thresh = radius_m / g.resolution_m + 0.5;
         let mut free = g.like(false);
         let mut clearance_m = g.like(0.0f32);
-        for k in 0..g.data.len() {
-            free.data[k] = g.data[k] == FREE && d[k] > thresh;
-            clearance_m.data[k] = (d[k] * g.resolution_m) as f32;
+        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+        for j in 0..g.height {
+            let row = &g.data[j * g.width..(j + 1) * g.width];
+            if let (Some(a), Some(b)) = (row.iter().position(|&c| c != UNKNOWN), row.iter().rposition(|&c| c != UNKNOWN)) {
+                (x0, x1, y0, y1) = (x0.min(a), x1.max(b + 1), y0.min(j), j + 1);
+            }
+        }
+        if x0 < x1 {
+            let cw = x1 - x0;
+            let d = distance_transform(cw, y1 - y0, |i, j| *g.at(x0 + i, y0 + j) == OCCUPIED);
+            for j in y0..y1 {
+                for i in x0..x1 {
+                    let (k, dk) = (g.idx(i, j), d[(j - y0) * cw + (i - x0)]);
+                    free.data[k] = g.data[k] == FREE && dk > thresh;
+                    clearance_m.data[k] = (dk * g.resolution_m) as f32;
+                }
+            }
         }
         let component = g.like(0u32);
         NavGrid { free, clearance_m, component, component_sizes: vec![], radius_m }
@@ -214,10 +233,33 @@ pub fn explore(world: &World, nav: &NavGrid, renderer: &DepthRenderer, start: Po
     let mut blacklist: Vec<(f64, f64)> = Vec::new();
     'outer: while steps < cfg.max_steps {
         let known = map.nav_grid(nav.radius_m);
-        let from_robot = DistanceField::compute(&known, (pose.x, pose.y));
+        let clusters = map.frontiers(min_cells);
+        let res_cells = map.cells.width;
+        // Compared as stored (f32), so the choice below is the one a full field would give.
+        let candidate = |c: usize, d: f32| {
+            let (cx, cy) = map.cells.center_of((c % res_cells) as i64, (c / res_cells) as i64);
+            d as f64 >= 0.5 && !blacklist.iter().any(|b| (b.0 - cx).abs() < 0.5 && (b.1 - cy).abs() < 0.5)
+        };
+        let mut in_cluster = vec![false; map.cells.data.len()];
+        for &c in clusters.iter().flatten() {
+            in_cluster[c] = true;
+        }
+        // Cells are accepted nearest first: past the first candidate frontier cell, every
+        // cell that could beat it has its final distance.
+        let mut first: Option<f32> = None;
+        let from_robot = DistanceField::compute_until(&known, (pose.x, pose.y), |c, d| {
+            let d = d as f32;
+            if first.is_some_and(|f| d > f) {
+                return true;
+            }
+            if first.is_none() && in_cluster[c] && candidate(c, d) {
+                first = Some(d);
+            }
+            false
+        });
         // Nearest reachable frontier point over all clusters.
         let mut best: Option<(f64, usize)> = None;
-        for cluster in map.frontiers(min_cells) {
+        for cluster in clusters {
             for &c in &cluster {
                 let d = from_robot.dist_m[c] as f64;
                 if !d.is_finite() || d < 0.5 {
@@ -240,7 +282,20 @@ pub fn explore(world: &World, nav: &NavGrid, renderer: &DepthRenderer, start: Po
         };
         let (ti, tj) = ((target % map.cells.width) as i64, (target / map.cells.width) as i64);
         let goal = map.cells.center_of(ti, tj);
-        let field = DistanceField::compute(&known, goal);
+        let field = match cfg.goal_field_margin_m {
+            None => DistanceField::compute(&known, goal),
+            Some(margin) => {
+                let robot = known.free.cell_of(pose.x, pose.y);
+                let robot = known.free.in_bounds(robot.0, robot.1).then(|| known.free.idx(robot.0 as usize, robot.1 as usize));
+                let mut limit = f64::INFINITY;
+                DistanceField::compute_until(&known, goal, |c, d| {
+                    if Some(c) == robot {
+                        limit = d + margin;
+                    }
+                    d > limit
+                })
+            }
+        };
         // Plan on the robot's own map, but predict moves with the real collision model (a
         // local obstacle sensor): with the belief alone a robot whose cell the map has
         // inflated shut would see no move that helps and give up.

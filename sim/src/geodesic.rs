@@ -41,6 +41,13 @@ impl DistanceField {
     /// Fast marching from `source` (world m). The source is snapped to its cell if it lies on
     /// a navigable cell; otherwise every cell is unreachable.
     pub fn compute(nav: &NavGrid, source: (f64, f64)) -> Self {
+        Self::compute_until(nav, source, |_, _| false)
+    }
+
+    /// Fast marching that ends once `stop(cell, distance)` holds for a cell just accepted.
+    /// Cells are accepted in order of distance, so every cell nearer than the last one has its
+    /// final value; the rest keep a tentative value or infinity.
+    pub fn compute_until(nav: &NavGrid, source: (f64, f64), mut stop: impl FnMut(usize, f64) -> bool) -> Self {
         let g = &nav.free;
         let (w, h) = (g.width, g.height);
         let res = g.resolution_m;
@@ -87,6 +94,9 @@ impl DistanceField {
                 continue;
             }
             done[k] = true;
+            if stop(k, d) {
+                break;
+            }
             let (i, j) = ((k % w) as i64, (k / w) as i64);
             for (di, dj) in [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)] {
                 let (ni, nj) = (i + di, j + dj);

@@ -6,6 +6,7 @@
 //! shortest-path expert, frontier exploration runs (the spatial-context bags), and the
 //! navigation episodes with their metrics.
 
+pub mod buildings;
 pub mod camera;
 pub mod episodes;
 pub mod expert;
@@ -13,9 +14,11 @@ pub mod explore;
 pub mod geodesic;
 pub mod grid;
 pub mod mapserver;
+pub mod mapstats;
 pub mod procgen;
 pub mod render;
 pub mod rng;
+pub mod spec;
 pub mod robot;
 pub mod world;
 

@@ -16,6 +16,8 @@ use serde::{Deserialize, Serialize};
 pub enum Split {
     Train,
     Val,
+    /// Only ever evaluated: nothing is selected or tuned on it.
+    Test,
 }
 
 impl Split {
@@ -23,6 +25,7 @@ impl Split {
         match self {
             Split::Train => "train",
             Split::Val => "val",
+            Split::Test => "test",
         }
     }
 
@@ -30,14 +33,16 @@ impl Split {
         match s {
             "train" => Some(Split::Train),
             "val" => Some(Split::Val),
+            "test" => Some(Split::Test),
             _ => None,
         }
     }
 
-    fn stream(self) -> u64 {
+    pub(crate) fn stream(self) -> u64 {
         match self {
             Split::Train => 0x7472_6169_6e00,
             Split::Val => 0x7661_6c00,
+            Split::Test => 0x7465_7374_00,
         }
     }
 }

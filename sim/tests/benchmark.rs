@@ -94,3 +94,40 @@ fn bad_map_files_give_errors_that_name_the_file() {
     let e = sim::mapserver::load_world(&yaml, 2.5).expect_err("truncated").to_string();
     assert!(e.contains("missing.pgm") && e.contains("truncated"), "{e}");
 }
+
+#[test]
+fn every_training_map_loads_explores_and_rotates() {
+    let dir = shared_maps().join("train");
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .expect("../shared/maps/train")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "yaml"))
+        .map(|p| p.display().to_string())
+        .collect();
+    names.sort();
+    assert_eq!(names.len(), 10, "SOURCES.md lists ten maps: {names:?}");
+    let renderer = DepthRenderer::new(CameraConfig::default());
+    let cfg = ExploreConfig { max_steps: 120, ..ExploreConfig::default() };
+    for name in &names {
+        for spec in [name.clone(), format!("{name}@37")] {
+            let world = sim::spec::world(&spec).expect(&spec);
+            let nav = world.nav_grid(ROBOT_RADIUS_M);
+            let comp = nav.largest_component().unwrap_or_else(|| panic!("{spec}: no navigable space"));
+            assert!(nav.component_sizes[comp as usize] as f64 * world.resolution_m().powi(2) > 50.0, "{spec}: tiny free area");
+            let s = sim::episodes::random_free_point(&nav, comp, &mut Rng::new(3)).expect("start");
+            let run = explore(&world, &nav, &renderer, Pose2::new(s.0, s.1, 0.0), &cfg);
+            assert!(run.path_length_m > 3.0, "{spec}: explored {} m", run.path_length_m);
+            assert!(run.coverage > 0.0 && run.poses.iter().all(|p| nav.is_free(p.x, p.y)), "{spec}: left free space");
+        }
+    }
+}
+
+#[test]
+fn a_map_with_a_bad_field_is_named_in_the_error() {
+    let dir = std::env::temp_dir().join(format!("vnt-badspec-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let yaml = dir.join("bad.yaml");
+    std::fs::write(&yaml, "image: m.pgm\nresolution: zero\norigin: [0,0,0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n").expect("write");
+    let e = sim::spec::world(&format!("{}@10", yaml.display())).expect_err("bad resolution").to_string();
+    assert!(e.contains("bad.yaml") && e.contains("resolution"), "{e}");
+}

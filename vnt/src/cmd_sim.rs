@@ -37,15 +37,48 @@ pub enum SimCmd {
     },
     /// Runs frontier explorations and writes the bags.
     Explore {
+        /// Split of the procedural worlds: train, val or test.
         #[arg(long, default_value = "val")]
         split: String,
+        /// Procedural worlds (0 with --maps: the maps alone).
         #[arg(long, default_value_t = 50)]
         worlds: u32,
         #[arg(long, default_value_t = 5)]
         bags: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// rooms (generator 1, the 10-20 m room plans) or buildings (generator 2, 10-90 m).
+        /// Buildings and maps explore with a budget scaled to their area.
+        #[arg(long, default_value = "rooms")]
+        generator: String,
+        /// Also explore every map_server .yaml in this directory (after the procedural worlds).
         #[arg(long)]
+        maps: Option<PathBuf>,
+        /// Explorations per map (default: --bags).
+        #[arg(long)]
+        map_bags: Option<usize>,
+        /// Each map also at this many rotations (evenly spaced, offset by the map's name).
+        #[arg(long, default_value_t = 0)]
+        map_rotations: usize,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Floor-plan statistics of the generators against real maps (`sim::mapstats`): extent,
+    /// free fraction, widths along the medial ridge, path detours, wall angles; a Markdown
+    /// table and JSON.
+    Stats {
+        /// Worlds per generator (rooms and buildings, from the split's stream).
+        #[arg(long, default_value_t = 30)]
+        worlds: u32,
+        #[arg(long, default_value = "train")]
+        split: String,
+        /// Directories of map_server maps, one row per map.
+        #[arg(long, default_values = ["../shared/maps/train", "../shared/maps"])]
+        maps: Vec<PathBuf>,
+        /// Path pairs per world for the detour statistic.
+        #[arg(long, default_value_t = 200)]
+        pairs: usize,
+        #[arg(long, default_value = "report/generator-stats.md")]
         out: PathBuf,
     },
     /// Samples the fixed episode set from a bag file.
@@ -114,13 +147,75 @@ pub fn run(cmd: SimCmd) -> anyhow::Result<()> {
             depth_png(&d, 8.0).save(&out).with_context(|| format!("writing {}", out.display()))?;
             println!("{}", serde_json::json!({"world": w.name, "x": px, "y": py, "heading": heading, "out": out}));
         }
-        SimCmd::Explore { split, worlds, bags, seed, out } => {
-            let split = Split::parse(&split).context("--split must be train or val")?;
-            let pb = bar(worlds as u64, "explore");
-            let set = generate_bags(split, worlds, bags, seed, &|n| pb.set_position(n as u64));
-            pb.finish();
+        SimCmd::Explore { split, worlds, bags, seed, generator, maps, map_bags, map_rotations, out } => {
+            let split = Split::parse(&split).context("--split must be train, val or test")?;
+            let set = if generator == "rooms" && maps.is_none() {
+                let pb = bar(worlds as u64, "explore");
+                let set = generate_bags(split, worlds, bags, seed, &|n| pb.set_position(n as u64));
+                pb.finish();
+                set
+            } else {
+                let prefix = match generator.as_str() {
+                    "rooms" => "",
+                    "buildings" => "buildings:",
+                    other => anyhow::bail!("--generator {other}: expected rooms or buildings"),
+                };
+                let mut specs: Vec<(String, usize)> = (0..worlds).map(|i| (format!("{prefix}{}:{i}", split.name()), bags)).collect();
+                if let Some(dir) = &maps {
+                    for m in pipeline::bags::map_specs(dir, map_rotations)? {
+                        specs.push((m, map_bags.unwrap_or(bags)));
+                    }
+                }
+                let total: usize = specs.iter().map(|s| s.1).sum();
+                let pb = bar(total as u64, "explore");
+                let set = pipeline::bags::generate_spec_bags(split, &specs, seed, pipeline::bags::Budget::ByArea, pipeline::bags::MIN_BAG_PATH_M, &|n| pb.set_position(n as u64))?;
+                pb.finish();
+                set
+            };
             set.save(&out)?;
             println!("{}", serde_json::to_string_pretty(&stats(&set, None))?);
+        }
+        SimCmd::Stats { worlds, split, maps, pairs, out } => {
+            use rayon::prelude::*;
+            use sim::mapstats::{map_stats, mean, table_markdown};
+            let split = Split::parse(&split).context("--split must be train, val or test")?;
+            let mut rows = Vec::new();
+            let mut all = Vec::new();
+            for (label, prefix) in [("rooms (generator 1)", ""), ("buildings (generator 2)", "buildings:")] {
+                let specs: Vec<String> = (0..worlds).map(|i| format!("{prefix}{}:{i}", split.name())).collect();
+                let stats: Vec<sim::mapstats::MapStats> = specs.par_iter().filter_map(|s| sim::spec::world(s).ok().and_then(|w| map_stats(&w, pairs, 1))).collect();
+                let extent = stats.iter().map(|s| s.extent_m).fold((f64::INFINITY, 0.0f64), |(a, b), e| (a.min(e), b.max(e)));
+                if let Some(m) = mean(label, &stats) {
+                    rows.push((format!("{label}, mean of {} {} worlds (extent {:.0}-{:.0} m)", stats.len(), split.name(), extent.0, extent.1), m));
+                }
+                all.extend(stats);
+            }
+            for dir in &maps {
+                let specs = pipeline::bags::map_specs(dir, 0)?;
+                let stats: Vec<(String, sim::mapstats::MapStats)> = specs
+                    .par_iter()
+                    .map(|s| -> anyhow::Result<_> {
+                        let w = sim::spec::world(s)?;
+                        let st = map_stats(&w, pairs, 1).with_context(|| format!("{s}: no navigable space"))?;
+                        Ok((format!("`{}` ({})", w.name, dir.display()), st))
+                    })
+                    .collect::<anyhow::Result<_>>()?;
+                all.extend(stats.iter().map(|s| s.1.clone()));
+                rows.extend(stats);
+            }
+            let md = format!(
+                "# Floor-plan statistics: generators against real maps\n\nMade by `vnt sim stats --worlds {worlds} --split {} --pairs {pairs}`; `sim::mapstats` says how each column is measured (largest navigable component, robot radius {} m). `../shared/maps` (office, Willow Garage) is the real-map validation set: its rows are reported, never tuned on.\n\n{}",
+                split.name(),
+                ROBOT_RADIUS_M,
+                table_markdown(&rows)
+            );
+            if let Some(p) = out.parent() {
+                std::fs::create_dir_all(p).with_context(|| format!("creating {}", p.display()))?;
+            }
+            std::fs::write(&out, &md).with_context(|| format!("writing {}", out.display()))?;
+            let json = out.with_extension("json");
+            std::fs::write(&json, serde_json::to_string_pretty(&all)?).with_context(|| format!("writing {}", json.display()))?;
+            print!("{md}");
         }
         SimCmd::Episodes { bags, per_bag, seed, out, stats: stats_out } => {
             let set = BagSet::load(&bags)?;

@@ -132,15 +132,7 @@ pub fn bar(len: u64, what: &str) -> indicatif::ProgressBar {
     b
 }
 
-/// Parses `train:3` / `val:12` into a procedural world.
+/// A world from its spec (`sim::spec`: `val:3`, `buildings:train:12`, `map.yaml@30`).
 pub fn parse_world(spec: &str) -> anyhow::Result<sim::World> {
-    if let Some((split, idx)) = spec.split_once(':') {
-        let split = sim::procgen::Split::parse(split).ok_or_else(|| anyhow::anyhow!("world `{spec}`: split must be train or val"))?;
-        let idx: u32 = idx.parse().map_err(|_| anyhow::anyhow!("world `{spec}`: bad index"))?;
-        return Ok(sim::procgen::generate(split, idx, &sim::procgen::ProcgenConfig::default()));
-    }
-    if spec.ends_with(".yaml") {
-        return Ok(sim::mapserver::load_world(std::path::Path::new(spec), 2.5)?);
-    }
-    anyhow::bail!("world `{spec}`: expected train:N, val:N or a map_server .yaml")
+    Ok(sim::spec::world(spec)?)
 }
