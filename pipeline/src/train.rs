@@ -49,6 +49,11 @@ pub struct TrainConfig {
     /// loss weighted by its share of the batch. 1 runs the whole batch as one graph.
     #[serde(default = "default_workers")]
     pub workers: usize,
+    /// A context with more keyframes than this trains on a random subset of this many (in
+    /// exploration order), which bounds a step's cost on building-scale explorations; 0 keeps
+    /// them all.
+    #[serde(default)]
+    pub max_keyframes: usize,
 }
 
 fn default_aux_weight() -> f64 {
@@ -77,6 +82,7 @@ impl Default for TrainConfig {
             init: None,
             keep_every: 0,
             workers: 1,
+            max_keyframes: 0,
         }
     }
 }
@@ -227,7 +233,8 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
     let q = cfg.queries_per_context;
     let h = samples.horizon;
     let picks: Vec<usize> = (0..b).map(|_| rng.below(samples.goals.len())).collect();
-    let n = picks.iter().map(|&g| cache.index.bags[samples.goals[g].bag].1).max().unwrap_or(1).max(1);
+    let cap = |count: usize| if cfg.max_keyframes > 0 { count.min(cfg.max_keyframes) } else { count };
+    let n = picks.iter().map(|&g| cap(cache.index.bags[samples.goals[g].bag].1)).max().unwrap_or(1).max(1);
     let per = cache.index.tokens * cache.index.dim;
     let mut hb = HostBatch {
         b,
@@ -256,9 +263,21 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
         let gamma = if cfg.rotate_world { rng.range(0.0, std::f64::consts::TAU) } else { 0.0 };
         let (cg, sg) = (gamma.cos(), gamma.sin());
         let rot = |x: f64, y: f64| (cg * x - sg * y, sg * x + cg * y);
-        for j in 0..count {
+        let kept: Vec<usize> = if cap(count) < count {
+            let mut all: Vec<usize> = (0..count).collect();
+            for i in 0..cap(count) {
+                let r = i + rng.below(count - i);
+                all.swap(i, r);
+            }
+            let mut some = all[..cap(count)].to_vec();
+            some.sort_unstable();
+            some
+        } else {
+            (0..count).collect()
+        };
+        for (slot, &j) in kept.iter().enumerate() {
             let e = first + j;
-            let k = bi * n + j;
+            let k = bi * n + slot;
             hb.tokens[k * per..(k + 1) * per].copy_from_slice(cache.entry(e));
             let p = cache.index.poses[e];
             let (x, y) = (p[0] as f64 + noise(&mut rng, cfg.pose_noise_m), p[1] as f64 + noise(&mut rng, cfg.pose_noise_m));

@@ -261,3 +261,31 @@ fn a_diverging_run_stops_before_its_nan_update_and_keeps_its_last_checkpoint() {
     assert_eq!(std::fs::read(dir.join("model.bpk")).expect("model"), good, "the last good checkpoint was overwritten");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn long_contexts_train_on_an_ordered_subset_of_their_own_keyframes() {
+    let bags = tests::small_bags(2);
+    let cache = build_cache(&bags, &encoder(), false, &|_| {}).expect("cache");
+    let samples = generate_samples(&bags, &SampleConfig { goals_per_bag: 3, ..Default::default() }, 1, &|_| {});
+    let shortest = cache.index.bags.iter().map(|b| b.1).min().expect("bags");
+    let cap = shortest / 2;
+    assert!(cap >= 2, "bags too short for the check: {shortest} keyframes");
+    let cfg = TrainConfig { contexts_per_batch: 4, queries_per_context: 4, max_keyframes: cap, ..Default::default() };
+    let hb = pipeline::train::make_batch(&cfg, &samples, &cache, 3);
+    assert_eq!(hb.n, cap, "every context is longer than the cap");
+    let per = cache.index.tokens * cache.index.dim;
+    for bi in 0..hb.b {
+        let slots: Vec<usize> = (0..hb.n).map(|j| bi * hb.n + j).filter(|&k| !hb.pad[k]).collect();
+        assert_eq!(slots.len(), cap);
+        let order: Vec<usize> = slots.iter().map(|&k| hb.order[k] as usize).collect();
+        assert!(order.windows(2).all(|w| w[0] < w[1]), "kept in exploration order: {order:?}");
+        // Each slot holds its keyframe's own features, from one bag for the whole context.
+        let owner = (0..cache.index.bags.len()).find(|&b| {
+            let (first, count) = cache.index.bags[b];
+            order.iter().zip(&slots).all(|(&j, &k)| j < count && cache.entry(first + j) == &hb.tokens[k * per..(k + 1) * per])
+        });
+        assert!(owner.is_some(), "context {bi}: slots are not one bag's keyframes {order:?}");
+    }
+    let full = pipeline::train::make_batch(&TrainConfig { max_keyframes: 0, ..cfg }, &samples, &cache, 3);
+    assert!(full.n > cap);
+}

@@ -51,6 +51,12 @@ pub enum SimCmd {
         /// Buildings and maps explore with a budget scaled to their area.
         #[arg(long, default_value = "rooms")]
         generator: String,
+        /// Also this many buildings (generator 2) of the split, after the --worlds ones.
+        #[arg(long, default_value_t = 0)]
+        buildings: u32,
+        /// Explorations per extra building (default: --bags).
+        #[arg(long)]
+        building_bags: Option<usize>,
         /// Also explore every map_server .yaml in this directory (after the procedural worlds).
         #[arg(long)]
         maps: Option<PathBuf>,
@@ -147,9 +153,9 @@ pub fn run(cmd: SimCmd) -> anyhow::Result<()> {
             depth_png(&d, 8.0).save(&out).with_context(|| format!("writing {}", out.display()))?;
             println!("{}", serde_json::json!({"world": w.name, "x": px, "y": py, "heading": heading, "out": out}));
         }
-        SimCmd::Explore { split, worlds, bags, seed, generator, maps, map_bags, map_rotations, out } => {
+        SimCmd::Explore { split, worlds, bags, seed, generator, buildings, building_bags, maps, map_bags, map_rotations, out } => {
             let split = Split::parse(&split).context("--split must be train, val or test")?;
-            let set = if generator == "rooms" && maps.is_none() {
+            let set = if generator == "rooms" && maps.is_none() && buildings == 0 {
                 let pb = bar(worlds as u64, "explore");
                 let set = generate_bags(split, worlds, bags, seed, &|n| pb.set_position(n as u64));
                 pb.finish();
@@ -161,6 +167,7 @@ pub fn run(cmd: SimCmd) -> anyhow::Result<()> {
                     other => anyhow::bail!("--generator {other}: expected rooms or buildings"),
                 };
                 let mut specs: Vec<(String, usize)> = (0..worlds).map(|i| (format!("{prefix}{}:{i}", split.name()), bags)).collect();
+                specs.extend((0..buildings).map(|i| (format!("buildings:{}:{i}", split.name()), building_bags.unwrap_or(bags))));
                 if let Some(dir) = &maps {
                     for m in pipeline::bags::map_specs(dir, map_rotations)? {
                         specs.push((m, map_bags.unwrap_or(bags)));

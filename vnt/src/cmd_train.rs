@@ -75,6 +75,9 @@ pub struct TrainArgs {
     /// session 13 did.
     #[arg(long, default_value_t = 0)]
     pub workers: usize,
+    /// Train a context with more keyframes on a random subset of this many (0: all of them).
+    #[arg(long, default_value_t = 0)]
+    pub max_keyframes: usize,
 }
 
 pub fn device(name: &str) -> anyhow::Result<models::burn::tensor::Device> {
@@ -132,6 +135,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         init: a.init.clone(),
         keep_every: a.keep_every,
         workers: if a.workers == 0 { rayon::current_num_threads() } else { a.workers },
+        max_keyframes: a.max_keyframes,
         ..Default::default()
     };
     let dev = device(&a.backend)?.autodiff();
