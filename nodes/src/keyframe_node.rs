@@ -82,8 +82,8 @@ mod tests {
     use super::*;
     use crate::sim_camera::SimCamera;
 
-    fn val_bags() -> pipeline::bags::BagSet {
-        pipeline::bags::BagSet::load(&std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("../data/val_bags_v1.json")).expect("val bags")
+    fn val_bags() -> sim::bags::BagSet {
+        sim::bags::BagSet::load(&std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("../data/val_bags_v1.json")).expect("val bags")
     }
 
     /// Streaming the frames of a recorded exploration through the node's stage keeps exactly

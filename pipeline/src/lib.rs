@@ -4,7 +4,8 @@
 //! cache, training samples, the imitation training loop and closed-loop evaluation. Every
 //! stage is deterministic from its seed and writes plain files under a data directory.
 
-pub mod bags;
+/// The bag and episode files live in `sim` (the stack reads them too).
+pub use sim::bags;
 pub mod cache;
 pub mod dagger;
 pub mod eval;
@@ -25,9 +26,7 @@ pub enum PipelineError {
     #[error("{index}: no feature cache here; make it with `vnt data features --bags <the bags it encodes> --out {stem}`")]
     NoFeatureCache { index: String, stem: String },
     #[error(transparent)]
-    World(#[from] sim::spec::SpecError),
-    #[error("{path}: {source}")]
-    WorldIn { path: String, source: sim::spec::SpecError },
+    Bags(#[from] sim::bags::BagsError),
     #[error("{0}")]
     Other(String),
 }

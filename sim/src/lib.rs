@@ -6,6 +6,7 @@
 //! shortest-path expert, frontier exploration runs (the spatial-context bags), and the
 //! navigation episodes with their metrics.
 
+pub mod bags;
 pub mod buildings;
 pub mod camera;
 pub mod episodes;

@@ -186,7 +186,8 @@ pub struct EvalArgs {
     /// bags are built there by frontier exploration, then keyframes, features, episodes.
     #[arg(long)]
     pub maps: Option<PathBuf>,
-    /// With --maps: explorations per map, their step budget, and episodes per exploration.
+    /// With --maps: explorations per map, their step budget (0: scaled with the map's area,
+    /// about 8 steps per square metre), and episodes per exploration.
     #[arg(long, default_value_t = 2)]
     pub map_bags: usize,
     #[arg(long, default_value_t = 3000)]
@@ -327,7 +328,8 @@ fn map_benchmark(a: &EvalArgs, dir: &std::path::Path, encode: bool, dev: &models
     maps.sort();
     anyhow::ensure!(!maps.is_empty(), "--maps {}: no .yaml map there", dir.display());
     eprintln!("exploring {} maps ({} runs each, {} steps at most)", maps.len(), a.map_bags, a.map_explore_steps);
-    let mut bags = pipeline::bags::generate_map_bags(&maps, a.map_bags, 7, a.map_explore_steps)?;
+    let budget = if a.map_explore_steps == 0 { pipeline::bags::Budget::ByArea } else { pipeline::bags::Budget::Fixed(a.map_explore_steps) };
+    let mut bags = pipeline::bags::generate_map_bags(&maps, a.map_bags, 7, budget)?;
     pipeline::cache::select_keyframes(&mut bags, &perception::KeyframeConfig::default());
     let cache = match encode {
         true => Some(pipeline::cache::build_cache(&bags, &models::encoder::PatchEncoder::load(&a.encoder, dev.clone())?, false, &|_| {})?),

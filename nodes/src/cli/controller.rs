@@ -104,8 +104,8 @@ fn command(publisher: &mut Publisher<ActionChunk>, cmd: &ActionChunk, sub: &Subs
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
-    let bags = pipeline::bags::BagSet::load(&a.bags)?;
-    let eps = pipeline::bags::EpisodeSet::load(&a.episodes)?;
+    let bags = sim::bags::BagSet::load(&a.bags)?;
+    let eps = sim::bags::EpisodeSet::load(&a.episodes)?;
     let bag = bags.bags.get(a.bag).with_context(|| format!("{}: no bag {}", a.bags.display(), a.bag))?;
     let once: Vec<&sim::Episode> = eps.episodes.iter().filter(|e| e.bag == a.bag).take(a.limit).collect();
     let episodes: Vec<&sim::Episode> = (0..a.repeat.max(1)).flat_map(|_| once.iter().copied()).collect();

@@ -77,7 +77,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let world = crate::load_world(&a.world)?;
     let playback: Vec<sim::Pose2> = match &a.bags {
         Some(path) => {
-            let set = pipeline::bags::BagSet::load(path)?;
+            let set = sim::bags::BagSet::load(path)?;
             let bag = set.bags.get(a.bag).with_context(|| format!("{}: no bag {} (it has {})", path.display(), a.bag, set.bags.len()))?;
             if bag.world != world.name {
                 anyhow::bail!("{}: bag {} was recorded in world {}, not {} (--world {})", path.display(), a.bag, bag.world, world.name, a.world);

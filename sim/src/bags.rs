@@ -1,15 +1,51 @@
-//! Exploration bags for a split, and the fixed validation episode set.
+//! Exploration bags and episode sets: the files a benchmark run and a stack both read, and
+//! the frontier explorations and episode sampling that make them.
 
-use crate::{read_json, write_json, PipelineError, Result};
+use crate::episodes::{random_free_point, sample_episode};
+use crate::explore::{explore, ExploreConfig};
+use crate::procgen::{generate, ProcgenConfig, Split};
+use crate::rng::Rng;
+use crate::spec::{SpecError, WorldSpec};
+use crate::{CameraConfig, DepthRenderer, Episode, Pose2, World, ROBOT_RADIUS_M};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use sim::episodes::{random_free_point, sample_episode};
-use sim::explore::{explore, ExploreConfig};
-use sim::procgen::{generate, ProcgenConfig, Split};
-use sim::rng::Rng;
-use sim::spec::WorldSpec;
-use sim::{CameraConfig, DepthRenderer, Episode, Pose2, World, ROBOT_RADIUS_M};
 use std::path::Path;
+
+#[derive(Debug, thiserror::Error)]
+pub enum BagsError {
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("{path}: {source}")]
+    Json { path: String, source: serde_json::Error },
+    #[error("{path}: {msg}")]
+    Format { path: String, msg: String },
+    #[error(transparent)]
+    World(#[from] SpecError),
+    #[error("{path}: {source}")]
+    WorldIn { path: String, source: SpecError },
+}
+
+pub type Result<T> = std::result::Result<T, BagsError>;
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> BagsError + '_ {
+    move |source| BagsError::Io { path: path.display().to_string(), source }
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let s = std::fs::read_to_string(path).map_err(io_err(path))?;
+    serde_json::from_str(&s).map_err(|source| BagsError::Json { path: path.display().to_string(), source })
+}
+
+/// Writes through a temporary file and a rename, so a crash never leaves half a file.
+fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<()> {
+    if let Some(p) = path.parent() {
+        std::fs::create_dir_all(p).map_err(io_err(p))?;
+    }
+    let tmp = path.with_extension("tmp");
+    let s = serde_json::to_string(v).map_err(|source| BagsError::Json { path: path.display().to_string(), source })?;
+    std::fs::write(&tmp, s).map_err(io_err(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io_err(path))
+}
 
 /// One exploration run, stored as its camera poses (frames re-render deterministically).
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -71,7 +107,7 @@ impl BagSet {
     pub fn load(path: &Path) -> Result<Self> {
         let mut set: Self = read_json(path)?;
         set.map_worlds = std::sync::Arc::new(load_worlds(&set.maps).map_err(|e| match e {
-            PipelineError::World(source) => PipelineError::WorldIn { path: path.display().to_string(), source },
+            BagsError::World(source) => BagsError::WorldIn { path: path.display().to_string(), source },
             other => other,
         })?);
         Ok(set)
@@ -91,7 +127,7 @@ impl BagSet {
 
     /// Runs `f(world, nav, rng, bag indices)` for every world that has bags, in parallel, and
     /// concatenates the results in world order. Each world gets its own RNG stream.
-    pub fn par_map_worlds<T: Send>(&self, seed: u64, f: impl Fn(&World, &sim::NavGrid, &mut Rng, &[usize]) -> Vec<T> + Sync) -> Vec<T> {
+    pub fn par_map_worlds<T: Send>(&self, seed: u64, f: impl Fn(&World, &crate::NavGrid, &mut Rng, &[usize]) -> Vec<T> + Sync) -> Vec<T> {
         self.by_world()
             .par_iter()
             .enumerate()
@@ -137,7 +173,7 @@ fn explore_world(world: &World, wi: u32, n: usize, seed: u64, cfg: &ExploreConfi
 }
 
 /// Bag `b` of a spec world, from a start drawn on its own stream (`seed`, world, bag).
-fn explore_one(world: &World, nav: &sim::NavGrid, wi: u32, b: usize, seed: u64, cfg: &ExploreConfig, min_path_m: f64) -> Option<Bag> {
+fn explore_one(world: &World, nav: &crate::NavGrid, wi: u32, b: usize, seed: u64, cfg: &ExploreConfig, min_path_m: f64) -> Option<Bag> {
     let renderer = DepthRenderer::new(CameraConfig::default());
     let comp = nav.largest_component()?;
     let mut rng = Rng::derive(Rng::derive(seed, wi as u64).next_u64(), b as u64);
@@ -147,7 +183,7 @@ fn explore_one(world: &World, nav: &sim::NavGrid, wi: u32, b: usize, seed: u64, 
 }
 
 #[allow(clippy::too_many_arguments)]
-fn run_bag(world: &World, nav: &sim::NavGrid, renderer: &DepthRenderer, wi: u32, b: usize, start: Pose2, cfg: &ExploreConfig, min_path_m: f64) -> Option<Bag> {
+fn run_bag(world: &World, nav: &crate::NavGrid, renderer: &DepthRenderer, wi: u32, b: usize, start: Pose2, cfg: &ExploreConfig, min_path_m: f64) -> Option<Bag> {
     let run = explore(world, nav, renderer, start, cfg);
     (run.path_length_m >= min_path_m).then(|| Bag {
         world: world.name.clone(),
@@ -177,10 +213,16 @@ pub fn generate_bags(split: Split, worlds: u32, bags_per_world: usize, seed: u64
 }
 
 /// Frontier explorations of real map_server maps (world index = position in `maps`).
-pub fn generate_map_bags(maps: &[String], bags_per_world: usize, seed: u64, max_steps: usize) -> Result<BagSet> {
-    let worlds: Vec<World> = maps.iter().map(|m| sim::spec::world(m)).collect::<std::result::Result<_, _>>()?;
-    let cfg = ExploreConfig { max_steps, ..ExploreConfig::default() };
-    let mut bags: Vec<Bag> = worlds.par_iter().enumerate().flat_map_iter(|(wi, w)| explore_world(w, wi as u32, bags_per_world, seed, &cfg, 0.0)).collect();
+pub fn generate_map_bags(maps: &[String], bags_per_world: usize, seed: u64, budget: Budget) -> Result<BagSet> {
+    let worlds: Vec<World> = maps.iter().map(|m| crate::spec::world(m)).collect::<std::result::Result<_, _>>()?;
+    let mut bags: Vec<Bag> = worlds
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(wi, w)| {
+            let cfg = budget.config(&w.nav_grid(ROBOT_RADIUS_M));
+            explore_world(w, wi as u32, bags_per_world, seed, &cfg, 0.0)
+        })
+        .collect();
     bags.sort_by_key(|b| (b.world_index, b.bag));
     let map_worlds = worlds.into_iter().map(WorldSource::Loaded).collect();
     Ok(BagSet { version: 1, split: Split::Val, worlds: maps.len() as u32, bags_per_world, seed, bags, maps: maps.to_vec(), map_worlds: std::sync::Arc::new(map_worlds) })
@@ -190,14 +232,14 @@ pub fn generate_map_bags(maps: &[String], bags_per_world: usize, seed: u64, max_
 /// evenly spaced from an offset drawn from the map's name (`map.yaml@DEG`).
 pub fn map_specs(dir: &Path, rotations: usize) -> Result<Vec<String>> {
     let mut maps: Vec<String> = std::fs::read_dir(dir)
-        .map_err(crate::io_err(dir))?
+        .map_err(io_err(dir))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "yaml"))
         .map(|p| p.display().to_string())
         .collect();
     maps.sort();
     if maps.is_empty() {
-        return Err(PipelineError::Format { path: dir.display().to_string(), msg: "no map_server .yaml here".into() });
+        return Err(BagsError::Format { path: dir.display().to_string(), msg: "no map_server .yaml here".into() });
     }
     let mut out = Vec::new();
     for m in maps {
@@ -219,12 +261,22 @@ pub enum Budget {
     ByArea,
 }
 
+impl Budget {
+    /// The exploration settings of this budget in a world.
+    pub fn config(self, nav: &crate::NavGrid) -> ExploreConfig {
+        match self {
+            Budget::Fixed(max_steps) => ExploreConfig { max_steps, ..ExploreConfig::default() },
+            Budget::ByArea => ExploreConfig { max_steps: explore_budget(nav), goal_field_margin_m: Some(GOAL_FIELD_MARGIN_M), ..ExploreConfig::default() },
+        }
+    }
+}
+
 /// How far past the robot an exploration on an area budget plans (`ExploreConfig`).
 pub const GOAL_FIELD_MARGIN_M: f64 = 3.0;
 
 /// Exploration steps for a world: the default 1,200, or more in buildings whose navigable area
 /// needs them (about 8 steps per square metre).
-pub fn explore_budget(nav: &sim::NavGrid) -> usize {
+pub fn explore_budget(nav: &crate::NavGrid) -> usize {
     (nav.free_area_m2() * 8.0).round().max(ExploreConfig::default().max_steps as f64) as usize
 }
 
@@ -244,10 +296,7 @@ pub fn generate_spec_bags(split: Split, specs: &[(String, usize)], seed: u64, bu
                 WorldSource::Procedural(s) => s.procedural_world(),
             };
             let nav = world.nav_grid(ROBOT_RADIUS_M);
-            let cfg = match budget {
-                Budget::Fixed(max_steps) => ExploreConfig { max_steps, ..ExploreConfig::default() },
-                Budget::ByArea => ExploreConfig { max_steps: explore_budget(&nav), goal_field_margin_m: Some(GOAL_FIELD_MARGIN_M), ..ExploreConfig::default() },
-            };
+            let cfg = budget.config(&nav);
             let out = explore_one(&world, &nav, wi as u32, b, seed, &cfg, min_path_m);
             progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
             out
@@ -317,10 +366,10 @@ pub fn stats(bags: &BagSet, eps: Option<&EpisodeSet>) -> SetStats {
     let kf: usize = bags.bags.iter().map(|b| b.keyframes.len()).sum();
     let mut groups = vec![];
     if let Some(e) = eps {
-        for (name, lo, hi) in sim::episodes::KAPPA_GROUPS {
+        for (name, lo, hi) in crate::episodes::KAPPA_GROUPS {
             groups.push((name.to_string(), e.episodes.iter().filter(|x| x.kappa() >= lo && x.kappa() < hi).count()));
         }
-        for (name, lo, hi) in sim::episodes::DIST_GROUPS {
+        for (name, lo, hi) in crate::episodes::DIST_GROUPS {
             groups.push((name.to_string(), e.episodes.iter().filter(|x| x.geodesic_m >= lo && x.geodesic_m < hi).count()));
         }
     }
