@@ -57,11 +57,53 @@ pub struct ExplorationRun {
 /// The robot's occupancy map.
 pub struct KnownMap {
     pub cells: Grid<u8>,
+    /// Box `[x0, y0, x1, y1)` of the cells `integrate` changed since the last `update_nav`.
+    dirty: Option<[usize; 4]>,
+    /// Navigability as of the last `update_nav`.
+    free: Option<Grid<bool>>,
 }
 
 impl KnownMap {
     pub fn new(world: &World) -> Self {
-        Self { cells: world.height_m.like(UNKNOWN) }
+        Self { cells: world.height_m.like(UNKNOWN), dirty: None, free: None }
+    }
+
+    fn set(&mut self, i: usize, j: usize, v: u8) {
+        let c = self.cells.at_mut(i, j);
+        if *c != v {
+            *c = v;
+            self.dirty = Some(match self.dirty {
+                None => [i, j, i + 1, j + 1],
+                Some([x0, y0, x1, y1]) => [x0.min(i), y0.min(j), x1.max(i + 1), y1.max(j + 1)],
+            });
+        }
+    }
+
+    /// The navigability belief of `nav_grid` (without clearances), brought up to date where
+    /// `integrate` changed cells: a cell's navigability depends only on the cells within the
+    /// robot's radius of it, so only those near a change are recomputed, each from a distance
+    /// transform over a window that holds every obstacle that close.
+    pub fn update_nav(&mut self, radius_m: f64) -> NavGrid {
+        let g = &self.cells;
+        let thresh = radius_m / g.resolution_m + 0.5;
+        let reach = thresh.ceil() as usize + 1;
+        let mut free = self.free.take().unwrap_or_else(|| g.like(false));
+        if let Some([x0, y0, x1, y1]) = self.dirty.take() {
+            let grow = |a: usize, b: usize, n: usize, by: usize| (a.saturating_sub(by), (b + by).min(n));
+            let ((ux0, ux1), (uy0, uy1)) = (grow(x0, x1, g.width, reach), grow(y0, y1, g.height, reach));
+            let ((wx0, wx1), (wy0, wy1)) = (grow(ux0, ux1, g.width, reach), grow(uy0, uy1, g.height, reach));
+            let ww = wx1 - wx0;
+            let d = distance_transform(ww, wy1 - wy0, |i, j| *g.at(wx0 + i, wy0 + j) == OCCUPIED);
+            for j in uy0..uy1 {
+                for i in ux0..ux1 {
+                    let k = g.idx(i, j);
+                    free.data[k] = g.data[k] == FREE && d[(j - wy0) * ww + (i - wx0)] > thresh;
+                }
+            }
+        }
+        let nav = NavGrid { free: free.clone(), clearance_m: g.like(0.0f32), component: g.like(0u32), component_sizes: vec![], radius_m };
+        self.free = Some(free);
+        nav
     }
 
     /// Integrates one depth frame taken at `pose`.
@@ -94,7 +136,7 @@ impl KnownMap {
                     let (px, py) = (pose.x + (z + beyond) * dx, pose.y + (z + beyond) * dy);
                     let (i, j) = self.cells.cell_of(px, py);
                     if self.cells.in_bounds(i, j) {
-                        *self.cells.at_mut(i as usize, j as usize) = OCCUPIED;
+                        self.set(i as usize, j as usize, OCCUPIED);
                     }
                 }
             }
@@ -104,11 +146,8 @@ impl KnownMap {
                 let r = t as f64 * res * 0.5;
                 let (px, py) = (pose.x + r * dx / norm, pose.y + r * dy / norm);
                 let (i, j) = self.cells.cell_of(px, py);
-                if self.cells.in_bounds(i, j) {
-                    let cell = self.cells.at_mut(i as usize, j as usize);
-                    if *cell == UNKNOWN {
-                        *cell = FREE;
-                    }
+                if self.cells.in_bounds(i, j) && *self.cells.at(i as usize, j as usize) == UNKNOWN {
+                    self.set(i as usize, j as usize, FREE);
                 }
             }
         }
@@ -232,7 +271,7 @@ pub fn explore(world: &World, nav: &NavGrid, renderer: &DepthRenderer, start: Po
     let min_cells = (cfg.min_frontier_m / res).ceil() as usize;
     let mut blacklist: Vec<(f64, f64)> = Vec::new();
     'outer: while steps < cfg.max_steps {
-        let known = map.nav_grid(nav.radius_m);
+        let known = map.update_nav(nav.radius_m);
         let clusters = map.frontiers(min_cells);
         let res_cells = map.cells.width;
         // Compared as stored (f32), so the choice below is the one a full field would give.
@@ -350,5 +389,34 @@ pub fn coverage(nav: &NavGrid, map: &KnownMap, start: Pose2) -> f64 {
         0.0
     } else {
         seen as f64 / total as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::procgen::{generate, ProcgenConfig, Split};
+    use crate::{CameraConfig, ROBOT_RADIUS_M};
+
+    #[test]
+    fn the_incremental_belief_matches_a_full_recompute_frame_by_frame() {
+        let world = generate(Split::Val, 4, &ProcgenConfig::default());
+        let nav = world.nav_grid(ROBOT_RADIUS_M);
+        let renderer = DepthRenderer::new(CameraConfig::default());
+        let comp = nav.largest_component().expect("navigable");
+        let mut rng = crate::rng::Rng::new(2);
+        let mut map = KnownMap::new(&world);
+        let cfg = ExploreConfig::default();
+        for k in 0..25 {
+            let p = crate::episodes::random_free_point(&nav, comp, &mut rng).expect("point");
+            let pose = Pose2::new(p.0, p.1, rng.range(-3.1, 3.1));
+            map.integrate(&renderer, &renderer.render(&world, pose.x, pose.y, pose.heading, None), pose, &cfg);
+            if k % 3 == 0 {
+                assert_eq!(map.update_nav(ROBOT_RADIUS_M).free, map.nav_grid(ROBOT_RADIUS_M).free, "after frame {k}");
+            }
+        }
+        let free = map.update_nav(ROBOT_RADIUS_M).free;
+        assert!(free.data.iter().filter(|&&f| f).count() > 1000);
+        assert_eq!(free, map.nav_grid(ROBOT_RADIUS_M).free);
     }
 }
