@@ -97,7 +97,11 @@ fn seeds_wire() -> Vec<Vec<u8>> {
     use messages::codec::encode;
     use messages::*;
     let h = Header { seq: 7, stamp_ns: 123, frame_id: Name32::new("camera_optical") };
-    let d = DepthFrameHeader { header: h, intrinsics: CameraIntrinsics { width: 4, height: 2, fx: 2.0, fy: 2.0, cx: 2.0, cy: 1.0 }, world_from_camera: Pose3::planar(1.0, 2.0, 0.6, 0.5) };
+    let d = DepthFrameHeader {
+        header: h,
+        intrinsics: CameraIntrinsics { width: 4, height: 2, fx: 2.0, fy: 2.0, cx: 2.0, cy: 1.0 },
+        world_from_camera: Pose3::planar(1.0, 2.0, 0.6, 0.5),
+    };
     let mut v = vec![encode(&d, &[1.0, 2.0, 0.0, f32::NAN, 3.0, f32::INFINITY, 4.0, 5.0])];
     v.push(encode(&RobotPose { header: h, world_from_base: Pose3::planar(0.5, -1.0, 0.0, 2.0), command_stamp_ns: 41 }, &[]));
     v.push(encode(&Goal { header: h, goal_id: 9, position_m: [3.0, -4.0] }, &[]));
@@ -157,10 +161,69 @@ fn seeds_png() -> Vec<Vec<u8>> {
 
 pub fn targets() -> Vec<Target> {
     vec![
-        Target { name: "manifest", run: manifest, seeds: seeds_manifest, dict: &[b"[stack]", b"[[node]]", b"name = ", b"cmd = ", b"after = [\"", b"publishes = [\"", b"subscribes = [\"", b"remap", b":Goal", b"\"", b"\n", b"=", b"]", b"[", b"1e309", b"-1", b"nan", b"inf", b"restart = \"always\"", b"watchdog_s = ", b"external = [\""] },
-        Target { name: "wire", run: wire, seeds: seeds_wire, dict: &[b"\xff\xff\xff\xff", b"\x00\x00\x00\x00", b"\x00\x00\xc0\x7f", b"\x00\x00\x80\x7f", b"\x00\x00\x80\xff", b"\xff\xff\xff\x7f"] },
-        Target { name: "map_server", run: map_server, seeds: seeds_map, dict: &[b"resolution: ", b"origin: [", b"negate: 1", b"mode: scale", b"mode: raw", b"occupied_thresh: ", b"free_thresh: ", b"P5\n", b"P2\n", b"65535", b"0", b"-0.0", b"nan", b".inf", b"99999999", b"\0\0"] },
-        Target { name: "tum", run: tum, seeds: seeds_tum, dict: &[b" ", b"\n", b"nan", b"inf", b"-inf", b"1e308", b"0 0 0 0", b"#", b"\0\0", b"../../../etc/passwd"] },
+        Target {
+            name: "manifest",
+            run: manifest,
+            seeds: seeds_manifest,
+            dict: &[
+                b"[stack]",
+                b"[[node]]",
+                b"name = ",
+                b"cmd = ",
+                b"after = [\"",
+                b"publishes = [\"",
+                b"subscribes = [\"",
+                b"remap",
+                b":Goal",
+                b"\"",
+                b"\n",
+                b"=",
+                b"]",
+                b"[",
+                b"1e309",
+                b"-1",
+                b"nan",
+                b"inf",
+                b"restart = \"always\"",
+                b"watchdog_s = ",
+                b"external = [\"",
+            ],
+        },
+        Target {
+            name: "wire",
+            run: wire,
+            seeds: seeds_wire,
+            dict: &[b"\xff\xff\xff\xff", b"\x00\x00\x00\x00", b"\x00\x00\xc0\x7f", b"\x00\x00\x80\x7f", b"\x00\x00\x80\xff", b"\xff\xff\xff\x7f"],
+        },
+        Target {
+            name: "map_server",
+            run: map_server,
+            seeds: seeds_map,
+            dict: &[
+                b"resolution: ",
+                b"origin: [",
+                b"negate: 1",
+                b"mode: scale",
+                b"mode: raw",
+                b"occupied_thresh: ",
+                b"free_thresh: ",
+                b"P5\n",
+                b"P2\n",
+                b"65535",
+                b"0",
+                b"-0.0",
+                b"nan",
+                b".inf",
+                b"99999999",
+                b"\0\0",
+            ],
+        },
+        Target {
+            name: "tum",
+            run: tum,
+            seeds: seeds_tum,
+            dict: &[b" ", b"\n", b"nan", b"inf", b"-inf", b"1e308", b"0 0 0 0", b"#", b"\0\0", b"../../../etc/passwd"],
+        },
         Target { name: "tum_png", run: tum_png, seeds: seeds_png, dict: &[b"IHDR", b"IDAT", b"IEND", b"\xff\xff\xff\xff", b"\x00\x00\x00\x00"] },
     ]
 }

@@ -14,7 +14,12 @@ fn every_target_survives_a_short_fuzz_run() {
         let accepted = seeds.iter().filter(|s| matches!(fuzz::run_one(t, s), Ok(Ok(())))).count();
         assert!(accepted >= 1, "{}: no seed is accepted", t.name);
         let r = fuzz::fuzz(t, Duration::from_secs(30), 50_000, 1, None);
-        assert!(r.crashes.is_empty(), "{}: {:?}", t.name, r.crashes.iter().map(|(i, p)| (String::from_utf8_lossy(&i[..i.len().min(200)]).into_owned(), p)).collect::<Vec<_>>());
+        assert!(
+            r.crashes.is_empty(),
+            "{}: {:?}",
+            t.name,
+            r.crashes.iter().map(|(i, p)| (String::from_utf8_lossy(&i[..i.len().min(200)]).into_owned(), p)).collect::<Vec<_>>()
+        );
         assert!(r.execs >= 50_000 || r.seconds >= 30.0, "{}: {r:?}", t.name);
         // Mutations reach more than one way of being wrong.
         assert!(r.kinds >= 3, "{}: only {} error kinds: {r:?}", t.name, r.kinds);

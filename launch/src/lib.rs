@@ -63,7 +63,9 @@ fn hung(n: &Running) -> Option<String> {
     let since_start = started.elapsed().as_secs_f64();
     match age {
         // Not touched yet since the spawn (its mtime predates it): still starting.
-        Some(a) if a.as_secs_f64() >= since_start => (since_start > startup).then(|| format!("no sign of life {since_start:.1} s after start (startup allowance {startup} s)")),
+        Some(a) if a.as_secs_f64() >= since_start => {
+            (since_start > startup).then(|| format!("no sign of life {since_start:.1} s after start (startup allowance {startup} s)"))
+        }
         Some(a) => (a.as_secs_f64() > period).then(|| format!("no sign of life for {:.1} s (watchdog {period} s)", a.as_secs_f64())),
         None => Some(format!("its watchdog file {} is gone", file.display())),
     }
@@ -74,7 +76,13 @@ fn hung(n: &Running) -> Option<String> {
 fn spawn(spec: &PlannedNode, watchdog_file: Option<&Path>, restarts: u32) -> std::io::Result<Child> {
     use std::os::unix::process::CommandExt;
     let mut cmd = Command::new(&spec.program);
-    cmd.args(&spec.args).envs(spec.env.iter().cloned()).env("VNT_RESTART", restarts.to_string()).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped()).process_group(0);
+    cmd.args(&spec.args)
+        .envs(spec.env.iter().cloned())
+        .env("VNT_RESTART", restarts.to_string())
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .process_group(0);
     if let (Some(f), Some((period, _))) = (watchdog_file, spec.watchdog) {
         // Created before the spawn, so its mtime marks "not yet alive".
         std::fs::write(f, b"")?;
@@ -82,7 +90,10 @@ fn spawn(spec: &PlannedNode, watchdog_file: Option<&Path>, restarts: u32) -> std
     }
     let mut child = cmd.spawn()?;
     // Prefix every line with the node's name.
-    for (pipe, is_err) in [(child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), false), (child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), true)] {
+    for (pipe, is_err) in [
+        (child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), false),
+        (child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), true),
+    ] {
         if let Some(p) = pipe {
             let name = spec.name.clone();
             std::thread::spawn(move || {
@@ -139,7 +150,8 @@ pub fn supervise(plan: &Plan, stop: &AtomicBool, log: &mut dyn FnMut(&str)) -> s
     let mut nodes: Vec<Running> = vec![];
     for spec in &plan.nodes {
         let f = wd_file(spec);
-        let child = spawn(spec, f.as_deref(), 0).map_err(|e| std::io::Error::new(e.kind(), format!("node {}: starting {}: {e}", spec.name, spec.program.display())))?;
+        let child =
+            spawn(spec, f.as_deref(), 0).map_err(|e| std::io::Error::new(e.kind(), format!("node {}: starting {}: {e}", spec.name, spec.program.display())))?;
         log(&format!("started {} (pid {})", spec.name, child.id()));
         nodes.push(Running { spec: spec.clone(), child: Some(child), restarts: 0, restart_at: None, watchdog: f.map(|f| (f, Instant::now())) });
     }
@@ -150,7 +162,13 @@ pub fn supervise(plan: &Plan, stop: &AtomicBool, log: &mut dyn FnMut(&str)) -> s
     outcome
 }
 
-fn run_loop(plan: &Plan, nodes: &mut [Running], stop: &AtomicBool, log: &mut dyn FnMut(&str), wd_file: &dyn Fn(&PlannedNode) -> Option<PathBuf>) -> std::io::Result<Outcome> {
+fn run_loop(
+    plan: &Plan,
+    nodes: &mut [Running],
+    stop: &AtomicBool,
+    log: &mut dyn FnMut(&str),
+    wd_file: &dyn Fn(&PlannedNode) -> Option<PathBuf>,
+) -> std::io::Result<Outcome> {
     let outcome = loop {
         if stop.load(Ordering::SeqCst) {
             break Outcome::Stopped;

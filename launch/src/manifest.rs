@@ -240,7 +240,9 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
                     Some((a, b)) => (a, Some(b)),
                     None => (t.get_ref().as_str(), None),
                 };
-                let ty = messages::topic_type(name, decl).map(str::to_string).map_err(|msg| cx.err(t, format!("node {:?}: field `{field}`: {msg}", n.name.get_ref())))?;
+                let ty = messages::topic_type(name, decl)
+                    .map(str::to_string)
+                    .map_err(|msg| cx.err(t, format!("node {:?}: field `{field}`: {msg}", n.name.get_ref())))?;
                 let stack_name = n.remap.get(name).cloned().unwrap_or_else(|| name.to_string());
                 if let Some((other, line)) = types.get(&stack_name) {
                     if *other != ty {
@@ -260,7 +262,13 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
             let name = t.get_ref().split(':').next().unwrap_or_default();
             let stack_name = n.remap.get(name).cloned().unwrap_or_else(|| name.to_string());
             if !published.contains(&stack_name) && !external.contains(&stack_name) {
-                return Err(cx.err(t, format!("node {:?}: subscribes to {stack_name}, which no node publishes (list it in stack.external if it comes from outside)", n.name.get_ref())));
+                return Err(cx.err(
+                    t,
+                    format!(
+                        "node {:?}: subscribes to {stack_name}, which no node publishes (list it in stack.external if it comes from outside)",
+                        n.name.get_ref()
+                    ),
+                ));
             }
         }
     }
@@ -275,7 +283,9 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
         }
         state[i] = 1;
         for a in &m.nodes[i].after {
-            let j = *seen.get(a.get_ref()).ok_or_else(|| cx.err(a, format!("node {:?}: field `after`: no node named {:?}", m.nodes[i].name.get_ref(), a.get_ref())))?;
+            let j = *seen
+                .get(a.get_ref())
+                .ok_or_else(|| cx.err(a, format!("node {:?}: field `after`: no node named {:?}", m.nodes[i].name.get_ref(), a.get_ref())))?;
             visit(j, m, seen, state, order, cx)?;
         }
         state[i] = 2;
@@ -288,9 +298,20 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
     let mut nodes = vec![];
     for i in order {
         let n = &m.nodes[i];
-        let program = resolve(n.cmd.get_ref(), dir).ok_or_else(|| cx.err(&n.cmd, format!("node {:?}: field `cmd`: binary {:?} not found (next to vnt, on PATH, or relative to {})", n.name.get_ref(), n.cmd.get_ref(), dir.display())))?;
+        let program = resolve(n.cmd.get_ref(), dir).ok_or_else(|| {
+            cx.err(
+                &n.cmd,
+                format!(
+                    "node {:?}: field `cmd`: binary {:?} not found (next to vnt, on PATH, or relative to {})",
+                    n.name.get_ref(),
+                    n.cmd.get_ref(),
+                    dir.display()
+                ),
+            )
+        })?;
         let transport = n.transport.as_ref().unwrap_or(&m.stack.transport).get_ref().clone();
-        let mut env: Vec<(String, String)> = vec![("VNT_STACK".into(), stack.clone()), ("VNT_NODE".into(), n.name.get_ref().clone()), ("VNT_TRANSPORT".into(), transport)];
+        let mut env: Vec<(String, String)> =
+            vec![("VNT_STACK".into(), stack.clone()), ("VNT_NODE".into(), n.name.get_ref().clone()), ("VNT_TRANSPORT".into(), transport)];
         if !n.remap.is_empty() {
             env.push(("VNT_REMAP".into(), n.remap.iter().map(|(a, b)| format!("{a}={b}")).collect::<Vec<_>>().join(",")));
         }

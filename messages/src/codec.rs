@@ -393,7 +393,15 @@ mod tests {
             ("unnormalized quaternion", encode(&bad_q, &p), "quaternion norm"),
             ("NaN position", encode(&nan_pose, &p), "position_m: not finite"),
             ("zero focal length", encode(&bad_k, &p), "intrinsics: fx"),
-            ("future version", { let mut v = good.clone(); v[4] = 9; v }, "wire version 9"),
+            (
+                "future version",
+                {
+                    let mut v = good.clone();
+                    v[4] = 9;
+                    v
+                },
+                "wire version 9",
+            ),
         ];
         for (name, bytes, want) in cases {
             let e = decode::<DepthFrameHeader>(&bytes).expect_err(name).to_string();

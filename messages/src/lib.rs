@@ -70,7 +70,9 @@ pub fn topic_type(name: &str, declared: Option<&str>) -> Result<&'static str, St
     match (declared, known) {
         (Some(d), Some(k)) if d != k => Err(format!("topic {name} carries {k}, not {d}")),
         (_, Some(k)) => Ok(k),
-        (Some(d), None) => TYPE_NAMES.iter().find(|k| **k == d).copied().ok_or_else(|| format!("topic {name}: unknown message type {d} (known: {})", TYPE_NAMES.join(", "))),
+        (Some(d), None) => {
+            TYPE_NAMES.iter().find(|k| **k == d).copied().ok_or_else(|| format!("topic {name}: unknown message type {d} (known: {})", TYPE_NAMES.join(", ")))
+        }
         (None, None) => Err(format!("topic {name} is not a standard topic: declare its type as \"{name}:TYPE\"")),
     }
 }

@@ -290,7 +290,8 @@ mod tests {
             assert!(w >= g - 1e-4, "row {n}: beam {w} below greedy {g}");
             better += (w > g + 1e-4) as usize;
             // After the executed prefix the chunk goes on greedily.
-            let logits = m.decode_teacher(zn, Tensor::<2, Int>::from_data(TensorData::new(wide[n].iter().map(|&a| a as i64).collect::<Vec<_>>(), [1, h]), &z.device()));
+            let logits =
+                m.decode_teacher(zn, Tensor::<2, Int>::from_data(TensorData::new(wide[n].iter().map(|&a| a as i64).collect::<Vec<_>>(), [1, h]), &z.device()));
             let best: Vec<usize> = logits.argmax(2).into_data().convert::<i64>().try_to_vec::<i64>().unwrap().into_iter().map(|a| a as usize).collect();
             assert_eq!(&wide[n][e..], &best[e..], "row {n}: the continuation is not greedy");
         }

@@ -172,9 +172,8 @@ impl PatchEncoder {
 
     pub fn load(path: &std::path::Path, device: Device) -> Result<Self, EncoderError> {
         let cfg = PatchEncoderConfig::default();
-        let m = PatchCnn::new(&cfg, &device)
-            .try_load_file(path)
-            .map_err(|e| EncoderError::Weights { path: path.display().to_string(), msg: format!("{e:?}") })?;
+        let m =
+            PatchCnn::new(&cfg, &device).try_load_file(path).map_err(|e| EncoderError::Weights { path: path.display().to_string(), msg: format!("{e:?}") })?;
         Ok(Self::from_model(m, cfg, device))
     }
 
@@ -256,7 +255,11 @@ pub fn pretrain(
         let loss = (err * weight.clone()).sum() / weight.sum();
         let lv = loss.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(loss.backward(), &model);
-        let lr = if step < warmup { peak_lr * (step + 1) as f64 / warmup as f64 } else { peak_lr * (0.05 + 0.95 * (1.0 - (step - warmup) as f64 / (steps - warmup).max(1) as f64)) };
+        let lr = if step < warmup {
+            peak_lr * (step + 1) as f64 / warmup as f64
+        } else {
+            peak_lr * (0.05 + 0.95 * (1.0 - (step - warmup) as f64 / (steps - warmup).max(1) as f64))
+        };
         model = optim.step(lr, model, grads);
         log(step, lv);
     }

@@ -164,13 +164,16 @@ mod tests {
                 let v: Vec<f32> = p.clone().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
                 let [b, n, c] = p.dims();
                 let (cg, sg) = (g.cos() as f32, g.sin() as f32);
-                let out: Vec<f32> = v.chunks(c).flat_map(|r| {
-                    let mut o = vec![cg * r[0] - sg * r[1], sg * r[0] + cg * r[1]];
-                    if c > 2 {
-                        o.push(r[2] + g as f32);
-                    }
-                    o
-                }).collect();
+                let out: Vec<f32> = v
+                    .chunks(c)
+                    .flat_map(|r| {
+                        let mut o = vec![cg * r[0] - sg * r[1], sg * r[0] + cg * r[1]];
+                        if c > 2 {
+                            o.push(r[2] + g as f32);
+                        }
+                        o
+                    })
+                    .collect();
                 Tensor::<3>::from_data(TensorData::new(out, [b, n, c]), &dev)
             };
             let rctx = ContextInput { poses: turn(ctx.poses.clone()), goal: turn(ctx.goal.clone().reshape([1, 1, 2])).reshape([1, 2]), ..ctx.clone() };
@@ -197,10 +200,12 @@ mod tests {
         assert_eq!(m.decode_ensemble(tripled, DecodeGuard::default(), 4), m.decode_greedy(z.clone()));
         // Two different copies: the first action is the argmax of their mean log-probability.
         let pair = z.narrow(0, 0, 2);
-        let lp = burn::tensor::activation::log_softmax(m.head.forward(m.gru.forward(
-            m.action_embed.forward(Tensor::<2, Int>::full([2, 1], crate::planner::START_TOKEN, &dev)).squeeze_dim::<2>(1),
-            pair.clone(),
-        )), 1);
+        let lp = burn::tensor::activation::log_softmax(
+            m.head.forward(
+                m.gru.forward(m.action_embed.forward(Tensor::<2, Int>::full([2, 1], crate::planner::START_TOKEN, &dev)).squeeze_dim::<2>(1), pair.clone()),
+            ),
+            1,
+        );
         let mean: Vec<f32> = lp.mean_dim(0).into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
         let best = (0..mean.len()).max_by(|&a, &b| mean[a].total_cmp(&mean[b])).unwrap();
         assert_eq!(m.decode_ensemble(pair, DecodeGuard::default(), 2)[0][0], best);

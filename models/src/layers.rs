@@ -45,7 +45,15 @@ impl RopeAttention {
 
     /// [`RopeAttention::forward`]; with `causal`, query `i` sees keys `0..=i` only (a
     /// decoder-only transformer's mask; `xq` and `xkv` are then the same sequence).
-    pub fn forward_masked(&self, xq: Tensor<3>, xkv: Tensor<3>, rq: Option<&Rotation>, rk: Option<&Rotation>, key_mask: Option<&Tensor<2, Bool>>, causal: bool) -> Tensor<3> {
+    pub fn forward_masked(
+        &self,
+        xq: Tensor<3>,
+        xkv: Tensor<3>,
+        rq: Option<&Rotation>,
+        rk: Option<&Rotation>,
+        key_mask: Option<&Tensor<2, Bool>>,
+        causal: bool,
+    ) -> Tensor<3> {
         // The query projection first: Burn draws a weight's initial values at its first use,
         // and runs trained from scratch drew `q` before `kv`.
         let q = self.heads(self.q.forward(xq));
@@ -130,7 +138,14 @@ impl RopeAttention {
     /// themselves, never to each other: Q independent sequences `prefix + query_i`, the query
     /// last under a causal mask, computed with the prefix once. The query's own key sits at
     /// the query's position, so its rotation cancels in the score and in the value.
-    pub fn forward_with_self(&self, xq: Tensor<3>, xkv: Tensor<3>, rq: Option<&Rotation>, rk: Option<&Rotation>, key_mask: Option<&Tensor<2, Bool>>) -> Tensor<3> {
+    pub fn forward_with_self(
+        &self,
+        xq: Tensor<3>,
+        xkv: Tensor<3>,
+        rq: Option<&Rotation>,
+        rk: Option<&Rotation>,
+        key_mask: Option<&Tensor<2, Bool>>,
+    ) -> Tensor<3> {
         let [b, lq, d] = xq.dims();
         let lk = xkv.dims()[1];
         let dh = d / self.n_heads;
@@ -217,7 +232,14 @@ impl SelfBlock {
 
     /// One query token per sequence appended after a causal prefix whose normalized input
     /// to this layer is `prefix_h` (from [`SelfBlock::forward_causal`]).
-    pub fn forward_query(&self, z: Tensor<3>, prefix_h: Tensor<3>, rq: Option<&Rotation>, rk: Option<&Rotation>, key_mask: Option<&Tensor<2, Bool>>) -> Tensor<3> {
+    pub fn forward_query(
+        &self,
+        z: Tensor<3>,
+        prefix_h: Tensor<3>,
+        rq: Option<&Rotation>,
+        rk: Option<&Rotation>,
+        key_mask: Option<&Tensor<2, Bool>>,
+    ) -> Tensor<3> {
         let hq = self.norm1.forward(z.clone());
         let z = z + self.attn.forward_with_self(hq, prefix_h, rq, rk, key_mask);
         let h = self.norm2.forward(z.clone());

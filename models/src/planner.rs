@@ -65,7 +65,8 @@ pub fn fourier_pose_features(rope: &PoseRopeConfig, x: Tensor<3>, y: Tensor<3>, 
     let dev = x.device();
     let [b, l, _] = x.dims();
     let n = rope.n;
-    let at = |v: Tensor<3>, freqs: Vec<f32>| v.expand([b, l, n]) * Tensor::<1>::from_data(TensorData::new(freqs, [n]), &dev).reshape([1, 1, n]).expand([b, l, n]);
+    let at =
+        |v: Tensor<3>, freqs: Vec<f32>| v.expand([b, l, n]) * Tensor::<1>::from_data(TensorData::new(freqs, [n]), &dev).reshape([1, 1, n]).expand([b, l, n]);
     let omega: Vec<f32> = rope.position_freqs().iter().map(|&w| w as f32).collect();
     let (ax, ay) = (at(x, omega.clone()), at(y, omega));
     // The goal has no heading: its heading features are zero, as its RoPE heading planes are.
@@ -232,15 +233,7 @@ impl PlannerConfig {
     /// (for example "keyframes to my left facing like me"); three were too few to read
     /// directions from the context.
     pub fn cpu_wide() -> Self {
-        Self {
-            name: "cpu-wide".into(),
-            heads: 6,
-            l_read: 3,
-            summarizer_heads: 6,
-            summarizer_pos: true,
-            rope: PoseRopeConfig::paper(4),
-            ..Self::cpu()
-        }
+        Self { name: "cpu-wide".into(), heads: 6, l_read: 3, summarizer_heads: 6, summarizer_pos: true, rope: PoseRopeConfig::paper(4), ..Self::cpu() }
     }
 
     /// `cpu-wide` plus the training-only scan head (see [`PlannerConfig::aux_scan`]).
@@ -299,7 +292,11 @@ impl PlannerConfig {
             (Arch::Lstm, _) => "LSTM",
             (Arch::Sru, _) => "SRU",
         };
-        if self.poses_only { format!("{base} (poses only)") } else { base.to_string() }
+        if self.poses_only {
+            format!("{base} (poses only)")
+        } else {
+            base.to_string()
+        }
     }
 
     pub fn validate(&self) -> Result<(), String> {
@@ -455,7 +452,11 @@ impl VntPa {
             read_blocks: (0..n_read).map(|_| CrossBlock::new(d, config.heads, ffn, config.dropout, dev)).collect(),
             read_norm: LayerNormConfig::new(d).init(dev),
             pose_feature: config.pose_as_feature().then(|| LinearConfig::new(config.pose_feature_inputs(), d).init(dev)),
-            rnn: if recurrent { (0..RNN_LAYERS).map(|l| LstmCell::new(if l == 0 { d } else { hr }, hr, config.arch == Arch::Sru, dev)).collect() } else { vec![] },
+            rnn: if recurrent {
+                (0..RNN_LAYERS).map(|l| LstmCell::new(if l == 0 { d } else { hr }, hr, config.arch == Arch::Sru, dev)).collect()
+            } else {
+                vec![]
+            },
             rnn_out: recurrent.then(|| LinearConfig::new(hr, d).init(dev)),
             rnn_read: if recurrent { (0..config.l_read).map(|_| MlpBlock::new(d, ffn, config.dropout, dev)).collect() } else { vec![] },
             action_embed: EmbeddingConfig::new(N_ACTIONS + 1, config.d_action).init(dev),
@@ -562,7 +563,11 @@ impl VntPa {
     }
 
     fn value_mode(&self, r: Rotation) -> Rotation {
-        if self.config.rope_values { r } else { r.keys_only() }
+        if self.config.rope_values {
+            r
+        } else {
+            r.keys_only()
+        }
     }
 
     /// Steps 1-2: the goal-aware context.
@@ -814,7 +819,10 @@ impl VntPa {
             }
             prev = match copies {
                 1 => a,
-                _ => Tensor::<2, Int>::from_data(TensorData::new(vals.iter().flat_map(|&v| std::iter::repeat_n(v, copies)).collect::<Vec<i64>>(), [rows, 1]), &dev),
+                _ => Tensor::<2, Int>::from_data(
+                    TensorData::new(vals.iter().flat_map(|&v| std::iter::repeat_n(v, copies)).collect::<Vec<i64>>(), [rows, 1]),
+                    &dev,
+                ),
             };
         }
         if guard.stop.is_some() {
@@ -889,10 +897,12 @@ pub enum LoadError {
 pub fn config_for_weights(weights: &std::path::Path) -> Result<PlannerConfig, LoadError> {
     let path = sidecar_of(weights);
     let shown = path.display().to_string();
-    let text = std::fs::read_to_string(&path).map_err(|e| LoadError::Config { path: shown.clone(), msg: format!("cannot read the config of {}: {e}", weights.display()) })?;
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| LoadError::Config { path: shown.clone(), msg: format!("cannot read the config of {}: {e}", weights.display()) })?;
     let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| LoadError::Config { path: shown.clone(), msg: e.to_string() })?;
     let planner = v.get("planner").ok_or_else(|| LoadError::Config { path: shown.clone(), msg: "no `planner` field".into() })?;
-    let cfg: PlannerConfig = serde_json::from_value(planner.clone()).map_err(|e| LoadError::Config { path: shown.clone(), msg: format!("field `planner`: {e}") })?;
+    let cfg: PlannerConfig =
+        serde_json::from_value(planner.clone()).map_err(|e| LoadError::Config { path: shown.clone(), msg: format!("field `planner`: {e}") })?;
     cfg.validate().map_err(|msg| LoadError::Config { path: shown, msg: format!("field `planner`: {msg}") })?;
     Ok(cfg)
 }
@@ -900,7 +910,11 @@ pub fn config_for_weights(weights: &std::path::Path) -> Result<PlannerConfig, Lo
 /// Where the training record of `weights` lives (see [`config_for_weights`]).
 pub fn sidecar_of(weights: &std::path::Path) -> std::path::PathBuf {
     let sidecar = weights.with_extension("json");
-    if sidecar.exists() { sidecar } else { weights.with_file_name("state.json") }
+    if sidecar.exists() {
+        sidecar
+    } else {
+        weights.with_file_name("state.json")
+    }
 }
 
 impl VntPa {
@@ -908,9 +922,7 @@ impl VntPa {
     pub fn load(weights: &std::path::Path, dev: &Device) -> Result<Self, LoadError> {
         use burn::module::Module;
         let cfg = config_for_weights(weights)?;
-        VntPa::new(&cfg, dev)
-            .try_load_file(weights)
-            .map_err(|e| LoadError::Weights { path: weights.display().to_string(), msg: format!("{e:?}") })
+        VntPa::new(&cfg, dev).try_load_file(weights).map_err(|e| LoadError::Weights { path: weights.display().to_string(), msg: format!("{e:?}") })
     }
 }
 
@@ -1130,14 +1142,19 @@ mod tests {
             .map(|i| {
                 let kf = i / (t * cfg.d_token);
                 let v = if kf >= n - pad { 0.0 } else { f(i, 1) };
-                if tweak.is_some_and(|j| kf >= j && kf < n - pad) { v + 0.5 } else { v }
+                if tweak.is_some_and(|j| kf >= j && kf < n - pad) {
+                    v + 0.5
+                } else {
+                    v
+                }
             })
             .collect();
         let poses: Vec<f32> = (0..n * 3).map(|i| f(i, 2) * 4.0).collect();
         let order: Vec<f32> = (0..n).map(|j| j as f32).collect();
         let padv: Vec<bool> = (0..n).map(|j| j >= n - pad).collect();
         let robot: Vec<f32> = (0..q * 3).map(|i| f(i, 3) * 3.0).collect();
-        let feats: Vec<f32> = (0..q).flat_map(|i| query_features([robot[i * 3] as f64, robot[i * 3 + 1] as f64, robot[i * 3 + 2] as f64], [1.5, -2.0])).collect();
+        let feats: Vec<f32> =
+            (0..q).flat_map(|i| query_features([robot[i * 3] as f64, robot[i * 3 + 1] as f64, robot[i * 3 + 2] as f64], [1.5, -2.0])).collect();
         let ctx = ContextInput {
             tokens: Tensor::from_data(TensorData::new(tokens, [n, t, cfg.d_token]), dev),
             poses: Tensor::from_data(TensorData::new(poses, [1, n, 3]), dev),
@@ -1145,12 +1162,22 @@ mod tests {
             pad: Tensor::from_data(TensorData::new(padv, [1, n]), dev),
             goal: Tensor::from_data(TensorData::new(vec![1.5f32, -2.0], [1, 2]), dev),
         };
-        let qi = QueryInput { robot: Tensor::from_data(TensorData::new(robot, [1, q, 3]), dev), features: Tensor::from_data(TensorData::new(feats, [1, q, 3]), dev) };
+        let qi = QueryInput {
+            robot: Tensor::from_data(TensorData::new(robot, [1, q, 3]), dev),
+            features: Tensor::from_data(TensorData::new(feats, [1, q, 3]), dev),
+        };
         (ctx, qi)
     }
 
     fn small(arch: Arch) -> PlannerConfig {
-        PlannerConfig { arch, positional: if arch == Arch::Causal { Positional::Temporal } else { Positional::Pose }, l_map: 2, l_read: 1, pose_encoding: PoseEncoding::Fourier, ..PlannerConfig::cpu_rv() }
+        PlannerConfig {
+            arch,
+            positional: if arch == Arch::Causal { Positional::Temporal } else { Positional::Pose },
+            l_map: 2,
+            l_read: 1,
+            pose_encoding: PoseEncoding::Fourier,
+            ..PlannerConfig::cpu_rv()
+        }
     }
 
     #[test]

@@ -203,8 +203,12 @@ impl Vit {
                 ls1: scale(),
                 norm2: norm(),
                 mlp: match cfg.ffn {
-                    FfnKind::Mlp => Ffn::Mlp(Mlp { fc1: LinearConfig::new(d, cfg.ffn_hidden()).init(dev), fc2: LinearConfig::new(cfg.ffn_hidden(), d).init(dev) }),
-                    FfnKind::SwiGlu => Ffn::SwiGlu(SwiGlu { w12: LinearConfig::new(d, 2 * cfg.ffn_hidden()).init(dev), w3: LinearConfig::new(cfg.ffn_hidden(), d).init(dev) }),
+                    FfnKind::Mlp => {
+                        Ffn::Mlp(Mlp { fc1: LinearConfig::new(d, cfg.ffn_hidden()).init(dev), fc2: LinearConfig::new(cfg.ffn_hidden(), d).init(dev) })
+                    }
+                    FfnKind::SwiGlu => {
+                        Ffn::SwiGlu(SwiGlu { w12: LinearConfig::new(d, 2 * cfg.ffn_hidden()).init(dev), w3: LinearConfig::new(cfg.ffn_hidden(), d).init(dev) })
+                    }
                 },
                 ls2: scale(),
             })
@@ -334,7 +338,11 @@ impl VitEncoder {
             }
             let missing: Vec<&str> = res.missing.iter().map(|(p, _)| p.as_str()).filter(|p| *p != "mask_token").collect();
             if !missing.is_empty() || !res.errors.is_empty() {
-                return Err(err(format!("{} tensors loaded; missing: {missing:?}; mismatched: {}", res.applied.len(), res.errors.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>().join("; "))));
+                return Err(err(format!(
+                    "{} tensors loaded; missing: {missing:?}; mismatched: {}",
+                    res.applied.len(),
+                    res.errors.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>().join("; ")
+                )));
             }
             return Ok(Self { model: model.resize_positions(cfg.grid()), config: cfg.clone(), device, name: cfg.name.clone() });
         }

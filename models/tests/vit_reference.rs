@@ -15,7 +15,8 @@ fn reference_dir() -> PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     // The run-time variable, not the compile-time one: the target directory is shared across
     // clones, and a test binary built in another clone would point into it.
-    let script = Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("tests/python/vit_reference.py");
+    let script =
+        Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("tests/python/vit_reference.py");
     let out = Command::new("python3").arg(&script).arg(&dir).output().expect("python3 must be installed to run the ViT reference");
     assert!(out.status.success(), "{}: {}", script.display(), String::from_utf8_lossy(&out.stderr));
     dir

@@ -18,7 +18,14 @@ pub struct EpisodeTracker<'a> {
 
 impl<'a> EpisodeTracker<'a> {
     pub fn new(nav: &NavGrid, episode: &'a Episode) -> Self {
-        Self { episode, field: DistanceField::compute(nav, (episode.goal[0], episode.goal[1])), steps: 0, path_length_m: 0.0, pose: episode.start, path: vec![episode.start] }
+        Self {
+            episode,
+            field: DistanceField::compute(nav, (episode.goal[0], episode.goal[1])),
+            steps: 0,
+            path_length_m: 0.0,
+            pose: episode.start,
+            path: vec![episode.start],
+        }
     }
 
     /// Records the pose that followed one executed action.
@@ -50,7 +57,11 @@ mod tests {
     fn the_expert_path_scores_as_success_with_full_spl_bound() {
         let world = sim::procgen::generate(sim::procgen::Split::Val, 0, &Default::default());
         let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
-        let eps = sim::bags::EpisodeSet::load(&std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("../data/val_episodes_v1.json")).expect("episodes");
+        let eps = sim::bags::EpisodeSet::load(
+            &std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string()))
+                .join("../data/val_episodes_v1.json"),
+        )
+        .expect("episodes");
         let ep = eps.episodes.iter().find(|e| e.world == world.name).expect("an episode").clone();
         let mut t = EpisodeTracker::new(&nav, &ep);
         let field = DistanceField::compute(&nav, (ep.goal[0], ep.goal[1]));

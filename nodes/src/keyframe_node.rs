@@ -60,7 +60,14 @@ impl KeyframeStage {
 
     /// Whether the frame is a keyframe (it is then part of the filter's set).
     pub fn offer(&mut self, h: &DepthFrameHeader, depth_m: &[f32]) -> Result<bool, KeyframeError> {
-        let k = sim::Intrinsics { width: h.intrinsics.width, height: h.intrinsics.height, fx: h.intrinsics.fx, fy: h.intrinsics.fy, cx: h.intrinsics.cx, cy: h.intrinsics.cy };
+        let k = sim::Intrinsics {
+            width: h.intrinsics.width,
+            height: h.intrinsics.height,
+            fx: h.intrinsics.fx,
+            fy: h.intrinsics.fy,
+            cx: h.intrinsics.cx,
+            cy: h.intrinsics.cy,
+        };
         let p = &h.world_from_camera;
         let seq = h.header.seq;
         let d = self.filter.offer(seq, &k, depth_m, [p.position_m[0], p.position_m[1], p.position_m[2], p.yaw()])?;
@@ -83,7 +90,11 @@ mod tests {
     use crate::sim_camera::SimCamera;
 
     fn val_bags() -> sim::bags::BagSet {
-        sim::bags::BagSet::load(&std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("../data/val_bags_v1.json")).expect("val bags")
+        sim::bags::BagSet::load(
+            &std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string()))
+                .join("../data/val_bags_v1.json"),
+        )
+        .expect("val bags")
     }
 
     /// Streaming the frames of a recorded exploration through the node's stage keeps exactly

@@ -45,7 +45,12 @@ pub struct TlsArgs {
 
 impl TlsArgs {
     pub fn config(&self) -> Option<transport::TlsConfig> {
-        self.tls_ca.as_ref().map(|ca| transport::TlsConfig { root_ca: ca.clone(), certificate: self.tls_cert.clone(), private_key: self.tls_key.clone(), mutual: self.tls_mutual })
+        self.tls_ca.as_ref().map(|ca| transport::TlsConfig {
+            root_ca: ca.clone(),
+            certificate: self.tls_cert.clone(),
+            private_key: self.tls_key.clone(),
+            mutual: self.tls_mutual,
+        })
     }
 }
 
@@ -164,11 +169,11 @@ pub fn parse_topic(spec: &str) -> anyhow::Result<(&'static str, &'static str)> {
 /// The QoS of a topic: the standard one, or by type for custom topics (sensor streams for
 /// depth and pose, commands for the rest).
 pub fn qos_of(name: &str, ty: &str) -> messages::Qos {
-    messages::topics::ALL
-        .iter()
-        .find(|(n, _, _)| *n == name)
-        .map(|(_, _, q)| *q)
-        .unwrap_or(if matches!(ty, "DepthFrame" | "RobotPose") { messages::Qos::Stream } else { messages::Qos::Command })
+    messages::topics::ALL.iter().find(|(n, _, _)| *n == name).map(|(_, _, q)| *q).unwrap_or(if matches!(ty, "DepthFrame" | "RobotPose") {
+        messages::Qos::Stream
+    } else {
+        messages::Qos::Command
+    })
 }
 
 /// Calls the generic function `$f::<T>($args)` with the message type named `$ty`.

@@ -306,7 +306,9 @@ pub fn info(path: &std::path::Path) -> Result<LogInfo, LogError> {
     let mut counts: BTreeMap<(String, String), u64> = BTreeMap::new();
     let (mut start, mut end, mut n) = (u64::MAX, 0, 0);
     // Reading message by message also works on a file cut short by a crash.
-    for m in mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into()).map_err(|e| LogError::File { path: path.display().to_string(), msg: e.to_string() })? {
+    for m in mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+        .map_err(|e| LogError::File { path: path.display().to_string(), msg: e.to_string() })?
+    {
         let m = match m {
             Ok(m) => m,
             Err(_) if !finished => break,
@@ -318,7 +320,13 @@ pub fn info(path: &std::path::Path) -> Result<LogInfo, LogError> {
         end = end.max(m.log_time);
         n += 1;
     }
-    Ok(LogInfo { messages: n, start_ns: if n == 0 { 0 } else { start }, end_ns: end, channels: counts.into_iter().map(|((t, s), c)| (t, s, c)).collect(), finished })
+    Ok(LogInfo {
+        messages: n,
+        start_ns: if n == 0 { 0 } else { start },
+        end_ns: end,
+        channels: counts.into_iter().map(|((t, s), c)| (t, s, c)).collect(),
+        finished,
+    })
 }
 
 #[cfg(test)]
@@ -363,7 +371,19 @@ mod tests {
         // The camera's latched ContextReady (seq 0) and a planner verdict (its own numbering)
         // interleave with the controller's events, numbered by goal.
         let mut t = TopicGaps::default();
-        for e in [ev(0, ContextReady), ev(1, Started), ev(0, ContextReady), ev(1, Finished), ev(7, GoalUnreachable), ev(2, Started), ev(0, ContextReady), ev(0, KeyframesSelected), ev(0, ContextComplete), ev(2, Aborted), ev(0, KeyframesSelected)] {
+        for e in [
+            ev(0, ContextReady),
+            ev(1, Started),
+            ev(0, ContextReady),
+            ev(1, Finished),
+            ev(7, GoalUnreachable),
+            ev(2, Started),
+            ev(0, ContextReady),
+            ev(0, KeyframesSelected),
+            ev(0, ContextComplete),
+            ev(2, Aborted),
+            ev(0, KeyframesSelected),
+        ] {
             t.see(&e);
         }
         assert_eq!(t.missing(), 0);

@@ -3,9 +3,9 @@
 //! The goal-aware context is computed once per (goal, context size) and reused for every
 //! query while neither changes (paper Sec. III-D).
 
+use models::beam::Decoding;
 use models::burn::prelude::*;
 use models::planner::{query_features, ContextInput, DecodeGuard, GoalContext, LoopGuard, QueryInput, VntPa};
-use models::beam::Decoding;
 
 pub struct PlannerCore {
     model: VntPa,
@@ -66,7 +66,23 @@ const SHARED: u64 = 1 << 63;
 impl PlannerCore {
     pub fn new(model: VntPa, dev: Device, tokens: usize) -> Self {
         let dim = model.config.d_token;
-        Self { model, dev, tokens, dim, poses: vec![], features: vec![], frame_seqs: vec![], cached: None, contexts_built: 0, max_goal_distance_m: 10.0, decode_guard: true, decoding: Decoding::default(), loops: None, answered: None, repeated_requests: 0 }
+        Self {
+            model,
+            dev,
+            tokens,
+            dim,
+            poses: vec![],
+            features: vec![],
+            frame_seqs: vec![],
+            cached: None,
+            contexts_built: 0,
+            max_goal_distance_m: 10.0,
+            decode_guard: true,
+            decoding: Decoding::default(),
+            loops: None,
+            answered: None,
+            repeated_requests: 0,
+        }
     }
 
     pub fn context_len(&self) -> usize {

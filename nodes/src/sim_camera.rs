@@ -96,7 +96,11 @@ impl SimCamera {
                 world_from_camera,
             },
             pixels_m: img.depth_m,
-            pose: RobotPose { header: messages::Header { frame_id: messages::Name32::new("base_link"), ..h }, world_from_base: pose3(self.pose, 0.0), command_stamp_ns: self.command_stamp_ns },
+            pose: RobotPose {
+                header: messages::Header { frame_id: messages::Name32::new("base_link"), ..h },
+                world_from_base: pose3(self.pose, 0.0),
+                command_stamp_ns: self.command_stamp_ns,
+            },
         }
     }
 }

@@ -79,9 +79,14 @@ pub fn parse_sequence(dir: &Path, depth_txt: &str, groundtruth_txt: &str) -> Res
     let mut gt = vec![];
     for (line, f) in lines(groundtruth_txt) {
         if f.len() != 8 {
-            return Err(TumError::Parse { path: gpath.display().to_string(), line, msg: format!("{} fields, expected `timestamp tx ty tz qx qy qz qw`", f.len()) });
+            return Err(TumError::Parse {
+                path: gpath.display().to_string(),
+                line,
+                msg: format!("{} fields, expected `timestamp tx ty tz qx qy qz qw`", f.len()),
+            });
         }
-        let v: Vec<f64> = f.iter().zip(["timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw"]).map(|(s, n)| num(&gpath, line, s, n)).collect::<Result<_, _>>()?;
+        let v: Vec<f64> =
+            f.iter().zip(["timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw"]).map(|(s, n)| num(&gpath, line, s, n)).collect::<Result<_, _>>()?;
         let p = Pose3 { position_m: [v[1], v[2], v[3]], orientation_xyzw: [v[4], v[5], v[6], v[7]] };
         p.validate().map_err(|e| TumError::Parse { path: gpath.display().to_string(), line, msg: e.to_string() })?;
         if !v[0].is_finite() {
@@ -118,7 +123,8 @@ pub fn read_depth_png(path: &Path) -> Result<(u32, u32, Vec<f32>), TumError> {
 
 /// [`read_depth_png`] on the file's bytes (`path` names it in errors).
 pub fn decode_depth_png(path: &Path, bytes: &[u8]) -> Result<(u32, u32, Vec<f32>), TumError> {
-    let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Png).map_err(|e| TumError::File { path: path.display().to_string(), msg: e.to_string() })?;
+    let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Png)
+        .map_err(|e| TumError::File { path: path.display().to_string(), msg: e.to_string() })?;
     let g = match img {
         image::DynamicImage::ImageLuma16(g) => g,
         other => return Err(TumError::File { path: path.display().to_string(), msg: format!("{:?} image, expected 16-bit grey (TUM depth)", other.color()) }),
@@ -136,7 +142,8 @@ pub fn write_sequence(dir: &Path, frames: &[(f64, Pose3, u32, u32, Vec<f32>)]) -
     for (t, pose, w, h, d) in frames {
         let name = format!("depth/{t:.6}.png");
         let px: Vec<u16> = d.iter().map(|&m| if m.is_finite() && m > 0.0 { (m as f64 * DEPTH_SCALE).round().min(65535.0) as u16 } else { 0 }).collect();
-        let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(*w, *h, px).ok_or_else(|| TumError::File { path: name.clone(), msg: "size mismatch".into() })?;
+        let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(*w, *h, px)
+            .ok_or_else(|| TumError::File { path: name.clone(), msg: "size mismatch".into() })?;
         img.save(dir.join(&name)).map_err(|e| TumError::File { path: dir.join(&name).display().to_string(), msg: e.to_string() })?;
         depth_txt.push_str(&format!("{t:.6} {name}\n"));
         let o = optical_from_body_pose(pose);

@@ -57,7 +57,12 @@ pub fn probability(l: f64) -> f64 {
 enum Store {
     Sparse(HashMap<Key, f32>),
     /// `data` is NaN where unknown; `mark` holds this scan's FREE / OCCUPIED flags.
-    Dense { min: Key, dims: [usize; 3], data: Vec<f32>, mark: Vec<u8> },
+    Dense {
+        min: Key,
+        dims: [usize; 3],
+        data: Vec<f32>,
+        mark: Vec<u8>,
+    },
 }
 
 const FREE: u8 = 1;
@@ -77,7 +82,15 @@ pub struct VoxelMap {
 impl VoxelMap {
     pub fn new(config: OccupancyConfig) -> Self {
         let f = |p: f64| logit(p) as f32;
-        Self { hit: f(config.prob_hit), miss: f(config.prob_miss), lo: f(config.clamp_min), hi: f(config.clamp_max), threshold: f(config.occupancy), config, store: Store::Sparse(HashMap::new()) }
+        Self {
+            hit: f(config.prob_hit),
+            miss: f(config.prob_miss),
+            lo: f(config.clamp_min),
+            hi: f(config.clamp_max),
+            threshold: f(config.occupancy),
+            config,
+            store: Store::Sparse(HashMap::new()),
+        }
     }
 
     /// A dense map of the box `[min_m, max_m]` (world metres).
@@ -178,7 +191,17 @@ impl VoxelMap {
             }
         }
         loop {
-            let a = if t_max[0] < t_max[1] { if t_max[0] < t_max[2] { 0 } else { 2 } } else if t_max[1] < t_max[2] { 1 } else { 2 };
+            let a = if t_max[0] < t_max[1] {
+                if t_max[0] < t_max[2] {
+                    0
+                } else {
+                    2
+                }
+            } else if t_max[1] < t_max[2] {
+                1
+            } else {
+                2
+            };
             k[a] += step[a];
             t_max[a] += t_delta[a];
             if k == end_k {

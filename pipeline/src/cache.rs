@@ -81,7 +81,10 @@ impl FeatureCache {
         let per = index.tokens * index.dim;
         let n = index.poses.len();
         if bytes.len() != n * per * 4 {
-            return Err(PipelineError::Format { path: fd.display().to_string(), msg: format!("{} bytes, index {} promises {} entries of {per} floats", bytes.len(), ij.display(), n) });
+            return Err(PipelineError::Format {
+                path: fd.display().to_string(),
+                msg: format!("{} bytes, index {} promises {} entries of {per} floats", bytes.len(), ij.display(), n),
+            });
         }
         let data = bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
         Ok(Self { index, data })
@@ -107,7 +110,15 @@ impl FeatureCache {
 /// Encodes the keyframes of every bag with a frozen encoder.
 pub fn build_cache(bags: &BagSet, encoder: &dyn FrameEncoder, all_frames: bool, progress: &dyn Fn(usize)) -> Result<FeatureCache> {
     let renderer = DepthRenderer::new(CameraConfig::default());
-    let mut index = CacheIndex { version: 1, encoder: encoder.name().to_string(), tokens: encoder.tokens_per_frame(), dim: encoder.token_dim(), bags: vec![], poses: vec![], order: vec![] };
+    let mut index = CacheIndex {
+        version: 1,
+        encoder: encoder.name().to_string(),
+        tokens: encoder.tokens_per_frame(),
+        dim: encoder.token_dim(),
+        bags: vec![],
+        poses: vec![],
+        order: vec![],
+    };
     let mut data = Vec::new();
     let mut world_cache: Option<(u32, sim::World)> = None;
     for (bi, bag) in bags.bags.iter().enumerate() {
@@ -118,10 +129,13 @@ pub fn build_cache(bags: &BagSet, encoder: &dyn FrameEncoder, all_frames: bool, 
         let ids: Vec<usize> = if all_frames { (0..bag.poses.len()).collect() } else { bag.keyframes.clone() };
         let first = index.poses.len();
         for chunk in ids.chunks(32) {
-            let frames: Vec<Vec<f32>> = chunk.par_iter().map(|&i| {
-                let p = bag.poses[i];
-                renderer.render(world, p[0] as f64, p[1] as f64, p[2] as f64, None).depth_m
-            }).collect();
+            let frames: Vec<Vec<f32>> = chunk
+                .par_iter()
+                .map(|&i| {
+                    let p = bag.poses[i];
+                    renderer.render(world, p[0] as f64, p[1] as f64, p[2] as f64, None).depth_m
+                })
+                .collect();
             let refs: Vec<&[f32]> = frames.iter().map(|f| f.as_slice()).collect();
             let toks = encoder.encode(&refs).map_err(|e| PipelineError::Other(e.to_string()))?;
             for (t, &i) in toks.into_iter().zip(chunk) {

@@ -55,7 +55,15 @@ pub struct DaggerStats {
 
 /// Rolls the planner out on `cfg.goals` training goals and returns `samples` with the
 /// relabelled poses appended to their goals' queries.
-pub fn collect(model: &VntPa, samples: &SampleSet, bags: &BagSet, cache: &FeatureCache, cfg: &DaggerConfig, dev: &Device, progress: &(dyn Fn(usize) + Sync)) -> (SampleSet, DaggerStats) {
+pub fn collect(
+    model: &VntPa,
+    samples: &SampleSet,
+    bags: &BagSet,
+    cache: &FeatureCache,
+    cfg: &DaggerConfig,
+    dev: &Device,
+    progress: &(dyn Fn(usize) + Sync),
+) -> (SampleSet, DaggerStats) {
     let mut rng = Rng::derive(cfg.seed, 0xDA66E5);
     let mut picks: Vec<usize> = (0..samples.goals.len()).collect();
     rng.shuffle(&mut picks);

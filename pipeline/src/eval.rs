@@ -38,7 +38,11 @@ impl Default for EvalOptions {
 impl EvalOptions {
     /// `p` with this query's localization error (x, y, then heading, drawn from `rng`).
     pub fn jitter(&self, rng: &mut sim::rng::Rng, p: Pose2) -> Pose2 {
-        Pose2::new(p.x + rng.range(-self.pose_noise_m, self.pose_noise_m), p.y + rng.range(-self.pose_noise_m, self.pose_noise_m), p.heading + rng.range(-self.heading_noise_rad, self.heading_noise_rad))
+        Pose2::new(
+            p.x + rng.range(-self.pose_noise_m, self.pose_noise_m),
+            p.y + rng.range(-self.pose_noise_m, self.pose_noise_m),
+            p.heading + rng.range(-self.heading_noise_rad, self.heading_noise_rad),
+        )
     }
 }
 
@@ -50,7 +54,14 @@ pub struct EpisodeTrace {
 
 /// The context tensors of one bag (B = 1), with `extra` frames (tokens, logged pose) after
 /// the bag's own.
-pub fn context_of(cache: &FeatureCache, bag: usize, goal: [f64; 2], dev: &Device, noise: Option<(&mut sim::rng::Rng, f64, f64)>, extra: &[(Vec<f32>, [f32; 3])]) -> ContextInput {
+pub fn context_of(
+    cache: &FeatureCache,
+    bag: usize,
+    goal: [f64; 2],
+    dev: &Device,
+    noise: Option<(&mut sim::rng::Rng, f64, f64)>,
+    extra: &[(Vec<f32>, [f32; 3])],
+) -> ContextInput {
     let (first, n_bag) = cache.index.bags[bag];
     let per = cache.index.tokens * cache.index.dim;
     let n = n_bag + extra.len();
@@ -86,7 +97,15 @@ pub fn context_of(cache: &FeatureCache, bag: usize, goal: [f64; 2], dev: &Device
 }
 
 /// Runs every episode closed-loop; returns the results in episode order.
-pub fn evaluate(model: &VntPa, episodes: &EpisodeSet, bags: &BagSet, cache: &FeatureCache, opts: &EvalOptions, dev: &Device, progress: &(dyn Fn(usize) + Sync)) -> Vec<EpisodeTrace> {
+pub fn evaluate(
+    model: &VntPa,
+    episodes: &EpisodeSet,
+    bags: &BagSet,
+    cache: &FeatureCache,
+    opts: &EvalOptions,
+    dev: &Device,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Vec<EpisodeTrace> {
     evaluate_with_views(model, episodes, bags, cache, opts, None, dev, progress)
 }
 
@@ -101,22 +120,43 @@ pub struct Views<'a> {
 
 /// `evaluate`, optionally with the robot's current views added to the context.
 #[allow(clippy::too_many_arguments)]
-pub fn evaluate_with_views(model: &VntPa, episodes: &EpisodeSet, bags: &BagSet, cache: &FeatureCache, opts: &EvalOptions, encoder: Option<&(dyn FrameEncoder + Sync)>, dev: &Device, progress: &(dyn Fn(usize) + Sync)) -> Vec<EpisodeTrace> {
+pub fn evaluate_with_views(
+    model: &VntPa,
+    episodes: &EpisodeSet,
+    bags: &BagSet,
+    cache: &FeatureCache,
+    opts: &EvalOptions,
+    encoder: Option<&(dyn FrameEncoder + Sync)>,
+    dev: &Device,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Vec<EpisodeTrace> {
     let renderer = sim::DepthRenderer::new(sim::CameraConfig::default());
-    by_world(episodes, bags, progress, |_| (), |_, world, nav, i| {
-        let ep = &episodes.episodes[i];
-        let mut rng = sim::rng::Rng::derive(opts.seed, i as u64);
-        let field = DistanceField::compute(nav, (ep.goal[0], ep.goal[1]));
-        let views = encoder.map(|encoder| Views { encoder, world, renderer: &renderer });
-        let r = policy_rollout(model, cache, ep.bag, ep.goal, nav, ep.start, opts, views, &mut rng, dev);
-        let end = r.final_pose();
-        EpisodeTrace { result: EpisodeResult::new(ep, r.called_stop, field.at(end.x, end.y), r.length_m, r.steps), path: r.path }
-    })
+    by_world(
+        episodes,
+        bags,
+        progress,
+        |_| (),
+        |_, world, nav, i| {
+            let ep = &episodes.episodes[i];
+            let mut rng = sim::rng::Rng::derive(opts.seed, i as u64);
+            let field = DistanceField::compute(nav, (ep.goal[0], ep.goal[1]));
+            let views = encoder.map(|encoder| Views { encoder, world, renderer: &renderer });
+            let r = policy_rollout(model, cache, ep.bag, ep.goal, nav, ep.start, opts, views, &mut rng, dev);
+            let end = r.final_pose();
+            EpisodeTrace { result: EpisodeResult::new(ep, r.called_stop, field.at(end.x, end.y), r.length_m, r.steps), path: r.path }
+        },
+    )
 }
 
 /// Runs `run(state, world, nav, episode index)` for every episode, worlds in parallel, each
 /// world, its navigability grid and `init(world)` built once; results in episode order.
-pub fn by_world<S>(episodes: &EpisodeSet, bags: &BagSet, progress: &(dyn Fn(usize) + Sync), init: impl Fn(&sim::World) -> S + Sync, run: impl Fn(&mut S, &sim::World, &sim::NavGrid, usize) -> EpisodeTrace + Sync) -> Vec<EpisodeTrace> {
+pub fn by_world<S>(
+    episodes: &EpisodeSet,
+    bags: &BagSet,
+    progress: &(dyn Fn(usize) + Sync),
+    init: impl Fn(&sim::World) -> S + Sync,
+    run: impl Fn(&mut S, &sim::World, &sim::NavGrid, usize) -> EpisodeTrace + Sync,
+) -> Vec<EpisodeTrace> {
     let done = std::sync::atomic::AtomicUsize::new(0);
     let mut worlds: Vec<String> = episodes.episodes.iter().map(|e| e.world.clone()).collect();
     worlds.dedup();
@@ -179,7 +219,18 @@ impl PolicyRollout {
 /// chunk are executed, then the planner is queried again; STOP or T steps end the run.
 /// With pose noise the context and the query pose are perturbed afresh at every query.
 #[allow(clippy::too_many_arguments)]
-pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f64; 2], nav: &sim::NavGrid, start: Pose2, opts: &EvalOptions, views: Option<Views<'_>>, rng: &mut sim::rng::Rng, dev: &Device) -> PolicyRollout {
+pub fn policy_rollout(
+    model: &VntPa,
+    cache: &FeatureCache,
+    bag: usize,
+    goal: [f64; 2],
+    nav: &sim::NavGrid,
+    start: Pose2,
+    opts: &EvalOptions,
+    views: Option<Views<'_>>,
+    rng: &mut sim::rng::Rng,
+    dev: &Device,
+) -> PolicyRollout {
     let h = model.config.execute;
     let noisy = opts.pose_noise_m > 0.0 || opts.heading_noise_rad > 0.0;
     let mut seen: Vec<(Vec<f32>, [f32; 3])> = vec![];
@@ -193,7 +244,10 @@ pub fn policy_rollout(model: &VntPa, cache: &FeatureCache, bag: usize, goal: [f6
         if noisy {
             // With views the context is rebuilt (and perturbed) once, after this query's view.
             if views.is_none() {
-                gc = model.goal_context_ensemble(&context_of(cache, bag, goal, dev, Some((&mut *rng, opts.pose_noise_m, opts.heading_noise_rad)), &seen), opts.decoding.copies());
+                gc = model.goal_context_ensemble(
+                    &context_of(cache, bag, goal, dev, Some((&mut *rng, opts.pose_noise_m, opts.heading_noise_rad)), &seen),
+                    opts.decoding.copies(),
+                );
             }
             qpose = opts.jitter(rng, pose);
         }
@@ -250,10 +304,23 @@ pub fn draw_episodes(bags: &BagSet, eps: &[&sim::Episode], paths: &[&[Pose2]], d
 
 /// Draws one episode top-down: the bag's keyframes (blue), the expert's path (orange) and
 /// `path` (magenta), start and goal.
-pub fn draw_episode(world: &sim::World, nav: &sim::NavGrid, bag: &crate::bags::Bag, ep: &sim::Episode, path: &[Pose2], png: &std::path::Path) -> crate::Result<()> {
+pub fn draw_episode(
+    world: &sim::World,
+    nav: &sim::NavGrid,
+    bag: &crate::bags::Bag,
+    ep: &sim::Episode,
+    path: &[Pose2],
+    png: &std::path::Path,
+) -> crate::Result<()> {
     let field = DistanceField::compute(nav, (ep.goal[0], ep.goal[1]));
     let expert = sim::expert::rollout(nav, &field, ep.start, MAX_EPISODE_STEPS).poses;
     let kfs: Vec<Pose2> = bag.keyframes.iter().map(|&i| bag.pose(i)).collect();
-    let ov = sim::render::Overlay { exploration: None, keyframes: Some(&kfs), paths: vec![(expert.as_slice(), [230, 150, 40]), (path, [200, 30, 160])], start: Some(ep.start), goal: Some(ep.goal) };
+    let ov = sim::render::Overlay {
+        exploration: None,
+        keyframes: Some(&kfs),
+        paths: vec![(expert.as_slice(), [230, 150, 40]), (path, [200, 30, 160])],
+        start: Some(ep.start),
+        goal: Some(ep.goal),
+    };
     sim::render::top_down(world, nav, &ov, 2).save(png).map_err(|e| crate::PipelineError::Format { path: png.display().to_string(), msg: e.to_string() })
 }

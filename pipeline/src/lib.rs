@@ -15,7 +15,6 @@ pub mod plot;
 pub mod samples;
 pub mod train;
 
-
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
     #[error("{path}: {source}")]

@@ -25,8 +25,8 @@ use perception::octomap::{OccupancyConfig, VoxelMap};
 use serde::{Deserialize, Serialize};
 use sim::episodes::{EpisodeResult, MAX_EPISODE_STEPS};
 use sim::grid::Grid;
-use sim::robot::{wrap_angle, Action};
 use sim::rng::Rng;
+use sim::robot::{wrap_angle, Action};
 use sim::{CameraConfig, DepthRenderer, DistanceField, NavGrid, Pose2, World, ROBOT_RADIUS_M};
 use std::collections::BinaryHeap;
 
@@ -50,7 +50,15 @@ pub struct MapPlanConfig {
 
 impl Default for MapPlanConfig {
     fn default() -> Self {
-        Self { all_frames: false, pixel_stride: 1, band_m: (0.1, 1.2), replan_every: 4, stop_radius_m: 0.15, turn_threshold_rad: 15f64.to_radians(), lookahead_m: 0.35 }
+        Self {
+            all_frames: false,
+            pixel_stride: 1,
+            band_m: (0.1, 1.2),
+            replan_every: 4,
+            stop_radius_m: 0.15,
+            turn_threshold_rad: 15f64.to_radians(),
+            lookahead_m: 0.35,
+        }
     }
 }
 
@@ -70,7 +78,13 @@ impl ProjectedMap {
     /// The navigability grid: obstacles (and unknown space unless `unknown_free`) inflated
     /// by the robot radius.
     pub fn nav(&self, ceiling_m: f32, unknown_free: bool) -> NavGrid {
-        let height_m = Grid { width: self.cells.width, height: self.cells.height, resolution_m: self.cells.resolution_m, origin_m: self.cells.origin_m, data: self.cells.data.iter().map(|c| if *c == Cell::Occupied || (*c == Cell::Unknown && !unknown_free) { 1.0 } else { 0.0 }).collect() };
+        let height_m = Grid {
+            width: self.cells.width,
+            height: self.cells.height,
+            resolution_m: self.cells.resolution_m,
+            origin_m: self.cells.origin_m,
+            data: self.cells.data.iter().map(|c| if *c == Cell::Occupied || (*c == Cell::Unknown && !unknown_free) { 1.0 } else { 0.0 }).collect(),
+        };
         World { name: "octomap".into(), height_m, ceiling_m }.nav_grid(ROBOT_RADIUS_M)
     }
 }
@@ -258,7 +272,11 @@ pub fn follow(plan: &Plan, at: Pose2, goal: [f64; 2], cfg: &MapPlanConfig) -> Ac
 }
 
 fn frames_of(bag: &Bag, cfg: &MapPlanConfig) -> Vec<usize> {
-    if cfg.all_frames { (0..bag.poses.len()).collect() } else { bag.keyframes.clone() }
+    if cfg.all_frames {
+        (0..bag.poses.len()).collect()
+    } else {
+        bag.keyframes.clone()
+    }
 }
 
 /// Runs every episode with the map-and-plan pipeline; results in episode order.
@@ -266,47 +284,53 @@ pub fn evaluate(episodes: &EpisodeSet, bags: &BagSet, cfg: &MapPlanConfig, opts:
     let renderer = DepthRenderer::new(CameraConfig::default());
     let noisy = opts.pose_noise_m > 0.0 || opts.heading_noise_rad > 0.0;
     // Per world: the last bag's map and its two navigability grids.
-    by_world(episodes, bags, progress, |_| None::<(usize, ProjectedMap, (NavGrid, NavGrid))>, |cached, world, nav, i| {
-        let ep = &episodes.episodes[i];
-        let bag = &bags.bags[ep.bag];
-        let mut rng = Rng::derive(opts.seed, i as u64);
-        let entry = match cached.take() {
-            Some(c) if c.0 == ep.bag => c,
-            _ => {
-                let true_poses: Vec<Pose2> = frames_of(bag, cfg).iter().map(|&f| bag.pose(f)).collect();
-                let mut map_rng = Rng::derive(opts.seed ^ 0x0C70, ep.bag as u64);
-                let logged: Vec<Pose2> = if noisy { true_poses.iter().map(|&p| opts.jitter(&mut map_rng, p)).collect() } else { true_poses.clone() };
-                let map = build_map(world, &renderer, &true_poses, &logged, cfg);
-                let navs = (map.nav(world.ceiling_m, false), map.nav(world.ceiling_m, true));
-                (ep.bag, map, navs)
-            }
-        };
-        let (map, navs) = (&entry.1, &entry.2);
-        let field = DistanceField::compute(nav, (ep.goal[0], ep.goal[1]));
-        let mut run = PolicyRollout::new(ep.start);
-        'episode: while run.steps < MAX_EPISODE_STEPS {
-            // The believed pose: the true one with this query's error, carried by
-            // odometry (exact) until the next query.
-            let pose = run.final_pose();
-            let believed = if noisy { opts.jitter(&mut rng, pose) } else { pose };
-            let (dx, dy, dh) = (believed.x - pose.x, believed.y - pose.y, believed.heading - pose.heading);
-            let Some(p) = plan(map, navs, believed, ep.goal) else {
-                run.act(nav, Action::Stop);
-                break;
+    by_world(
+        episodes,
+        bags,
+        progress,
+        |_| None::<(usize, ProjectedMap, (NavGrid, NavGrid))>,
+        |cached, world, nav, i| {
+            let ep = &episodes.episodes[i];
+            let bag = &bags.bags[ep.bag];
+            let mut rng = Rng::derive(opts.seed, i as u64);
+            let entry = match cached.take() {
+                Some(c) if c.0 == ep.bag => c,
+                _ => {
+                    let true_poses: Vec<Pose2> = frames_of(bag, cfg).iter().map(|&f| bag.pose(f)).collect();
+                    let mut map_rng = Rng::derive(opts.seed ^ 0x0C70, ep.bag as u64);
+                    let logged: Vec<Pose2> = if noisy { true_poses.iter().map(|&p| opts.jitter(&mut map_rng, p)).collect() } else { true_poses.clone() };
+                    let map = build_map(world, &renderer, &true_poses, &logged, cfg);
+                    let navs = (map.nav(world.ceiling_m, false), map.nav(world.ceiling_m, true));
+                    (ep.bag, map, navs)
+                }
             };
-            for _ in 0..cfg.replan_every {
+            let (map, navs) = (&entry.1, &entry.2);
+            let field = DistanceField::compute(nav, (ep.goal[0], ep.goal[1]));
+            let mut run = PolicyRollout::new(ep.start);
+            'episode: while run.steps < MAX_EPISODE_STEPS {
+                // The believed pose: the true one with this query's error, carried by
+                // odometry (exact) until the next query.
                 let pose = run.final_pose();
-                let at = Pose2::new(pose.x + dx, pose.y + dy, pose.heading + dh);
-                if !run.act(nav, follow(&p, at, ep.goal, cfg)) {
-                    break 'episode;
+                let believed = if noisy { opts.jitter(&mut rng, pose) } else { pose };
+                let (dx, dy, dh) = (believed.x - pose.x, believed.y - pose.y, believed.heading - pose.heading);
+                let Some(p) = plan(map, navs, believed, ep.goal) else {
+                    run.act(nav, Action::Stop);
+                    break;
+                };
+                for _ in 0..cfg.replan_every {
+                    let pose = run.final_pose();
+                    let at = Pose2::new(pose.x + dx, pose.y + dy, pose.heading + dh);
+                    if !run.act(nav, follow(&p, at, ep.goal, cfg)) {
+                        break 'episode;
+                    }
                 }
             }
-        }
-        let end = run.final_pose();
-        let trace = EpisodeTrace { result: EpisodeResult::new(ep, run.called_stop, field.at(end.x, end.y), run.length_m, run.steps), path: run.path };
-        *cached = Some(entry);
-        trace
-    })
+            let end = run.final_pose();
+            let trace = EpisodeTrace { result: EpisodeResult::new(ep, run.called_stop, field.at(end.x, end.y), run.length_m, run.steps), path: run.path };
+            *cached = Some(entry);
+            trace
+        },
+    )
 }
 
 #[cfg(test)]
@@ -383,7 +407,9 @@ mod tests {
         let nav = w.nav_grid(ROBOT_RADIUS_M);
         let r = DepthRenderer::new(CameraConfig::default());
         // A map made from views all around the room.
-        let views: Vec<Pose2> = (0..12).flat_map(|k| [Pose2::new(1.0, 1.5, k as f64 * 0.52), Pose2::new(3.0, 1.5, k as f64 * 0.52), Pose2::new(2.0, 2.6, k as f64 * 0.52)]).collect();
+        let views: Vec<Pose2> = (0..12)
+            .flat_map(|k| [Pose2::new(1.0, 1.5, k as f64 * 0.52), Pose2::new(3.0, 1.5, k as f64 * 0.52), Pose2::new(2.0, 2.6, k as f64 * 0.52)])
+            .collect();
         let cfg = MapPlanConfig { pixel_stride: 2, ..Default::default() };
         let map = build_map(&w, &r, &views, &views, &cfg);
         let navs = (map.nav(w.ceiling_m, false), map.nav(w.ceiling_m, true));

@@ -89,10 +89,7 @@ impl SampleSet {
         let mut dropped = 0;
         for (name, set) in it {
             if set.horizon != out.horizon {
-                return Err(PipelineError::Format {
-                    path: name,
-                    msg: format!("horizon {} differs from {}'s {}", set.horizon, first_name, out.horizon),
-                });
+                return Err(PipelineError::Format { path: name, msg: format!("horizon {} differs from {}'s {}", set.horizon, first_name, out.horizon) });
             }
             for g in set.goals {
                 if seen.insert(key(&g)) {
@@ -126,63 +123,65 @@ impl Default for SampleConfig {
 pub fn generate_samples(bags: &BagSet, cfg: &SampleConfig, seed: u64, progress: &(dyn Fn(usize) + Sync)) -> SampleSet {
     let done = std::sync::atomic::AtomicUsize::new(0);
     let goals: Vec<GoalSample> = bags.par_map_worlds(seed, |_world, nav, rng, ks| {
-            let mut out = vec![];
-            for &k in ks {
-                let p0 = bags.bags[k].pose(0);
-                let Some(comp) = nav.component_at(p0.x, p0.y) else { continue };
-                for _ in 0..cfg.goals_per_bag {
-                    let Some(g) = random_free_point(nav, comp, rng) else { continue };
-                    let field = DistanceField::compute(nav, g);
-                    let mut queries = vec![];
-                    let mut tries = 0;
-                    while queries.len() < cfg.starts_per_goal * cfg.poses_per_start && tries < 40 * cfg.starts_per_goal {
-                        tries += 1;
-                        let Some(s) = random_free_point(nav, comp, rng) else { break };
-                        let geo = field.at(s.0, s.1);
-                        let euc = ((s.0 - g.0).powi(2) + (s.1 - g.1).powi(2)).sqrt();
-                        if !geo.is_finite() || !(1.0..=30.0).contains(&geo) || !rng.bool(keep_probability(geo / euc)) {
-                            continue;
-                        }
-                        let start = Pose2::new(s.0, s.1, rng.range(-std::f64::consts::PI, std::f64::consts::PI));
-                        let r = rollout(nav, &field, start, 500);
-                        if !r.stopped {
-                            continue;
-                        }
-                        for j in 0..cfg.poses_per_start {
-                            // The start itself, then random points along the expert's path.
-                            let t = if j == 0 { 0 } else { rng.below(r.actions.len()) };
-                            let p = r.poses[t.min(r.poses.len() - 1)];
-                            let perturbed = (j > 0 && rng.bool(cfg.perturb_fraction))
-                                .then(|| perturb(nav, &field, comp, p, cfg, rng))
-                                .flatten();
-                            let (p, actions) = match perturbed {
-                                Some(x) => x,
-                                None => (p, chunk(&r.actions, t, cfg.horizon)),
-                            };
-                            let geo = field.at(p.x, p.y);
-                            let geodesic_m = if geo.is_finite() { geo as f32 } else { -1.0 };
-                            let scan_m = scan(nav, p);
-                            queries.push(Query { pose: [p.x as f32, p.y as f32, p.heading as f32], actions, geodesic_m, scan_m });
-                        }
+        let mut out = vec![];
+        for &k in ks {
+            let p0 = bags.bags[k].pose(0);
+            let Some(comp) = nav.component_at(p0.x, p0.y) else { continue };
+            for _ in 0..cfg.goals_per_bag {
+                let Some(g) = random_free_point(nav, comp, rng) else { continue };
+                let field = DistanceField::compute(nav, g);
+                let mut queries = vec![];
+                let mut tries = 0;
+                while queries.len() < cfg.starts_per_goal * cfg.poses_per_start && tries < 40 * cfg.starts_per_goal {
+                    tries += 1;
+                    let Some(s) = random_free_point(nav, comp, rng) else { break };
+                    let geo = field.at(s.0, s.1);
+                    let euc = ((s.0 - g.0).powi(2) + (s.1 - g.1).powi(2)).sqrt();
+                    if !geo.is_finite() || !(1.0..=30.0).contains(&geo) || !rng.bool(keep_probability(geo / euc)) {
+                        continue;
                     }
-                    if !queries.is_empty() {
-                        let bag = &bags.bags[k];
-                        let keyframe_geodesic_m = bag
-                            .keyframes
-                            .iter()
-                            .map(|&i| {
-                                let p = bag.pose(i);
-                                let d = field.at(p.x, p.y);
-                                if d.is_finite() { d as f32 } else { -1.0 }
-                            })
-                            .collect();
-                        out.push(GoalSample { bag: k, goal: [g.0 as f32, g.1 as f32], queries, keyframe_geodesic_m });
+                    let start = Pose2::new(s.0, s.1, rng.range(-std::f64::consts::PI, std::f64::consts::PI));
+                    let r = rollout(nav, &field, start, 500);
+                    if !r.stopped {
+                        continue;
+                    }
+                    for j in 0..cfg.poses_per_start {
+                        // The start itself, then random points along the expert's path.
+                        let t = if j == 0 { 0 } else { rng.below(r.actions.len()) };
+                        let p = r.poses[t.min(r.poses.len() - 1)];
+                        let perturbed = (j > 0 && rng.bool(cfg.perturb_fraction)).then(|| perturb(nav, &field, comp, p, cfg, rng)).flatten();
+                        let (p, actions) = match perturbed {
+                            Some(x) => x,
+                            None => (p, chunk(&r.actions, t, cfg.horizon)),
+                        };
+                        let geo = field.at(p.x, p.y);
+                        let geodesic_m = if geo.is_finite() { geo as f32 } else { -1.0 };
+                        let scan_m = scan(nav, p);
+                        queries.push(Query { pose: [p.x as f32, p.y as f32, p.heading as f32], actions, geodesic_m, scan_m });
                     }
                 }
+                if !queries.is_empty() {
+                    let bag = &bags.bags[k];
+                    let keyframe_geodesic_m = bag
+                        .keyframes
+                        .iter()
+                        .map(|&i| {
+                            let p = bag.pose(i);
+                            let d = field.at(p.x, p.y);
+                            if d.is_finite() {
+                                d as f32
+                            } else {
+                                -1.0
+                            }
+                        })
+                        .collect();
+                    out.push(GoalSample { bag: k, goal: [g.0 as f32, g.1 as f32], queries, keyframe_geodesic_m });
+                }
             }
-            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
-            out
-        });
+        }
+        progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+        out
+    });
     SampleSet { version: 2, horizon: cfg.horizon, seed, goals }
 }
 

@@ -393,7 +393,15 @@ pub struct PartShare {
 /// The forward pass of a training step: one goal-aware context per goal, read by all its
 /// queries, teacher-forced decoding, Eq. 6 and the auxiliary losses. With a `share`, the batch
 /// is one part of a step's batch and every loss is rescaled to its share of that batch.
-pub fn step_loss(model: &VntPa, ctx: &ContextInput, q: &QueryInput, actions: Tensor<2, Int>, aux: &AuxTargets, aux_weight: f64, share: Option<PartShare>) -> StepLoss {
+pub fn step_loss(
+    model: &VntPa,
+    ctx: &ContextInput,
+    q: &QueryInput,
+    actions: Tensor<2, Int>,
+    aux: &AuxTargets,
+    aux_weight: f64,
+    share: Option<PartShare>,
+) -> StepLoss {
     let gc = model.goal_context(ctx);
     let z = model.read(&gc, q);
     let [b, nq, d] = z.dims();
@@ -401,7 +409,10 @@ pub fn step_loss(model: &VntPa, ctx: &ContextInput, q: &QueryInput, actions: Ten
         None => model.aux_loss(&gc, &z, aux),
         Some(s) => {
             let t = model.aux_terms(&gc, &z, aux);
-            [t.map.map(|m| m.mul_scalar(s.map)), t.query.map(|m| m.mul_scalar(s.query)), t.scan.map(|m| m.mul_scalar(s.scan))].into_iter().flatten().reduce(|a, b| a + b)
+            [t.map.map(|m| m.mul_scalar(s.map)), t.query.map(|m| m.mul_scalar(s.query)), t.scan.map(|m| m.mul_scalar(s.scan))]
+                .into_iter()
+                .flatten()
+                .reduce(|a, b| a + b)
         }
     };
     let logits = model.decode_teacher(z.reshape([b * nq, d]), actions.clone());
@@ -476,7 +487,10 @@ pub fn train(
         return Err(PipelineError::Other(format!("keep_every {} must be a multiple of checkpoint_every {}", cfg.keep_every, cfg.checkpoint_every)));
     }
     if cache.index.dim != planner.d_token {
-        return Err(PipelineError::Other(format!("feature cache has {}-dim tokens ({}), config {} expects {}", cache.index.dim, cache.index.encoder, planner.name, planner.d_token)));
+        return Err(PipelineError::Other(format!(
+            "feature cache has {}-dim tokens ({}), config {} expects {}",
+            cache.index.dim, cache.index.encoder, planner.name, planner.d_token
+        )));
     }
     std::fs::create_dir_all(out_dir).map_err(io_err(out_dir))?;
     let paths = Paths { dir: out_dir.to_path_buf() };
@@ -492,7 +506,11 @@ pub fn train(
             // The one field a baseline's resume most often trips on.
             let only_encoding = PlannerConfig { pose_encoding: planner.pose_encoding, ..st.planner.clone() } == *planner;
             let hint = match only_encoding {
-                true => format!(" (its pose_encoding is {:?}: pass --pose-encoding {})", st.planner.pose_encoding, format!("{:?}", st.planner.pose_encoding).to_lowercase()),
+                true => format!(
+                    " (its pose_encoding is {:?}: pass --pose-encoding {})",
+                    st.planner.pose_encoding,
+                    format!("{:?}", st.planner.pose_encoding).to_lowercase()
+                ),
                 false => String::new(),
             };
             return Err(PipelineError::Other(format!("{} holds a run of another planner config{hint}; use a fresh --out", out_dir.display())));
@@ -535,7 +553,9 @@ pub fn train(
         let hb = make_batch(cfg, samples, cache, step);
         let StepGrads { grads, cross_entropy: lv, aux: av, accuracy: acc } = step_grads(&model, hb, cfg.workers, cfg.aux_weight, dev, tokens, dim);
         let lr = learning_rate_from(cfg, step, first);
-        let log_row = |csv: &mut std::fs::File, elapsed: f64| writeln!(csv, "{},{lv:.5},{acc:.4},{lr:.3e},{elapsed:.1},{av:.5}", step + 1).map_err(io_err(&paths.metrics()));
+        let log_row = |csv: &mut std::fs::File, elapsed: f64| {
+            writeln!(csv, "{},{lv:.5},{acc:.4},{lr:.3e},{elapsed:.1},{av:.5}", step + 1).map_err(io_err(&paths.metrics()))
+        };
         // Logs the step that went non-finite and ends the run, naming what is still intact.
         let stop = |csv: &mut std::fs::File, what: String| -> Result<VntPa> {
             log_row(csv, elapsed0 + t0.elapsed().as_secs_f64())?;
@@ -549,7 +569,13 @@ pub fn train(
         if !(lv.is_finite() && av.is_finite()) {
             // One NaN update makes every later weight NaN, and the next checkpoint would
             // overwrite the last good one: stop before the update instead.
-            return stop(&mut csv, format!("non-finite training loss at step {} (cross-entropy {lv}, auxiliary {av}, learning rate {lr:.3e}); the weights were not updated", step + 1));
+            return stop(
+                &mut csv,
+                format!(
+                    "non-finite training loss at step {} (cross-entropy {lv}, auxiliary {av}, learning rate {lr:.3e}); the weights were not updated",
+                    step + 1
+                ),
+            );
         }
         model = optim.step(lr, model, grads);
         // A finite loss can still give a non-finite update (an overflowing gradient or step
@@ -596,10 +622,14 @@ pub fn step_grads(model: &VntPa, hb: HostBatch, workers: usize, aux_weight: f64,
         return StepGrads { grads: GradientsParams::from_grads(loss.backward(), model), cross_entropy, aux, accuracy };
     }
     use rayon::prelude::*;
-    let groups: Vec<(HostBatch, PartShare)> = hb.split_by_length(workers).into_iter().map(|g| {
-        let s = g.share(&hb);
-        (g, s)
-    }).collect();
+    let groups: Vec<(HostBatch, PartShare)> = hb
+        .split_by_length(workers)
+        .into_iter()
+        .map(|g| {
+            let s = g.share(&hb);
+            (g, s)
+        })
+        .collect();
     drop(hb);
     let parts: Vec<(GradientsParams, StepLoss)> = groups
         .into_par_iter()
@@ -636,7 +666,9 @@ fn keep_metrics_through(path: &Path, step: usize) -> Result<()> {
     let mut rows = std::collections::BTreeMap::new();
     for (i, line) in lines.enumerate() {
         let field = line.split(',').next().unwrap_or("");
-        let s: usize = field.parse().map_err(|_| PipelineError::Format { path: path.display().to_string(), msg: format!("line {}: step {field:?} is not a step number", i + 2) })?;
+        let s: usize = field
+            .parse()
+            .map_err(|_| PipelineError::Format { path: path.display().to_string(), msg: format!("line {}: step {field:?} is not a step number", i + 2) })?;
         if s <= step {
             rows.insert(s, line);
         }
@@ -693,14 +725,25 @@ pub fn plot_curve(metrics: &Path, out: &Path) -> Result<()> {
     // Smooth over a window so that the trend is visible.
     let win = (rows.len() / 100).max(1);
     let smooth = |f: &dyn Fn(&(f64, f64, f64)) -> f64| -> Vec<(f64, f64)> {
-        (0..rows.len()).step_by(win).map(|k| {
-            let end = (k + win).min(rows.len());
-            (rows[k].0, rows[k..end].iter().map(f).sum::<f64>() / (end - k) as f64)
-        }).collect()
+        (0..rows.len())
+            .step_by(win)
+            .map(|k| {
+                let end = (k + win).min(rows.len());
+                (rows[k].0, rows[k..end].iter().map(f).sum::<f64>() / (end - k) as f64)
+            })
+            .collect()
     };
     let loss = smooth(&|r| r.1 / max_loss);
     let acc = smooth(&|r| r.2);
-    crate::plot::line_chart(800, 400, 0.0, max_step, &[crate::plot::Series { points: &loss, rgb: [200, 40, 40] }, crate::plot::Series { points: &acc, rgb: [40, 90, 200] }], &[], out)
+    crate::plot::line_chart(
+        800,
+        400,
+        0.0,
+        max_step,
+        &[crate::plot::Series { points: &loss, rgb: [200, 40, 40] }, crate::plot::Series { points: &acc, rgb: [40, 90, 200] }],
+        &[],
+        out,
+    )
 }
 
 #[cfg(test)]

@@ -183,7 +183,16 @@ fn explore_one(world: &World, nav: &crate::NavGrid, wi: u32, b: usize, seed: u64
 }
 
 #[allow(clippy::too_many_arguments)]
-fn run_bag(world: &World, nav: &crate::NavGrid, renderer: &DepthRenderer, wi: u32, b: usize, start: Pose2, cfg: &ExploreConfig, min_path_m: f64) -> Option<Bag> {
+fn run_bag(
+    world: &World,
+    nav: &crate::NavGrid,
+    renderer: &DepthRenderer,
+    wi: u32,
+    b: usize,
+    start: Pose2,
+    cfg: &ExploreConfig,
+    min_path_m: f64,
+) -> Option<Bag> {
     let run = explore(world, nav, renderer, start, cfg);
     (run.path_length_m >= min_path_m).then(|| Bag {
         world: world.name.clone(),
@@ -225,7 +234,16 @@ pub fn generate_map_bags(maps: &[String], bags_per_world: usize, seed: u64, budg
         .collect();
     bags.sort_by_key(|b| (b.world_index, b.bag));
     let map_worlds = worlds.into_iter().map(WorldSource::Loaded).collect();
-    Ok(BagSet { version: 1, split: Split::Val, worlds: maps.len() as u32, bags_per_world, seed, bags, maps: maps.to_vec(), map_worlds: std::sync::Arc::new(map_worlds) })
+    Ok(BagSet {
+        version: 1,
+        split: Split::Val,
+        worlds: maps.len() as u32,
+        bags_per_world,
+        seed,
+        bags,
+        maps: maps.to_vec(),
+        map_worlds: std::sync::Arc::new(map_worlds),
+    })
 }
 
 /// The specs of every map_server map in `dir` (sorted), each also at `rotations` angles
@@ -282,7 +300,14 @@ pub fn explore_budget(nav: &crate::NavGrid) -> usize {
 
 /// Explores `bags_per_world` random starts in every world of a spec list, in parallel (world
 /// index = position in `specs`); runs shorter than `min_path_m` are dropped.
-pub fn generate_spec_bags(split: Split, specs: &[(String, usize)], seed: u64, budget: Budget, min_path_m: f64, progress: &(dyn Fn(usize) + Sync)) -> Result<BagSet> {
+pub fn generate_spec_bags(
+    split: Split,
+    specs: &[(String, usize)],
+    seed: u64,
+    budget: Budget,
+    min_path_m: f64,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<BagSet> {
     let names: Vec<String> = specs.iter().map(|s| s.0.clone()).collect();
     let worlds = load_worlds(&names)?;
     let done = std::sync::atomic::AtomicUsize::new(0);
@@ -328,19 +353,27 @@ impl EpisodeSet {
 
 pub fn generate_episodes(bags: &BagSet, per_bag: usize, seed: u64) -> EpisodeSet {
     let mut episodes: Vec<Episode> = bags.par_map_worlds(seed, |world, nav, rng, ks| {
-            let mut out = vec![];
-            for &k in ks {
-                let bag = &bags.bags[k];
-                let p0 = bag.pose(0);
-                let Some(comp) = nav.component_at(p0.x, p0.y) else { continue };
-                for e in 0..per_bag {
-                    if let Some((start, goal, geo, euc, _)) = sample_episode(nav, comp, rng, 1.0, 30.0) {
-                        out.push(Episode { id: format!("{}-b{}-e{e}", world.name, bag.bag), world: world.name.clone(), bag: k, start, goal, geodesic_m: geo, euclidean_m: euc });
-                    }
+        let mut out = vec![];
+        for &k in ks {
+            let bag = &bags.bags[k];
+            let p0 = bag.pose(0);
+            let Some(comp) = nav.component_at(p0.x, p0.y) else { continue };
+            for e in 0..per_bag {
+                if let Some((start, goal, geo, euc, _)) = sample_episode(nav, comp, rng, 1.0, 30.0) {
+                    out.push(Episode {
+                        id: format!("{}-b{}-e{e}", world.name, bag.bag),
+                        world: world.name.clone(),
+                        bag: k,
+                        start,
+                        goal,
+                        geodesic_m: geo,
+                        euclidean_m: euc,
+                    });
                 }
             }
-            out
-        });
+        }
+        out
+    });
     episodes.sort_by(|a, b| a.id.cmp(&b.id));
     EpisodeSet { version: 1, split: bags.split, seed, episodes }
 }

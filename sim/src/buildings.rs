@@ -430,7 +430,7 @@ fn place_item(plan: &mut Plan, r: Rect, corridor: bool, rng: &mut Rng, near_door
     let (wm, hm, height, round) = match kind {
         0 => (rng.range(1.2, 1.8), rng.range(0.6, 0.8), rng.range(0.7, 0.78), false), // desk
         1 => (rng.range(0.4, 0.55), rng.range(0.4, 0.55), rng.range(0.45, 1.0), rng.bool(0.5)), // chair
-        2 => (rng.range(0.8, 3.0), rng.range(0.3, 0.5), rng.range(1.5, 2.2), false), // shelf
+        2 => (rng.range(0.8, 3.0), rng.range(0.3, 0.5), rng.range(1.5, 2.2), false),  // shelf
         3 => (rng.range(0.8, 1.6), rng.range(0.8, 1.6), rng.range(0.7, 0.76), rng.bool(0.5)), // table
         4 => (rng.range(0.6, 2.0), rng.range(0.5, 1.6), rng.range(0.3, 0.55), false), // bed, sofa
         5 => (rng.range(0.3, 0.6), rng.range(0.3, 0.6), plan.wall_h as f64, rng.bool(0.5)), // pillar

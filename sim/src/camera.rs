@@ -123,7 +123,19 @@ impl DepthRenderer {
         let limits = if noisy { Limits { max: f64::INFINITY, min: f64::NEG_INFINITY } } else { Limits { max: cfg.max_range_m, min: cfg.min_range_m } };
         let (cam_h, ceil) = (cfg.mount_height_m, world.ceiling_m as f64);
         // Depth at which each row's ray meets the ceiling (0 = never skip the exact test).
-        let ceil_z: Vec<f64> = self.row_y.iter().map(|&r| if ceil <= cam_h { 0.0 } else if r < 0.0 { (ceil - cam_h) / -r } else { f64::INFINITY }).collect();
+        let ceil_z: Vec<f64> = self
+            .row_y
+            .iter()
+            .map(|&r| {
+                if ceil <= cam_h {
+                    0.0
+                } else if r < 0.0 {
+                    (ceil - cam_h) / -r
+                } else {
+                    f64::INFINITY
+                }
+            })
+            .collect();
         let floor_px: Vec<f32> = self.floor_z.iter().map(|&z| limits.keep(z as f32)).collect();
         let rows = Rows { y: &self.row_y, floor_z: &self.floor_z, floor_px: &floor_px, ceil_z: &ceil_z };
         let mut depth = vec![0.0f32; w * h];
@@ -404,8 +416,20 @@ mod tests {
             let (si, sj): (i64, i64) = (if dx > 0.0 { 1 } else { -1 }, if dy > 0.0 { 1 } else { -1 });
             let tdi = if dx.abs() < 1e-12 { f64::INFINITY } else { res / dx.abs() };
             let tdj = if dy.abs() < 1e-12 { f64::INFINITY } else { res / dy.abs() };
-            let mut tmi = if dx.abs() < 1e-12 { f64::INFINITY } else if dx > 0.0 { ((i + 1) as f64 - gx) * res / dx } else { (gx - i as f64) * res / -dx };
-            let mut tmj = if dy.abs() < 1e-12 { f64::INFINITY } else if dy > 0.0 { ((j + 1) as f64 - gy) * res / dy } else { (gy - j as f64) * res / -dy };
+            let mut tmi = if dx.abs() < 1e-12 {
+                f64::INFINITY
+            } else if dx > 0.0 {
+                ((i + 1) as f64 - gx) * res / dx
+            } else {
+                (gx - i as f64) * res / -dx
+            };
+            let mut tmj = if dy.abs() < 1e-12 {
+                f64::INFINITY
+            } else if dy > 0.0 {
+                ((j + 1) as f64 - gy) * res / dy
+            } else {
+                (gy - j as f64) * res / -dy
+            };
             let hz = |v: usize, z: f64| cam_h - r.row_y[v] * z;
             let mut col = vec![0.0f32; h];
             let (mut top, mut bot) = (0i64, h as i64 - 1);
@@ -480,4 +504,3 @@ mod tests {
         }
     }
 }
-

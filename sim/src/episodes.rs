@@ -147,10 +147,7 @@ fn score(name: &str, rs: Vec<&EpisodeResult>) -> GroupScore {
     let (sr, spl) = if n == 0 {
         (f64::NAN, f64::NAN)
     } else {
-        (
-            100.0 * rs.iter().filter(|r| r.success).count() as f64 / n as f64,
-            100.0 * rs.iter().map(|r| r.spl).sum::<f64>() / n as f64,
-        )
+        (100.0 * rs.iter().filter(|r| r.success).count() as f64 / n as f64, 100.0 * rs.iter().map(|r| r.spl).sum::<f64>() / n as f64)
     };
     GroupScore { group: name.into(), episodes: n, sr, spl }
 }

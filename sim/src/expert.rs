@@ -60,15 +60,9 @@ impl<'a> Expert<'a> {
                 if !d1.is_finite() {
                     continue;
                 }
-                let near = self.nav.clearance_m.get(
-                    self.nav.free.cell_of(s.pose.x, s.pose.y).0,
-                    self.nav.free.cell_of(s.pose.x, s.pose.y).1,
-                );
+                let near = self.nav.clearance_m.get(self.nav.free.cell_of(s.pose.x, s.pose.y).0, self.nav.free.cell_of(s.pose.x, s.pose.y).1);
                 let brushing = near.map_or(false, |&c| (c as f64) < self.nav.radius_m + 0.02);
-                let reward = (d0 - d1) / FORWARD_STEP_M
-                    - 0.0125 * n as f64
-                    - if s.collided { 0.25 } else { 0.0 }
-                    - if brushing { 0.05 } else { 0.0 };
+                let reward = (d0 - d1) / FORWARD_STEP_M - 0.0125 * n as f64 - if s.collided { 0.25 } else { 0.0 } - if brushing { 0.05 } else { 0.0 };
                 if reward > best.0 {
                     best = (reward, if n == 0 { Action::Forward } else { turn }, n);
                     found = true;
@@ -99,9 +93,7 @@ impl<'a> Expert<'a> {
             return false;
         }
         let tail = &self.history[self.history.len() - THRESH..];
-        tail.windows(2).all(|w| {
-            matches!((w[0], w[1]), (Action::TurnLeft, Action::TurnRight) | (Action::TurnRight, Action::TurnLeft))
-        })
+        tail.windows(2).all(|w| matches!((w[0], w[1]), (Action::TurnLeft, Action::TurnRight) | (Action::TurnRight, Action::TurnLeft)))
     }
 }
 

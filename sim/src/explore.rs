@@ -188,9 +188,7 @@ impl KnownMap {
         if *g.at(i, j) != FREE {
             return false;
         }
-        [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)]
-            .iter()
-            .any(|&(di, dj)| g.get(i as i64 + di, j as i64 + dj).is_some_and(|&c| c == UNKNOWN))
+        [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)].iter().any(|&(di, dj)| g.get(i as i64 + di, j as i64 + dj).is_some_and(|&c| c == UNKNOWN))
     }
 
     fn frontier_near(&self, i: i64, j: i64, r: i64) -> bool {

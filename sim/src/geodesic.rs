@@ -114,15 +114,7 @@ impl DistanceField {
                 }
             }
         }
-        Self {
-            width: w,
-            height: h,
-            resolution_m: res,
-            origin_m: g.origin_m,
-            source,
-            dist_m: dist.iter().map(|&d| d as f32).collect(),
-            free: g.data.clone(),
-        }
+        Self { width: w, height: h, resolution_m: res, origin_m: g.origin_m, source, dist_m: dist.iter().map(|&d| d as f32).collect(), free: g.data.clone() }
     }
 
     #[inline]
@@ -332,7 +324,11 @@ mod tests {
                 }
             }
         }
-        eprintln!("largest overestimate within 0.2 m of the source: {:.2} mm (at 0.15 / 0.175 / 0.19 / 0.2 m: {:?})", worst * 1e3, by_r.map(|e| (e * 1e4).round() / 10.0));
+        eprintln!(
+            "largest overestimate within 0.2 m of the source: {:.2} mm (at 0.15 / 0.175 / 0.19 / 0.2 m: {:?})",
+            worst * 1e3,
+            by_r.map(|e| (e * 1e4).round() / 10.0)
+        );
         assert!(worst < crate::episodes::SUCCESS_MARGIN_BOUND_M, "{worst}");
         // It is not zero: a stop 0.2 m from the goal in a straight line can be judged a miss.
         assert!(worst > 1e-3, "{worst}");

@@ -59,19 +59,13 @@ impl<T> Grid<T> {
     /// The cell containing a world point (may be out of bounds).
     #[inline]
     pub fn cell_of(&self, x: f64, y: f64) -> (i64, i64) {
-        (
-            ((x - self.origin_m[0]) / self.resolution_m).floor() as i64,
-            ((y - self.origin_m[1]) / self.resolution_m).floor() as i64,
-        )
+        (((x - self.origin_m[0]) / self.resolution_m).floor() as i64, ((y - self.origin_m[1]) / self.resolution_m).floor() as i64)
     }
 
     /// World coordinates of a cell centre.
     #[inline]
     pub fn center_of(&self, i: i64, j: i64) -> (f64, f64) {
-        (
-            self.origin_m[0] + (i as f64 + 0.5) * self.resolution_m,
-            self.origin_m[1] + (j as f64 + 0.5) * self.resolution_m,
-        )
+        (self.origin_m[0] + (i as f64 + 0.5) * self.resolution_m, self.origin_m[1] + (j as f64 + 0.5) * self.resolution_m)
     }
 
     pub fn extent_m(&self) -> [f64; 2] {

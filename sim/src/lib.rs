@@ -19,8 +19,8 @@ pub mod mapstats;
 pub mod procgen;
 pub mod render;
 pub mod rng;
-pub mod spec;
 pub mod robot;
+pub mod spec;
 pub mod world;
 
 pub use camera::{CameraConfig, DepthImage, DepthRenderer, Intrinsics};

@@ -300,7 +300,15 @@ mod tests {
         let mut bytes = b"P5\n# c\n3 2\n255\n".to_vec();
         bytes.extend_from_slice(&[254, 0, 205, 0, 254, 254]);
         let img = parse_pgm(&bytes).expect("pgm");
-        let meta = MapMeta { image: "x".into(), resolution_m: 0.1, origin: [0.0; 3], negate: false, occupied_thresh: 0.65, free_thresh: 0.196, mode: MapMode::Trinary };
+        let meta = MapMeta {
+            image: "x".into(),
+            resolution_m: 0.1,
+            origin: [0.0; 3],
+            negate: false,
+            occupied_thresh: 0.65,
+            free_thresh: 0.196,
+            mode: MapMode::Trinary,
+        };
         let g = classify(&meta, &img);
         assert_eq!(*g.at(0, 1), Occupancy::Free);
         assert_eq!(*g.at(1, 1), Occupancy::Occupied);

@@ -158,7 +158,13 @@ fn wall_angles(world: &World) -> [f64; 3] {
     for a in &angles {
         let d = (a - dom).rem_euclid(90.0);
         let d = d.min(90.0 - d);
-        share[if d < 5.0 { 0 } else if d < 20.0 { 1 } else { 2 }] += 1.0;
+        share[if d < 5.0 {
+            0
+        } else if d < 20.0 {
+            1
+        } else {
+            2
+        }] += 1.0;
     }
     let n = angles.len().max(1) as f64;
     share.map(|s| s / n)

@@ -194,11 +194,7 @@ pub fn generate_seeded(seed: u64, cfg: &ProcgenConfig) -> World {
         let width = cells(rng.range(0.9, 1.3)).min(hi - lo - 2 * margin);
         let start = lo + margin + rng.below(hi - lo - 2 * margin - width + 1);
         let ra = rooms[a];
-        let rect = if vertical {
-            (ra.x1, start, ra.x1 + wall, start + width)
-        } else {
-            (start, ra.y1, start + width, ra.y1 + wall)
-        };
+        let rect = if vertical { (ra.x1, start, ra.x1 + wall, start + width) } else { (start, ra.y1, start + width, ra.y1 + wall) };
         for j in rect.1..rect.3 {
             for i in rect.0..rect.2 {
                 *grid.at_mut(i, j) = 0.0;
@@ -209,11 +205,8 @@ pub fn generate_seeded(seed: u64, cfg: &ProcgenConfig) -> World {
 
     // 6. Furniture, kept clear of doorways.
     let keep_clear = cells(1.0);
-    let near_door = |i: usize, j: usize| {
-        doors.iter().any(|&(x0, y0, x1, y1)| {
-            i + keep_clear >= x0 && i < x1 + keep_clear && j + keep_clear >= y0 && j < y1 + keep_clear
-        })
-    };
+    let near_door =
+        |i: usize, j: usize| doors.iter().any(|&(x0, y0, x1, y1)| i + keep_clear >= x0 && i < x1 + keep_clear && j + keep_clear >= y0 && j < y1 + keep_clear);
     for (k, r) in rooms.iter().enumerate() {
         if !alive[k] || r.w() < cells(2.0) || r.h() < cells(2.0) {
             continue;
@@ -221,11 +214,8 @@ pub fn generate_seeded(seed: u64, cfg: &ProcgenConfig) -> World {
         let n = rng.below(cfg.furniture_per_room + 1);
         for _ in 0..n {
             let tall = rng.bool(0.4);
-            let (fw, fh) = if tall {
-                (cells(rng.range(0.4, 1.6)), cells(rng.range(0.4, 0.7)))
-            } else {
-                (cells(rng.range(0.6, 2.0)), cells(rng.range(0.5, 1.6)))
-            };
+            let (fw, fh) =
+                if tall { (cells(rng.range(0.4, 1.6)), cells(rng.range(0.4, 0.7))) } else { (cells(rng.range(0.6, 2.0)), cells(rng.range(0.5, 1.6))) };
             let (fw, fh) = if rng.bool(0.5) { (fw, fh) } else { (fh, fw) };
             if fw + cells(1.0) >= r.w() || fh + cells(1.0) >= r.h() {
                 continue;

@@ -81,7 +81,9 @@ impl WorldSpec {
         match self {
             WorldSpec::Procedural { generator: Generator::Rooms, split, index } => crate::procgen::generate(*split, *index, &ProcgenConfig::default()),
             WorldSpec::Procedural { generator: Generator::Buildings, split, index } => crate::buildings::generate(*split, *index),
-            WorldSpec::Map { yaml, .. } => World { name: yaml.clone(), height_m: crate::grid::Grid::new(1, 1, 0.05, [0.0, 0.0], MAP_CEILING_M), ceiling_m: MAP_CEILING_M },
+            WorldSpec::Map { yaml, .. } => {
+                World { name: yaml.clone(), height_m: crate::grid::Grid::new(1, 1, 0.05, [0.0, 0.0], MAP_CEILING_M), ceiling_m: MAP_CEILING_M }
+            }
         }
     }
 

@@ -107,11 +107,7 @@ impl NavGrid {
     }
 
     pub fn largest_component(&self) -> Option<u32> {
-        self.component_sizes
-            .iter()
-            .enumerate()
-            .max_by_key(|(_, &s)| s)
-            .map(|(i, _)| i as u32)
+        self.component_sizes.iter().enumerate().max_by_key(|(_, &s)| s).map(|(i, _)| i as u32)
     }
 
     /// Navigable area in m².

@@ -77,7 +77,12 @@ fn shared_real_maps_load_and_the_expert_solves_them() {
             let r = rollout(&nav, &field, start, MAX_EPISODE_STEPS);
             assert!(r.stopped && r.final_distance_m < 0.2, "{name}: final {}", r.final_distance_m);
             let best = sim::expert::lattice_shortest(&nav, &field, start, MAX_EPISODE_STEPS, 3_000_000).expect("lattice path");
-            assert!(best.stopped && best.final_distance_m < 0.2 && best.path_length_m <= r.path_length_m + 1e-9, "{name}: lattice {} m vs greedy {} m", best.path_length_m, r.path_length_m);
+            assert!(
+                best.stopped && best.final_distance_m < 0.2 && best.path_length_m <= r.path_length_m + 1e-9,
+                "{name}: lattice {} m vs greedy {} m",
+                best.path_length_m,
+                r.path_length_m
+            );
         }
     }
 }

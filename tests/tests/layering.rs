@@ -19,7 +19,9 @@ fn workspace_edges() -> BTreeMap<String, Vec<String>> {
     packages
         .iter()
         .map(|p| {
-            let deps = p["dependencies"].as_array().map_or(vec![], |d| d.iter().filter_map(|d| d["name"].as_str()).filter(|n| names.iter().any(|x| x == n)).map(String::from).collect());
+            let deps = p["dependencies"]
+                .as_array()
+                .map_or(vec![], |d| d.iter().filter_map(|d| d["name"].as_str()).filter(|n| names.iter().any(|x| x == n)).map(String::from).collect());
             (p["name"].as_str().unwrap_or_default().to_string(), deps)
         })
         .collect()

@@ -39,7 +39,8 @@ fn training_learns_resumes_exactly_and_evaluation_is_deterministic() {
     let samples = generate_samples(&bags, &SampleConfig { goals_per_bag: 6, ..Default::default() }, 1, &|_| {});
     assert!(samples.queries() > 20);
     let planner = PlannerConfig { l_map: 2, l_read: 1, ..PlannerConfig::cpu_aux() };
-    let cfg = TrainConfig { steps: 40, contexts_per_batch: 4, queries_per_context: 4, warmup_steps: 5, peak_lr: 2e-3, checkpoint_every: 20, ..Default::default() };
+    let cfg =
+        TrainConfig { steps: 40, contexts_per_batch: 4, queries_per_context: 4, warmup_steps: 5, peak_lr: 2e-3, checkpoint_every: 20, ..Default::default() };
     let dev = models::cpu_device().autodiff();
     let tmp = std::env::temp_dir().join(format!("vnt-train-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
@@ -138,7 +139,8 @@ fn data_parallel_workers_train_the_one_worker_run() {
     assert!(lens.len() > 1, "bags of different lengths, so groups pad differently: {lens:?}");
     let samples = generate_samples(&bags, &SampleConfig { goals_per_bag: 6, ..Default::default() }, 1, &|_| {});
     let planner = PlannerConfig { l_map: 2, l_read: 1, ..PlannerConfig::cpu_aux() };
-    let cfg = TrainConfig { steps: 12, contexts_per_batch: 5, queries_per_context: 4, warmup_steps: 3, peak_lr: 2e-3, checkpoint_every: 12, ..Default::default() };
+    let cfg =
+        TrainConfig { steps: 12, contexts_per_batch: 5, queries_per_context: 4, warmup_steps: 3, peak_lr: 2e-3, checkpoint_every: 12, ..Default::default() };
     let dev = models::cpu_device().autodiff();
     let tmp = std::env::temp_dir().join(format!("vnt-dp-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
@@ -204,7 +206,7 @@ fn tiny_train_config() -> TrainConfig {
 #[test]
 fn a_fourier_baseline_trains_and_its_run_resumes_only_with_its_own_pose_encoding() {
     let _rng = device_rng();
-    use models::planner::{Positional, PoseEncoding};
+    use models::planner::{PoseEncoding, Positional};
     let (cache, samples) = tiny_training_set();
     let planner = PlannerConfig { l_map: 1, l_read: 1, positional: Positional::Feature, pose_encoding: PoseEncoding::Fourier, ..PlannerConfig::cpu_rv() };
     let cfg = tiny_train_config();
@@ -254,7 +256,10 @@ fn a_diverging_run_stops_before_its_nan_update_and_keeps_its_last_checkpoint() {
     // weight check stops the run there, before step 8's checkpoint could save it.
     let good = std::fs::read(dir.join("model.bpk")).expect("model");
     let mut reported = vec![];
-    let err = train(&planner, &TrainConfig { steps: 12, peak_lr: 1e40, ..cfg }, &samples, &cache, &dir, &dev, None, &mut |s, _, _, _| reported.push(s)).err().expect("an infinite update must stop").to_string();
+    let err = train(&planner, &TrainConfig { steps: 12, peak_lr: 1e40, ..cfg }, &samples, &cache, &dir, &dev, None, &mut |s, _, _, _| reported.push(s))
+        .err()
+        .expect("an infinite update must stop")
+        .to_string();
     assert!(err.contains("weights non-finite") && err.contains("its loss was finite") && err.contains("checkpoint of step 6 is intact"), "{err}");
     assert!(reported.is_empty(), "a step with non-finite weights was reported as trained: {reported:?}");
     assert!(std::fs::read_to_string(dir.join("state.json")).expect("state").starts_with("{\"step\":6,"));

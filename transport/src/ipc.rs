@@ -73,10 +73,7 @@ impl IpcContext {
         Ok(Self { node, listeners: RefCell::new(Vec::new()), terminate })
     }
 
-    fn pubsub<T: Message>(
-        &self,
-        topic: Topic<T>,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f32], T>> {
+    fn pubsub<T: Message>(&self, topic: Topic<T>) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f32], T>> {
         let name = service_name(topic.name)?;
         let buffer = buffer_of(topic.qos);
         self.node
@@ -239,18 +236,12 @@ pub(crate) struct IpcSubscriber<T: Message> {
 
 impl<T: Message> IpcSubscriber<T> {
     pub fn try_recv(&self) -> Result<Option<Received<T>>> {
-        let s = self
-            .subscriber
-            .receive()
-            .map_err(|e| TransportError::Topic { topic: self.topic.to_string(), msg: format!("receive: {e:?}") })?;
+        let s = self.subscriber.receive().map_err(|e| TransportError::Topic { topic: self.topic.to_string(), msg: format!("receive: {e:?}") })?;
         Ok(s.map(|s| Received { inner: RecvInner::Ipc(s) }))
     }
 
     pub fn wait(&self, timeout: Duration) -> Result<()> {
-        self.listener
-            .timed_wait(|_| {}, timeout)
-            .map(|_| ())
-            .map_err(|e| TransportError::Topic { topic: self.topic.to_string(), msg: format!("wait: {e:?}") })
+        self.listener.timed_wait(|_| {}, timeout).map(|_| ()).map_err(|e| TransportError::Topic { topic: self.topic.to_string(), msg: format!("wait: {e:?}") })
     }
 }
 

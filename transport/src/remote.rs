@@ -40,7 +40,12 @@ pub struct TlsConfig {
 
 impl ZenohConfig {
     pub fn peer(listen: &[&str], connect: &[&str]) -> Self {
-        Self { mode: "peer".into(), listen: listen.iter().map(|s| s.to_string()).collect(), connect: connect.iter().map(|s| s.to_string()).collect(), tls: None }
+        Self {
+            mode: "peer".into(),
+            listen: listen.iter().map(|s| s.to_string()).collect(),
+            connect: connect.iter().map(|s| s.to_string()).collect(),
+            tls: None,
+        }
     }
     pub fn client(connect: &[&str]) -> Self {
         Self { mode: "client".into(), listen: vec![], connect: connect.iter().map(|s| s.to_string()).collect(), tls: None }
@@ -94,13 +99,22 @@ impl ZenohConfig {
                             set(&mut cfg, "connect_private_key", k)?;
                         }
                     }
-                    (None, None) if !self.listen.is_empty() => return Err(TransportError::Zenoh { what: "tls", msg: "a TLS listener needs a certificate and its private key".into() }),
-                    (None, None) if t.mutual => return Err(TransportError::Zenoh { what: "tls", msg: "mutual TLS needs this side's certificate and private key".into() }),
+                    (None, None) if !self.listen.is_empty() => {
+                        return Err(TransportError::Zenoh { what: "tls", msg: "a TLS listener needs a certificate and its private key".into() })
+                    }
+                    (None, None) if t.mutual => {
+                        return Err(TransportError::Zenoh { what: "tls", msg: "mutual TLS needs this side's certificate and private key".into() })
+                    }
                     (None, None) => {}
                     _ => return Err(TransportError::Zenoh { what: "tls", msg: "give both the certificate and its private key".into() }),
                 }
             }
-            None if uses_tls => return Err(TransportError::Zenoh { what: "tls", msg: "tls/ endpoints need certificates (--tls-ca, and --tls-cert/--tls-key to listen)".into() }),
+            None if uses_tls => {
+                return Err(TransportError::Zenoh {
+                    what: "tls",
+                    msg: "tls/ endpoints need certificates (--tls-ca, and --tls-cert/--tls-key to listen)".into(),
+                })
+            }
             None => {}
         }
         Ok(cfg)

@@ -24,10 +24,7 @@ enum Kind {
 /// A publishing and a subscribing context on the same stack.
 fn pair(kind: Kind, stack: &str) -> (Context, Context) {
     match kind {
-        Kind::Ipc => (
-            Context::new(&Backend::Iceoryx2, stack, "pub").expect("pub ctx"),
-            Context::new(&Backend::Iceoryx2, stack, "sub").expect("sub ctx"),
-        ),
+        Kind::Ipc => (Context::new(&Backend::Iceoryx2, stack, "pub").expect("pub ctx"), Context::new(&Backend::Iceoryx2, stack, "sub").expect("sub ctx")),
         Kind::Zenoh => {
             let port = free_port();
             let ep = format!("tcp/127.0.0.1:{port}");

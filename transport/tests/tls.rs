@@ -24,9 +24,23 @@ fn pki(dir: &Path, ca: &str, leaves: &[&str]) {
     let subj = format!("/CN={ca}");
     let mut a = vec!["req", "-x509"];
     a.extend(ec);
-    a.extend(["-keyout", &ca_key, "-out", &ca_pem, "-days", "2", "-subj", &subj, "-addext", "basicConstraints=critical,CA:TRUE", "-addext", "keyUsage=critical,keyCertSign,cRLSign"]);
+    a.extend([
+        "-keyout",
+        &ca_key,
+        "-out",
+        &ca_pem,
+        "-days",
+        "2",
+        "-subj",
+        &subj,
+        "-addext",
+        "basicConstraints=critical,CA:TRUE",
+        "-addext",
+        "keyUsage=critical,keyCertSign,cRLSign",
+    ]);
     openssl(dir, &a);
-    std::fs::write(dir.join("leaf.ext"), "subjectAltName=IP:127.0.0.1,DNS:localhost\nextendedKeyUsage=serverAuth,clientAuth\nbasicConstraints=CA:FALSE\n").unwrap();
+    std::fs::write(dir.join("leaf.ext"), "subjectAltName=IP:127.0.0.1,DNS:localhost\nextendedKeyUsage=serverAuth,clientAuth\nbasicConstraints=CA:FALSE\n")
+        .unwrap();
     for leaf in leaves {
         let (key, csr, pem) = (format!("{leaf}.key"), format!("{leaf}.csr"), format!("{leaf}.pem"));
         let mut r = vec!["req"];
@@ -38,7 +52,12 @@ fn pki(dir: &Path, ca: &str, leaves: &[&str]) {
 }
 
 fn tls(dir: &Path, ca: &str, leaf: Option<&str>, mutual: bool) -> Option<TlsConfig> {
-    Some(TlsConfig { root_ca: dir.join(format!("{ca}.pem")), certificate: leaf.map(|l| dir.join(format!("{l}.pem"))), private_key: leaf.map(|l| dir.join(format!("{l}.key"))), mutual })
+    Some(TlsConfig {
+        root_ca: dir.join(format!("{ca}.pem")),
+        certificate: leaf.map(|l| dir.join(format!("{l}.pem"))),
+        private_key: leaf.map(|l| dir.join(format!("{l}.key"))),
+        mutual,
+    })
 }
 
 fn cfg(listen: &[&str], connect: &[&str], tls: Option<TlsConfig>) -> Backend {

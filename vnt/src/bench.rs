@@ -1,7 +1,7 @@
 use clap::Subcommand;
+use models::burn;
 use sim::procgen::{generate, ProcgenConfig, Split};
 use sim::{CameraConfig, DepthRenderer, Pose2, ROBOT_RADIUS_M};
-use models::burn;
 use std::time::Instant;
 
 #[derive(Subcommand)]
@@ -80,9 +80,11 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             // One core, as the figures are quoted: Burn's CPU kernels run on the installed pool.
             let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
             pool.install(|| bench_perception(frames, &encoder, defm.as_deref(), vit_frames))?
-        },
+        }
         BenchCmd::Planner { repeats } => bench_planner(repeats)?,
-        BenchCmd::Train { config, contexts, keyframes, mean_keyframes, queries, steps, arch } => bench_train(&config, &arch, contexts, keyframes, mean_keyframes, queries, steps)?,
+        BenchCmd::Train { config, contexts, keyframes, mean_keyframes, queries, steps, arch } => {
+            bench_train(&config, &arch, contexts, keyframes, mean_keyframes, queries, steps)?
+        }
         BenchCmd::Matmul { repeats } => crate::bench_matmul::bench_matmul(repeats)?,
         BenchCmd::Stack(a) => crate::cmd_stack::bench_stack(a)?,
         BenchCmd::Ipc { messages, rate_hz } => crate::bench_ipc::bench_ipc(messages, rate_hz)?,
@@ -91,9 +93,8 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             let nav = world.nav_grid(ROBOT_RADIUS_M);
             let comp = nav.largest_component().ok_or_else(|| anyhow::anyhow!("no free space"))?;
             let mut rng = sim::rng::Rng::new(1);
-            let poses: Vec<Pose2> = (0..256)
-                .filter_map(|_| sim::episodes::random_free_point(&nav, comp, &mut rng).map(|p| Pose2::new(p.0, p.1, rng.range(-3.14, 3.14))))
-                .collect();
+            let poses: Vec<Pose2> =
+                (0..256).filter_map(|_| sim::episodes::random_free_point(&nav, comp, &mut rng).map(|p| Pose2::new(p.0, p.1, rng.range(-3.14, 3.14)))).collect();
             let r = DepthRenderer::new(CameraConfig::default());
             let t = Instant::now();
             let mut checksum = 0.0f64;
@@ -187,7 +188,10 @@ fn bench_planner(repeats: usize) -> anyhow::Result<()> {
         bench_planner_on(&dev, backend, repeats, &mut rows);
     }
     let peak = crate::bench_matmul::measured_peak_gflops();
-    println!("{}", serde_json::json!({"bench": "planner", "device": "cpu", "rayon_threads": rayon::current_num_threads(), "peak_gflops_measured": peak, "rows": rows}));
+    println!(
+        "{}",
+        serde_json::json!({"bench": "planner", "device": "cpu", "rayon_threads": rayon::current_num_threads(), "peak_gflops_measured": peak, "rows": rows})
+    );
     Ok(())
 }
 
@@ -237,7 +241,10 @@ fn bench_planner_on(dev: &models::burn::tensor::Device, backend: &str, repeats: 
                 let d = z.dims()[2];
                 m.decode_greedy(z.reshape([1, d]));
             });
-            let fl = models::flops::forward(&cfg, &models::flops::Shapes { real_keyframes: vec![n], padded_keyframes: vec![n], queries: 1, tokens_per_keyframe: 256 });
+            let fl = models::flops::forward(
+                &cfg,
+                &models::flops::Shapes { real_keyframes: vec![n], padded_keyframes: vec![n], queries: 1, tokens_per_keyframe: 256 },
+            );
             rows.push(serde_json::json!({"backend": backend, "config": cfg.name, "params": params, "context_frames": n,
                 "decision_ms_full": full, "decision_ms_cached_context": cached, "decision_ms_cached_context_no_kv_cache": cached_no_kv,
                 "full_gflop": fl.total() / 1e9, "full_gflops_achieved": fl.total() / full / 1e6}));

@@ -73,7 +73,27 @@ fn gemm_raw(s: &Shape, a: &[f32], b: &[f32], c: &mut [f32], threads: usize) {
         // SAFETY: `a` is m x k, `b` k x n and `c` m x n, all row-major and in bounds (the
         // caller sizes them from the same shape); `c` is written, never read (read_dst false).
         unsafe {
-            gemm::gemm(m, n, k, c.as_mut_ptr(), 1, n as isize, false, a.as_ptr(), 1, k as isize, b.as_ptr(), 1, n as isize, 0.0f32, 1.0f32, false, false, false, par);
+            gemm::gemm(
+                m,
+                n,
+                k,
+                c.as_mut_ptr(),
+                1,
+                n as isize,
+                false,
+                a.as_ptr(),
+                1,
+                k as isize,
+                b.as_ptr(),
+                1,
+                n as isize,
+                0.0f32,
+                1.0f32,
+                false,
+                false,
+                false,
+                par,
+            );
         }
     };
     if s.batch == 1 {

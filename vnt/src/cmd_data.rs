@@ -157,7 +157,8 @@ pub fn run(cmd: DataCmd) -> anyhow::Result<()> {
                 anyhow::bail!("--perturb must be a fraction in [0, 1], got {perturb}");
             }
             let set = BagSet::load(&bags)?;
-            let cfg = pipeline::samples::SampleConfig { goals_per_bag, starts_per_goal, poses_per_start, perturb_fraction: perturb, perturb_m, ..Default::default() };
+            let cfg =
+                pipeline::samples::SampleConfig { goals_per_bag, starts_per_goal, poses_per_start, perturb_fraction: perturb, perturb_m, ..Default::default() };
             let pb = bar(set.worlds as u64, "samples");
             let s = pipeline::samples::generate_samples(&set, &cfg, seed, &|n| pb.set_position(n as u64));
             pb.finish();
@@ -251,9 +252,24 @@ fn dagger(a: DaggerArgs) -> anyhow::Result<()> {
     let bags = BagSet::load(&a.bags)?;
     let cache = pipeline::cache::FeatureCache::load(&a.features)?;
     if let Some(g) = samples.goals.iter().find(|g| g.bag >= cache.index.bags.len() || g.bag >= bags.bags.len()) {
-        anyhow::bail!("{}: goal of bag {} but {} has {} bags and {} has {}", a.samples.display(), g.bag, a.bags.display(), bags.bags.len(), a.features.display(), cache.index.bags.len());
+        anyhow::bail!(
+            "{}: goal of bag {} but {} has {} bags and {} has {}",
+            a.samples.display(),
+            g.bag,
+            a.bags.display(),
+            bags.bags.len(),
+            a.features.display(),
+            cache.index.bags.len()
+        );
     }
-    let cfg = pipeline::dagger::DaggerConfig { goals: a.goals, starts_per_goal: a.starts_per_goal, keep_per_rollout: a.keep_per_rollout, seed: a.seed, guard: a.guard, ..Default::default() };
+    let cfg = pipeline::dagger::DaggerConfig {
+        goals: a.goals,
+        starts_per_goal: a.starts_per_goal,
+        keep_per_rollout: a.keep_per_rollout,
+        seed: a.seed,
+        guard: a.guard,
+        ..Default::default()
+    };
     let pb = bar(a.goals.min(samples.goals.len()) as u64, "dagger");
     let t = std::time::Instant::now();
     let (merged, stats) = pipeline::dagger::collect(&model, &samples, &bags, &cache, &cfg, &dev, &|n| pb.set_position(n as u64));
@@ -273,7 +289,14 @@ fn average(inputs: &[PathBuf], out: &std::path::Path) -> anyhow::Result<()> {
     for p in inputs {
         let net = models::planner::VntPa::load(p, &dev)?;
         if let Some(first) = nets.first() {
-            anyhow::ensure!(net.config == first.config, "{}: planner config {} differs from that of {} ({})", p.display(), net.config.name, inputs[0].display(), first.config.name);
+            anyhow::ensure!(
+                net.config == first.config,
+                "{}: planner config {} differs from that of {} ({})",
+                p.display(),
+                net.config.name,
+                inputs[0].display(),
+                first.config.name
+            );
         }
         nets.push(net);
     }
@@ -281,7 +304,8 @@ fn average(inputs: &[PathBuf], out: &std::path::Path) -> anyhow::Result<()> {
     let mean = models::average::average(nets).with_context(|| format!("averaging {} checkpoints", inputs.len()))?;
     let last = inputs.last().context("no inputs")?;
     let sidecar = models::planner::sidecar_of(last);
-    let mut record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&sidecar).with_context(|| format!("{}", sidecar.display()))?).with_context(|| format!("{}", sidecar.display()))?;
+    let mut record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&sidecar).with_context(|| format!("{}", sidecar.display()))?)
+        .with_context(|| format!("{}", sidecar.display()))?;
     record["averaged_from"] = serde_json::json!(inputs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>());
     mean.save_file(out).map_err(|e| anyhow::anyhow!("{}: {e:?}", out.display()))?;
     let side = out.with_extension("json");

@@ -175,7 +175,9 @@ pub fn run(cmd: SimCmd) -> anyhow::Result<()> {
                 }
                 let total: usize = specs.iter().map(|s| s.1).sum();
                 let pb = bar(total as u64, "explore");
-                let set = pipeline::bags::generate_spec_bags(split, &specs, seed, pipeline::bags::Budget::ByArea, pipeline::bags::MIN_BAG_PATH_M, &|n| pb.set_position(n as u64))?;
+                let set = pipeline::bags::generate_spec_bags(split, &specs, seed, pipeline::bags::Budget::ByArea, pipeline::bags::MIN_BAG_PATH_M, &|n| {
+                    pb.set_position(n as u64)
+                })?;
                 pb.finish();
                 set
             };
@@ -190,7 +192,8 @@ pub fn run(cmd: SimCmd) -> anyhow::Result<()> {
             let mut all = Vec::new();
             for (label, prefix) in [("rooms (generator 1)", ""), ("buildings (generator 2)", "buildings:")] {
                 let specs: Vec<String> = (0..worlds).map(|i| format!("{prefix}{}:{i}", split.name())).collect();
-                let stats: Vec<sim::mapstats::MapStats> = specs.par_iter().filter_map(|s| sim::spec::world(s).ok().and_then(|w| map_stats(&w, pairs, 1))).collect();
+                let stats: Vec<sim::mapstats::MapStats> =
+                    specs.par_iter().filter_map(|s| sim::spec::world(s).ok().and_then(|w| map_stats(&w, pairs, 1))).collect();
                 let extent = stats.iter().map(|s| s.extent_m).fold((f64::INFINITY, 0.0f64), |(a, b), e| (a.min(e), b.max(e)));
                 if let Some(m) = mean(label, &stats) {
                     rows.push((format!("{label}, mean of {} {} worlds (extent {:.0}-{:.0} m)", stats.len(), split.name(), extent.0, extent.1), m));
@@ -262,7 +265,10 @@ pub fn run(cmd: SimCmd) -> anyhow::Result<()> {
                 exploration: (!explo.is_empty()).then_some(explo.as_slice()),
                 keyframes: (!kfs.is_empty()).then_some(kfs.as_slice()),
                 // Orange: the greedy expert (the training labels); purple: the lattice optimum.
-                paths: [(expert_path.as_slice(), [230, 120, 20]), (optimal_path.as_slice(), [130, 50, 200])].into_iter().filter(|(p, _)| !p.is_empty()).collect(),
+                paths: [(expert_path.as_slice(), [230, 120, 20]), (optimal_path.as_slice(), [130, 50, 200])]
+                    .into_iter()
+                    .filter(|(p, _)| !p.is_empty())
+                    .collect(),
                 start,
                 goal,
             };

@@ -1,8 +1,8 @@
 //! The stack verbs: `vnt launch`, `vnt node`, `vnt log`, `vnt monitor`, and the demo stack.
 
+use crate::bench_ipc::percentile;
 use anyhow::Context as _;
 use std::path::PathBuf;
-use crate::bench_ipc::percentile;
 use std::time::{Duration, Instant};
 
 /// The demo manifest, embedded so that `vnt demo` needs nothing but the repository data.
@@ -65,7 +65,13 @@ pub fn demo_stack(a: crate::cmd_train::DemoArgs) -> anyhow::Result<()> {
 
 /// Draws every episode of a controller results file: keyframes (blue), expert (orange),
 /// planner (magenta).
-fn draw_paths(bags: &pipeline::bags::BagSet, episode_set: &std::path::Path, bag_index: usize, results: &std::path::Path, out: &std::path::Path) -> anyhow::Result<()> {
+fn draw_paths(
+    bags: &pipeline::bags::BagSet,
+    episode_set: &std::path::Path,
+    bag_index: usize,
+    results: &std::path::Path,
+    out: &std::path::Path,
+) -> anyhow::Result<()> {
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(results).with_context(|| format!("reading {}", results.display()))?)?;
     let bag = &bags.bags[bag_index];
     let world = bags.world(bag.world_index);
@@ -77,7 +83,8 @@ fn draw_paths(bags: &pipeline::bags::BagSet, episode_set: &std::path::Path, bag_
     for (e, p) in eps.iter().zip(paths) {
         let id = e["id"].as_str().unwrap_or("episode");
         let Some(ep) = set.as_ref().and_then(|s| s.episodes.iter().find(|x| x.id == id)) else { continue };
-        let path: Vec<sim::Pose2> = p.as_array().into_iter().flatten().filter_map(|q| Some(sim::Pose2::new(q[0].as_f64()?, q[1].as_f64()?, q[2].as_f64()?))).collect();
+        let path: Vec<sim::Pose2> =
+            p.as_array().into_iter().flatten().filter_map(|q| Some(sim::Pose2::new(q[0].as_f64()?, q[1].as_f64()?, q[2].as_f64()?))).collect();
         pipeline::eval::draw_episode(&world, &nav, bag, ep, &path, &out.join(format!("{id}.png")))?;
     }
     eprintln!("demo: paths drawn in {}/<episode>.png (orange: expert, magenta: VNT-PA, blue: keyframes)", out.display());
@@ -199,7 +206,9 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
         }
         if last_tick.elapsed() >= Duration::from_secs(1) {
             let dt = last_tick.elapsed().as_secs_f64();
-            let p = last_pose.map(|p| format!("x={:.2} y={:.2} yaw={:.2}", p.world_from_base.position_m[0], p.world_from_base.position_m[1], p.world_from_base.yaw())).unwrap_or_else(|| "-".into());
+            let p = last_pose
+                .map(|p| format!("x={:.2} y={:.2} yaw={:.2}", p.world_from_base.position_m[0], p.world_from_base.position_m[1], p.world_from_base.yaw()))
+                .unwrap_or_else(|| "-".into());
             let pv = last_preview.map(|(w, h, m)| format!("{w}x{h} mean {m:.2} m")).unwrap_or_else(|| "-".into());
             let live = ctx.live_nodes(Duration::from_millis(300)).map(|v| v.join(",")).unwrap_or_else(|e| format!("? ({e})"));
             println!("[{:6.1}s] nodes: {live}", t0.elapsed().as_secs_f64());
@@ -208,7 +217,11 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
                 t0.elapsed().as_secs_f64(),
                 counts[0] as f64 / dt,
                 counts[2] as f64 / dt,
-                if latencies_ms.is_empty() { "-".to_string() } else { format!("p50 {:.1} ms max {:.1} ms", percentile(&mut latencies_ms, 0.5), percentile(&mut latencies_ms, 1.0)) },
+                if latencies_ms.is_empty() {
+                    "-".to_string()
+                } else {
+                    format!("p50 {:.1} ms max {:.1} ms", percentile(&mut latencies_ms, 0.5), percentile(&mut latencies_ms, 1.0))
+                },
                 counts[3] as f64 / dt,
                 last_event.map(|e| format!("{} {:?}", e.goal_id, e.kind)).unwrap_or_else(|| "-".into())
             );

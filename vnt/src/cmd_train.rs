@@ -81,8 +81,9 @@ pub struct TrainArgs {
 }
 
 pub fn device(name: &str) -> anyhow::Result<models::burn::tensor::Device> {
-    let choice = models::BackendChoice::parse(name)
-        .with_context(|| format!("--backend {name}: this build has {} (ndarray and cuda are cargo features of vnt)", models::BackendChoice::available().join(", ")))?;
+    let choice = models::BackendChoice::parse(name).with_context(|| {
+        format!("--backend {name}: this build has {} (ndarray and cuda are cargo features of vnt)", models::BackendChoice::available().join(", "))
+    })?;
     Ok(choice.device())
 }
 
@@ -99,7 +100,8 @@ fn positional(s: &str) -> anyhow::Result<models::planner::Positional> {
 /// `vnt train` and `vnt bench train` build it: the Causal Transformer always takes temporal
 /// RoPE, and the encoding only applies to models that take poses as features.
 pub(crate) fn planner_config(config: &str, positional_name: &str, arch: &str, pose_encoding: &str) -> anyhow::Result<models::planner::PlannerConfig> {
-    let mut planner = models::planner::PlannerConfig::by_name(config).with_context(|| format!("--config {config}: expected one of {}", models::planner::PlannerConfig::NAMES.join(", ")))?;
+    let mut planner = models::planner::PlannerConfig::by_name(config)
+        .with_context(|| format!("--config {config}: expected one of {}", models::planner::PlannerConfig::NAMES.join(", ")))?;
     planner.positional = positional(positional_name)?;
     planner.arch = models::planner::Arch::parse(arch).with_context(|| format!("--arch {arch}: expected one of {}", models::planner::Arch::NAMES.join(", ")))?;
     if planner.arch == models::planner::Arch::Causal {
@@ -281,7 +283,13 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             };
             if let Some(e) = &enc {
                 use models::encoder::FrameEncoder;
-                anyhow::ensure!(e.tokens_per_frame() == cache.index.tokens && e.token_dim() == cache.index.dim, "--encoder {}: its tokens do not match the feature cache's ({} x {})", a.encoder.display(), cache.index.tokens, cache.index.dim);
+                anyhow::ensure!(
+                    e.tokens_per_frame() == cache.index.tokens && e.token_dim() == cache.index.dim,
+                    "--encoder {}: its tokens do not match the feature cache's ({} x {})",
+                    a.encoder.display(),
+                    cache.index.tokens,
+                    cache.index.dim
+                );
             }
             let enc_ref = enc.as_ref().map(|e| e as &(dyn models::encoder::FrameEncoder + Sync));
             pipeline::eval::evaluate_with_views(&model, &eps, &bags, &cache, &opts, enc_ref, &dev, &|n| pb.set_position(n as u64))
@@ -311,14 +319,22 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         }
     }
     std::fs::write(a.out.join("table.md"), &md)?;
-    std::fs::write(a.out.join("results.json"), serde_json::to_string_pretty(&serde_json::json!({"method": method, "table": table, "episodes": results, "wall_s": t.elapsed().as_secs_f64()}))?)?;
+    std::fs::write(
+        a.out.join("results.json"),
+        serde_json::to_string_pretty(&serde_json::json!({"method": method, "table": table, "episodes": results, "wall_s": t.elapsed().as_secs_f64()}))?,
+    )?;
     println!("{md}");
     Ok(())
 }
 
 /// Builds the benchmark on real maps: explorations, keyframes, episodes, and the keyframes'
 /// features when `encode` (OctoMap + A* reads depth, not features).
-fn map_benchmark(a: &EvalArgs, dir: &std::path::Path, encode: bool, dev: &models::burn::prelude::Device) -> anyhow::Result<(BagSet, EpisodeSet, Option<FeatureCache>)> {
+fn map_benchmark(
+    a: &EvalArgs,
+    dir: &std::path::Path,
+    encode: bool,
+    dev: &models::burn::prelude::Device,
+) -> anyhow::Result<(BagSet, EpisodeSet, Option<FeatureCache>)> {
     let mut maps: Vec<String> = std::fs::read_dir(dir)
         .with_context(|| format!("--maps {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -340,7 +356,15 @@ fn map_benchmark(a: &EvalArgs, dir: &std::path::Path, encode: bool, dev: &models
     bags.save(&a.out.join("map_bags.json"))?;
     eps.save(&a.out.join("map_episodes.json"))?;
     for b in &bags.bags {
-        eprintln!("{} run {}: {} frames, {:.1} m, coverage {:.0}%, {} keyframes", b.world, b.bag, b.poses.len(), b.path_length_m, 100.0 * b.coverage, b.keyframes.len());
+        eprintln!(
+            "{} run {}: {} frames, {:.1} m, coverage {:.0}%, {} keyframes",
+            b.world,
+            b.bag,
+            b.poses.len(),
+            b.path_length_m,
+            100.0 * b.coverage,
+            b.keyframes.len()
+        );
     }
     Ok((bags, eps, cache))
 }
@@ -407,7 +431,13 @@ pub fn demo(a: DemoArgs) -> anyhow::Result<()> {
         let r = &t.result;
         println!(
             "{:<28} geodesic {:5.1} m  kappa {:4.2}  {}  SPL {:.2}  steps {:3}  final {:.2} m",
-            ep.id, r.geodesic_m, r.kappa, if r.success { "SUCCESS" } else { "failure" }, r.spl, r.steps, r.final_geodesic_m
+            ep.id,
+            r.geodesic_m,
+            r.kappa,
+            if r.success { "SUCCESS" } else { "failure" },
+            r.spl,
+            r.steps,
+            r.final_geodesic_m
         );
     }
     let drawn: Vec<_> = eps.episodes.iter().collect();

@@ -80,7 +80,13 @@ enum Cmd {
 }
 
 fn fuzz_cmd(target: &str, seconds: f64, seed: u64, crashes: &std::path::Path) -> anyhow::Result<()> {
-    let targets: Vec<fuzz::Target> = if target == "all" { fuzz::targets() } else { vec![fuzz::target(target).ok_or_else(|| anyhow::anyhow!("unknown fuzz target {target:?}: expected all or one of {:?}", fuzz::targets().iter().map(|t| t.name).collect::<Vec<_>>()))?] };
+    let targets: Vec<fuzz::Target> = if target == "all" {
+        fuzz::targets()
+    } else {
+        vec![fuzz::target(target).ok_or_else(|| {
+            anyhow::anyhow!("unknown fuzz target {target:?}: expected all or one of {:?}", fuzz::targets().iter().map(|t| t.name).collect::<Vec<_>>())
+        })?]
+    };
     let mut failed = 0;
     for t in &targets {
         let r = fuzz::fuzz(t, std::time::Duration::from_secs_f64(seconds.max(0.0)), u64::MAX, seed, Some(crashes));
@@ -97,7 +103,10 @@ fn fuzz_cmd(target: &str, seconds: f64, seed: u64, crashes: &std::path::Path) ->
 
 fn main() -> anyhow::Result<()> {
     alloc::keep_freed_memory();
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into())).with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()))
+        .with_writer(std::io::stderr)
+        .init();
     let cli = Cli::parse();
     match cli.cmd {
         Cmd::Sim { cmd } => cmd_sim::run(cmd),

@@ -158,7 +158,10 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     for c in &a.checkpoint {
         let (step, path) = split_pair(c, "checkpoint")?;
         let step: usize = step.parse().with_context(|| format!("--checkpoint {c}: STEP must be a number"))?;
-        fig3.push((step, Row { key: format!("fig3-step-{step}"), label: format!("step {step}"), args: vec!["--weights".into(), path.clone()], needs: vec![path.into()] }));
+        fig3.push((
+            step,
+            Row { key: format!("fig3-step-{step}"), label: format!("step {step}"), args: vec!["--weights".into(), path.clone()], needs: vec![path.into()] },
+        ));
     }
     fig3.sort_by_key(|(s, _)| *s);
     let curve_lim: Vec<String> = a.curve_limit.map(|n| vec!["--limit".to_string(), n.to_string()]).unwrap_or_default();
@@ -178,9 +181,19 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     let real = if a.maps.is_dir() {
         let mut v: Vec<Row> = t1
             .iter()
-            .map(|r| Row { key: format!("maps-{}", r.key.trim_start_matches("t1-")), label: r.label.clone(), args: [r.args.clone(), vec!["--maps".into(), maps.clone()]].concat(), needs: r.needs.clone() })
+            .map(|r| Row {
+                key: format!("maps-{}", r.key.trim_start_matches("t1-")),
+                label: r.label.clone(),
+                args: [r.args.clone(), vec!["--maps".into(), maps.clone()]].concat(),
+                needs: r.needs.clone(),
+            })
             .collect();
-        v.push(Row { key: "maps-octomap".into(), label: "OctoMap + A*".into(), args: [octo(&[]), vec!["--maps".into(), maps.clone()]].concat(), needs: vec![] });
+        v.push(Row {
+            key: "maps-octomap".into(),
+            label: "OctoMap + A*".into(),
+            args: [octo(&[]), vec!["--maps".into(), maps.clone()]].concat(),
+            needs: vec![],
+        });
         v
     } else {
         vec![]
@@ -229,7 +242,15 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     table(&mut md, &t2, &load);
     md.push_str("\nCurrent views: at every query the robot's own depth frame is encoded and appended to the context at its pose.\n\n## Table III: VNT-PA vs OctoMap + A*, exact and noisy poses\n\n");
     md.push_str("Noise: uniform ±0.1 m per axis and ±0.2 rad on every frame pose and on the robot pose at every query. ");
-    let _ = write!(md, "OctoMap + A* casts a ray from {}.", if a.pixel_stride == 1 { "every pixel".to_string() } else { format!("one pixel in {} along each image direction (1 in {} of all pixels)", a.pixel_stride, a.pixel_stride * a.pixel_stride) });
+    let _ = write!(
+        md,
+        "OctoMap + A* casts a ray from {}.",
+        if a.pixel_stride == 1 {
+            "every pixel".to_string()
+        } else {
+            format!("one pixel in {} along each image direction (1 in {} of all pixels)", a.pixel_stride, a.pixel_stride * a.pixel_stride)
+        }
+    );
     if let Some(n) = a.subset {
         let _ = write!(md, " Every row of this table runs on the first {n} validation episodes.");
     }
@@ -256,7 +277,8 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
             let png = a.out.join("fig3-spl.png");
             let (lo, hi) = (spl[0].0, spl[spl.len() - 1].0);
             pipeline::plot::line_chart(800, 400, lo, hi, &[pipeline::plot::Series { points: &spl, rgb: [200, 30, 160] }], &[(0.8, [120, 120, 120])], &png)?;
-            let _ = writeln!(md, "\n![fig3-spl.png](fig3-spl.png)\n\nSPL (0 to 100%, magenta) against the training step, from step {lo} to {hi}; dashed: 80% SPL.");
+            let _ =
+                writeln!(md, "\n![fig3-spl.png](fig3-spl.png)\n\nSPL (0 to 100%, magenta) against the training step, from step {lo} to {hi}; dashed: 80% SPL.");
         }
     }
     if !curves.is_empty() {
@@ -330,9 +352,25 @@ fn mean_pm(v: &[f64]) -> String {
 
 /// Fig. 3 from scratch: per model and step, SR and SPL as mean ± std over the seeds that
 /// have results, the first step at 80% SPL, and one line per model in a PNG.
-fn curve_section(md: &mut String, curves: &[(String, usize, Row)], load: &dyn Fn(&Row) -> Option<Results>, limit: Option<usize>, budgets: &[usize], out: &Path) -> anyhow::Result<()> {
+fn curve_section(
+    md: &mut String,
+    curves: &[(String, usize, Row)],
+    load: &dyn Fn(&Row) -> Option<Results>,
+    limit: Option<usize>,
+    budgets: &[usize],
+    out: &Path,
+) -> anyhow::Result<()> {
     // One colour per model, named for the legend (the PNG has no text).
-    const COLOURS: [(&str, [u8; 3]); 8] = [("magenta", [200, 30, 160]), ("blue", [30, 110, 200]), ("orange", [230, 120, 20]), ("green", [40, 160, 60]), ("purple", [120, 60, 180]), ("grey", [120, 120, 120]), ("brown", [140, 80, 20]), ("teal", [0, 170, 170])];
+    const COLOURS: [(&str, [u8; 3]); 8] = [
+        ("magenta", [200, 30, 160]),
+        ("blue", [30, 110, 200]),
+        ("orange", [230, 120, 20]),
+        ("green", [40, 160, 60]),
+        ("purple", [120, 60, 180]),
+        ("grey", [120, 120, 120]),
+        ("brown", [140, 80, 20]),
+        ("teal", [0, 170, 170]),
+    ];
     md.push_str("\n## Fig. 3 from scratch: closed-loop SR and SPL of kept checkpoints, per model\n\n");
     let episodes = limit.map_or("all validation episodes".to_string(), |n| format!("the first {n} validation episodes"));
     let _ = writeln!(md, "Every model trained from a random init with the same command, data and seed schedule (`vnt train --keep-every`); every checkpoint evaluated on {episodes} with the decoding guard. With several seeds: mean ± std.\n");
@@ -372,11 +410,16 @@ fn curve_section(md: &mut String, curves: &[(String, usize, Row)], load: &dyn Fn
     if !drawn.is_empty() {
         let lo = drawn.iter().flat_map(|(_, p)| p.iter().map(|q| q.0)).fold(f64::INFINITY, f64::min);
         let hi = drawn.iter().flat_map(|(_, p)| p.iter().map(|q| q.0)).fold(0.0, f64::max);
-        let lines: Vec<pipeline::plot::Series> = drawn.iter().enumerate().map(|(k, (_, p))| pipeline::plot::Series { points: p, rgb: COLOURS[k % COLOURS.len()].1 }).collect();
+        let lines: Vec<pipeline::plot::Series> =
+            drawn.iter().enumerate().map(|(k, (_, p))| pipeline::plot::Series { points: p, rgb: COLOURS[k % COLOURS.len()].1 }).collect();
         std::fs::create_dir_all(out)?;
         pipeline::plot::line_chart(800, 400, lo, hi, &lines, &[(0.8, [160, 160, 160])], &out.join("fig3-from-scratch.png"))?;
         let legend: Vec<String> = drawn.iter().enumerate().map(|(k, (l, _))| format!("{l} ({})", COLOURS[k % COLOURS.len()].0)).collect();
-        let _ = writeln!(md, "\n![fig3-from-scratch.png](fig3-from-scratch.png)\n\nSPL (0 to 100%) against the training step, from step {lo} to {hi}: {}; dashed: 80% SPL.", legend.join(", "));
+        let _ = writeln!(
+            md,
+            "\n![fig3-from-scratch.png](fig3-from-scratch.png)\n\nSPL (0 to 100%) against the training step, from step {lo} to {hi}: {}; dashed: 80% SPL.",
+            legend.join(", ")
+        );
     }
     // Table I's groups at the largest step every model was evaluated at: the paper's claims
     // about distance and kappa compared at one training budget.
@@ -394,7 +437,11 @@ fn curve_section(md: &mut String, curves: &[(String, usize, Row)], load: &dyn Fn
     let shared = done.iter().map(|c| c.1).filter(|&s| reached(s) >= 2).max();
     if let Some(step) = shared.filter(|&s| Some(s) != common) {
         let names: Vec<&str> = labels.iter().copied().filter(|l| evaluated(l, step)).collect();
-        let _ = writeln!(md, "\n### The largest budget two or more models reached: step {step} ({}), by kappa and geodesic distance (mean ± std over seeds)\n", names.join(", "));
+        let _ = writeln!(
+            md,
+            "\n### The largest budget two or more models reached: step {step} ({}), by kappa and geodesic distance (mean ± std over seeds)\n",
+            names.join(", ")
+        );
         seed_table(md, &labels, &done, step, load);
     }
     for &step in budgets.iter().filter(|&&s| Some(s) != common && Some(s) != shared) {
@@ -431,7 +478,8 @@ fn seed_table(md: &mut String, labels: &[&str], done: &[&(String, usize, Row)], 
                 md.push_str(" - | - |");
                 continue;
             }
-            let _ = write!(md, " {} | {} |", mean_pm(&cells.iter().map(|x| x.sr).collect::<Vec<_>>()), mean_pm(&cells.iter().map(|x| x.spl).collect::<Vec<_>>()));
+            let _ =
+                write!(md, " {} | {} |", mean_pm(&cells.iter().map(|x| x.sr).collect::<Vec<_>>()), mean_pm(&cells.iter().map(|x| x.spl).collect::<Vec<_>>()));
         }
         let _ = writeln!(md, " {} | {} |", res[0].table.first().map_or(0, |x| x.episodes), res.len());
     }
@@ -550,7 +598,13 @@ mod tests {
     #[test]
     fn curves_average_seeds_per_step_and_name_what_was_not_run() {
         let mk = |label: &str, step: usize, key: &str| (label.to_string(), step, Row { key: key.into(), label: String::new(), args: vec![], needs: vec![] });
-        let curves = vec![mk("VNT-PA", 500, "pa-s0-500"), mk("VNT-PA", 500, "pa-s1-500"), mk("VNT-PA", 250, "pa-s0-250"), mk("VNT-TA", 500, "ta-s0-500"), mk("VNT-TA", 250, "ta-s0-250")];
+        let curves = vec![
+            mk("VNT-PA", 500, "pa-s0-500"),
+            mk("VNT-PA", 500, "pa-s1-500"),
+            mk("VNT-PA", 250, "pa-s0-250"),
+            mk("VNT-TA", 500, "ta-s0-500"),
+            mk("VNT-TA", 250, "ta-s0-250"),
+        ];
         let load = |r: &Row| match r.key.as_str() {
             "pa-s0-500" => Some(results(90.0, 80.0)),
             "pa-s1-500" => Some(results(92.0, 82.0)),
@@ -588,7 +642,14 @@ mod tests {
     #[test]
     fn models_trained_further_are_also_compared_at_their_largest_shared_step() {
         let mk = |label: &str, step: usize, key: &str| (label.to_string(), step, Row { key: key.into(), label: String::new(), args: vec![], needs: vec![] });
-        let curves = vec![mk("VNT-PA", 500, "pa-500"), mk("VNT-PA", 9000, "pa-9000"), mk("VNT-TA", 500, "ta-500"), mk("VNT-TA", 9000, "ta-9000"), mk("SRU", 500, "sru-500"), mk("SRU", 9000, "sru-9000")];
+        let curves = vec![
+            mk("VNT-PA", 500, "pa-500"),
+            mk("VNT-PA", 9000, "pa-9000"),
+            mk("VNT-TA", 500, "ta-500"),
+            mk("VNT-TA", 9000, "ta-9000"),
+            mk("SRU", 500, "sru-500"),
+            mk("SRU", 9000, "sru-9000"),
+        ];
         let load = |r: &Row| match r.key.as_str() {
             "pa-500" => Some(results(20.0, 15.0)),
             "pa-9000" => Some(results(81.0, 73.0)),

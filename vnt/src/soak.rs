@@ -68,7 +68,11 @@ fn fds(pid: i32) -> usize {
 fn shm(stack: &str) -> (usize, u64) {
     let prefix = format!("vnt_{stack}_");
     std::fs::read_dir("/dev/shm")
-        .map(|d| d.flatten().filter(|e| e.file_name().to_string_lossy().starts_with(&prefix)).fold((0, 0), |(n, b), e| (n + 1, b + e.metadata().map(|m| m.len()).unwrap_or(0))))
+        .map(|d| {
+            d.flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                .fold((0, 0), |(n, b), e| (n + 1, b + e.metadata().map(|m| m.len()).unwrap_or(0)))
+        })
         .unwrap_or((0, 0))
 }
 
@@ -81,7 +85,10 @@ pub fn soak(a: SoakArgs) -> anyhow::Result<()> {
         .replace("\"runs/demo", "\"runs/soak")
         .replace("args = [\"node\", \"logger\", \"--out\", \"runs/soak.mcap\"]", "args = [\"node\", \"logger\", \"--out\", \"runs/soak.mcap\", \"--topic\", \"robot/pose\", \"--topic\", \"planner/goal\", \"--topic\", \"planner/actions\", \"--topic\", \"robot/action\", \"--topic\", \"controller/episodes\", \"--topic\", \"perception/embeddings\"]")
         .replace("tcp/127.0.0.1:7447", "tcp/127.0.0.1:7457");
-    anyhow::ensure!(manifest.contains("--repeat") && !manifest.contains("--results") && manifest.contains("\"--topic\""), "the demo manifest changed: update vnt soak");
+    anyhow::ensure!(
+        manifest.contains("--repeat") && !manifest.contains("--results") && manifest.contains("\"--topic\""),
+        "the demo manifest changed: update vnt soak"
+    );
     std::fs::create_dir_all("runs").context("creating runs/")?;
     let path = std::path::Path::new("runs/soak.toml");
     std::fs::write(path, &manifest).with_context(|| format!("writing {}", path.display()))?;
@@ -89,7 +96,11 @@ pub fn soak(a: SoakArgs) -> anyhow::Result<()> {
     let mut child = Command::new(&exe).arg("launch").arg(path).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().context("starting vnt launch")?;
     let episodes = Arc::new(AtomicU64::new(0));
     let log = std::sync::Arc::new(std::sync::Mutex::new(std::fs::File::create("runs/soak.log")?));
-    for pipe in [child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>)].into_iter().flatten() {
+    for pipe in
+        [child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>)]
+            .into_iter()
+            .flatten()
+    {
         let (episodes, log) = (episodes.clone(), log.clone());
         std::thread::spawn(move || {
             for l in BufReader::new(pipe).lines().map_while(Result::ok) {

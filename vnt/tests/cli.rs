@@ -12,12 +12,7 @@ fn repo() -> PathBuf {
 #[test]
 fn eval_without_its_feature_cache_names_the_command_that_makes_it() {
     let missing = std::env::temp_dir().join(format!("vnt-no-features-{}", std::process::id()));
-    let out = Command::new(VNT)
-        .current_dir(repo())
-        .args(["eval", "--limit", "1", "--features"])
-        .arg(&missing)
-        .output()
-        .expect("run vnt");
+    let out = Command::new(VNT).current_dir(repo()).args(["eval", "--limit", "1", "--features"]).arg(&missing).output().expect("run vnt");
     assert!(!out.status.success(), "eval ran without features");
     let err = String::from_utf8_lossy(&out.stderr);
     let json = format!("{}.json", missing.display());
@@ -28,7 +23,11 @@ fn eval_without_its_feature_cache_names_the_command_that_makes_it() {
 
 #[test]
 fn eval_rejects_a_beam_over_the_rotation_ensemble_and_a_zero_width_naming_the_flags() {
-    for (args, want) in [(["--beam", "2", "--rotations", "3"], "--beam 2 with --rotations 3"), (["--beam", "0", "--rotations", "1"], "--beam must be at least 1, got 0"), (["--beam", "1", "--rotations", "0"], "--rotations must be at least 1, got 0")] {
+    for (args, want) in [
+        (["--beam", "2", "--rotations", "3"], "--beam 2 with --rotations 3"),
+        (["--beam", "0", "--rotations", "1"], "--beam must be at least 1, got 0"),
+        (["--beam", "1", "--rotations", "0"], "--rotations must be at least 1, got 0"),
+    ] {
         let out = Command::new(VNT).current_dir(repo()).args(["eval", "--limit", "1"]).args(args).output().expect("run vnt");
         assert!(!out.status.success(), "eval ran with {args:?}");
         let err = String::from_utf8_lossy(&out.stderr);

@@ -50,9 +50,16 @@ impl Launched {
     fn start(manifest: &str, dir: &std::path::Path) -> Self {
         let path = dir.join("stack.toml");
         std::fs::write(&path, manifest).expect("manifest");
-        let mut child = Command::new(VNT).arg("launch").arg(&path).current_dir(repo()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("vnt launch");
+        let mut child =
+            Command::new(VNT).arg("launch").arg(&path).current_dir(repo()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("vnt launch");
         let (tx, rx) = channel();
-        for pipe in [child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>)].into_iter().flatten() {
+        for pipe in [
+            child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>),
+            child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>),
+        ]
+        .into_iter()
+        .flatten()
+        {
             let tx = tx.clone();
             std::thread::spawn(move || {
                 for l in BufReader::new(pipe).lines().map_while(Result::ok) {
@@ -226,10 +233,8 @@ subscribes = ["robot/pose", "camera/depth", "controller/episodes"]
     let mut l = Launched::start(&manifest, &dir);
     l.expect_line("bridge: stack", Duration::from_secs(30));
     // A separate process, a zenoh client, watches the robot through the bridge.
-    let out = Command::new(VNT)
-        .args(["monitor", "--connect", &format!("tcp/127.0.0.1:{port}"), "--stack", &stack, "--seconds", "6"])
-        .output()
-        .expect("vnt monitor");
+    let out =
+        Command::new(VNT).args(["monitor", "--connect", &format!("tcp/127.0.0.1:{port}"), "--stack", &stack, "--seconds", "6"]).output().expect("vnt monitor");
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
     let live: Vec<&str> = text.lines().filter(|l| l.contains("pose") && !l.contains("pose   0.0 Hz")).collect();
@@ -258,7 +263,6 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
     let manifest = std::fs::read_to_string(repo().join("launch/sim_nav.toml"))
         .expect("demo manifest")
         .replace("name = \"demo\"", &format!("name = \"{stack}\""))
-
         .replace("\"runs/", &format!("\"{}/", dir.display()))
         .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()))
         // Goal requests re-sent after 0.1 s: slower plans (every new goal's context) are
@@ -416,7 +420,10 @@ fn every_node_killed_or_hung_mid_episode_is_restarted_and_the_episodes_finish() 
         .replace("\"runs/", &format!("\"{}/", dir.display()))
         .replace("\"--limit\", \"3\"", "\"--limit\", \"4\", \"--repeat\", \"12\"")
         .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()));
-    assert!(manifest.contains("watchdog_s = 5.0") && manifest.contains("--state-file") && manifest.contains("--context-file"), "the demo manifest is set up for recovery");
+    assert!(
+        manifest.contains("watchdog_s = 5.0") && manifest.contains("--state-file") && manifest.contains("--context-file"),
+        "the demo manifest is set up for recovery"
+    );
     let mut l = Launched::start(&manifest, &dir);
     l.expect_line("controller: context complete", Duration::from_secs(180));
     std::thread::sleep(Duration::from_millis(500));
@@ -551,7 +558,9 @@ subscribes = ["perception/embeddings", "robot/pose", "planner/goal", "controller
     std::thread::sleep(Duration::from_millis(1500)); // let the planner's subscriptions see us
     let h = |seq| Header { seq, stamp_ns: 0, frame_id: Name32::new("map") };
     pose_pub.publish(&RobotPose { header: h(1), world_from_base: messages::Pose3::planar(0.5, 0.0, 0.0, 0.0), ..Default::default() }, &[]).expect("pose");
-    let send = |p: &mut transport::Publisher<Goal>, seq: u64, id: u64, xy: [f64; 2]| p.publish(&Goal { header: h(seq), goal_id: id, position_m: xy }, &[]).expect("goal");
+    let send = |p: &mut transport::Publisher<Goal>, seq: u64, id: u64, xy: [f64; 2]| {
+        p.publish(&Goal { header: h(seq), goal_id: id, position_m: xy }, &[]).expect("goal")
+    };
     send(&mut goal_pub, 1, 1, [f64::NAN, 0.0]);
     send(&mut goal_pub, 2, 2, [30.0, 0.0]);
     send(&mut goal_pub, 3, 3, [1.5, 0.0]);
@@ -599,7 +608,8 @@ fn a_goal_only_another_robot_explored_becomes_reachable_through_its_shared_keyfr
     let enc = models::encoder::PatchEncoder::load(&repo().join("models/weights/encoder-patch-cnn-v1.bpk"), dev.clone()).expect("encoder");
     let cache = pipeline::cache::build_cache(&pipeline::bags::BagSet { bags: vec![b0.clone()], ..bags.clone() }, &enc, false, &|_| {}).expect("cache");
     let start = cache.index.poses[0];
-    let near: Vec<usize> = (0..cache.index.poses.len()).filter(|&i| (cache.index.poses[i][0] - start[0]).hypot(cache.index.poses[i][1] - start[1]) < 3.0).collect();
+    let near: Vec<usize> =
+        (0..cache.index.poses.len()).filter(|&i| (cache.index.poses[i][0] - start[0]).hypot(cache.index.poses[i][1] - start[1]) < 3.0).collect();
     let model = models::planner::VntPa::load(&repo().join("models/weights/vnt-pa-cpu.bpk"), &dev).expect("planner");
     let mut core = nodes::planner_node::PlannerCore::new(model, dev, 256);
     for &i in &near {
@@ -702,7 +712,9 @@ subscribes = ["robot/pose", "controller/episodes", "planner/actions", "planner/g
     let h = |seq| Header { seq, stamp_ns: 0, frame_id: Name32::new("map") };
     let p0 = b0.pose(0);
     let mut ask = |seq: u64| {
-        pose_pub.publish(&RobotPose { header: h(seq), world_from_base: messages::Pose3::planar(p0.x, p0.y, 0.0, p0.heading), ..Default::default() }, &[]).expect("pose");
+        pose_pub
+            .publish(&RobotPose { header: h(seq), world_from_base: messages::Pose3::planar(p0.x, p0.y, 0.0, p0.heading), ..Default::default() }, &[])
+            .expect("pose");
         goal_pub.publish(&Goal { header: h(seq), goal_id: 1, position_m: [goal.x, goal.y] }, &[]).expect("goal");
     };
     // Before robot B shares anything: outside A's explored area.
@@ -791,7 +803,15 @@ subscribes = ["camera/depth"]
     let (code, lines) = l.wait(Duration::from_secs(60));
     assert_eq!(code, 130, "{}", lines.join("\n"));
     let report = lines.iter().find(|x| x.contains("missed by sequence number")).cloned().unwrap_or_else(|| panic!("no report:\n{}", lines.join("\n")));
-    let count = |field: &str| -> u64 { report.split(field).nth(1).and_then(|r| r.split(';').next()).and_then(|r| r.split("camera/depth: ").nth(1)).and_then(|v| v.trim().parse().ok()).unwrap_or(0) };
+    let count = |field: &str| -> u64 {
+        report
+            .split(field)
+            .nth(1)
+            .and_then(|r| r.split(';').next())
+            .and_then(|r| r.split("camera/depth: ").nth(1))
+            .and_then(|v| v.trim().parse().ok())
+            .unwrap_or(0)
+    };
     let (missed, dropped) = (count("missed by sequence number:"), count("dropped under overload:"));
     let info = nodes::logger::info(&mcap).expect("log reads back");
     let recorded = info.channels.iter().find(|c| c.0 == "camera/depth").map_or(0, |c| c.2);

@@ -1,9 +1,9 @@
 //! iceoryx2 <-> zenoh bridge node. See `crate::bridge`.
 
-use clap::Parser;
-use messages::DepthFrameHeader;
 use crate::bridge::Preview;
 use crate::Common;
+use clap::Parser;
+use messages::DepthFrameHeader;
 use std::time::Duration;
 use transport::{Backend, Clock, Context, Message, PublisherOptions, ZenohConfig};
 

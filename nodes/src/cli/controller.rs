@@ -1,10 +1,10 @@
 //! Episode controller node. See `crate::controller`.
 
+use crate::controller::EpisodeTracker;
+use crate::{pose2, pose3, Common};
 use anyhow::Context as _;
 use clap::Parser;
 use messages::{topics, ActionChunk, EpisodeEvent, EpisodeEventKind, Goal, Header, RobotPose};
-use crate::controller::EpisodeTracker;
-use crate::{pose2, pose3, Common};
 use std::time::{Duration, Instant};
 use transport::{Clock, Publisher, PublisherOptions, Subscriber};
 
@@ -49,10 +49,18 @@ struct Args {
 
 /// Results of the episodes finished by an earlier run of this controller (after a crash).
 fn resume(path: &std::path::Path, episodes: &[&sim::Episode]) -> anyhow::Result<(Vec<sim::EpisodeResult>, Vec<Vec<[f64; 3]>>)> {
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?).with_context(|| format!("{}: not JSON", path.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?)
+        .with_context(|| format!("{}: not JSON", path.display()))?;
     let results: Vec<sim::EpisodeResult> = serde_json::from_value(v["episodes"].clone()).with_context(|| format!("{}: field `episodes`", path.display()))?;
     let paths: Vec<Vec<[f64; 3]>> = serde_json::from_value(v["paths"].clone()).with_context(|| format!("{}: field `paths`", path.display()))?;
-    anyhow::ensure!(results.len() == paths.len() && results.len() <= episodes.len(), "{}: {} results and {} paths for {} episodes", path.display(), results.len(), paths.len(), episodes.len());
+    anyhow::ensure!(
+        results.len() == paths.len() && results.len() <= episodes.len(),
+        "{}: {} results and {} paths for {} episodes",
+        path.display(),
+        results.len(),
+        paths.len(),
+        episodes.len()
+    );
     for (r, e) in results.iter().zip(episodes) {
         anyhow::ensure!(r.id == e.id, "{}: episode {} where this run expects {}: results of another run", path.display(), r.id, e.id);
     }
@@ -61,7 +69,10 @@ fn resume(path: &std::path::Path, episodes: &[&sim::Episode]) -> anyhow::Result<
 
 fn save_results(path: &std::path::Path, results: &[sim::EpisodeResult], paths: &[Vec<[f64; 3]>], bag: usize) -> anyhow::Result<()> {
     let table = sim::episodes::table(results);
-    Ok(crate::write_atomic(path, serde_json::to_string_pretty(&serde_json::json!({"table": table, "episodes": results, "paths": paths, "bag": bag}))?.as_bytes())?)
+    Ok(crate::write_atomic(
+        path,
+        serde_json::to_string_pretty(&serde_json::json!({"table": table, "episodes": results, "paths": paths, "bag": bag}))?.as_bytes(),
+    )?)
 }
 
 /// Runs the node with command-line `args` (the first is the program name).
@@ -243,10 +254,26 @@ fn run(a: Args) -> anyhow::Result<()> {
         let r = tracker.finish(called_stop);
         let kind = if aborted { EpisodeEventKind::Aborted } else { EpisodeEventKind::Finished };
         ev_pub.publish(
-            &EpisodeEvent { header: h, goal_id, kind, success: r.success, steps: r.steps as u32, spl: r.spl, path_length_m: r.path_length_m, geodesic_m: r.geodesic_m },
+            &EpisodeEvent {
+                header: h,
+                goal_id,
+                kind,
+                success: r.success,
+                steps: r.steps as u32,
+                spl: r.spl,
+                path_length_m: r.path_length_m,
+                geodesic_m: r.geodesic_m,
+            },
             &[],
         )?;
-        eprintln!("controller: {} {} in {} steps, SPL {:.3}, {:.2} m from the goal", ep.id, if r.success { "SUCCESS" } else { "failure" }, r.steps, r.spl, r.final_geodesic_m);
+        eprintln!(
+            "controller: {} {} in {} steps, SPL {:.3}, {:.2} m from the goal",
+            ep.id,
+            if r.success { "SUCCESS" } else { "failure" },
+            r.steps,
+            r.spl,
+            r.final_geodesic_m
+        );
         results.push(r);
         // Paths are kept only to be written: a long run without a results file must not grow.
         if let Some(p) = &a.results {

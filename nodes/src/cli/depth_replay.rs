@@ -61,7 +61,8 @@ fn run(a: Args) -> anyhow::Result<()> {
         depth_pub.publish(&header, &d)?;
         let mut base = f.world_from_camera;
         base.position_m[2] -= a.camera_height_m;
-        pose_pub.publish(&RobotPose { header: Header { frame_id: Name32::new("base_link"), ..header.header }, world_from_base: base, ..Default::default() }, &[])?;
+        pose_pub
+            .publish(&RobotPose { header: Header { frame_id: Name32::new("base_link"), ..header.header }, world_from_base: base, ..Default::default() }, &[])?;
         let dt = if a.rate_hz > 0.0 { 1.0 / a.rate_hz } else { frames.get(i + 1).map_or(0.0, |n| (n.stamp_s - f.stamp_s).max(0.0)) };
         ctx.sleep(Duration::from_secs_f64(dt))?;
     }

@@ -1,9 +1,9 @@
 //! Frozen depth encoder node. See `crate::encoder_node`.
 
+use crate::Common;
 use anyhow::Context as _;
 use clap::Parser;
 use messages::{topics, DepthFrameHeader};
-use crate::Common;
 use std::time::Duration;
 use transport::PublisherOptions;
 

@@ -1,10 +1,10 @@
 //! Keyframe filter node. See `crate::keyframe_node`.
 
+use crate::keyframe_node::{Exploration, KeyframeStage};
+use crate::Common;
 use anyhow::Context as _;
 use clap::Parser;
 use messages::{topics, DepthFrameHeader, EpisodeEvent, EpisodeEventKind};
-use crate::keyframe_node::{Exploration, KeyframeStage};
-use crate::Common;
 use std::time::Duration;
 use transport::PublisherOptions;
 
@@ -75,14 +75,23 @@ fn run(a: Args) -> anyhow::Result<()> {
         };
         if reported != Some(state) {
             match state {
-                Exploration::Incomplete { in_order, .. } => eprintln!("keyframe_filter: exploration of {n} frames INCOMPLETE: frames after {in_order} were missed (topic {}); {keyframes} keyframes", frames.topic()),
+                Exploration::Incomplete { in_order, .. } => eprintln!(
+                    "keyframe_filter: exploration of {n} frames INCOMPLETE: frames after {in_order} were missed (topic {}); {keyframes} keyframes",
+                    frames.topic()
+                ),
                 _ => eprintln!("keyframe_filter: exploration of {n} frames complete: {keyframes} keyframes"),
             }
             reported = Some(state);
         }
         // Answered once per `ContextReady` heard: the camera repeats it while idle, so the
         // marker is latched the same way for nodes that start later.
-        let ev = EpisodeEvent { header: crate::header(0, &transport::Clock::Wall, "map"), kind: EpisodeEventKind::KeyframesSelected, steps: keyframes, success: complete, ..Default::default() };
+        let ev = EpisodeEvent {
+            header: crate::header(0, &transport::Clock::Wall, "map"),
+            kind: EpisodeEventKind::KeyframesSelected,
+            steps: keyframes,
+            success: complete,
+            ..Default::default()
+        };
         markers.publish(&ev, &[])?;
         announced = None;
     }

@@ -1,9 +1,9 @@
 //! MCAP logger node. See `crate::logger`.
 
-use anyhow::Context as _;
-use clap::Parser;
 use crate::logger::{Loggable, McapLog};
 use crate::Common;
+use anyhow::Context as _;
+use clap::Parser;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -135,7 +135,11 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
     let n = writer.join().map_err(|_| anyhow::anyhow!("logger: the writer thread panicked"))??;
     let report = |f: fn(&Counts) -> u64| {
         let v: Vec<String> = specs.iter().zip(&counts).filter(|(_, c)| f(c) > 0).map(|(s, c)| format!("{s}: {}", f(c))).collect();
-        if v.is_empty() { "none".to_string() } else { v.join(", ") }
+        if v.is_empty() {
+            "none".to_string()
+        } else {
+            v.join(", ")
+        }
     };
     eprintln!(
         "logger: {n} messages in {}; missed by sequence number: {}; dropped under overload: {}",

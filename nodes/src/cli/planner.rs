@@ -1,9 +1,9 @@
 //! VNT-PA planner node. See `crate::planner_node`.
 
-use clap::Parser;
-use messages::{topics, ActionChunk, Goal, KeyframeEmbeddingHeader, RobotPose};
 use crate::planner_node::{PlanError, PlannerCore};
 use crate::Common;
+use clap::Parser;
+use messages::{topics, ActionChunk, Goal, KeyframeEmbeddingHeader, RobotPose};
 use std::time::Duration;
 use transport::{Clock, PublisherOptions};
 
@@ -119,7 +119,10 @@ fn run(a: Args) -> anyhow::Result<()> {
             let before = core.shared_len();
             while let Some(m) = sub.try_recv()? {
                 let h = *m.header();
-                let added = h.validate(m.payload()).map_err(|e| e.to_string()).and_then(|_| core.add_shared_keyframe(h.frame_seq, planar(&h), m.payload()).map_err(|e| e.to_string()));
+                let added = h
+                    .validate(m.payload())
+                    .map_err(|e| e.to_string())
+                    .and_then(|_| core.add_shared_keyframe(h.frame_seq, planar(&h), m.payload()).map_err(|e| e.to_string()));
                 if let Err(e) = added {
                     eprintln!("planner: topic {}: shared embedding {} rejected: {e}", sub.topic(), h.header.seq);
                 }
@@ -153,7 +156,13 @@ fn run(a: Args) -> anyhow::Result<()> {
         if let (Some(sel), Some(end)) = (selected, exploration_frames) {
             let held = core.exploration_len(end);
             if held >= sel.steps as usize || !sel.success {
-                let ev = messages::EpisodeEvent { header: crate::header(0, &clock, "map"), kind: messages::EpisodeEventKind::ContextComplete, steps: held as u32, success: sel.success, ..Default::default() };
+                let ev = messages::EpisodeEvent {
+                    header: crate::header(0, &clock, "map"),
+                    kind: messages::EpisodeEventKind::ContextComplete,
+                    steps: held as u32,
+                    success: sel.success,
+                    ..Default::default()
+                };
                 verdicts.publish(&ev, &[])?;
                 if !announced_complete {
                     match sel.success {
@@ -206,7 +215,12 @@ fn run(a: Args) -> anyhow::Result<()> {
                 }
                 Err(e @ PlanError::GoalOutsideContext { .. }) => {
                     eprintln!("planner: goal {}: {e}", g.goal_id);
-                    let ev = messages::EpisodeEvent { header: crate::header(g.header.seq, &clock, "map"), goal_id: g.goal_id, kind: messages::EpisodeEventKind::GoalUnreachable, ..Default::default() };
+                    let ev = messages::EpisodeEvent {
+                        header: crate::header(g.header.seq, &clock, "map"),
+                        goal_id: g.goal_id,
+                        kind: messages::EpisodeEventKind::GoalUnreachable,
+                        ..Default::default()
+                    };
                     verdicts.publish(&ev, &[])?;
                 }
                 Err(e) => eprintln!("planner: goal {}: {e}", g.goal_id),

@@ -1,10 +1,10 @@
 //! Simulated depth camera and base. See `crate::sim_camera`.
 
+use crate::sim_camera::SimCamera;
+use crate::{pose2, Common};
 use anyhow::Context as _;
 use clap::Parser;
 use messages::{topics, ActionChunk, EpisodeEvent, EpisodeEventKind};
-use crate::sim_camera::SimCamera;
-use crate::{pose2, Common};
 use std::time::Duration;
 use transport::{Clock, PublisherOptions};
 
@@ -61,8 +61,15 @@ struct RobotState {
 }
 
 fn load_state(path: &std::path::Path, world: &str, playback_frames: usize) -> anyhow::Result<RobotState> {
-    let s: RobotState = serde_json::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?).with_context(|| format!("{}: not a sim_camera state", path.display()))?;
-    anyhow::ensure!(s.world == world && s.playback_frames == playback_frames, "{}: state of world {} with {} exploration frames, this camera runs {world} with {playback_frames}", path.display(), s.world, s.playback_frames);
+    let s: RobotState = serde_json::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?)
+        .with_context(|| format!("{}: not a sim_camera state", path.display()))?;
+    anyhow::ensure!(
+        s.world == world && s.playback_frames == playback_frames,
+        "{}: state of world {} with {} exploration frames, this camera runs {world} with {playback_frames}",
+        path.display(),
+        s.world,
+        s.playback_frames
+    );
     anyhow::ensure!(s.pose.iter().all(|v| v.is_finite()), "{}: field `pose` is not finite", path.display());
     Ok(s)
 }
@@ -132,7 +139,13 @@ fn run(a: Args) -> anyhow::Result<()> {
         depth_pub.publish(&o.depth, &o.pixels_m)?;
         pose_pub.publish(&o.pose, &[])?;
         if let Some(p) = state_file.as_ref().filter(|_| save) {
-            let s = RobotState { world: world_name.clone(), pose: [cam.pose.x, cam.pose.y, cam.pose.heading], seq: cam.seq(), playback_frames: n_playback, command_stamp_ns: cam.command_stamp_ns() };
+            let s = RobotState {
+                world: world_name.clone(),
+                pose: [cam.pose.x, cam.pose.y, cam.pose.heading],
+                seq: cam.seq(),
+                playback_frames: n_playback,
+                command_stamp_ns: cam.command_stamp_ns(),
+            };
             crate::write_atomic(p, &serde_json::to_vec(&s)?)?;
         }
         Ok(())
@@ -147,7 +160,8 @@ fn run(a: Args) -> anyhow::Result<()> {
             ctx.sleep(period)?;
         }
     }
-    let ready = EpisodeEvent { header: crate::header(0, &clock, "map"), kind: EpisodeEventKind::ContextReady, steps: playback.len() as u32, ..Default::default() };
+    let ready =
+        EpisodeEvent { header: crate::header(0, &clock, "map"), kind: EpisodeEventKind::ContextReady, steps: playback.len() as u32, ..Default::default() };
     if !playback.is_empty() {
         if restored.is_none() {
             eprintln!("sim_camera: played {} exploration frames", playback.len());
@@ -167,7 +181,11 @@ fn run(a: Args) -> anyhow::Result<()> {
         while let Some(m) = actions.try_recv()? {
             let chunk = *m.header();
             chunk.validate().with_context(|| format!("topic {}: invalid action chunk", actions.topic()))?;
-            let acts = chunk.actions().iter().map(|&i| sim::Action::from_index(i as usize).with_context(|| format!("topic {}: unknown action {i}", actions.topic()))).collect::<anyhow::Result<Vec<_>>>()?;
+            let acts = chunk
+                .actions()
+                .iter()
+                .map(|&i| sim::Action::from_index(i as usize).with_context(|| format!("topic {}: unknown action {i}", actions.topic())))
+                .collect::<anyhow::Result<Vec<_>>>()?;
             if cam.command(chunk.header.stamp_ns) {
                 // One frame per action, as the simulator steps.
                 for &act in &acts {
