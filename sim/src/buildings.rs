@@ -8,7 +8,7 @@
 //! that `buildings` world `train:3` shares nothing with `procgen`'s `train:3`.
 
 use crate::grid::Grid;
-use crate::procgen::Split;
+use crate::procgen::{find, one_component, union, Split};
 use crate::rng::Rng;
 use crate::world::World;
 
@@ -175,8 +175,7 @@ pub fn generate_seeded(seed: u64) -> World {
     let mut uf: Vec<usize> = (0..spaces.len()).collect();
     for (a, b) in edges.iter().map(|e| (e.0, e.1)) {
         if spaces[a].1 && spaces[b].1 {
-            let (fa, fb) = (find(&mut uf, a), find(&mut uf, b));
-            uf[fa] = fb;
+            union(&mut uf, a, b);
         }
     }
     let mut doors: Vec<Rect> = Vec::new();
@@ -325,41 +324,11 @@ fn connected(alive: &[bool], edges: &[Edge], spaces: &[(Rect, bool)]) -> bool {
         for b in 0..spaces.len() {
             let (ra, rb) = (spaces[a].0, spaces[b].0);
             if spaces[a].1 && spaces[b].1 && ra.x0 < rb.x1 && rb.x0 < ra.x1 && ra.y0 < rb.y1 && rb.y0 < ra.y1 {
-                let (fa, fb) = (find(&mut uf, a), find(&mut uf, b));
-                uf[fa] = fb;
+                union(&mut uf, a, b);
             }
         }
     }
-    for &(a, b, ..) in edges {
-        if alive[a] && alive[b] {
-            let (fa, fb) = (find(&mut uf, a), find(&mut uf, b));
-            uf[fa] = fb;
-        }
-    }
-    let mut root = None;
-    for (k, &al) in alive.iter().enumerate() {
-        if al {
-            let f = find(&mut uf, k);
-            if *root.get_or_insert(f) != f {
-                return false;
-            }
-        }
-    }
-    true
-}
-
-fn find(uf: &mut [usize], x: usize) -> usize {
-    let mut r = x;
-    while uf[r] != r {
-        r = uf[r];
-    }
-    let mut c = x;
-    while uf[c] != r {
-        let n = uf[c];
-        uf[c] = r;
-        c = n;
-    }
-    r
+    one_component(alive, uf, edges.iter().map(|e| (e.0, e.1)))
 }
 
 /// Walls in the corner `c` (0..4, counter-clockwise from lower-left) of `r` outside a quarter

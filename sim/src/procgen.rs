@@ -297,7 +297,8 @@ fn split_rect(r: Rect, cfg: &ProcgenConfig, rng: &mut Rng, out: &mut Vec<Rect>, 
     split_rect(b, cfg, rng, out, depth + 1);
 }
 
-fn find(uf: &mut [usize], x: usize) -> usize {
+/// Union-find root of `x`, with path compression.
+pub(crate) fn find(uf: &mut [usize], x: usize) -> usize {
     let mut r = x;
     while uf[r] != r {
         r = uf[r];
@@ -311,24 +312,29 @@ fn find(uf: &mut [usize], x: usize) -> usize {
     r
 }
 
-fn connected(alive: &[bool], edges: &[(usize, usize, bool, usize, usize)]) -> bool {
-    let mut uf: Vec<usize> = (0..alive.len()).collect();
-    for &(a, b, ..) in edges {
+/// Joins the components of `a` and `b`.
+pub(crate) fn union(uf: &mut [usize], a: usize, b: usize) {
+    let (fa, fb) = (find(uf, a), find(uf, b));
+    uf[fa] = fb;
+}
+
+/// Whether the alive spaces are one component once every pair in `links` whose ends are both
+/// alive is joined (`uf` may hold joins made before).
+pub(crate) fn one_component(alive: &[bool], mut uf: Vec<usize>, links: impl Iterator<Item = (usize, usize)>) -> bool {
+    for (a, b) in links {
         if alive[a] && alive[b] {
-            let (fa, fb) = (find(&mut uf, a), find(&mut uf, b));
-            uf[fa] = fb;
+            union(&mut uf, a, b);
         }
     }
     let mut root = None;
-    for (k, &al) in alive.iter().enumerate() {
-        if al {
-            let f = find(&mut uf, k);
-            if *root.get_or_insert(f) != f {
-                return false;
-            }
-        }
-    }
-    true
+    alive.iter().enumerate().filter(|(_, &al)| al).all(|(k, _)| {
+        let f = find(&mut uf, k);
+        *root.get_or_insert(f) == f
+    })
+}
+
+fn connected(alive: &[bool], edges: &[(usize, usize, bool, usize, usize)]) -> bool {
+    one_component(alive, (0..alive.len()).collect(), edges.iter().map(|e| (e.0, e.1)))
 }
 
 #[cfg(test)]
