@@ -8,7 +8,7 @@
 //! that `buildings` world `train:3` shares nothing with `procgen`'s `train:3`.
 
 use crate::grid::Grid;
-use crate::procgen::{find, one_component, union, Split};
+use crate::procgen::{find, one_component, union, Rect, Split};
 use crate::rng::Rng;
 use crate::world::World;
 
@@ -17,23 +17,6 @@ const STREAM_SALT: u64 = 0x6275_696c_6432;
 
 /// Largest side in cells: keeps a 90 m building at 0.05 m and caps finer resolutions there.
 const MAX_SIDE_CELLS: f64 = 1900.0;
-
-#[derive(Clone, Copy, Debug)]
-struct Rect {
-    x0: usize,
-    y0: usize,
-    x1: usize,
-    y1: usize,
-}
-
-impl Rect {
-    fn w(&self) -> usize {
-        self.x1.saturating_sub(self.x0)
-    }
-    fn h(&self) -> usize {
-        self.y1.saturating_sub(self.y0)
-    }
-}
 
 /// Generates building `index` of a split.
 pub fn generate(split: Split, index: u32) -> World {

@@ -77,20 +77,21 @@ impl Default for ProcgenConfig {
     }
 }
 
+/// A cell rectangle `[x0, x1) x [y0, y1)`.
 #[derive(Clone, Copy, Debug)]
-struct Rect {
-    x0: usize,
-    y0: usize,
-    x1: usize,
-    y1: usize,
+pub(crate) struct Rect {
+    pub(crate) x0: usize,
+    pub(crate) y0: usize,
+    pub(crate) x1: usize,
+    pub(crate) y1: usize,
 }
 
 impl Rect {
-    fn w(&self) -> usize {
-        self.x1 - self.x0
+    pub(crate) fn w(&self) -> usize {
+        self.x1.saturating_sub(self.x0)
     }
-    fn h(&self) -> usize {
-        self.y1 - self.y0
+    pub(crate) fn h(&self) -> usize {
+        self.y1.saturating_sub(self.y0)
     }
 }
 
