@@ -136,3 +136,25 @@ fn a_map_with_a_bad_field_is_named_in_the_error() {
     let e = sim::spec::world(&format!("{}@10", yaml.display())).expect_err("bad resolution").to_string();
     assert!(e.contains("bad.yaml") && e.contains("resolution"), "{e}");
 }
+
+#[test]
+fn the_test_split_is_generator_2_and_regenerates() {
+    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data");
+    let bags = sim::bags::BagSet::load(&data.join("test_bags_v2.json")).expect("test bags");
+    let eps = sim::bags::EpisodeSet::load(&data.join("test_episodes_v2.json")).expect("test episodes");
+    assert_eq!(bags.split, Split::Test);
+    assert!(bags.maps.len() >= 50 && bags.maps.iter().all(|m| m.starts_with("buildings:test:")), "{:?}", &bags.maps[..3]);
+    assert!(eps.episodes.len() >= 1000, "{} episodes", eps.episodes.len());
+    // The first worlds regenerate as they were explored: every start, goal and pose is free.
+    for wi in 0..3u32 {
+        let world = bags.world(wi);
+        let nav = world.nav_grid(ROBOT_RADIUS_M);
+        let bag = bags.bags.iter().position(|b| b.world_index == wi).expect("a bag per world");
+        assert!(bags.bags[bag].poses.iter().all(|p| nav.is_free(p[0] as f64, p[1] as f64)), "world {wi}: a pose off the floor");
+        for e in eps.episodes.iter().filter(|e| e.bag == bag) {
+            assert!(nav.is_free(e.start.x, e.start.y) && nav.is_free(e.goal[0], e.goal[1]), "{}", e.id);
+            let field = sim::DistanceField::compute(&nav, (e.goal[0], e.goal[1]));
+            assert!((field.at(e.start.x, e.start.y) - e.geodesic_m).abs() < 1e-6, "{}: geodesic changed", e.id);
+        }
+    }
+}
