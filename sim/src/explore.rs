@@ -271,10 +271,10 @@ pub fn explore(world: &World, nav: &NavGrid, renderer: &DepthRenderer, start: Po
     'outer: while steps < cfg.max_steps {
         let known = map.update_nav(nav.radius_m);
         let clusters = map.frontiers(min_cells);
-        let res_cells = map.cells.width;
+        let width = map.cells.width;
         // Compared as stored (f32), so the choice below is the one a full field would give.
         let candidate = |c: usize, d: f32| {
-            let (cx, cy) = map.cells.center_of((c % res_cells) as i64, (c / res_cells) as i64);
+            let (cx, cy) = map.cells.center_of((c % width) as i64, (c / width) as i64);
             d as f64 >= 0.5 && !blacklist.iter().any(|b| (b.0 - cx).abs() < 0.5 && (b.1 - cy).abs() < 0.5)
         };
         let mut in_cluster = vec![false; map.cells.data.len()];

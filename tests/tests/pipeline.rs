@@ -10,7 +10,7 @@ use pipeline::train::{train, TrainConfig};
 
 /// Burn's device RNG is one per process: tests that seed it and then initialise or train a
 /// model must not interleave their draws, or a run's weights depend on what ran beside it
-/// (a second training test, added in session 14, made the resume and data-parallel checks
+/// (a second training test once made the resume and data-parallel checks
 /// fail that way whenever the harness overlapped them).
 static DEVICE_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
 

@@ -64,15 +64,15 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0)]
     pub keep_every: usize,
     /// The baselines' pose features: fourier (sinusoids at pose RoPE's frequencies, the
-    /// default) or linear (raw coordinates, the baselines trained before session 14; pass it to
-    /// resume one of those). VNT-PA has none.
+    /// default) or linear (raw coordinates, what the first baselines were trained with;
+    /// pass it to resume one of those). VNT-PA has none.
     #[arg(long, default_value = "fourier")]
     pub pose_encoding: String,
     /// Data-parallel workers of each step: the batch's contexts cut by length into up to this
     /// many groups, run side by side on replicas of the model, their gradients summed (the
     /// same step as one graph, up to float summation order). 0: one per rayon thread (the
-    /// cores, or RAYON_NUM_THREADS); 1 runs the batch as one graph, as every run before
-    /// session 13 did.
+    /// cores, or RAYON_NUM_THREADS); 1 runs the batch as one graph, as the first
+    /// lineage's runs did.
     #[arg(long, default_value_t = 0)]
     pub workers: usize,
     /// Train a context with more keyframes on a random subset of this many (0: all of them).
