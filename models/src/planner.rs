@@ -248,7 +248,24 @@ impl PlannerConfig {
         Self { name: "cpu-rv".into(), rope_values: true, ..Self::cpu_scan() }
     }
 
-    pub const NAMES: [&'static str; 6] = ["paper", "cpu", "cpu-aux", "cpu-wide", "cpu-scan", "cpu-rv"];
+    /// `cpu-rv` with pose RoPE stretched to buildings: base 600 puts the longest wavelength at
+    /// 190 m, twice the largest building of the generator, so relative poses across a whole
+    /// building no longer alias (`cpu-rv` wraps at half of 49.7 m). The highest frequency is
+    /// kept, as NTK-aware RoPE scaling does, so `cpu-rv` weights can start it
+    /// ([`PlannerConfig::same_parameters`]).
+    pub fn cpu_rv_bld() -> Self {
+        Self { name: "cpu-rv-bld".into(), rope: PoseRopeConfig { base: 600.0, ..PoseRopeConfig::paper(4) }, ..Self::cpu_rv() }
+    }
+
+    /// Whether weights of `other` fit this config: the same architecture and sizes, with at
+    /// most the name and the RoPE frequencies (not their number) different, since RoPE has no
+    /// parameters.
+    pub fn same_parameters(&self, other: &Self) -> bool {
+        let strip = |c: &Self| Self { name: String::new(), rope: PoseRopeConfig { scale_m: 0.0, base: 0.0, ..c.rope }, ..c.clone() };
+        strip(self) == strip(other)
+    }
+
+    pub const NAMES: [&'static str; 7] = ["paper", "cpu", "cpu-aux", "cpu-wide", "cpu-scan", "cpu-rv", "cpu-rv-bld"];
 
     pub fn by_name(name: &str) -> Option<Self> {
         match name {
@@ -258,6 +275,7 @@ impl PlannerConfig {
             "cpu-wide" => Some(Self::cpu_wide()),
             "cpu-scan" => Some(Self::cpu_scan()),
             "cpu-rv" => Some(Self::cpu_rv()),
+            "cpu-rv-bld" => Some(Self::cpu_rv_bld()),
             _ => None,
         }
     }
@@ -1127,6 +1145,19 @@ mod tests {
         // The paper reports 74.3 M trainable parameters; the model card explains ours.
         eprintln!("paper config: {n} parameters");
         assert!((70_000_000..80_000_000).contains(&n), "paper config has {n} parameters");
+    }
+
+    #[test]
+    fn building_rope_covers_twice_the_largest_building_and_keeps_cpu_rv_parameters() {
+        let (rv, bld) = (PlannerConfig::cpu_rv(), PlannerConfig::cpu_rv_bld());
+        assert!(rv.rope.longest_wavelength_m() < 50.0);
+        assert!(bld.rope.longest_wavelength_m() >= 2.0 * 90.0, "{}", bld.rope.longest_wavelength_m());
+        assert_eq!(rv.rope.position_freqs()[0], bld.rope.position_freqs()[0]);
+        assert!(bld.same_parameters(&rv) && rv.same_parameters(&bld));
+        assert!(!bld.same_parameters(&PlannerConfig::cpu_scan()), "rope_values differs");
+        assert!(!bld.same_parameters(&PlannerConfig { rope: PoseRopeConfig { n: 8, ..bld.rope }, ..bld.clone() }));
+        let dev = crate::cpu_device();
+        assert_eq!(VntPa::new(&rv, &dev).num_params(), VntPa::new(&bld, &dev).num_params());
     }
 
     fn vals<const D: usize>(t: Tensor<D>) -> Vec<f32> {

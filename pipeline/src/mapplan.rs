@@ -13,11 +13,13 @@
 //!    `stop_radius_m` of the goal.
 //! 4. As the learned planner, it replans every h = 4 actions from the pose it believes.
 //!
-//! The map is built once per bag, with noisy frame poses in the noise experiment (one
-//! perturbation per bag, shared by its episodes). The paper perturbs the frame poses at every
-//! query; rebuilding the map at every query would cost a full fusion per query, and one
-//! perturbation commits the same kind of error to the grid. The robot's pose is perturbed
-//! at every query, as the paper does.
+//! In the noise experiment the paper perturbs the frame poses and the robot's pose afresh at
+//! every query, as `pipeline::eval` does for VNT-PA. A full fusion per query would cost
+//! minutes per episode, so each bag gets a pool of [`MapPlanConfig::noise_maps`] maps, each
+//! fused at its own independent perturbation of every frame pose, and every query plans on
+//! one drawn at random: consecutive queries see different errors, as with a fresh
+//! perturbation. `noise_maps = 1` is the older protocol (one perturbation per bag, kept by
+//! all its queries), which lets a false obstacle stand for a whole episode.
 
 use crate::bags::{Bag, BagSet, EpisodeSet};
 use crate::eval::{by_world, EpisodeTrace, EvalOptions, PolicyRollout};
@@ -46,6 +48,18 @@ pub struct MapPlanConfig {
     pub turn_threshold_rad: f64,
     /// How far ahead along the path the follower aims (m).
     pub lookahead_m: f64,
+    /// With pose noise: independently perturbed maps per bag, one drawn per query (see the
+    /// module docs). Unused with exact poses.
+    #[serde(default = "default_noise_maps")]
+    pub noise_maps: usize,
+}
+
+/// Enough for consecutive queries to rarely share a perturbation; each costs one fusion.
+pub const DEFAULT_NOISE_MAPS: usize = 8;
+
+/// Configs written before the pool existed used one perturbation per bag.
+fn default_noise_maps() -> usize {
+    1
 }
 
 impl Default for MapPlanConfig {
@@ -58,6 +72,7 @@ impl Default for MapPlanConfig {
             stop_radius_m: 0.15,
             turn_threshold_rad: 15f64.to_radians(),
             lookahead_m: 0.35,
+            noise_maps: DEFAULT_NOISE_MAPS,
         }
     }
 }
@@ -279,16 +294,35 @@ fn frames_of(bag: &Bag, cfg: &MapPlanConfig) -> Vec<usize> {
     }
 }
 
+pub type MapAndNavs = (ProjectedMap, (NavGrid, NavGrid));
+
+/// The maps one bag's queries plan on: one at the true poses, or with pose noise
+/// `cfg.noise_maps` maps, each fused at its own perturbation of every frame pose. The first
+/// perturbation is the one-per-bag protocol's, so that `noise_maps = 1` reproduces it.
+pub fn bag_maps(world: &World, renderer: &DepthRenderer, true_poses: &[Pose2], cfg: &MapPlanConfig, opts: &EvalOptions, bag: usize) -> Vec<MapAndNavs> {
+    let noisy = opts.pose_noise_m > 0.0 || opts.heading_noise_rad > 0.0;
+    let pool = if noisy { cfg.noise_maps.max(1) } else { 1 };
+    (0..pool as u64)
+        .map(|k| {
+            let mut map_rng = Rng::derive(opts.seed ^ 0x0C70 ^ (k << 32), bag as u64);
+            let logged: Vec<Pose2> = if noisy { true_poses.iter().map(|&p| opts.jitter(&mut map_rng, p)).collect() } else { true_poses.to_vec() };
+            let map = build_map(world, renderer, true_poses, &logged, cfg);
+            let navs = (map.nav(world.ceiling_m, false), map.nav(world.ceiling_m, true));
+            (map, navs)
+        })
+        .collect()
+}
+
 /// Runs every episode with the map-and-plan pipeline; results in episode order.
 pub fn evaluate(episodes: &EpisodeSet, bags: &BagSet, cfg: &MapPlanConfig, opts: &EvalOptions, progress: &(dyn Fn(usize) + Sync)) -> Vec<EpisodeTrace> {
     let renderer = DepthRenderer::new(CameraConfig::default());
     let noisy = opts.pose_noise_m > 0.0 || opts.heading_noise_rad > 0.0;
-    // Per world: the last bag's map and its two navigability grids.
+    // Per world: the last bag's maps, each with its two navigability grids.
     by_world(
         episodes,
         bags,
         progress,
-        |_| None::<(usize, ProjectedMap, (NavGrid, NavGrid))>,
+        |_| None::<(usize, Vec<MapAndNavs>)>,
         |cached, world, nav, i| {
             let ep = &episodes.episodes[i];
             let bag = &bags.bags[ep.bag];
@@ -297,17 +331,16 @@ pub fn evaluate(episodes: &EpisodeSet, bags: &BagSet, cfg: &MapPlanConfig, opts:
                 Some(c) if c.0 == ep.bag => c,
                 _ => {
                     let true_poses: Vec<Pose2> = frames_of(bag, cfg).iter().map(|&f| bag.pose(f)).collect();
-                    let mut map_rng = Rng::derive(opts.seed ^ 0x0C70, ep.bag as u64);
-                    let logged: Vec<Pose2> = if noisy { true_poses.iter().map(|&p| opts.jitter(&mut map_rng, p)).collect() } else { true_poses.clone() };
-                    let map = build_map(world, &renderer, &true_poses, &logged, cfg);
-                    let navs = (map.nav(world.ceiling_m, false), map.nav(world.ceiling_m, true));
-                    (ep.bag, map, navs)
+                    (ep.bag, bag_maps(world, &renderer, &true_poses, cfg, opts, ep.bag))
                 }
             };
-            let (map, navs) = (&entry.1, &entry.2);
             let field = DistanceField::compute(nav, (ep.goal[0], ep.goal[1]));
             let mut run = PolicyRollout::new(ep.start);
             'episode: while run.steps < MAX_EPISODE_STEPS {
+                // This query's map error (drawn only from a pool, so that exact poses and
+                // the one-map protocol keep their random streams).
+                let pool = entry.1.len();
+                let (map, navs) = &entry.1[if pool > 1 { rng.below(pool) } else { 0 }];
                 // The believed pose: the true one with this query's error, carried by
                 // odometry (exact) until the next query.
                 let pose = run.final_pose();
@@ -399,6 +432,27 @@ mod tests {
         };
         assert!([2.27, 2.32, 2.37].iter().any(|&x| at2(x) == Cell::Occupied), "the wall, 0.3 m further");
         assert_eq!(at2(2.02), Cell::Free, "where the wall really is, the shifted map sees floor");
+    }
+
+    #[test]
+    fn with_pose_noise_each_map_of_the_pool_has_its_own_perturbation() {
+        let w = room();
+        let r = DepthRenderer::new(CameraConfig::default());
+        let views: Vec<Pose2> = (0..6).map(|k| Pose2::new(1.0, 1.5, k as f64 * 1.05)).collect();
+        let cfg = MapPlanConfig { pixel_stride: 2, noise_maps: 3, ..Default::default() };
+        let exact = bag_maps(&w, &r, &views, &cfg, &EvalOptions::default(), 0);
+        assert_eq!(exact.len(), 1, "exact poses need one map");
+        let noisy = EvalOptions { pose_noise_m: 0.1, heading_noise_rad: 0.2, seed: 5, ..Default::default() };
+        let pool = bag_maps(&w, &r, &views, &cfg, &noisy, 0);
+        assert_eq!(pool.len(), 3);
+        let cells = |m: &MapAndNavs| m.0.cells.data.clone();
+        assert!(cells(&pool[0]) != cells(&pool[1]) && cells(&pool[1]) != cells(&pool[2]) && cells(&pool[0]) != cells(&exact[0]));
+        // The one-map protocol's map is the pool's first, and the pool is reproducible.
+        let one = bag_maps(&w, &r, &views, &MapPlanConfig { noise_maps: 1, ..cfg.clone() }, &noisy, 0);
+        assert_eq!((one.len(), cells(&one[0])), (1, cells(&pool[0])));
+        assert!(bag_maps(&w, &r, &views, &cfg, &noisy, 0).iter().zip(&pool).all(|(a, b)| cells(a) == cells(b)));
+        // Another bag draws other perturbations.
+        assert!(cells(&bag_maps(&w, &r, &views, &cfg, &noisy, 1)[0]) != cells(&pool[0]));
     }
 
     #[test]

@@ -692,11 +692,12 @@ pub fn read_state(dir: &Path) -> Result<TrainState> {
 
 /// Weights to start a run from, with the step and wall time they were trained for: from
 /// their config sidecar (a run's `state.json` or shipped weights' `NAME.json`), or step 0
-/// where the sidecar has no training record. Their planner config must be `planner`.
+/// where the sidecar has no training record. Their planner config must have `planner`'s
+/// parameters ([`PlannerConfig::same_parameters`]): a run may re-scale the pose RoPE.
 fn init_from(planner: &PlannerConfig, init: &Path, dev: &Device) -> Result<(VntPa, TrainState)> {
     let shown = init.display().to_string();
     let trained = models::planner::config_for_weights(init).map_err(|e| PipelineError::Other(e.to_string()))?;
-    if trained != *planner {
+    if !trained.same_parameters(planner) {
         return Err(PipelineError::Other(format!("--init {shown}: trained with planner config {}, not the {} asked for", trained.name, planner.name)));
     }
     let v: serde_json::Value = read_json(&models::planner::sidecar_of(init))?;

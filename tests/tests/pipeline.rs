@@ -183,8 +183,10 @@ fn octomap_astar_solves_episodes_from_the_explorations_it_fuses() {
         assert!(x.path.iter().all(|p| nav.is_free(p.x, p.y)));
         assert!(x.result.steps <= 500);
     }
-    // Deterministic from the seed, noise included.
+    // Deterministic from the seed, noise included (a pool of two maps per bag, each fused
+    // at its own perturbation).
     let noisy = pipeline::eval::EvalOptions { pose_noise_m: 0.1, heading_noise_rad: 0.2, seed: 4, ..Default::default() };
+    let cfg = pipeline::mapplan::MapPlanConfig { noise_maps: 2, ..cfg };
     let a = pipeline::mapplan::evaluate(&eps, &bags, &cfg, &noisy, &|_| {});
     let b = pipeline::mapplan::evaluate(&eps, &bags, &cfg, &noisy, &|_| {});
     assert!(a.iter().zip(&b).all(|(x, y)| x.result == y.result));

@@ -228,6 +228,10 @@ pub struct EvalArgs {
     /// octomap-astar: every Nth pixel in each direction casts a ray (1 = all, the paper's).
     #[arg(long, default_value_t = 1)]
     pub pixel_stride: usize,
+    /// octomap-astar with pose noise: independently perturbed maps per bag, one drawn at
+    /// every query (`pipeline::mapplan`); 1: one perturbation per bag for all its queries.
+    #[arg(long, default_value_t = pipeline::mapplan::DEFAULT_NOISE_MAPS)]
+    pub noise_maps: usize,
 }
 
 /// The encoder's features of the evaluation bags. A fresh clone has none (`data/cache` is not
@@ -250,6 +254,9 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     };
     if a.pixel_stride == 0 {
         anyhow::bail!("--pixel-stride must be at least 1");
+    }
+    if a.noise_maps == 0 {
+        anyhow::bail!("--noise-maps must be at least 1");
     }
     let decoding = models::beam::Decoding::new(a.rotations, a.beam)?;
     let (bags, mut eps, cache) = match (&a.maps, octomap) {
@@ -295,7 +302,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             pipeline::eval::evaluate_with_views(&model, &eps, &bags, &cache, &opts, enc_ref, &dev, &|n| pb.set_position(n as u64))
         }
         _ => {
-            let cfg = pipeline::mapplan::MapPlanConfig { all_frames: a.all_frames, pixel_stride: a.pixel_stride, ..Default::default() };
+            let cfg = pipeline::mapplan::MapPlanConfig { all_frames: a.all_frames, pixel_stride: a.pixel_stride, noise_maps: a.noise_maps, ..Default::default() };
             pipeline::mapplan::evaluate(&eps, &bags, &cfg, &opts, &|n| pb.set_position(n as u64))
         }
     };
