@@ -302,7 +302,8 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             pipeline::eval::evaluate_with_views(&model, &eps, &bags, &cache, &opts, enc_ref, &dev, &|n| pb.set_position(n as u64))
         }
         _ => {
-            let cfg = pipeline::mapplan::MapPlanConfig { all_frames: a.all_frames, pixel_stride: a.pixel_stride, noise_maps: a.noise_maps, ..Default::default() };
+            let cfg =
+                pipeline::mapplan::MapPlanConfig { all_frames: a.all_frames, pixel_stride: a.pixel_stride, noise_maps: a.noise_maps, ..Default::default() };
             pipeline::mapplan::evaluate(&eps, &bags, &cfg, &opts, &|n| pb.set_position(n as u64))
         }
     };
@@ -314,21 +315,26 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let paths: Vec<&[sim::Pose2]> = traces.iter().take(a.png).map(|t| t.path.as_slice()).collect();
     pipeline::eval::draw_episodes(&bags, &drawn, &paths, &a.out)?;
     let mut md = sim::episodes::table_markdown(&method, &table);
+    let mut per_world = vec![];
     if a.maps.is_some() {
         // One row per real map as well.
         let mut worlds: Vec<&str> = eps.episodes.iter().map(|e| e.world.as_str()).collect();
         worlds.dedup();
         for w in worlds {
             let rs: Vec<_> = eps.episodes.iter().zip(&results).filter(|(e, _)| e.world == w).map(|(_, r)| r.clone()).collect();
-            let t = sim::episodes::table_markdown(&format!("{method} on {w} ({} episodes)", rs.len()), &sim::episodes::table(&rs));
+            let wt = sim::episodes::table(&rs);
+            let t = sim::episodes::table_markdown(&format!("{method} on {w} ({} episodes)", rs.len()), &wt);
             md.push_str(t.lines().nth(2).unwrap_or(""));
             md.push('\n');
+            per_world.push(serde_json::json!({"world": w, "table": wt}));
         }
     }
     std::fs::write(a.out.join("table.md"), &md)?;
     std::fs::write(
         a.out.join("results.json"),
-        serde_json::to_string_pretty(&serde_json::json!({"method": method, "table": table, "episodes": results, "wall_s": t.elapsed().as_secs_f64()}))?,
+        serde_json::to_string_pretty(
+            &serde_json::json!({"method": method, "table": table, "worlds": per_world, "episodes": results, "wall_s": t.elapsed().as_secs_f64()}),
+        )?,
     )?;
     println!("{md}");
     Ok(())

@@ -8,6 +8,7 @@ mod cmd_data;
 mod cmd_sim;
 mod cmd_stack;
 mod cmd_train;
+mod compare;
 mod report;
 mod soak;
 
@@ -57,6 +58,9 @@ enum Cmd {
     Eval(cmd_train::EvalArgs),
     /// The paper's Sec. IV experiments as report/REPORT.md (`--run` runs missing rows).
     Report(report::ReportArgs),
+    /// VNT-PA (with and without its guard) beside OctoMap + A*, exact and noisy poses, on
+    /// the validation and test sets and each real map: one table (`--run` runs missing cells).
+    Compare(compare::CompareArgs),
     /// Benchmarks printing JSON.
     Bench {
         #[command(subcommand)]
@@ -125,6 +129,7 @@ fn main() -> anyhow::Result<()> {
         Cmd::Monitor(a) => cmd_stack::monitor(a),
         Cmd::Eval(a) => cmd_train::eval(a),
         Cmd::Report(a) => report::report(a),
+        Cmd::Compare(a) => compare::compare(a),
         Cmd::Soak(a) => soak::soak(a),
         Cmd::Fuzz { target, seconds, seed, crashes } => fuzz_cmd(&target, seconds, seed, &crashes),
     }

@@ -65,26 +65,42 @@ pub struct ReportArgs {
 
 /// One evaluation: where its results live, the table row it fills, and its `vnt eval` flags.
 #[derive(Clone)]
-struct Row {
-    key: String,
-    label: String,
-    args: Vec<String>,
+pub(crate) struct Row {
+    pub key: String,
+    pub label: String,
+    pub args: Vec<String>,
     /// The inputs it needs, which must exist to run it.
-    needs: Vec<PathBuf>,
+    pub needs: Vec<PathBuf>,
 }
 
 #[derive(Deserialize)]
-struct Results {
-    table: Vec<Group>,
-    wall_s: f64,
+pub(crate) struct Results {
+    pub table: Vec<Group>,
+    pub wall_s: f64,
+    /// With `--maps`: each map's own table.
+    #[serde(default)]
+    pub worlds: Vec<WorldTable>,
 }
 
 #[derive(Deserialize)]
-struct Group {
-    group: String,
-    episodes: usize,
-    sr: f64,
-    spl: f64,
+pub(crate) struct WorldTable {
+    pub world: String,
+    pub table: Vec<Group>,
+}
+
+#[derive(Deserialize)]
+pub(crate) struct Group {
+    pub group: String,
+    pub episodes: usize,
+    #[serde(deserialize_with = "null_as_nan")]
+    pub sr: f64,
+    #[serde(deserialize_with = "null_as_nan")]
+    pub spl: f64,
+}
+
+/// A group without episodes has no SR: its NaN is written as JSON null.
+fn null_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 #[derive(Parser)]
@@ -93,7 +109,7 @@ struct EvalCli {
     a: EvalArgs,
 }
 
-const NOISE: [&str; 4] = ["--pose-noise", "0.1", "--heading-noise", "0.2"];
+pub(crate) const NOISE: [&str; 4] = ["--pose-noise", "0.1", "--heading-noise", "0.2"];
 
 fn row(key: &str, label: &str, args: &[&str], needs: &[&Path]) -> Row {
     Row { key: key.into(), label: label.into(), args: args.iter().map(|s| s.to_string()).collect(), needs: needs.iter().map(|p| p.to_path_buf()).collect() }
@@ -202,27 +218,9 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     let runs = a.out.join("runs");
     let every: Vec<&Row> = t1.iter().chain(&t2).chain(&t3).chain(fig3.iter().map(|(_, r)| r)).chain(curves.iter().map(|(_, _, r)| r)).chain(&real).collect();
     if a.run {
-        let mut done = std::collections::HashSet::new();
-        for r in &every {
-            let dir = runs.join(&r.key);
-            if dir.join("results.json").exists() || !done.insert(r.key.clone()) {
-                continue;
-            }
-            if let Some(missing) = r.needs.iter().find(|p| !p.exists()) {
-                eprintln!("report: skipping {} ({} is missing)", r.key, missing.display());
-                continue;
-            }
-            eprintln!("report: running {} = vnt eval {}", r.key, r.args.join(" "));
-            let mut argv = vec!["eval".to_string(), "--out".into(), dir.display().to_string(), "--method".into(), r.label.clone(), "--png".into(), "4".into()];
-            argv.extend(r.args.iter().cloned());
-            let cli = EvalCli::try_parse_from(&argv).with_context(|| format!("report row {}", r.key))?;
-            eval(cli.a).with_context(|| format!("report row {}", r.key))?;
-        }
+        run_missing(&every, &runs)?;
     }
-    let load = |r: &Row| -> Option<Results> {
-        let p = runs.join(&r.key).join("results.json");
-        std::fs::read_to_string(&p).ok().and_then(|s| serde_json::from_str(&s).ok())
-    };
+    let load = |r: &Row| load_results(&runs, r);
 
     let mut md = String::from("# VNT-PA on the project's benchmark: the paper's Sec. IV experiments\n\n");
     md.push_str("Written by `vnt report`. Every row is one closed-loop `vnt eval` over the fixed validation set (1,000 episodes, 50 worlds), T = 500, success radius 0.2 m. ");
@@ -322,6 +320,33 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     std::fs::write(&p, &md).with_context(|| format!("{}", p.display()))?;
     println!("{md}");
     Ok(())
+}
+
+/// Runs, in order, each row that has no `runs/KEY/results.json` yet and whose inputs exist.
+pub(crate) fn run_missing(rows: &[&Row], runs: &Path) -> anyhow::Result<()> {
+    let mut done = std::collections::HashSet::new();
+    for r in rows {
+        let dir = runs.join(&r.key);
+        if dir.join("results.json").exists() || !done.insert(r.key.clone()) {
+            continue;
+        }
+        if let Some(missing) = r.needs.iter().find(|p| !p.exists()) {
+            eprintln!("report: skipping {} ({} is missing)", r.key, missing.display());
+            continue;
+        }
+        eprintln!("report: running {} = vnt eval {}", r.key, r.args.join(" "));
+        let mut argv = vec!["eval".to_string(), "--out".into(), dir.display().to_string(), "--method".into(), r.label.clone(), "--png".into(), "4".into()];
+        argv.extend(r.args.iter().cloned());
+        let cli = EvalCli::try_parse_from(&argv).with_context(|| format!("report row {}", r.key))?;
+        eval(cli.a).with_context(|| format!("report row {}", r.key))?;
+    }
+    Ok(())
+}
+
+/// A row's results, if it has been run.
+pub(crate) fn load_results(runs: &Path, r: &Row) -> Option<Results> {
+    let p = runs.join(&r.key).join("results.json");
+    std::fs::read_to_string(&p).ok().and_then(|s| serde_json::from_str(&s).ok())
 }
 
 /// Where a curve of `(step, SPL in [0, 1])` points first reaches 80% SPL, in words.
@@ -485,7 +510,7 @@ fn seed_table(md: &mut String, labels: &[&str], done: &[&(String, usize, Row)], 
     }
 }
 
-fn slug(s: &str) -> String {
+pub(crate) fn slug(s: &str) -> String {
     s.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '-' }).collect()
 }
 
