@@ -65,7 +65,8 @@ pub fn average<M: Module>(models: Vec<M>) -> Result<M, AverageError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planner::{PlannerConfig, VntPa};
+    use crate::config::PlannerConfig;
+    use crate::planner::VntPa;
 
     fn floats(m: &VntPa) -> Vec<f32> {
         let mut c = Collect(vec![]);

@@ -19,7 +19,9 @@
 //! radius, a revisited query pose forces the first action, and the chosen chunk is cut at a
 //! later STOP, exactly as in [`VntPa::decode_guarded`].
 
-use crate::planner::{alternative_action, cut_at_later_stop, DecodeGuard, VntPa, N_ACTIONS, START_TOKEN};
+use crate::config::{N_ACTIONS, START_TOKEN};
+use crate::decode::{alternative_action, cut_at_later_stop, DecodeGuard};
+use crate::planner::VntPa;
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -214,7 +216,8 @@ impl From<Decoding> for DecodingFlags {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planner::{PlannerConfig, StopCheck};
+    use crate::config::PlannerConfig;
+    use crate::decode::StopCheck;
     use burn::tensor::activation::log_softmax;
 
     fn model() -> (VntPa, Tensor<2>) {

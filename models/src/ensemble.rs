@@ -98,7 +98,8 @@ impl VntPa {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planner::{DecodeGuard, PlannerConfig};
+    use crate::config::PlannerConfig;
+    use crate::decode::DecodeGuard;
 
     fn scene(dev: &Device, cfg: &PlannerConfig) -> (ContextInput, QueryInput) {
         let n = 5;
@@ -202,7 +203,7 @@ mod tests {
         let pair = z.narrow(0, 0, 2);
         let lp = burn::tensor::activation::log_softmax(
             m.head.forward(
-                m.gru.forward(m.action_embed.forward(Tensor::<2, Int>::full([2, 1], crate::planner::START_TOKEN, &dev)).squeeze_dim::<2>(1), pair.clone()),
+                m.gru.forward(m.action_embed.forward(Tensor::<2, Int>::full([2, 1], crate::config::START_TOKEN, &dev)).squeeze_dim::<2>(1), pair.clone()),
             ),
             1,
         );

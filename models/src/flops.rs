@@ -3,7 +3,7 @@
 //! the other element-wise ops are memory-bound and add no multiply-accumulates worth
 //! counting, so the counts are the floor any implementation pays.
 
-use crate::planner::{Arch, PlannerConfig, N_ACTIONS, SCAN_RAYS};
+use crate::config::{Arch, PlannerConfig, N_ACTIONS, SCAN_RAYS};
 
 /// Forward FLOPs of each stage.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]

@@ -2,7 +2,10 @@
 //!
 //! - [`rope`]: pose RoPE (paper Eq. 2-4) and temporal RoPE;
 //! - [`layers`]: attention with rotary embeddings, pre-norm blocks, a fused GRU cell;
-//! - [`planner`]: VNT-PA itself (summarizer, goal-aware context, query read-out, action decoder);
+//! - [`config`]: planner configurations (architecture, sizes, pose RoPE) and the named ones;
+//! - [`planner`]: VNT-PA itself (summarizer, goal-aware context, query read-out, action decoder)
+//!   and its loading;
+//! - [`decode`]: the loop guard and STOP check a deployed planner decodes under;
 //! - [`encoder`]: the project's small frozen depth encoder and its masked-patch pretraining.
 //! - [`ensemble`]: the test-time rotation ensemble;
 //! - [`beam`]: beam search over the action chunk;
@@ -14,6 +17,8 @@
 
 pub mod average;
 pub mod beam;
+pub mod config;
+pub mod decode;
 pub mod device;
 pub mod encoder;
 pub mod ensemble;

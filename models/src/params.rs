@@ -41,7 +41,8 @@ pub fn non_finite_elements<M: Module>(m: &M) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planner::{PlannerConfig, VntPa};
+    use crate::config::PlannerConfig;
+    use crate::planner::VntPa;
     use burn::module::ModuleMapper;
 
     #[test]

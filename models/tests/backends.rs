@@ -6,8 +6,9 @@
 
 use burn::module::Module;
 use burn::prelude::*;
+use models::config::PlannerConfig;
 use models::device::BackendChoice;
-use models::planner::{query_features, ContextInput, PlannerConfig, QueryInput, VntPa};
+use models::planner::{query_features, ContextInput, QueryInput, VntPa};
 
 /// A deterministic pseudo-random stream (no backend RNG, so both devices see the same input).
 struct Lcg(u64);

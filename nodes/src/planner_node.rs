@@ -5,7 +5,8 @@
 
 use models::beam::Decoding;
 use models::burn::prelude::*;
-use models::planner::{query_features, ContextInput, DecodeGuard, GoalContext, LoopGuard, QueryInput, VntPa};
+use models::decode::{DecodeGuard, LoopGuard};
+use models::planner::{query_features, ContextInput, GoalContext, QueryInput, VntPa};
 
 pub struct PlannerCore {
     model: VntPa,
@@ -270,7 +271,7 @@ mod tests {
 
     fn core() -> PlannerCore {
         let dev = models::cpu_device();
-        let cfg = models::planner::PlannerConfig { l_map: 1, l_read: 1, ..models::planner::PlannerConfig::cpu() };
+        let cfg = models::config::PlannerConfig { l_map: 1, l_read: 1, ..models::config::PlannerConfig::cpu() };
         PlannerCore::new(VntPa::new(&cfg, &dev), dev, 256)
     }
 

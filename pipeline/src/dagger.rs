@@ -29,7 +29,7 @@ pub struct DaggerConfig {
     /// Starts nearer than this to the goal (geodesic, m) are skipped.
     pub min_start_geodesic_m: f64,
     pub seed: u64,
-    /// Roll out under `models::planner::DecodeGuard`, as the planner is deployed, so the
+    /// Roll out under `models::decode::DecodeGuard`, as the planner is deployed, so the
     /// states kept are the ones the deployed planner reaches. Off by default: rounds 1-3
     /// were rolled out with plain greedy decoding (before the guard existed), and the
     /// README's commands rebuild the shipped sets.

@@ -6,8 +6,9 @@
 use crate::bags::{BagSet, EpisodeSet};
 use crate::cache::FeatureCache;
 use models::burn::prelude::*;
+use models::decode::{DecodeGuard, LoopGuard};
 use models::encoder::FrameEncoder;
-use models::planner::{query_features, ContextInput, DecodeGuard, LoopGuard, QueryInput, VntPa};
+use models::planner::{query_features, ContextInput, QueryInput, VntPa};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use sim::episodes::{EpisodeResult, MAX_EPISODE_STEPS, STOP_RADIUS_M};
@@ -20,7 +21,7 @@ pub struct EvalOptions {
     pub pose_noise_m: f64,
     pub heading_noise_rad: f64,
     pub seed: u64,
-    /// VNT-PA: decode under `models::planner::DecodeGuard` (loops broken, STOP masked where
+    /// VNT-PA: decode under `models::decode::DecodeGuard` (loops broken, STOP masked where
     /// it cannot succeed), as the planner node does; false: plain greedy decoding.
     pub guard: bool,
     /// VNT-PA: greedy, a rotation ensemble (`models::ensemble`) or a beam (`models::beam`);

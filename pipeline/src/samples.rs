@@ -22,7 +22,7 @@ pub struct Query {
     /// Geodesic distance from `pose` to the goal (m); negative when unknown.
     #[serde(default = "unknown")]
     pub geodesic_m: f32,
-    /// Free distance (m, clipped at `models::planner::SCAN_RANGE_M`) along the scan rays
+    /// Free distance (m, clipped at `models::config::SCAN_RANGE_M`) along the scan rays
     /// around `pose`, from the true map: the target of the auxiliary scan loss. Empty in
     /// sample sets made before it existed.
     #[serde(default)]
@@ -31,10 +31,10 @@ pub struct Query {
 
 /// The virtual laser scan of `pose` on the navigation grid (robot-centre free space).
 pub fn scan(nav: &sim::NavGrid, pose: Pose2) -> Vec<f32> {
-    (0..models::planner::SCAN_RAYS)
+    (0..models::config::SCAN_RAYS)
         .map(|k| {
-            let theta = pose.heading + k as f64 * std::f64::consts::TAU / models::planner::SCAN_RAYS as f64;
-            nav.free_distance_m(pose.x, pose.y, theta, models::planner::SCAN_RANGE_M as f64) as f32
+            let theta = pose.heading + k as f64 * std::f64::consts::TAU / models::config::SCAN_RAYS as f64;
+            nav.free_distance_m(pose.x, pose.y, theta, models::config::SCAN_RANGE_M as f64) as f32
         })
         .collect()
 }

@@ -1,8 +1,9 @@
 //! Data generation, training and closed-loop evaluation, end to end on a small set.
 
 use models::burn::module::Module;
+use models::config::PlannerConfig;
 use models::encoder::{PatchCnn, PatchEncoder, PatchEncoderConfig};
-use models::planner::{PlannerConfig, VntPa};
+use models::planner::VntPa;
 use pipeline::bags::generate_episodes;
 use pipeline::cache::build_cache;
 use pipeline::samples::{generate_samples, SampleConfig};
@@ -208,7 +209,7 @@ fn tiny_train_config() -> TrainConfig {
 #[test]
 fn a_fourier_baseline_trains_and_its_run_resumes_only_with_its_own_pose_encoding() {
     let _rng = device_rng();
-    use models::planner::{PoseEncoding, Positional};
+    use models::config::{PoseEncoding, Positional};
     let (cache, samples) = tiny_training_set();
     let planner = PlannerConfig { l_map: 1, l_read: 1, positional: Positional::Feature, pose_encoding: PoseEncoding::Fourier, ..PlannerConfig::cpu_rv() };
     let cfg = tiny_train_config();

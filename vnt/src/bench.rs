@@ -197,7 +197,8 @@ fn bench_planner(repeats: usize) -> anyhow::Result<()> {
 
 fn bench_planner_on(dev: &models::burn::tensor::Device, backend: &str, repeats: usize, rows: &mut Vec<serde_json::Value>) {
     use models::burn::prelude::*;
-    use models::planner::{ContextInput, PlannerConfig, QueryInput, VntPa};
+    use models::config::PlannerConfig;
+    use models::planner::{ContextInput, QueryInput, VntPa};
     let dev = dev.clone();
     for cfg in [PlannerConfig::cpu(), PlannerConfig::cpu_rv(), PlannerConfig::paper()] {
         dev.seed(0);
@@ -255,7 +256,7 @@ fn bench_planner_on(dev: &models::burn::tensor::Device, backend: &str, repeats: 
 /// A host batch of `b` contexts (the first `n` keyframes long, the others `mean_n`), `q`
 /// queries each, filled with fixed pseudo-random values.
 fn synthetic_host_batch(b: usize, n: usize, mean_n: usize, q: usize, h: usize, dim: usize) -> pipeline::train::HostBatch {
-    use models::planner::SCAN_RAYS;
+    use models::config::SCAN_RAYS;
     let mut rng = sim::rng::Rng::new(3);
     let mut fill = |len: usize, lo: f64, hi: f64| -> Vec<f32> { (0..len).map(|_| rng.range(lo, hi) as f32).collect() };
     let real = |bi: usize| if bi == 0 { n } else { mean_n };
@@ -284,7 +285,8 @@ fn synthetic_host_batch(b: usize, n: usize, mean_n: usize, q: usize, h: usize, d
 fn bench_train(config: &str, arch: &str, b: usize, n: usize, mean_n: usize, q: usize, steps: usize) -> anyhow::Result<()> {
     use models::burn::optim::{AdamWConfig, GradientsParams};
     use models::burn::prelude::*;
-    use models::planner::{AuxTargets, ContextInput, QueryInput, VntPa, SCAN_RAYS};
+    use models::config::SCAN_RAYS;
+    use models::planner::{AuxTargets, ContextInput, QueryInput, VntPa};
     // `vnt train`'s defaults for the other choices.
     let cfg = crate::cmd_train::planner_config(config, "pose", arch, "fourier")?;
     anyhow::ensure!(b >= 1 && q >= 1 && steps >= 1, "--contexts, --queries and --steps must be >= 1");

@@ -87,11 +87,11 @@ pub fn device(name: &str) -> anyhow::Result<models::burn::tensor::Device> {
     Ok(choice.device())
 }
 
-fn positional(s: &str) -> anyhow::Result<models::planner::Positional> {
+fn positional(s: &str) -> anyhow::Result<models::config::Positional> {
     Ok(match s {
-        "pose" => models::planner::Positional::Pose,
-        "temporal" => models::planner::Positional::Temporal,
-        "feature" => models::planner::Positional::Feature,
+        "pose" => models::config::Positional::Pose,
+        "temporal" => models::config::Positional::Temporal,
+        "feature" => models::config::Positional::Feature,
         other => anyhow::bail!("--positional {other}: expected pose, temporal or feature"),
     })
 }
@@ -99,18 +99,18 @@ fn positional(s: &str) -> anyhow::Result<models::planner::Positional> {
 /// The planner config named by `--config`, `--positional`, `--arch` and `--pose-encoding`, as
 /// `vnt train` and `vnt bench train` build it: the Causal Transformer always takes temporal
 /// RoPE, and the encoding only applies to models that take poses as features.
-pub(crate) fn planner_config(config: &str, positional_name: &str, arch: &str, pose_encoding: &str) -> anyhow::Result<models::planner::PlannerConfig> {
-    let mut planner = models::planner::PlannerConfig::by_name(config)
-        .with_context(|| format!("--config {config}: expected one of {}", models::planner::PlannerConfig::NAMES.join(", ")))?;
+pub(crate) fn planner_config(config: &str, positional_name: &str, arch: &str, pose_encoding: &str) -> anyhow::Result<models::config::PlannerConfig> {
+    let mut planner = models::config::PlannerConfig::by_name(config)
+        .with_context(|| format!("--config {config}: expected one of {}", models::config::PlannerConfig::NAMES.join(", ")))?;
     planner.positional = positional(positional_name)?;
-    planner.arch = models::planner::Arch::parse(arch).with_context(|| format!("--arch {arch}: expected one of {}", models::planner::Arch::NAMES.join(", ")))?;
-    if planner.arch == models::planner::Arch::Causal {
-        planner.positional = models::planner::Positional::Temporal;
+    planner.arch = models::config::Arch::parse(arch).with_context(|| format!("--arch {arch}: expected one of {}", models::config::Arch::NAMES.join(", ")))?;
+    if planner.arch == models::config::Arch::Causal {
+        planner.positional = models::config::Positional::Temporal;
     }
     if planner.pose_as_feature() {
         planner.pose_encoding = match pose_encoding {
-            "fourier" => models::planner::PoseEncoding::Fourier,
-            "linear" => models::planner::PoseEncoding::Linear,
+            "fourier" => models::config::PoseEncoding::Fourier,
+            "linear" => models::config::PoseEncoding::Linear,
             other => anyhow::bail!("--pose-encoding {other}: expected fourier or linear"),
         };
     }
@@ -211,7 +211,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub current_views: bool,
     /// VNT-PA: decode greedily with nothing on top of the network. By default the planner
-    /// decodes as the planner node does (`models::planner::DecodeGuard`): a query from a pose
+    /// decodes as the planner node does (`models::decode::DecodeGuard`): a query from a pose
     /// already queried from takes another first action, and STOP is masked where the goal
     /// is still out of reach.
     #[arg(long)]

@@ -607,7 +607,7 @@ mod tests {
     use super::*;
 
     fn results(sr: f64, spl: f64) -> Results {
-        Results { table: vec![Group { group: "overall".into(), episodes: 300, sr, spl }], wall_s: 1.0 }
+        Results { table: vec![Group { group: "overall".into(), episodes: 300, sr, spl }], wall_s: 1.0, worlds: vec![] }
     }
 
     #[test]
