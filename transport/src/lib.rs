@@ -306,6 +306,15 @@ impl<T: Message> Subscriber<T> {
         }
     }
 
+    /// Command messages and heartbeats dropped for a sequence number no publisher of ours
+    /// sends (forged or corrupt): 0 on iceoryx2.
+    pub fn rejected(&self) -> u64 {
+        match &self.inner {
+            SubInner::Ipc(_) => 0,
+            SubInner::Zenoh(s) => s.rejected(),
+        }
+    }
+
     /// Drains the queue and returns only the newest message (for streams).
     pub fn latest(&self) -> Result<Option<Received<T>>> {
         let mut last = None;

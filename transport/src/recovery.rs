@@ -87,37 +87,81 @@ pub(crate) enum Step<B> {
     Recover { from: u64, to: u64 },
 }
 
+/// How far ahead of the next expected sequence number a sample or heartbeat may be. A
+/// publisher sends commands a few times a second, so a larger jump is a forged or corrupt
+/// tag: taking it would make the subscriber drop the real publisher's samples as old.
+pub(crate) const MAX_GAP: u64 = 1 << 16;
+
+/// Sources a subscriber orders at once; past that, the one heard least recently (and not
+/// being recovered, where there is one) is forgotten, so a peer inventing source ids cannot
+/// grow the subscriber without bound.
+pub(crate) const MAX_SOURCES: usize = 256;
+
 #[derive(Debug)]
 struct Source<B> {
     next: u64,
     held: BTreeMap<u64, B>,
     /// The last sequence number of the recovery under way.
     recovering: Option<u64>,
+    /// When it was last heard, in samples and heartbeats seen by this subscriber.
+    heard: u64,
 }
 
 /// Per-source ordering: delivers each source's samples once and in sequence order, holding
-/// newer ones while a gap is being recovered.
+/// newer ones while a gap is being recovered. Sequence numbers come from the network, so
+/// none is trusted: one too far ahead ([`MAX_GAP`]) or at `u64::MAX` is dropped and counted
+/// ([`Reorder::rejected`]).
 #[derive(Debug)]
 pub(crate) struct Reorder<B> {
     sources: HashMap<u64, Source<B>>,
     lost: u64,
+    rejected: u64,
+    tick: u64,
 }
 
 impl<B> Default for Reorder<B> {
     fn default() -> Self {
-        Self { sources: HashMap::new(), lost: 0 }
+        Self { sources: HashMap::new(), lost: 0, rejected: 0, tick: 0 }
     }
 }
 
+/// Whether `seq` may follow a source whose next expected number is `next`.
+fn plausible(next: u64, seq: u64) -> bool {
+    seq != u64::MAX && seq.saturating_sub(next) < MAX_GAP
+}
+
 impl<B> Reorder<B> {
+    /// Forgets one source if the table is full.
+    fn make_room(&mut self) {
+        if self.sources.len() < MAX_SOURCES {
+            return;
+        }
+        let idle = self.sources.iter().filter(|(_, s)| s.recovering.is_none()).min_by_key(|(_, s)| s.heard).map(|(id, _)| *id);
+        if let Some(id) = idle.or_else(|| self.sources.iter().min_by_key(|(_, s)| s.heard).map(|(id, _)| *id)) {
+            self.sources.remove(&id);
+        }
+    }
+
     pub fn on_sample(&mut self, tag: Tag, sample: B) -> Step<B> {
-        let Some(src) = self.sources.get_mut(&tag.source) else {
+        self.tick += 1;
+        if tag.seq == u64::MAX {
+            self.rejected += 1;
+            return Step::Deliver(vec![]);
+        }
+        if !self.sources.contains_key(&tag.source) {
             // A source first heard now: what it sent before is not ours to recover (a late
             // joiner gets what comes next, as without recovery).
-            self.sources.insert(tag.source, Source { next: tag.seq + 1, held: BTreeMap::new(), recovering: None });
+            self.make_room();
+            self.sources.insert(tag.source, Source { next: tag.seq + 1, held: BTreeMap::new(), recovering: None, heard: self.tick });
             return Step::Deliver(vec![sample]);
-        };
+        }
+        let Some(src) = self.sources.get_mut(&tag.source) else { return Step::Deliver(vec![]) };
+        src.heard = self.tick;
         if tag.seq < src.next {
+            return Step::Deliver(vec![]);
+        }
+        if !plausible(src.next, tag.seq) {
+            self.rejected += 1;
             return Step::Deliver(vec![]);
         }
         if src.recovering.is_some() {
@@ -139,8 +183,14 @@ impl<B> Reorder<B> {
     /// [`Reorder::recovered`]. Sources not heard yet are left alone (a late joiner starts with
     /// the next sample), as are sources already being recovered.
     pub fn on_heartbeat(&mut self, last: Tag) -> Option<(u64, u64)> {
+        self.tick += 1;
         let src = self.sources.get_mut(&last.source)?;
+        src.heard = self.tick;
         if src.recovering.is_some() || last.seq < src.next {
+            return None;
+        }
+        if !plausible(src.next, last.seq) {
+            self.rejected += 1;
             return None;
         }
         src.recovering = Some(last.seq);
@@ -186,6 +236,11 @@ impl<B> Reorder<B> {
     /// Samples seen missing that the publisher could not send again.
     pub fn lost(&self) -> u64 {
         self.lost
+    }
+
+    /// Samples and heartbeats dropped for an implausible sequence number.
+    pub fn rejected(&self) -> u64 {
+        self.rejected
     }
 }
 
@@ -305,6 +360,48 @@ mod tests {
         r.on_sample(Tag { source: 8, seq: 100 }, "b100");
         assert_eq!(r.on_sample(t(3), "a3"), Step::Recover { from: 2, to: 2 });
         assert_eq!(r.on_sample(Tag { source: 8, seq: 101 }, "b101"), Step::Deliver(vec!["b101"]));
+    }
+
+    #[test]
+    fn hostile_sequence_numbers_are_rejected_and_do_not_silence_the_publisher() {
+        let mut r = Reorder::default();
+        r.on_sample(t(1), 1);
+        // A tag at u64::MAX, a forged heartbeat at u64::MAX, and a jump far ahead: dropped,
+        // counted, no recovery asked for, nothing overflows.
+        assert_eq!(r.on_sample(t(u64::MAX), 0), Step::Deliver(vec![]));
+        assert_eq!(r.on_heartbeat(t(u64::MAX)), None);
+        assert_eq!(r.on_heartbeat(t(2 + MAX_GAP)), None);
+        assert_eq!(r.on_sample(t(1_000_000_000), 0), Step::Deliver(vec![]));
+        assert_eq!(r.rejected(), 4);
+        // The real publisher goes on as if nothing happened.
+        assert_eq!(r.on_sample(t(2), 2), Step::Deliver(vec![2]));
+        assert_eq!(r.on_heartbeat(t(4)), Some((3, 4)));
+        assert_eq!(r.recovered(7, vec![(3, 3), (4, 4)]), (vec![3, 4], None));
+        assert_eq!((r.lost(), r.rejected()), (0, 4));
+        // The largest plausible jump is still recovered.
+        assert_eq!(r.on_sample(t(4 + MAX_GAP), 9), Step::Recover { from: 5, to: 3 + MAX_GAP });
+        assert_eq!(r.recovered(7, vec![]), (vec![9], None));
+        assert_eq!(r.lost(), MAX_GAP - 1);
+        // A new source announcing itself at u64::MAX - 1 cannot overflow either.
+        assert_eq!(r.on_sample(Tag { source: 3, seq: u64::MAX - 1 }, 5), Step::Deliver(vec![5]));
+        assert_eq!(r.on_sample(Tag { source: 3, seq: u64::MAX }, 6), Step::Deliver(vec![]));
+        assert_eq!(r.on_heartbeat(Tag { source: 3, seq: u64::MAX }), None);
+    }
+
+    #[test]
+    fn sources_are_bounded_and_the_least_recently_heard_is_forgotten() {
+        let mut r = Reorder::default();
+        r.on_sample(t(1), 1);
+        for id in 100..100 + MAX_SOURCES as u64 {
+            r.on_sample(Tag { source: id, seq: 0 }, 0);
+            // The real source keeps talking, so the invented ones are the ones forgotten.
+            if id % 16 == 0 {
+                r.on_heartbeat(t(1));
+            }
+        }
+        assert_eq!(r.sources.len(), MAX_SOURCES);
+        assert!(r.sources.contains_key(&7) && !r.sources.contains_key(&100));
+        assert_eq!(r.on_sample(t(2), 2), Step::Deliver(vec![2]));
     }
 
     #[test]

@@ -289,7 +289,7 @@ impl ZenohContext {
                     ib.deliver(vec![bytes]);
                     return;
                 };
-                let Ok(mut r) = ib.reorder.lock() else { return };
+                let mut r = ib.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
                 match r.on_sample(tag, bytes) {
                     Step::Deliver(v) => ib.deliver(v),
                     Step::Hold => {}
@@ -308,7 +308,7 @@ impl ZenohContext {
                     .declare_subscriber(heartbeat_key_any(&self.stack, topic.name))
                     .callback(move |sample| {
                         let Some(last) = Tag::decode(&sample.payload().to_bytes()) else { return };
-                        let Ok(mut r) = ib2.reorder.lock() else { return };
+                        let mut r = ib2.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
                         if let Some((from, to)) = r.on_heartbeat(last) {
                             drop(r);
                             spawn_recovery(&session2, &stack2, name, &ib2, last.source, from, to);
@@ -417,7 +417,7 @@ fn spawn_recovery(session: &zenoh::Session, stack: &str, topic: &'static str, ib
     let (session, stack, key, ib) = (session.clone(), stack.to_string(), history_key(stack, source, topic), ib.clone());
     std::thread::spawn(move || {
         let replies = fetch_history(&session, &key, from, to);
-        let Ok(mut r) = ib.reorder.lock() else { return };
+        let mut r = ib.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let (v, next) = r.recovered(source, replies);
         // Delivered under the lock, as the subscriber's callback does, so a sample that
         // arrives meanwhile cannot go ahead of these.
@@ -545,7 +545,13 @@ impl<T: Message> ZenohSubscriber<T> {
 
     /// Command samples seen missing that their publisher could not send again.
     pub fn unrecovered(&self) -> u64 {
-        self.inbox.reorder.lock().map(|r| r.lost()).unwrap_or(0)
+        self.inbox.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner).lost()
+    }
+
+    /// Tagged samples and heartbeats dropped for an implausible sequence number (forged or
+    /// corrupt; see `recovery::MAX_GAP`).
+    pub fn rejected(&self) -> u64 {
+        self.inbox.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner).rejected()
     }
 
     pub fn wait(&self, timeout: Duration) -> Result<()> {
