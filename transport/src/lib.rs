@@ -176,6 +176,14 @@ impl Context {
         }
     }
 
+    /// zenoh only: every stack with live nodes this session can see (empty on iceoryx2).
+    pub fn live_stacks(&self, timeout: Duration) -> Result<Vec<String>> {
+        match &self.inner {
+            Inner::Ipc(_) => Ok(vec![]),
+            Inner::Zenoh(c) => c.live_stacks(timeout),
+        }
+    }
+
     /// Sleeps for `d`, returning `Err(Terminated)` once termination was requested.
     pub fn sleep(&self, d: Duration) -> Result<()> {
         watchdog::kick();

@@ -195,6 +195,26 @@ impl ZenohContext {
         Ok(names)
     }
 
+    /// The stacks whose nodes zenoh sees alive through this session, any stack name.
+    pub fn live_stacks(&self, timeout: Duration) -> Result<Vec<String>> {
+        let replies = self
+            .session
+            .liveliness()
+            .get("vnt/*/@nodes/**")
+            .timeout(timeout)
+            .wait()
+            .map_err(|e| TransportError::Zenoh { what: "liveliness", msg: e.to_string() })?;
+        let mut names = vec![];
+        while let Ok(r) = replies.recv() {
+            if let Some(stack) = r.result().ok().and_then(|s| s.key_expr().as_str().split('/').nth(1).map(str::to_string)) {
+                names.push(stack);
+            }
+        }
+        names.sort();
+        names.dedup();
+        Ok(names)
+    }
+
     pub fn publisher<T: Message>(&self, topic: Topic<T>) -> Result<ZenohPublisher<T>> {
         let (cc, prio) = match topic.qos {
             Qos::Stream => (CongestionControl::Drop, Priority::DataHigh),

@@ -125,6 +125,8 @@ pub struct MonitorArgs {
 /// Watches a stack from another machine through its bridge (read-only: it only subscribes).
 pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
     use messages::topics;
+    // zenoh's client keeps retrying an endpoint that does not answer, silently: find out first.
+    probe_endpoint(&a.connect, Duration::from_secs(5))?;
     let cfg = transport::ZenohConfig { tls: a.tls.config(), ..transport::ZenohConfig::client(&[&a.connect]) };
     let ctx = transport::Context::new(&transport::Backend::Zenoh(cfg), &a.stack, "monitor")?;
     let pose = ctx.subscriber(topics::ROBOT_POSE)?;
@@ -143,6 +145,8 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
     let mut last_tick = Instant::now();
     let (mut last_pose, mut last_event, mut last_preview) = (None, None, None);
     let mut latched: Vec<(messages::EpisodeEventKind, u32, bool)> = vec![];
+    let mut heard_anything = false;
+    let mut hinted = false;
     loop {
         if a.seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s) {
             break;
@@ -204,6 +208,15 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
             let mean = m.payload().iter().filter(|d| **d > 0.0).sum::<f32>() / valid.max(1) as f32;
             last_preview = Some((m.header().intrinsics.width, m.header().intrinsics.height, mean));
         }
+        heard_anything |= counts.iter().any(|&c| c > 0);
+        if !heard_anything && !hinted && t0.elapsed() >= Duration::from_secs(3) {
+            hinted = true;
+            // This monitor is itself a live node of `a.stack`: count that stack only if some
+            // other node of it is alive.
+            let others = ctx.live_nodes(Duration::from_millis(500)).unwrap_or_default().iter().any(|n| n != "monitor");
+            let stacks: Vec<String> = ctx.live_stacks(Duration::from_millis(500)).unwrap_or_default().into_iter().filter(|s| *s != a.stack || others).collect();
+            eprintln!("{}", silent_stack_hint(&a.stack, &a.connect, &stacks));
+        }
         if last_tick.elapsed() >= Duration::from_secs(1) {
             let dt = last_tick.elapsed().as_secs_f64();
             let p = last_pose
@@ -231,6 +244,36 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// Checks that a `tcp/` or `tls/` endpoint accepts connections within `timeout`; other
+/// protocols are left to zenoh.
+fn probe_endpoint(endpoint: &str, timeout: Duration) -> anyhow::Result<()> {
+    use std::net::ToSocketAddrs;
+    let Some(addr) = endpoint.strip_prefix("tcp/").or_else(|| endpoint.strip_prefix("tls/")) else { return Ok(()) };
+    // zenoh endpoints may carry `#`-options after the address.
+    let addr = addr.split('#').next().unwrap_or(addr);
+    let targets: Vec<_> = addr.to_socket_addrs().with_context(|| format!("--connect {endpoint}: cannot resolve {addr}"))?.collect();
+    let mut last = None;
+    for t in &targets {
+        match std::net::TcpStream::connect_timeout(t, timeout) {
+            Ok(_) => return Ok(()),
+            Err(e) => last = Some(e),
+        }
+    }
+    match last {
+        Some(e) => anyhow::bail!("--connect {endpoint}: cannot reach {addr} ({e}); is the robot's bridge listening there?"),
+        None => anyhow::bail!("--connect {endpoint}: {addr} resolves to no address"),
+    }
+}
+
+/// What to tell a user who hears nothing from `stack`, given the stacks seen alive.
+fn silent_stack_hint(stack: &str, endpoint: &str, live: &[String]) -> String {
+    match live {
+        [] => format!("monitor: nothing heard from stack `{stack}` at {endpoint} in 3 s, and no stack has live nodes there"),
+        s if s.iter().any(|x| x == stack) => format!("monitor: stack `{stack}` is up at {endpoint} but has published nothing monitored in 3 s"),
+        s => format!("monitor: nothing from stack `{stack}` at {endpoint}; stacks alive there: {} (pass --stack NAME)", s.join(", ")),
+    }
 }
 
 #[derive(clap::Args)]

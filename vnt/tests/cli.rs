@@ -84,3 +84,18 @@ fn compare_runs_the_missing_cells_once_and_tables_what_it_has() {
     assert_eq!(std::fs::read_to_string(tmp.join("COMPARE-vnt-pa-cpu.md")).expect("table"), md);
     let _ = std::fs::remove_dir_all(&tmp);
 }
+
+#[test]
+fn monitor_to_a_closed_port_fails_at_once_naming_the_endpoint() {
+    let port = std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).expect("a free port").port();
+    let t = std::time::Instant::now();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let out = Command::new(VNT).args(["monitor", "--connect", &endpoint, "--seconds", "30"]).output().expect("run vnt");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains(&endpoint) && err.contains("cannot reach"), "{err}");
+    assert!(t.elapsed() < std::time::Duration::from_secs(10), "took {:?}", t.elapsed());
+    let out = Command::new(VNT).args(["monitor", "--connect", "tcp/no-such-host.invalid:7447", "--seconds", "30"]).output().expect("run vnt");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("cannot resolve no-such-host.invalid:7447"), "{err}");
+}

@@ -243,6 +243,14 @@ subscribes = ["robot/pose", "camera/depth", "controller/episodes"]
     assert!(text.lines().any(|l| l.contains("preview") && l.contains("68x40")), "no 68x40 depth preview:\n{text}");
     // The camera (an iceoryx2 node) is visible remotely through the bridge's liveliness tokens.
     assert!(text.lines().any(|l| l.contains("nodes:") && l.contains("cam") && l.contains("bridge")), "nodes not listed:\n{text}");
+    // Watching a stack name that is not there says so, and names the one that is.
+    let wrong = Command::new(VNT)
+        .args(["monitor", "--connect", &format!("tcp/127.0.0.1:{port}"), "--stack", "nosuchstack", "--seconds", "4"])
+        .output()
+        .expect("vnt monitor");
+    let err = String::from_utf8_lossy(&wrong.stderr);
+    assert!(wrong.status.success(), "{err}");
+    assert!(err.contains("nothing from stack `nosuchstack`") && err.contains(&stack) && err.contains("--stack"), "{err}");
     let t = Instant::now();
     l.signal(libc::SIGTERM);
     let (code, lines) = l.wait(Duration::from_secs(30));
