@@ -55,6 +55,12 @@ pub struct TrainConfig {
     /// them all.
     #[serde(default)]
     pub max_keyframes: usize,
+    /// Draw each batch's contexts from one length bucket (keyframe counts within a factor of
+    /// two, after `max_keyframes`): a batch pads to its longest context, so mixing room plans
+    /// (about 100 keyframes) with buildings (up to 1,000) would pay the longest for all of
+    /// them. Every goal keeps its probability of being drawn ([`pick_goals`]).
+    #[serde(default)]
+    pub length_buckets: bool,
 }
 
 fn default_aux_weight() -> f64 {
@@ -84,6 +90,7 @@ impl Default for TrainConfig {
             keep_every: 0,
             workers: 1,
             max_keyframes: 0,
+            length_buckets: false,
         }
     }
 }
@@ -227,14 +234,34 @@ impl HostBatch {
     }
 }
 
+/// The goals of one batch, `b` indices into `lens` (each goal's context length). Without
+/// buckets, uniform draws. With them, the first goal is drawn uniformly and the rest
+/// uniformly among the goals whose length is in the same power-of-two bucket: a goal's
+/// bucket is drawn with the probability of its goals' share, so every goal stays equally
+/// likely in every slot.
+pub fn pick_goals(rng: &mut Rng, lens: &[usize], b: usize, buckets: bool) -> Vec<usize> {
+    let first = rng.below(lens.len());
+    if !buckets {
+        return std::iter::once(first).chain((1..b).map(|_| rng.below(lens.len()))).collect();
+    }
+    let bucket = |n: usize| usize::BITS - n.max(1).leading_zeros();
+    let same: Vec<usize> = (0..lens.len()).filter(|&g| bucket(lens[g]) == bucket(lens[first])).collect();
+    std::iter::once(first).chain((1..b).map(|_| same[rng.below(same.len())])).collect()
+}
+
 /// Builds the batch of `step`.
 pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, step: usize) -> HostBatch {
     let mut rng = Rng::derive(cfg.seed, step as u64 + 1);
     let b = cfg.contexts_per_batch;
     let q = cfg.queries_per_context;
     let h = samples.horizon;
-    let picks: Vec<usize> = (0..b).map(|_| rng.below(samples.goals.len())).collect();
     let cap = |count: usize| if cfg.max_keyframes > 0 { count.min(cfg.max_keyframes) } else { count };
+    let lens: Vec<usize> = match cfg.length_buckets {
+        true => samples.goals.iter().map(|g| cap(cache.index.bags[g.bag].1)).collect(),
+        // Only the count matters without buckets.
+        false => vec![0; samples.goals.len()],
+    };
+    let picks = pick_goals(&mut rng, &lens, b, cfg.length_buckets);
     let n = picks.iter().map(|&g| cap(cache.index.bags[samples.goals[g].bag].1)).max().unwrap_or(1).max(1);
     let per = cache.index.tokens * cache.index.dim;
     let mut hb = HostBatch {
@@ -751,6 +778,31 @@ pub fn plot_curve(metrics: &Path, out: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn length_buckets_keep_a_batch_homogeneous_and_every_goal_equally_likely() {
+        // 90 goals on room-plan contexts, 10 on building explorations.
+        let lens: Vec<usize> = (0..100).map(|g| if g < 90 { 90 + g % 30 } else { 600 + g }).collect();
+        let mut rng = Rng::new(3);
+        let mut count = vec![0usize; lens.len()];
+        let batches = 20_000;
+        for _ in 0..batches {
+            let picks = pick_goals(&mut rng, &lens, 4, true);
+            assert_eq!(picks.len(), 4);
+            let long = picks.iter().filter(|&&g| g >= 90).count();
+            assert!(long == 0 || long == 4, "a mixed batch: {picks:?}");
+            for g in picks {
+                count[g] += 1;
+            }
+        }
+        let want = (batches * 4 / lens.len()) as f64;
+        for (g, &c) in count.iter().enumerate() {
+            assert!((c as f64 - want).abs() < 0.15 * want, "goal {g} drawn {c} times, {want} expected");
+        }
+        // Without buckets: the draws of the old sampler, in the same order.
+        let (mut a, mut b) = (Rng::new(5), Rng::new(5));
+        assert_eq!(pick_goals(&mut a, &lens, 6, false), (0..6).map(|_| b.below(lens.len())).collect::<Vec<_>>());
+    }
 
     /// A batch of contexts with `lens` keyframes, padded to the longest; every value names
     /// its context so that a regrouping can be checked.

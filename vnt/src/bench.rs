@@ -1,7 +1,9 @@
+use anyhow::Context as _;
 use clap::Subcommand;
 use models::burn;
 use sim::procgen::{generate, ProcgenConfig, Split};
 use sim::{CameraConfig, DepthRenderer, Pose2, ROBOT_RADIUS_M};
+use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(Subcommand)]
@@ -65,6 +67,23 @@ pub enum BenchCmd {
     },
     /// Latency of every hop and end to end inside the running demo stack.
     Stack(crate::cmd_stack::BenchStackArgs),
+    /// What a training batch pads to on a real sample set, with and without length buckets
+    /// (`vnt train --length-buckets`): keyframes padded and real, and the map encoder's
+    /// attention size (sum of n^2), per batch.
+    Batches {
+        #[arg(long, default_value = "data/cache/samples-mix-ps.json")]
+        samples: PathBuf,
+        /// The feature cache's stem (only its index, `STEM.json`, is read).
+        #[arg(long, default_value = "data/cache/features-mix")]
+        features: PathBuf,
+        #[arg(long, default_value_t = 8)]
+        contexts: usize,
+        /// 0: every keyframe.
+        #[arg(long, default_value_t = 1000)]
+        max_keyframes: usize,
+        #[arg(long, default_value_t = 4000)]
+        batches: usize,
+    },
     /// Depth frames per second on one core and exploration runs per minute.
     Sim {
         #[arg(long, default_value_t = 3000)]
@@ -86,6 +105,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             bench_train(&config, &arch, contexts, keyframes, mean_keyframes, queries, steps)?
         }
         BenchCmd::Matmul { repeats } => crate::bench_matmul::bench_matmul(repeats)?,
+        BenchCmd::Batches { samples, features, contexts, max_keyframes, batches } => bench_batches(&samples, &features, contexts, max_keyframes, batches)?,
         BenchCmd::Stack(a) => crate::cmd_stack::bench_stack(a)?,
         BenchCmd::Ipc { messages, rate_hz } => crate::bench_ipc::bench_ipc(messages, rate_hz)?,
         BenchCmd::Sim { frames, runs } => {
@@ -402,5 +422,40 @@ fn bench_train(config: &str, arch: &str, b: usize, n: usize, mean_n: usize, q: u
             "training_loop_step_ms_by_workers": by_workers, "weight_check_ms": weight_check_ms,
             "queries_per_second": (b * q) as f64 / step_ms * 1e3})
     );
+    Ok(())
+}
+
+fn bench_batches(samples: &std::path::Path, features: &std::path::Path, b: usize, max_keyframes: usize, batches: usize) -> anyhow::Result<()> {
+    anyhow::ensure!(b > 0 && batches > 0, "--contexts and --batches must be at least 1");
+    let index_path = features.with_extension("json");
+    let text = std::fs::read_to_string(&index_path).with_context(|| format!("{}", index_path.display()))?;
+    let index: pipeline::cache::CacheIndex = serde_json::from_str(&text).with_context(|| format!("{}", index_path.display()))?;
+    let set = pipeline::samples::SampleSet::load(samples)?;
+    anyhow::ensure!(!set.goals.is_empty(), "{}: no goals", samples.display());
+    let cap = |n: usize| if max_keyframes > 0 { n.min(max_keyframes) } else { n };
+    let mut lens = Vec::with_capacity(set.goals.len());
+    for (i, g) in set.goals.iter().enumerate() {
+        let bag = index.bags.get(g.bag).with_context(|| format!("{}: goal {i} names bag {}, the index has {}", samples.display(), g.bag, index.bags.len()))?;
+        lens.push(cap(bag.1));
+    }
+    let mut out = serde_json::Map::new();
+    for buckets in [false, true] {
+        let mut rng = sim::rng::Rng::new(0);
+        let (mut padded, mut real, mut attention) = (0f64, 0f64, 0f64);
+        for _ in 0..batches {
+            let picks = pipeline::train::pick_goals(&mut rng, &lens, b, buckets);
+            let n = picks.iter().map(|&g| lens[g]).max().unwrap_or(0) as f64;
+            padded += b as f64 * n;
+            real += picks.iter().map(|&g| lens[g] as f64).sum::<f64>();
+            attention += b as f64 * n * n;
+        }
+        let k = batches as f64;
+        out.insert(
+            if buckets { "length_buckets" } else { "uniform" }.into(),
+            serde_json::json!({"padded_keyframes": padded / k, "real_keyframes": real / k, "attention_n2": attention / k}),
+        );
+    }
+    let report = serde_json::json!({"goals": lens.len(), "contexts": b, "max_keyframes": max_keyframes, "batches": batches, "per_batch": out});
+    println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
 }

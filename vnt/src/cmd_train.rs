@@ -78,6 +78,10 @@ pub struct TrainArgs {
     /// Train a context with more keyframes on a random subset of this many (0: all of them).
     #[arg(long, default_value_t = 0)]
     pub max_keyframes: usize,
+    /// Batch contexts of similar length together (within a factor of two), so a batch of
+    /// room plans does not pad to a building's exploration.
+    #[arg(long)]
+    pub length_buckets: bool,
 }
 
 pub fn device(name: &str) -> anyhow::Result<models::burn::tensor::Device> {
@@ -138,6 +142,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         keep_every: a.keep_every,
         workers: if a.workers == 0 { rayon::current_num_threads() } else { a.workers },
         max_keyframes: a.max_keyframes,
+        length_buckets: a.length_buckets,
         ..Default::default()
     };
     let dev = device(&a.backend)?.autodiff();
