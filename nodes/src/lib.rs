@@ -125,15 +125,44 @@ pub fn restart_count() -> u32 {
     std::env::var("VNT_RESTART").ok().and_then(|v| v.parse().ok()).unwrap_or(0)
 }
 
-/// Writes `bytes` to `path` through a temporary file and a rename, so that a crash leaves
-/// either the old or the new file, never a torn one. Errors name the file.
+/// Writes `bytes` to `path` through a temporary file and a rename, so that a crash, of the
+/// process or of the machine, leaves either the old or the new file, never a torn or empty
+/// one: the data and the rename are synced to disk. Errors name the file.
 pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
+    replace_file(path, bytes, true)
+}
+
+/// [`write_atomic`] without the syncs: atomic against a crash of the process (what the
+/// launcher restarts), not of the machine. For state rewritten at every frame, where two
+/// syncs per frame would sit on the sensor-to-action path.
+pub fn write_atomic_unsynced(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
+    replace_file(path, bytes, false)
+}
+
+fn replace_file(path: &std::path::Path, bytes: &[u8], sync: bool) -> std::io::Result<()> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
     let tmp = std::path::PathBuf::from(tmp);
     let named = |what: String| move |e: std::io::Error| std::io::Error::new(e.kind(), format!("{what}: {e}"));
-    std::fs::write(&tmp, bytes).map_err(named(format!("writing {}", tmp.display())))?;
-    std::fs::rename(&tmp, path).map_err(named(format!("renaming {} to {}", tmp.display(), path.display())))
+    {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&tmp).map_err(named(format!("creating {}", tmp.display())))?;
+        f.write_all(bytes).map_err(named(format!("writing {}", tmp.display())))?;
+        // On disk before the rename, which can otherwise reach the disk before its data.
+        if sync {
+            f.sync_all().map_err(named(format!("syncing {}", tmp.display())))?;
+        }
+    }
+    if let Err(e) = std::fs::rename(&tmp, path) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(named(format!("renaming {} to {}", tmp.display(), path.display()))(e));
+    }
+    if !sync {
+        return Ok(());
+    }
+    // The rename itself is durable once the directory is synced.
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(named(format!("syncing directory {}", dir.display())))
 }
 
 /// A world named on the command line: a `sim::spec` world spec (`val:3`,
@@ -197,5 +226,24 @@ pub fn topic_of<T: ?Sized>(name: &'static str, ty: &str) -> messages::Topic<T> {
     match qos_of(name, ty) {
         messages::Qos::Stream => messages::Topic::stream(name),
         messages::Qos::Command => messages::Topic::command(name),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn write_atomic_replaces_the_file_leaves_no_temporary_and_names_the_file_it_cannot_write() {
+        let dir = std::env::temp_dir().join(format!("vnt-atomic-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp");
+        let p = dir.join("state.json");
+        super::write_atomic_unsynced(&p, b"first").expect("write");
+        super::write_atomic(&p, b"second").expect("overwrite");
+        assert_eq!(std::fs::read(&p).expect("read"), b"second");
+        assert!(!dir.join("state.json.tmp").exists());
+        let missing = dir.join("no-such-dir").join("state.json");
+        let e = super::write_atomic(&missing, b"x").expect_err("a missing directory");
+        assert!(e.to_string().contains(&missing.display().to_string()), "{e}");
+        assert_eq!(std::fs::read(&p).expect("read"), b"second", "the old file is intact");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -146,7 +146,7 @@ fn run(a: Args) -> anyhow::Result<()> {
                 playback_frames: n_playback,
                 command_stamp_ns: cam.command_stamp_ns(),
             };
-            crate::write_atomic(p, &serde_json::to_vec(&s)?)?;
+            crate::write_atomic_unsynced(p, &serde_json::to_vec(&s)?)?;
         }
         Ok(())
     };
