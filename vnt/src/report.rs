@@ -227,7 +227,7 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     md.push_str("Rows that have not been run say so; `vnt report --run` runs them.\n\n");
     // The guard's STOP radius sits inside the distance field's bias; only rows whose weights
     // are still here could be run again with it.
-    let _ = write!(md, "The decoding guard allows STOP within {:.3} m (`sim::episodes::STOP_RADIUS_M`, since session 28: the distance field that judges success reads up to 7.3 mm long at 0.2 m). Table I's validation rows and Table II and III's VNT-PA rows were run with it, except VNT-TA seed 0's row (its weights were not kept); the real-map rows (but the planner shipped since session 32, run with it), Fig. 3 and the from-scratch curves (their checkpoints under runs/ are not kept) were run with STOP allowed within 0.2 m. On the 21,250-step planner (shipped in sessions 8-31) the change is 91.8 / 84.6 -> 92.2 / 84.9 over the 1,000 episodes.\n\n", sim::episodes::STOP_RADIUS_M);
+    let _ = write!(md, "The decoding guard allows STOP within {:.3} m (`sim::episodes::STOP_RADIUS_M`); which rows were run with an earlier radius is said in the comparison section below.\n\n", sim::episodes::STOP_RADIUS_M);
     // Which weights the unlabelled VNT-PA rows are: the report stays on the planner its
     // tables were run with, not necessarily the shipped one.
     let _ = write!(md, "The rows labelled VNT-PA without a step count (Table I's first row and its features-zeroed row, Tables II and III, Fig. 4, the real maps) are the planner in `{w}`.\n\n");
