@@ -5,7 +5,7 @@ use crate::episodes::{random_free_point, sample_episode};
 use crate::explore::{explore, ExploreConfig};
 use crate::procgen::{generate, ProcgenConfig, Split};
 use crate::rng::Rng;
-use crate::spec::{SpecError, WorldSpec};
+use crate::spec::{ProceduralSpec, SpecError, WorldSpec};
 use crate::{CameraConfig, DepthRenderer, Episode, Pose2, World, ROBOT_RADIUS_M};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -89,7 +89,7 @@ pub struct BagSet {
 #[derive(Clone, Debug)]
 pub enum WorldSource {
     Loaded(World),
-    Procedural(WorldSpec),
+    Procedural(ProceduralSpec),
 }
 
 /// Parses every spec and reads the map files among them.
@@ -98,7 +98,10 @@ pub fn load_worlds(specs: &[String]) -> Result<Vec<WorldSource>> {
         .par_iter()
         .map(|s| {
             let spec = WorldSpec::parse(s)?;
-            Ok(if spec.is_map() { WorldSource::Loaded(spec.world()?) } else { WorldSource::Procedural(spec) })
+            Ok(match spec {
+                WorldSpec::Procedural(p) => WorldSource::Procedural(p),
+                map => WorldSource::Loaded(map.world()?),
+            })
         })
         .collect()
 }
@@ -120,7 +123,7 @@ impl BagSet {
     pub fn world(&self, world_index: u32) -> World {
         match self.map_worlds.get(world_index as usize) {
             Some(WorldSource::Loaded(w)) => w.clone(),
-            Some(WorldSource::Procedural(spec)) => spec.procedural_world(),
+            Some(WorldSource::Procedural(spec)) => spec.world(),
             None => generate(self.split, world_index, &ProcgenConfig::default()),
         }
     }
@@ -318,7 +321,7 @@ pub fn generate_spec_bags(
         .flat_map_iter(|&(wi, b)| {
             let world = match &worlds[wi] {
                 WorldSource::Loaded(w) => w.clone(),
-                WorldSource::Procedural(s) => s.procedural_world(),
+                WorldSource::Procedural(s) => s.world(),
             };
             let nav = world.nav_grid(ROBOT_RADIUS_M);
             let cfg = budget.config(&nav);

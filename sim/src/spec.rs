@@ -28,10 +28,27 @@ pub enum Generator {
     Buildings,
 }
 
+/// A procedural world: a function of its generator, split and index, cheap to make again.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ProceduralSpec {
+    pub generator: Generator,
+    pub split: Split,
+    pub index: u32,
+}
+
+impl ProceduralSpec {
+    pub fn world(&self) -> World {
+        match self.generator {
+            Generator::Rooms => crate::procgen::generate(self.split, self.index, &ProcgenConfig::default()),
+            Generator::Buildings => crate::buildings::generate(self.split, self.index),
+        }
+    }
+}
+
 /// A parsed spec.
 #[derive(Clone, Debug, PartialEq)]
 pub enum WorldSpec {
-    Procedural { generator: Generator, split: Split, index: u32 },
+    Procedural(ProceduralSpec),
     Map { yaml: String, rotation_deg: f64 },
 }
 
@@ -57,13 +74,13 @@ impl WorldSpec {
         };
         let split = Split::parse(split).ok_or_else(|| bad("unknown split"))?;
         let index = index.parse().map_err(|_| bad("index must be a non-negative integer"))?;
-        Ok(WorldSpec::Procedural { generator, split, index })
+        Ok(WorldSpec::Procedural(ProceduralSpec { generator, split, index }))
     }
 
     /// The spec's world.
     pub fn world(&self) -> Result<World, SpecError> {
         match self {
-            WorldSpec::Procedural { .. } => Ok(self.procedural_world()),
+            WorldSpec::Procedural(p) => Ok(p.world()),
             WorldSpec::Map { yaml, rotation_deg } => {
                 let mut w = load_world(Path::new(yaml), MAP_CEILING_M).map_err(|source| SpecError::Map { spec: yaml.clone(), source })?;
                 if *rotation_deg != 0.0 {
@@ -73,23 +90,6 @@ impl WorldSpec {
                 Ok(w)
             }
         }
-    }
-
-    /// The world of a procedural spec (a map spec's world comes from `world`, which reads it:
-    /// here it is the empty world of its name).
-    pub fn procedural_world(&self) -> World {
-        match self {
-            WorldSpec::Procedural { generator: Generator::Rooms, split, index } => crate::procgen::generate(*split, *index, &ProcgenConfig::default()),
-            WorldSpec::Procedural { generator: Generator::Buildings, split, index } => crate::buildings::generate(*split, *index),
-            WorldSpec::Map { yaml, .. } => {
-                World { name: yaml.clone(), height_m: crate::grid::Grid::new(1, 1, 0.05, [0.0, 0.0], MAP_CEILING_M), ceiling_m: MAP_CEILING_M }
-            }
-        }
-    }
-
-    /// Whether the world is costly to make (a map file) rather than a function of its seed.
-    pub fn is_map(&self) -> bool {
-        matches!(self, WorldSpec::Map { .. })
     }
 }
 
@@ -104,8 +104,11 @@ mod tests {
 
     #[test]
     fn specs_parse_and_errors_name_the_spec() {
-        assert_eq!(WorldSpec::parse("val:3").unwrap(), WorldSpec::Procedural { generator: Generator::Rooms, split: Split::Val, index: 3 });
-        assert_eq!(WorldSpec::parse("buildings:test:12").unwrap(), WorldSpec::Procedural { generator: Generator::Buildings, split: Split::Test, index: 12 });
+        assert_eq!(WorldSpec::parse("val:3").unwrap(), WorldSpec::Procedural(ProceduralSpec { generator: Generator::Rooms, split: Split::Val, index: 3 }));
+        assert_eq!(
+            WorldSpec::parse("buildings:test:12").unwrap(),
+            WorldSpec::Procedural(ProceduralSpec { generator: Generator::Buildings, split: Split::Test, index: 12 })
+        );
         assert_eq!(WorldSpec::parse("a/b.yaml@30").unwrap(), WorldSpec::Map { yaml: "a/b.yaml".into(), rotation_deg: 30.0 });
         assert_eq!(world("val:3").unwrap().name, "procgen-val-0003");
         for bad in ["val", "dev:1", "val:-1", "buildings:val", "x.yaml@north", "rooms:val:1"] {
