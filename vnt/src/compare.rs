@@ -178,6 +178,9 @@ pub fn compare(a: CompareArgs) -> anyhow::Result<()> {
         "Noisy poses: uniform ±0.1 m per axis and ±0.2 rad on every context pose and on the robot's pose, drawn afresh at every query, for both planners ",
     );
     let _ = writeln!(md, "(OctoMap + A* plans each query on one of {} maps fused at independent perturbations of every frame pose).\n", a.noise_maps);
+    if a.pixel_stride > 1 {
+        let _ = write!(md, "OctoMap + A* casts a ray from one pixel in {} along each image direction (the paper: every pixel). ", a.pixel_stride);
+    }
     md.push_str("The validation set is where checkpoints and decoding settings are selected; the test set (50 generator-2 buildings) is only ever evaluated. ");
     if has_maps {
         let budget = if a.map_explore_steps == 0 { "a budget scaled with the map's area".to_string() } else { format!("{} steps", a.map_explore_steps) };
