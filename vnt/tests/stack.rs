@@ -294,10 +294,10 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
     // The logger records every message it was asked for at the demo's rates.
     let report = lines.iter().find(|l| l.contains("missed by sequence number")).unwrap_or_else(|| panic!("no logger report:\n{}", lines.join("\n")));
     let field = |name: &str| report.split(name).nth(1).and_then(|r| r.split(';').next()).map(str::trim).unwrap_or_else(|| panic!("{name} missing: {report}"));
-    // perception/keyframes reuse their camera frame's number, so their gaps are the frames
-    // the filter rejected, not losses.
-    let missed: Vec<&str> = field("missed by sequence number:").split(", ").filter(|t| *t != "none" && !t.starts_with("perception/keyframes")).collect();
-    assert!(missed.is_empty(), "{report}");
+    // perception/keyframes reuse their camera frame's number: their gaps are the frames the
+    // filter passed over, reported apart.
+    assert_eq!(field("missed by sequence number:"), "none", "{report}");
+    assert!(field("not kept upstream (camera frames the keyframe filter passed over):").starts_with("perception/keyframes: "), "{report}");
     assert_eq!(field("dropped under overload:"), "none", "{report}");
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&results).expect("results")).expect("json");
     let stack_eps = v["episodes"].as_array().expect("episodes").clone();

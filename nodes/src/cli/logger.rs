@@ -133,8 +133,12 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
     }
     drop(queue);
     let n = writer.join().map_err(|_| anyhow::anyhow!("logger: the writer thread panicked"))??;
-    let report = |f: fn(&Counts) -> u64| {
-        let v: Vec<String> = specs.iter().zip(&counts).filter(|(_, c)| f(c) > 0).map(|(s, c)| format!("{s}: {}", f(c))).collect();
+    // Keyframes keep their camera frame's sequence number, so their gaps are the frames the
+    // filter did not keep: reported apart, not as losses.
+    let numbered_upstream = |topic: &str| topic == messages::topics::KEYFRAMES.name;
+    let report = |f: fn(&Counts) -> u64, upstream: bool| {
+        let v: Vec<String> =
+            specs.iter().zip(&counts).filter(|(s, c)| f(c) > 0 && numbered_upstream(s) == upstream).map(|(s, c)| format!("{s}: {}", f(c))).collect();
         if v.is_empty() {
             "none".to_string()
         } else {
@@ -142,10 +146,11 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
         }
     };
     eprintln!(
-        "logger: {n} messages in {}; missed by sequence number: {}; dropped under overload: {}",
+        "logger: {n} messages in {}; missed by sequence number: {}; dropped under overload: {}; not kept upstream (camera frames the keyframe filter passed over): {}",
         out.display(),
-        report(|c| c.missing),
-        report(|c| c.dropped)
+        report(|c| c.missing, false),
+        report(|c| c.dropped, false),
+        report(|c| c.missing, true)
     );
     match result {
         Err(e) if matches!(e.downcast_ref::<transport::TransportError>(), Some(transport::TransportError::Terminated)) => Ok(()),
