@@ -97,12 +97,20 @@ fn spawn(spec: &PlannedNode, watchdog_file: Option<&Path>, restarts: u32) -> std
         if let Some(p) = pipe {
             let name = spec.name.clone();
             std::thread::spawn(move || {
-                for line in BufReader::new(p).lines().map_while(Result::ok) {
-                    if is_err {
-                        eprintln!("[{name}] {line}");
-                    } else {
-                        println!("[{name}] {line}");
-                    }
+                // Bytes, not UTF-8 lines, and write errors ignored: the pipe must be drained
+                // whatever the node writes or wherever our output goes, or the node dies of
+                // SIGPIPE at its next write.
+                use std::io::Write;
+                let mut r = BufReader::new(p);
+                let mut buf = Vec::new();
+                while matches!(r.read_until(b'\n', &mut buf), Ok(n) if n > 0) {
+                    let text = String::from_utf8_lossy(&buf);
+                    let line = text.trim_end_matches(['\n', '\r']);
+                    let _ = match is_err {
+                        true => writeln!(std::io::stderr().lock(), "[{name}] {line}"),
+                        false => writeln!(std::io::stdout().lock(), "[{name}] {line}"),
+                    };
+                    buf.clear();
                 }
             });
         }

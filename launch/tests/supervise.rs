@@ -142,3 +142,22 @@ fn watchdog_fields_are_checked() {
     let e = parse(bad, "bad.toml", Path::new("."), &resolve_program).err().expect("negative watchdog");
     assert!(e.to_string().contains("bad.toml") && e.to_string().contains("watchdog_s"), "{e}");
 }
+
+#[test]
+fn a_node_that_writes_invalid_utf8_keeps_running() {
+    // Before: the forwarding thread stopped at the first invalid byte and the node died of
+    // SIGPIPE at its next write (exit "signal 13").
+    let r = run(r#"
+[stack]
+name = "sup-bytes"
+grace_period_s = 1.0
+
+[[node]]
+name = "binary"
+cmd = "sh"
+args = ["-c", "printf 'bad \\377 byte\\n'; printf 'no newline \\376'; echo; sleep 0.3; echo after; echo more >&2; sleep 0.3; exit 7"]
+max_restarts = 0
+"#);
+    assert_eq!(r.count("binary exited: exit code 7"), 1, "{:?}", r.log);
+    assert_eq!(r.count("signal 13"), 0, "{:?}", r.log);
+}
