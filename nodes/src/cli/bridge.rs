@@ -76,7 +76,24 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
     crate::run_until_terminated(|| run(a))
 }
 
+/// The endpoints among `listen` that take plaintext connections from beyond this machine.
+fn exposed_plaintext(listen: &[String]) -> Vec<&str> {
+    listen
+        .iter()
+        .filter(|e| !e.starts_with("tls/"))
+        .filter(|e| {
+            let addr = e.split_once('/').map_or(e.as_str(), |(_, a)| a).split('#').next().unwrap_or_default();
+            let host = addr.rsplit_once(':').map_or(addr, |(h, _)| h).trim_matches(['[', ']']);
+            !(host == "localhost" || host.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback()))
+        })
+        .map(String::as_str)
+        .collect()
+}
+
 fn run(a: Args) -> anyhow::Result<()> {
+    for e in exposed_plaintext(&a.listen) {
+        eprintln!("bridge: warning: {e} takes unencrypted, unauthenticated connections from the network; use tls/ endpoints (--tls-*) off a trusted link");
+    }
     let local = a.common.context("bridge")?;
     // The bridge's own --tls-* (in `common`) secure its remote side.
     let z = ZenohConfig { mode: "peer".into(), listen: a.listen.clone(), connect: a.connect.clone(), tls: a.common.tls.config() };
@@ -145,5 +162,25 @@ fn run(a: Args) -> anyhow::Result<()> {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn plaintext_listeners_beyond_loopback_are_the_exposed_ones() {
+        let l: Vec<String> = [
+            "tcp/127.0.0.1:7447",
+            "tcp/[::1]:7447",
+            "tcp/localhost:1",
+            "tls/0.0.0.0:7448",
+            "tcp/0.0.0.0:7447",
+            "udp/192.168.1.2:7447#iface=eth0",
+            "tcp/[::]:9",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        assert_eq!(super::exposed_plaintext(&l), ["tcp/0.0.0.0:7447", "udp/192.168.1.2:7447#iface=eth0", "tcp/[::]:9"]);
     }
 }
