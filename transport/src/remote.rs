@@ -177,37 +177,23 @@ impl ZenohContext {
     /// The nodes of this stack that zenoh sees alive (their liveliness tokens).
     pub fn live_nodes(&self, timeout: Duration) -> Result<Vec<String>> {
         let prefix = format!("vnt/{}/@nodes/", self.stack);
-        let replies = self
-            .session
-            .liveliness()
-            .get(format!("{prefix}**"))
-            .timeout(timeout)
-            .wait()
-            .map_err(|e| TransportError::Zenoh { what: "liveliness", msg: e.to_string() })?;
-        let mut names = vec![];
-        while let Ok(r) = replies.recv() {
-            if let Ok(s) = r.result() {
-                names.push(s.key_expr().as_str().trim_start_matches(&prefix).to_string());
-            }
-        }
-        names.sort();
-        names.dedup();
-        Ok(names)
+        self.live_tokens(&format!("{prefix}**"), timeout, |key| Some(key.trim_start_matches(&prefix).to_string()))
     }
 
     /// The stacks whose nodes zenoh sees alive through this session, any stack name.
     pub fn live_stacks(&self, timeout: Duration) -> Result<Vec<String>> {
-        let replies = self
-            .session
-            .liveliness()
-            .get("vnt/*/@nodes/**")
-            .timeout(timeout)
-            .wait()
-            .map_err(|e| TransportError::Zenoh { what: "liveliness", msg: e.to_string() })?;
+        self.live_tokens("vnt/*/@nodes/**", timeout, |key| key.split('/').nth(1).map(str::to_string))
+    }
+
+    /// The liveliness tokens matching `selector`, each named by `name` from its key, sorted
+    /// and without repeats.
+    fn live_tokens(&self, selector: &str, timeout: Duration, name: impl Fn(&str) -> Option<String>) -> Result<Vec<String>> {
+        let replies =
+            self.session.liveliness().get(selector).timeout(timeout).wait().map_err(|e| TransportError::Zenoh { what: "liveliness", msg: e.to_string() })?;
         let mut names = vec![];
         while let Ok(r) = replies.recv() {
-            if let Some(stack) = r.result().ok().and_then(|s| s.key_expr().as_str().split('/').nth(1).map(str::to_string)) {
-                names.push(stack);
+            if let Some(n) = r.result().ok().and_then(|s| name(s.key_expr().as_str())) {
+                names.push(n);
             }
         }
         names.sort();
