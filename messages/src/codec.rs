@@ -130,6 +130,23 @@ pub trait WireMessage: Sized {
     fn read(bytes: &[u8]) -> Result<(Self, Vec<f32>), WireError>;
 }
 
+/// The message type a wire frame says it carries (`WireMessage::NAME`), from its magic and
+/// tag alone: for tools that list what is on the wire before they know what to decode.
+pub fn type_name_of(bytes: &[u8]) -> Option<&'static str> {
+    if bytes.len() < 5 || &bytes[..3] != MAGIC {
+        return None;
+    }
+    let tags = [
+        (DepthFrameHeader::TAG, DepthFrameHeader::NAME),
+        (RobotPose::TAG, RobotPose::NAME),
+        (Goal::TAG, Goal::NAME),
+        (ActionChunk::TAG, ActionChunk::NAME),
+        (KeyframeEmbeddingHeader::TAG, KeyframeEmbeddingHeader::NAME),
+        (EpisodeEvent::TAG, EpisodeEvent::NAME),
+    ];
+    tags.iter().find(|(t, _)| *t == bytes[3]).map(|(_, n)| *n)
+}
+
 fn begin(tag: u8) -> W {
     let mut w = W(Vec::with_capacity(256));
     w.0.extend_from_slice(MAGIC);
@@ -336,6 +353,40 @@ mod tests {
             world_from_camera: Pose3::planar(1.0, 2.0, 0.6, 0.5),
         };
         (h, vec![1.0, 2.0, 0.0, f32::NAN, 3.0, f32::INFINITY, 4.0, 5.0])
+    }
+
+    #[test]
+    fn a_frame_names_its_type_before_it_is_decoded() {
+        let (h, p) = depth();
+        assert_eq!(type_name_of(&encode(&h, &p)), Some("DepthFrame"));
+        let e = EpisodeEvent::default();
+        assert_eq!(type_name_of(&encode(&e, &[])), Some("EpisodeEvent"));
+        let mut bad = encode(&e, &[]);
+        bad[3] = 99;
+        assert_eq!(type_name_of(&bad), None);
+        assert_eq!(type_name_of(b"VNX\x01\x02"), None);
+        assert_eq!(type_name_of(b"VN"), None);
+    }
+
+    /// JSON is for people (`vnt topic echo`): serde_json's parser may round a float's last
+    /// bit, so the lossless record of a message is its wire frame, not this.
+    #[test]
+    fn every_field_reaches_json_and_bad_json_names_the_field() {
+        let (mut h, _) = depth();
+        h.world_from_camera = Pose3::planar(1.0, 2.0, 0.5, 0.0);
+        let text = serde_json::to_string(&h).expect("json");
+        assert!(text.contains(r#""frame_id":"camera_optical""#), "{text}");
+        assert_eq!(serde_json::from_str::<DepthFrameHeader>(&text).expect("back"), h);
+        let r = RobotPose { header: h.header, world_from_base: Pose3::planar(1.0, 2.0, 0.0, 0.0), command_stamp_ns: 42 };
+        assert_eq!(serde_json::from_str::<RobotPose>(&serde_json::to_string(&r).expect("json")).expect("back"), r);
+        let e = EpisodeEvent { kind: EpisodeEventKind::ContextComplete, success: true, steps: 3, ..Default::default() };
+        let text = serde_json::to_string(&e).expect("json");
+        assert!(text.contains(r#""kind":"ContextComplete""#), "{text}");
+        assert_eq!(serde_json::from_str::<EpisodeEvent>(&text).expect("back"), e);
+        let err = serde_json::from_str::<RobotPose>(&text).expect_err("an event is not a pose").to_string();
+        assert!(err.contains("goal_id") || err.contains("unknown field"), "{err}");
+        let long = format!(r#"{{"seq":1,"stamp_ns":2,"frame_id":"{}"}}"#, "x".repeat(33));
+        assert!(serde_json::from_str::<Header>(&long).expect_err("too long").to_string().contains("at most 32 bytes"));
     }
 
     #[test]

@@ -17,7 +17,7 @@ pub use types::*;
 use std::marker::PhantomData;
 
 /// How a topic treats a slow subscriber.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 pub enum Qos {
     /// Sensor streams: the newest sample wins, old ones are dropped (depth, pose).
     Stream,

@@ -42,6 +42,23 @@ impl Name32 {
     }
 }
 
+/// As its string: a frame id reads `"map"`, not 32 bytes.
+impl serde::Serialize for Name32 {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Name32 {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        if s.len() > 32 || s.contains('\0') {
+            return Err(serde::de::Error::custom(format!("name {s:?}: at most 32 bytes, no NUL")));
+        }
+        Ok(Self::new(&s))
+    }
+}
+
 impl Default for Name32 {
     fn default() -> Self {
         Self([0; 32])
@@ -56,7 +73,8 @@ impl std::fmt::Debug for Name32 {
 
 /// Sequence number, acquisition time and frame of every message.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Header {
     pub seq: u64,
     pub stamp_ns: u64,
@@ -65,7 +83,8 @@ pub struct Header {
 
 /// A rigid transform `parent_from_child`: position (m) and unit quaternion (x, y, z, w).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Pose3 {
     pub position_m: [f64; 3],
     pub orientation_xyzw: [f64; 4],
@@ -110,7 +129,8 @@ impl Pose3 {
 
 /// Pinhole intrinsics (pixels); pixel (u, v) has its centre at (u + 0.5, v + 0.5).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CameraIntrinsics {
     pub width: u32,
     pub height: u32,
@@ -136,7 +156,8 @@ impl CameraIntrinsics {
 
 /// Header of a depth frame; the payload is `width * height` `f32` metres, row-major.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DepthFrameHeader {
     pub header: Header,
     pub intrinsics: CameraIntrinsics,
@@ -169,7 +190,8 @@ impl DepthFrameHeader {
 
 /// Planar robot pose from odometry or localization.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RobotPose {
     pub header: Header,
     pub world_from_base: Pose3,
@@ -181,7 +203,8 @@ pub struct RobotPose {
 
 /// A point goal in the world frame.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Goal {
     pub header: Header,
     pub goal_id: u64,
@@ -208,7 +231,8 @@ pub const MAX_CHUNK: usize = 16;
 
 /// A chunk of planned actions for one goal.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ActionChunk {
     pub header: Header,
     pub goal_id: u64,
@@ -247,7 +271,8 @@ impl ActionChunk {
 
 /// Header of a keyframe embedding; the payload is `tokens * dim` `f32`.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct KeyframeEmbeddingHeader {
     pub header: Header,
     /// Sequence number of the depth frame it encodes.
@@ -273,7 +298,7 @@ impl KeyframeEmbeddingHeader {
 }
 
 #[repr(u8)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum EpisodeEventKind {
     #[default]
     Started = 0,
@@ -296,7 +321,8 @@ pub enum EpisodeEventKind {
 
 /// Start and end of an episode, with its score when it ends (from the simulator's ground truth).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EpisodeEvent {
     pub header: Header,
     pub goal_id: u64,

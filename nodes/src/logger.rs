@@ -1,9 +1,16 @@
 //! Records topics into an MCAP file that Foxglove opens: depth frames as
-//! `foxglove.RawImage` (`32FC1`, metres), robot poses as `foxglove.PoseInFrame`, everything
+//! `foxglove.RawImage` (`32FC1`, metres) with a `foxglove.CameraCalibration` beside each,
+//! robot poses as `foxglove.PoseInFrame`, the camera's and the robot's poses as
+//! `foxglove.FrameTransforms` on `tf` (map -> base_link, map -> camera_optical), everything
 //! else as JSON with a JSON schema. Messages go into compressed chunks as they fill, so a
 //! crash loses at most the chunk being written; a clean stop writes the summary and footer.
+//!
+//! The log is lossless: every body carries `vnt_wire`, the base64 of the message's header in
+//! the `messages::codec` wire format, and its payload (depth pixels, embedding floats) in
+//! `data`; the wire header followed by the decoded `data` is the message's wire frame, bit
+//! for bit (`vnt play` publishes it again). The MCAP `sequence` is the message's own.
 
-use messages::{ActionChunk, DepthFrameHeader, EpisodeEvent, Goal, KeyframeEmbeddingHeader, RobotPose};
+use messages::{ActionChunk, DepthFrameHeader, EpisodeEvent, Goal, KeyframeEmbeddingHeader, RobotPose, WireMessage};
 use serde_json::{json, Value};
 use std::borrow::Cow;
 use std::collections::BTreeMap;
@@ -38,6 +45,39 @@ pub fn base64_into(bytes: &[u8], out: &mut String) {
     }
 }
 
+/// Decodes standard base64 with padding; the error says where it is malformed.
+pub fn base64_decode(text: &str) -> Result<Vec<u8>, String> {
+    let b = text.as_bytes();
+    if b.len() % 4 != 0 {
+        return Err(format!("base64 of {} characters is not a whole number of 4-character groups", b.len()));
+    }
+    let val = |c: u8, at: usize| -> Result<u32, String> {
+        Ok(match c {
+            b'A'..=b'Z' => c - b'A',
+            b'a'..=b'z' => c - b'a' + 26,
+            b'0'..=b'9' => c - b'0' + 52,
+            b'+' => 62,
+            b'/' => 63,
+            _ => return Err(format!("base64: character {:?} at {at}", c as char)),
+        } as u32)
+    };
+    let mut out = Vec::with_capacity(b.len() / 4 * 3);
+    for (g, q) in b.chunks(4).enumerate() {
+        let last = g == b.len() / 4 - 1;
+        let pad = q.iter().rev().take_while(|&&c| c == b'=').count();
+        if pad > 2 || (pad > 0 && !last) {
+            return Err(format!("base64: padding inside the text at group {g}"));
+        }
+        let mut n = 0u32;
+        for (i, &c) in q.iter().enumerate() {
+            n = n << 6 | if i >= 4 - pad { 0 } else { val(c, g * 4 + i)? };
+        }
+        let bytes = [(n >> 16) as u8, (n >> 8) as u8, n as u8];
+        out.extend_from_slice(&bytes[..3 - pad]);
+    }
+    Ok(out)
+}
+
 fn time(ns: u64) -> Value {
     json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
 }
@@ -65,12 +105,57 @@ pub trait Loggable {
     fn seq(&self) -> u64 {
         self.header().seq
     }
+    /// Messages derived from this one for Foxglove's panels (calibration, transforms), each
+    /// on its own topic.
+    fn derived(&self, _topic: &str) -> Vec<Derived> {
+        vec![]
+    }
     /// Which numbering `seq` belongs to, where several publishers share one topic and number
     /// their messages independently: gaps are counted within a stream, never across.
     fn seq_stream(&self) -> u8 {
         0
     }
 }
+
+/// A message the logger writes beside a logged one.
+pub struct Derived {
+    pub topic: String,
+    pub schema_name: &'static str,
+    pub schema: fn() -> Value,
+    pub body: Value,
+}
+
+/// The optical frame (z forward, x right, y down) in the camera's body frame (x forward, y
+/// left, z up), as a quaternion (x, y, z, w).
+const BODY_FROM_OPTICAL: [f64; 4] = [-0.5, 0.5, -0.5, 0.5];
+
+/// Hamilton product `a * b` of (x, y, z, w) quaternions.
+fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    let [ax, ay, az, aw] = a;
+    let [bx, by, bz, bw] = b;
+    [aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz]
+}
+
+fn transform_json(stamp_ns: u64, parent: &str, child: &str, t: [f64; 3], q: [f64; 4]) -> Value {
+    json!({"timestamp": time(stamp_ns), "parent_frame_id": parent, "child_frame_id": child,
+           "translation": {"x": t[0], "y": t[1], "z": t[2]}, "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}})
+}
+
+fn frame_transforms_schema() -> Value {
+    let xyz = json!({"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}}});
+    let q = json!({"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}, "w": {"type": "number"}}});
+    let tf = json!({"type": "object", "properties": {"timestamp": time_schema(), "parent_frame_id": {"type": "string"}, "child_frame_id": {"type": "string"}, "translation": xyz, "rotation": q}});
+    json!({"title": "foxglove.FrameTransforms", "type": "object", "properties": {"transforms": {"type": "array", "items": tf}}})
+}
+
+fn camera_calibration_schema() -> Value {
+    let nums = json!({"type": "array", "items": {"type": "number"}});
+    json!({"title": "foxglove.CameraCalibration", "type": "object", "properties": {"timestamp": time_schema(), "frame_id": {"type": "string"},
+        "width": {"type": "integer"}, "height": {"type": "integer"}, "distortion_model": {"type": "string"}, "D": nums, "K": nums, "R": nums, "P": nums}})
+}
+
+/// The transforms topic (`/tf` in ROS).
+pub const TF_TOPIC: &str = "tf";
 
 /// Counts messages missing from a topic's sequence numbers. A number that goes back means
 /// the publisher restarted; counting starts again from there.
@@ -138,6 +223,24 @@ impl Loggable for DepthFrameHeader {
     fn header(&self) -> &messages::Header {
         &self.header
     }
+    /// The calibration on `TOPIC/calibration`, with the principal point in ROS's convention
+    /// (a pixel's centre at integer coordinates; `messages` puts it at +0.5), and the optical
+    /// frame's pose in the map on `tf`.
+    fn derived(&self, topic: &str) -> Vec<Derived> {
+        let k = &self.intrinsics;
+        let (cx, cy) = (k.cx - 0.5, k.cy - 0.5);
+        let frame = self.header.frame_id.as_str();
+        let stamp = self.header.stamp_ns;
+        let calibration = json!({"timestamp": time(stamp), "frame_id": frame, "width": k.width, "height": k.height, "distortion_model": "plumb_bob",
+            "D": [0.0, 0.0, 0.0, 0.0, 0.0], "K": [k.fx, 0.0, cx, 0.0, k.fy, cy, 0.0, 0.0, 1.0], "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            "P": [k.fx, 0.0, cx, 0.0, 0.0, k.fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]});
+        let q = quat_mul(self.world_from_camera.orientation_xyzw, BODY_FROM_OPTICAL);
+        let tf = json!({"transforms": [transform_json(stamp, "map", frame, self.world_from_camera.position_m, q)]});
+        vec![
+            Derived { topic: format!("{topic}/calibration"), schema_name: "foxglove.CameraCalibration", schema: camera_calibration_schema, body: calibration },
+            Derived { topic: TF_TOPIC.into(), schema_name: "foxglove.FrameTransforms", schema: frame_transforms_schema, body: tf },
+        ]
+    }
 }
 
 impl Loggable for RobotPose {
@@ -150,6 +253,12 @@ impl Loggable for RobotPose {
     }
     fn header(&self) -> &messages::Header {
         &self.header
+    }
+    fn derived(&self, _topic: &str) -> Vec<Derived> {
+        let child = self.header.frame_id.as_str();
+        let child = if child.is_empty() { "base_link" } else { child };
+        let tf = transform_json(self.header.stamp_ns, "map", child, self.world_from_base.position_m, self.world_from_base.orientation_xyzw);
+        vec![Derived { topic: TF_TOPIC.into(), schema_name: "foxglove.FrameTransforms", schema: frame_transforms_schema, body: json!({"transforms": [tf]}) }]
     }
 }
 
@@ -185,12 +294,13 @@ impl Loggable for KeyframeEmbeddingHeader {
     const SCHEMA: &'static str = "vnt.KeyframeEmbedding";
     fn schema() -> Value {
         json!({"title": "vnt.KeyframeEmbedding", "type": "object", "properties": {"seq": {"type": "integer"}, "timestamp": time_schema(), "frame_seq": {"type": "integer"},
-               "world_from_camera": pose_schema(), "tokens": {"type": "integer"}, "dim": {"type": "integer"}, "encoder": {"type": "string"}}})
+               "world_from_camera": pose_schema(), "tokens": {"type": "integer"}, "dim": {"type": "integer"}, "encoder": {"type": "string"}, "data": {"type": "string", "contentEncoding": "base64"}}})
     }
-    /// The pose and shape only: the tokens are large and reproducible from the keyframe.
-    fn to_json(&self, _: &[f32]) -> Value {
+    /// The tokens go in `data` (little-endian `f32`, base64), so a replay needs no encoder.
+    fn to_json(&self, payload: &[f32]) -> Value {
+        let bytes: Vec<u8> = payload.iter().flat_map(|v| v.to_le_bytes()).collect();
         json!({"seq": self.header.seq, "timestamp": time(self.header.stamp_ns), "frame_seq": self.frame_seq, "world_from_camera": pose_json(&self.world_from_camera),
-               "tokens": self.tokens, "dim": self.dim, "encoder": self.encoder.as_str()})
+               "tokens": self.tokens, "dim": self.dim, "encoder": self.encoder.as_str(), "data": base64(&bytes)})
     }
     fn header(&self) -> &messages::Header {
         &self.header
@@ -243,7 +353,6 @@ impl TopicGaps {
 pub struct McapLog<W: Write + Seek> {
     writer: mcap::Writer<'static, W>,
     channels: BTreeMap<String, u16>,
-    sequence: u32,
     pub messages: u64,
 }
 
@@ -257,28 +366,52 @@ impl McapLog<BufWriter<std::fs::File>> {
 impl<W: Write + Seek> McapLog<W> {
     pub fn new(w: W) -> Result<Self, LogError> {
         let writer = mcap::WriteOptions::new().profile("").compression(Some(mcap::Compression::Lz4)).chunk_size(Some(1 << 20)).create(w)?;
-        Ok(Self { writer, channels: BTreeMap::new(), sequence: 0, messages: 0 })
+        Ok(Self { writer, channels: BTreeMap::new(), messages: 0 })
     }
 
-    /// Logs one message on `topic`; `log_time_ns` is when the logger received it.
-    pub fn log<T: Loggable>(&mut self, topic: &str, m: &T, payload: &[f32], log_time_ns: u64) -> Result<(), LogError> {
-        let id = match self.channels.get(topic) {
-            Some(&id) => id,
-            None => {
-                let schema = mcap::Schema { name: T::SCHEMA.into(), encoding: "jsonschema".into(), data: Cow::Owned(T::schema().to_string().into_bytes()) };
-                let ch = mcap::Channel { topic: topic.into(), schema: Some(Arc::new(schema)), message_encoding: "json".into(), metadata: BTreeMap::new() };
-                let id = self.writer.add_channel(&ch)?;
-                self.channels.insert(topic.to_string(), id);
-                id
-            }
-        };
-        self.sequence = self.sequence.wrapping_add(1);
+    /// Logs one message on `topic`, and what it derives; `log_time_ns` is when the logger
+    /// received it.
+    pub fn log<T: Loggable + WireMessage>(&mut self, topic: &str, m: &T, payload: &[f32], log_time_ns: u64) -> Result<(), LogError> {
+        let id = self.channel(topic, T::SCHEMA, T::schema)?;
         let mut body = String::new();
         m.write_json(payload, &mut body);
-        let header = mcap::records::MessageHeader { channel_id: id, sequence: self.sequence, log_time: log_time_ns, publish_time: m.stamp_ns() };
+        // The wire header goes in before the body's closing brace.
+        if body.ends_with('}') {
+            body.pop();
+            body.push_str(if body.len() > 1 { ",\"vnt_wire\":\"" } else { "\"vnt_wire\":\"" });
+            let mut wire = vec![];
+            m.write(&[], &mut wire);
+            base64_into(&wire, &mut body);
+            body.push_str("\"}");
+        }
+        let sequence = m.seq() as u32;
+        let header = mcap::records::MessageHeader { channel_id: id, sequence, log_time: log_time_ns, publish_time: m.stamp_ns() };
         self.writer.write_to_known_channel(&header, body.as_bytes())?;
         self.messages += 1;
+        for d in m.derived(topic) {
+            let id = self.channel(&d.topic, d.schema_name, d.schema)?;
+            let header = mcap::records::MessageHeader { channel_id: id, sequence, log_time: log_time_ns, publish_time: m.stamp_ns() };
+            self.writer.write_to_known_channel(&header, d.body.to_string().as_bytes())?;
+            self.messages += 1;
+        }
         Ok(())
+    }
+
+    /// Records `name` as MCAP metadata (what the run was: manifest, weights, commit).
+    pub fn metadata(&mut self, name: &str, entries: BTreeMap<String, String>) -> Result<(), LogError> {
+        self.writer.write_metadata(&mcap::records::Metadata { name: name.into(), metadata: entries })?;
+        Ok(())
+    }
+
+    fn channel(&mut self, topic: &str, schema_name: &str, schema: fn() -> Value) -> Result<u16, LogError> {
+        if let Some(&id) = self.channels.get(topic) {
+            return Ok(id);
+        }
+        let schema = mcap::Schema { name: schema_name.into(), encoding: "jsonschema".into(), data: Cow::Owned(schema().to_string().into_bytes()) };
+        let ch = mcap::Channel { topic: topic.into(), schema: Some(Arc::new(schema)), message_encoding: "json".into(), metadata: BTreeMap::new() };
+        let id = self.writer.add_channel(&ch)?;
+        self.channels.insert(topic.to_string(), id);
+        Ok(id)
     }
 
     /// Writes the summary and footer.
@@ -286,6 +419,58 @@ impl<W: Write + Seek> McapLog<W> {
         self.writer.finish()?;
         Ok(())
     }
+}
+
+/// One message of a log as it was on the wire: its topic, type and wire frame.
+pub struct Recorded {
+    pub topic: String,
+    pub log_time_ns: u64,
+    /// The message's own stamp (the MCAP publish time).
+    pub publish_time_ns: u64,
+    /// `WireMessage::NAME` of the frame.
+    pub type_name: &'static str,
+    /// The frame in the `messages::codec` format, payload included.
+    pub wire: Vec<u8>,
+}
+
+/// Calls `f` with every recorded message of the log at `path` that carries its wire frame,
+/// in file order, until `f` returns false; returns how many bodies had none (derived
+/// messages, logs written before the wire frame was kept). A malformed body is an error
+/// naming the file, the topic and the message's log time; a file cut short by a crash
+/// reads to its last complete chunk.
+pub fn for_each_recorded(path: &std::path::Path, mut f: impl FnMut(Recorded) -> Result<bool, LogError>) -> Result<u64, LogError> {
+    let name = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|e| LogError::File { path: name.clone(), msg: e.to_string() })?;
+    let finished = mcap::read::Summary::read(&bytes).ok().flatten().is_some();
+    let mut without = 0;
+    for m in mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+        .map_err(|e| LogError::File { path: name.clone(), msg: e.to_string() })?
+    {
+        let m = match m {
+            Ok(m) => m,
+            Err(_) if !finished => break,
+            Err(e) => return Err(LogError::File { path: name, msg: e.to_string() }),
+        };
+        let bad = |msg: String| LogError::File { path: name.clone(), msg: format!("topic {} at log time {} ns: {msg}", m.channel.topic, m.log_time) };
+        if m.channel.message_encoding != "json" {
+            without += 1;
+            continue;
+        }
+        let v: Value = serde_json::from_slice(&m.data).map_err(|e| bad(format!("body is not JSON: {e}")))?;
+        let Some(wire) = v.get("vnt_wire") else {
+            without += 1;
+            continue;
+        };
+        let mut frame = base64_decode(wire.as_str().ok_or_else(|| bad("vnt_wire is not a string".into()))?).map_err(|e| bad(format!("vnt_wire: {e}")))?;
+        if let Some(data) = v.get("data") {
+            frame.extend(base64_decode(data.as_str().ok_or_else(|| bad("data is not a string".into()))?).map_err(|e| bad(format!("data: {e}")))?);
+        }
+        let type_name = messages::codec::type_name_of(&frame).ok_or_else(|| bad("vnt_wire is not a VNT wire frame".into()))?;
+        if !f(Recorded { topic: m.channel.topic.clone(), log_time_ns: m.log_time, publish_time_ns: m.publish_time, type_name, wire: frame })? {
+            break;
+        }
+    }
+    Ok(without)
 }
 
 /// Per-topic message counts and time range of a log.
@@ -351,7 +536,9 @@ mod tests {
         let i = info(&path).expect("a cut file still reads");
         assert!(!i.finished);
         // 1 MiB chunks of ~232 kB messages: all but the open chunk survive.
-        assert!(i.messages >= 30 && i.messages < 40, "{} of 40 messages readable", i.messages);
+        let frames = i.channels.iter().find(|c| c.0 == "camera/depth").map_or(0, |c| c.2);
+        // Each frame comes with its calibration and transform: what the open chunk held is lost.
+        assert!((30..=40).contains(&frames) && i.messages >= 90 && i.messages < 120, "{frames} of 40 frames, {} of 120 messages readable", i.messages);
         let _ = std::fs::remove_file(&path);
     }
 
@@ -410,7 +597,144 @@ mod tests {
     fn base64_matches_rfc4648_vectors() {
         for (i, o) in [("", ""), ("f", "Zg=="), ("fo", "Zm8="), ("foo", "Zm9v"), ("foob", "Zm9vYg=="), ("fooba", "Zm9vYmE="), ("foobar", "Zm9vYmFy")] {
             assert_eq!(base64(i.as_bytes()), o);
+            assert_eq!(base64_decode(o).expect("decodes"), i.as_bytes());
         }
+        let all: Vec<u8> = (0..=255).collect();
+        assert_eq!(base64_decode(&base64(&all)).expect("decodes"), all);
+        assert!(base64_decode("Zm9").expect_err("short").contains("4-character"));
+        assert!(base64_decode("Zm9v!A==").expect_err("bad char").contains("'!' at 4"));
+        assert!(base64_decode("Zg==Zm9v").expect_err("padding").contains("padding"));
+    }
+
+    /// Every field of every message type comes back from the log bit for bit.
+    #[test]
+    fn every_message_type_reads_back_from_the_log_bit_for_bit() {
+        use messages::*;
+        let path = std::env::temp_dir().join(format!("vnt-log-lossless-{}.mcap", std::process::id()));
+        let mut log = McapLog::create(&path).expect("create");
+        let h = |seq| Header { seq, stamp_ns: 1_797_000_000_123_456_789 + seq, frame_id: Name32::new("camera_optical") };
+        let pose = Pose3::planar(12.311923027038574, -10.996313095092773, 0.6, 2.813_171_f64.sqrt());
+        let d = DepthFrameHeader {
+            header: h(3),
+            intrinsics: CameraIntrinsics { width: 3, height: 1, fx: 95.228225196, fy: 95.2282, cx: 1.5, cy: 0.5 },
+            world_from_camera: pose,
+        };
+        let px = [0.1f32, f32::NAN, 7.3];
+        log.log("camera/depth", &d, &px, 1).expect("log");
+        let r = RobotPose { header: h(4), world_from_base: pose, command_stamp_ns: 987_654_321_987 };
+        log.log("robot/pose", &r, &[], 2).expect("log");
+        let g = Goal { header: h(5), goal_id: 77, position_m: [1.0 / 3.0, -2.0f64.sqrt()] };
+        log.log("planner/goal", &g, &[], 3).expect("log");
+        let c = ActionChunk::new(h(6), 77, pose, &[1, 1, 2, 3, 0]).expect("chunk");
+        log.log("planner/actions", &c, &[], 4).expect("log");
+        let e = KeyframeEmbeddingHeader { header: h(7), frame_seq: 41, world_from_camera: pose, tokens: 2, dim: 2, encoder: Name32::new("patch-cnn-v1") };
+        log.log("perception/embeddings", &e, &[0.25, -1e-30, 3.5, 1.0 / 7.0], 5).expect("log");
+        let ev = EpisodeEvent {
+            header: h(8),
+            goal_id: 77,
+            kind: EpisodeEventKind::Finished,
+            success: true,
+            steps: 88,
+            spl: 0.912345678901,
+            path_length_m: 9.87,
+            geodesic_m: 8.1,
+        };
+        log.log("controller/episodes", &ev, &[], 6).expect("log");
+        log.finish().expect("finish");
+        let mut back = vec![];
+        let derived = for_each_recorded(&path, |r| {
+            back.push(r);
+            Ok(true)
+        })
+        .expect("read");
+        assert_eq!(derived, 3, "calibration and two transforms carry no wire frame");
+        assert_eq!(
+            back.iter().map(|r| r.type_name).collect::<Vec<_>>(),
+            ["DepthFrame", "RobotPose", "Goal", "ActionChunk", "KeyframeEmbedding", "EpisodeEvent"]
+        );
+        let (d2, px2) = decode::<DepthFrameHeader>(&back[0].wire).expect("depth");
+        assert_eq!(d2, d);
+        assert_eq!(px2.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), px.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        assert_eq!(decode::<RobotPose>(&back[1].wire).expect("pose").0, r);
+        assert_eq!(decode::<Goal>(&back[2].wire).expect("goal").0, g);
+        assert_eq!(decode::<ActionChunk>(&back[3].wire).expect("chunk").0, c);
+        let (e2, tokens) = decode::<KeyframeEmbeddingHeader>(&back[4].wire).expect("embedding");
+        assert_eq!((e2, tokens), (e, vec![0.25, -1e-30, 3.5, 1.0 / 7.0]));
+        assert_eq!(decode::<EpisodeEvent>(&back[5].wire).expect("event").0, ev);
+        assert_eq!(back[4].topic, "perception/embeddings");
+        // The MCAP sequence is the message's own.
+        let bytes = std::fs::read(&path).expect("read");
+        let seqs: Vec<u32> =
+            mcap::MessageStream::new(&bytes).expect("stream").filter_map(|m| m.ok()).filter(|m| !m.channel.topic.contains("tf")).map(|m| m.sequence).collect();
+        assert_eq!(seqs, [3, 3, 4, 5, 6, 7, 8]);
+        let _ = std::fs::remove_file(&path);
+    }
+
+    /// A depth pixel, projected with the logged calibration (ROS's pixel convention) and the
+    /// logged transform, lands on the point the simulator's camera saw.
+    #[test]
+    fn a_logged_depth_pixel_projects_to_the_point_the_simulator_saw() {
+        let world = sim::procgen::generate(sim::procgen::Split::Val, 0, &Default::default());
+        let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
+        let comp = nav.largest_component().expect("a component");
+        let (x, y) = sim::episodes::random_free_point(&nav, comp, &mut sim::rng::Rng::new(3)).expect("free point");
+        let start = sim::Pose2::new(x, y, 2.1);
+        let mut cam = crate::sim_camera::SimCamera::new(world.clone(), start, sim::camera::CameraConfig::default(), 0, false);
+        let o = cam.observe(&transport::Clock::sim(5));
+        let path = std::env::temp_dir().join(format!("vnt-log-proj-{}.mcap", std::process::id()));
+        let mut log = McapLog::create(&path).expect("create");
+        log.log("camera/depth", &o.depth, &o.pixels_m, 5).expect("log");
+        log.finish().expect("finish");
+        let bytes = std::fs::read(&path).expect("read");
+        let body = |topic: &str| -> Value {
+            let m = mcap::MessageStream::new(&bytes).expect("stream").filter_map(|m| m.ok()).find(|m| m.channel.topic == topic).expect(topic);
+            serde_json::from_slice(&m.data).expect("json")
+        };
+        let (img, cal, tf) = (body("camera/depth"), body("camera/depth/calibration"), body("tf"));
+        assert_eq!(cal["frame_id"], img["frame_id"]);
+        assert_eq!(tf["transforms"][0]["child_frame_id"], img["frame_id"]);
+        assert_eq!(tf["transforms"][0]["parent_frame_id"], "map");
+        let depth = base64_decode(img["data"].as_str().expect("data")).expect("base64");
+        let (w, h) = (img["width"].as_u64().expect("w") as usize, img["height"].as_u64().expect("h") as usize);
+        let k: Vec<f64> = cal["K"].as_array().expect("K").iter().map(|v| v.as_f64().expect("num")).collect();
+        let t = &tf["transforms"][0];
+        let tr = [t["translation"]["x"].as_f64().expect("x"), t["translation"]["y"].as_f64().expect("y"), t["translation"]["z"].as_f64().expect("z")];
+        let q = [
+            t["rotation"]["x"].as_f64().expect("x"),
+            t["rotation"]["y"].as_f64().expect("y"),
+            t["rotation"]["z"].as_f64().expect("z"),
+            t["rotation"]["w"].as_f64().expect("w"),
+        ];
+        let rotate = |v: [f64; 3]| {
+            // v' = q v q*
+            let p = quat_mul(quat_mul(q, [v[0], v[1], v[2], 0.0]), [-q[0], -q[1], -q[2], q[3]]);
+            [p[0], p[1], p[2]]
+        };
+        let intr = sim::camera::CameraConfig::default().intrinsics;
+        let mut checked = 0;
+        for (u, v) in [(w / 2, h - 1), (w / 2, h / 2), (10, h / 2), (w - 10, h / 3), (w / 3, h - 5)] {
+            let i = (v * w + u) * 4;
+            let d = f32::from_le_bytes([depth[i], depth[i + 1], depth[i + 2], depth[i + 3]]) as f64;
+            if d <= 0.0 {
+                continue;
+            }
+            // The consumer's projection: ROS pinhole, pixel centres at integers.
+            let p_opt = [(u as f64 - k[2]) / k[0] * d, (v as f64 - k[5]) / k[4] * d, d];
+            let r = rotate(p_opt);
+            let got = [tr[0] + r[0], tr[1] + r[1], tr[2] + r[2]];
+            // The simulator's geometry: the ray of pixel centre (u + 0.5, v + 0.5) from the
+            // camera at (x, y, mount height), heading 2.1.
+            let (xc, yc) = intr.ray(u as f64 + 0.5, v as f64 + 0.5);
+            let (c, s) = (start.heading.cos(), start.heading.sin());
+            let want = [x + d * (c + xc * s), y + d * (s - xc * c), 0.6 - d * yc];
+            for a in 0..3 {
+                assert!((got[a] - want[a]).abs() < 1e-6, "pixel ({u}, {v}) at {d} m: projected {got:?}, simulator {want:?}");
+            }
+            assert!(got[2] > -1e-6, "pixel ({u}, {v}) projects under the floor: {got:?}");
+            checked += 1;
+        }
+        assert!(checked >= 3, "too few valid pixels");
+        let _ = std::fs::remove_file(&path);
     }
 
     #[test]
@@ -428,8 +752,11 @@ mod tests {
         log.finish().expect("finish");
         let i = info(&path).expect("info");
         assert!(i.finished);
-        assert_eq!(i.messages, 4);
+        // Each pose with its transform, the frame with its calibration and transform.
+        assert_eq!(i.messages, 9);
         assert_eq!((i.start_ns, i.end_ns), (10, 20));
+        assert!(i.channels.contains(&("tf".into(), "foxglove.FrameTransforms".into(), 4)));
+        assert!(i.channels.contains(&("camera/depth/calibration".into(), "foxglove.CameraCalibration".into(), 1)));
         assert!(i.channels.contains(&("robot/pose".into(), "foxglove.PoseInFrame".into(), 3)));
         assert!(i.channels.contains(&("camera/depth".into(), "foxglove.RawImage".into(), 1)));
         // The depth body decodes to the metres written.

@@ -1,7 +1,10 @@
 """Reads a log written by the `logger` node with the official `mcap` Python package (a reader
-no one here wrote) and checks the Foxglove schemas and the depth payload."""
+no one here wrote) and checks the Foxglove schemas, the depth payload, and that each depth
+frame's calibration and transform agree with it: the same frame, size and stamp, and a
+projected pixel in front of the camera and above the floor."""
 import base64
 import json
+import struct
 import sys
 
 from mcap.reader import make_reader
@@ -10,6 +13,7 @@ from mcap.reader import make_reader
 def main(path: str) -> None:
     counts = {}
     depth_ok = 0
+    images, calibrations, transforms = {}, {}, {}
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -23,12 +27,45 @@ def main(path: str) -> None:
                 assert body["encoding"] == "32FC1", body["encoding"]
                 assert len(raw) == body["width"] * body["height"] * 4 == body["step"] * body["height"], (len(raw), body["width"], body["height"])
                 depth_ok += 1
+                stamp = (body["timestamp"]["sec"], body["timestamp"]["nsec"])
+                images[stamp] = (body, raw)
+                assert "vnt_wire" in body, "the log keeps every message's wire frame"
+            if schema.name == "foxglove.CameraCalibration":
+                calibrations[(body["timestamp"]["sec"], body["timestamp"]["nsec"])] = body
+            if schema.name == "foxglove.FrameTransforms":
+                for t in body["transforms"]:
+                    q = t["rotation"]
+                    assert abs(sum(q[k] ** 2 for k in "xyzw") - 1.0) < 1e-6, t
+                    transforms[(t["timestamp"]["sec"], t["timestamp"]["nsec"], t["child_frame_id"])] = t
             if schema.name == "foxglove.PoseInFrame":
                 q = body["pose"]["orientation"]
                 norm = sum(q[k] ** 2 for k in "xyzw")
                 assert abs(norm - 1.0) < 1e-6, q
     assert depth_ok > 0, f"{path}: no depth frames: {counts}"
     assert any(s == "foxglove.PoseInFrame" for (_, s) in counts), counts
+    projected = 0
+    for stamp, (img, raw) in images.items():
+        cal = calibrations.get(stamp)
+        assert cal is not None, f"depth frame at {stamp} has no calibration"
+        assert (cal["width"], cal["height"], cal["frame_id"]) == (img["width"], img["height"], img["frame_id"]), (cal, img["frame_id"])
+        tf = transforms.get(stamp + (img["frame_id"],))
+        assert tf is not None and tf["parent_frame_id"] == "map", f"depth frame at {stamp} has no map -> {img['frame_id']} transform"
+        # The bottom row's centre pixel, projected to the map with the logged K and transform.
+        w, h = img["width"], img["height"]
+        u, v = w // 2, h - 1
+        d = struct.unpack_from("<f", raw, 4 * (v * w + u))[0]
+        if not d > 0:
+            continue
+        K = cal["K"]
+        p = ((u - K[2]) / K[0] * d, (v - K[5]) / K[4] * d, d)
+        q, t = tf["rotation"], tf["translation"]
+        x, y, z, qw = q["x"], q["y"], q["z"], q["w"]
+        # Rotation matrix row 3 (the map's z) of the unit quaternion.
+        zrow = (2 * (x * z - qw * y), 2 * (y * z + qw * x), 1 - 2 * (x * x + y * y))
+        wz = t["z"] + sum(a * b for a, b in zip(zrow, p))
+        assert -1e-3 < wz < t["z"], f"frame at {stamp}: bottom-centre pixel projects to z = {wz} (camera at {t['z']})"
+        projected += 1
+    assert projected > 0, "no depth frame had a valid bottom-centre pixel"
     print(f"mcap (python): {path}: " + ", ".join(f"{t} [{s}] x{n}" for (t, s), n in sorted(counts.items())))
 
 

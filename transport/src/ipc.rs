@@ -275,3 +275,42 @@ pub(crate) fn alive_nodes(stack: &str) -> Result<Vec<String>> {
     names.sort();
     Ok(names)
 }
+
+/// The publish-subscribe services of `stack` (its topics), with the message type their user
+/// header declares and the number of nodes attached.
+pub(crate) fn list_topics(stack: &str) -> Result<Vec<crate::TopicInfo>> {
+    use iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
+    let cfg = config_for(stack)?;
+    let types: [(&'static str, fn() -> &'static str); 6] = [
+        ("DepthFrame", type_name::<messages::DepthFrameHeader>),
+        ("RobotPose", type_name::<messages::RobotPose>),
+        ("Goal", type_name::<messages::Goal>),
+        ("ActionChunk", type_name::<messages::ActionChunk>),
+        ("KeyframeEmbedding", type_name::<messages::KeyframeEmbeddingHeader>),
+        ("EpisodeEvent", type_name::<messages::EpisodeEvent>),
+    ];
+    let mut topics = vec![];
+    ipc::Service::list(&cfg, |s| {
+        if let MessagingPattern::PublishSubscribe(ps) = s.static_details.messaging_pattern() {
+            let header = ps.message_type_details().user_header.type_name().as_bytes_const();
+            let nodes = s.dynamic_details.as_ref().map(|d| d.nodes.iter().filter(|n| matches!(n, NodeState::Alive(_))).count()).unwrap_or(0);
+            topics.push(crate::TopicInfo {
+                name: s.static_details.name().as_str().to_string(),
+                type_name: types.iter().find(|t| t.1().as_bytes() == header).map(|t| t.0),
+                // The QoS is what the service was created with (see `pubsub`).
+                qos: Some(if ps.history_size() > 0 { Qos::Stream } else { Qos::Command }),
+                nodes,
+                heard: None,
+            });
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ipc_err("service list")(&e))?;
+    topics.sort_by(|a, b| a.name.cmp(&b.name));
+    Ok(topics)
+}
+
+fn type_name<T: ZeroCopySend>() -> &'static str {
+    // SAFETY: `type_name` only returns the type's constant name.
+    unsafe { <T as ZeroCopySend>::type_name() }
+}

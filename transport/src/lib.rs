@@ -184,6 +184,15 @@ impl Context {
         }
     }
 
+    /// The stack's topics: iceoryx2's registry of services, or over zenoh the topics that
+    /// carried a sample within `window` (zenoh keeps no registry of publishers).
+    pub fn topics(&self, window: Duration) -> Result<Vec<TopicInfo>> {
+        match &self.inner {
+            Inner::Ipc(_) => ipc::list_topics(&self.stack),
+            Inner::Zenoh(c) => c.heard_topics(window),
+        }
+    }
+
     /// Sleeps for `d`, returning `Err(Terminated)` once termination was requested.
     pub fn sleep(&self, d: Duration) -> Result<()> {
         watchdog::kick();
@@ -192,6 +201,19 @@ impl Context {
             Inner::Zenoh(c) => c.sleep(d),
         }
     }
+}
+
+/// A topic as `Context::topics` finds it.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct TopicInfo {
+    pub name: String,
+    /// `WireMessage::NAME` of what it carries (`None`: not a type of this build).
+    pub type_name: Option<&'static str>,
+    pub qos: Option<Qos>,
+    /// iceoryx2: live nodes attached to the topic (publishers and subscribers alike).
+    pub nodes: usize,
+    /// zenoh: samples heard during the listing window.
+    pub heard: Option<u64>,
 }
 
 /// A zenoh liveliness token: the node counts as alive until this is dropped.

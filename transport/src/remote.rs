@@ -185,6 +185,41 @@ impl ZenohContext {
         self.live_tokens("vnt/*/@nodes/**", timeout, |key| key.split('/').nth(1).map(str::to_string))
     }
 
+    /// The topics of this stack that carried a sample within `window`, with the type their
+    /// wire frames name and how many were heard. zenoh keeps no registry of publishers, so a
+    /// topic silent for the whole window is not listed.
+    pub fn heard_topics(&self, window: Duration) -> Result<Vec<crate::TopicInfo>> {
+        let prefix = format!("vnt/{}/", self.stack);
+        let heard: Arc<Mutex<std::collections::BTreeMap<String, (Option<&'static str>, u64)>>> = Default::default();
+        let (h, p) = (heard.clone(), prefix.clone());
+        let sub = self
+            .session
+            .declare_subscriber(format!("{prefix}**"))
+            .callback(move |sample| {
+                let Some(topic) = sample.key_expr().as_str().strip_prefix(&p) else { return };
+                let ty = messages::codec::type_name_of(&sample.payload().to_bytes());
+                let mut h = h.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                let e = h.entry(topic.to_string()).or_insert((ty, 0));
+                e.0 = e.0.or(ty);
+                e.1 += 1;
+            })
+            .wait()
+            .map_err(|e| TransportError::Zenoh { what: "subscriber", msg: e.to_string() })?;
+        self.sleep(window)?;
+        drop(sub);
+        let heard = heard.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        Ok(heard
+            .iter()
+            .map(|(name, (ty, n))| crate::TopicInfo {
+                name: name.clone(),
+                type_name: *ty,
+                qos: messages::topics::ALL.iter().find(|t| t.0 == name).map(|t| t.2),
+                nodes: 0,
+                heard: Some(*n),
+            })
+            .collect())
+    }
+
     /// The liveliness tokens matching `selector`, each named by `name` from its key, sorted
     /// and without repeats.
     fn live_tokens(&self, selector: &str, timeout: Duration, name: impl Fn(&str) -> Option<String>) -> Result<Vec<String>> {

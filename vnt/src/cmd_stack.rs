@@ -109,26 +109,43 @@ pub fn log(c: LogCmd) -> anyhow::Result<()> {
 
 #[derive(clap::Args)]
 pub struct MonitorArgs {
-    /// The robot's bridge, e.g. tcp/192.168.1.20:7447.
-    #[arg(long)]
-    pub connect: String,
-    #[arg(long, default_value = "vnt")]
-    pub stack: String,
+    /// The stack: on this host by default, or through the robot's bridge with
+    /// `--connect tcp/192.168.1.20:7447`.
+    #[command(flatten)]
+    pub at: crate::cmd_topic::StackArgs,
     /// Stop after this many seconds (default: until Ctrl-C).
     #[arg(long)]
     pub seconds: Option<f64>,
-    /// For a `tls/...` bridge: --tls-ca, and with mutual TLS --tls-cert/--tls-key.
-    #[command(flatten)]
-    pub tls: nodes::TlsArgs,
+    /// Also show the rate of these topics (NAME or NAME:TYPE, repeatable).
+    #[arg(long)]
+    pub topic: Vec<String>,
 }
 
-/// Watches a stack from another machine through its bridge (read-only: it only subscribes).
+/// Counts the messages of one topic that arrived since the last call.
+type Counter = Box<dyn FnMut() -> anyhow::Result<u64>>;
+
+fn counter<T: transport::Message>(ctx: &transport::Context, name: &'static str, ty: &str) -> anyhow::Result<Counter> {
+    let sub = ctx.subscriber::<T>(nodes::topic_of(name, ty))?;
+    Ok(Box::new(move || {
+        let mut n = 0;
+        while sub.try_recv()?.is_some() {
+            n += 1;
+        }
+        Ok(n)
+    }))
+}
+
+/// Watches a stack (read-only: it only subscribes), on this host or from another machine
+/// through the stack's bridge.
 pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
     use messages::topics;
-    // zenoh's client keeps retrying an endpoint that does not answer, silently: find out first.
-    probe_endpoint(&a.connect, Duration::from_secs(5))?;
-    let cfg = transport::ZenohConfig { tls: a.tls.config(), ..transport::ZenohConfig::client(&[&a.connect]) };
-    let ctx = transport::Context::new(&transport::Backend::Zenoh(cfg), &a.stack, "monitor")?;
+    let (ctx, stack) = a.at.join("monitor")?;
+    let endpoint = a.at.connect.clone().unwrap_or_else(|| "this host".into());
+    let mut extra = vec![];
+    for spec in &a.topic {
+        let (name, ty) = nodes::parse_topic(spec)?;
+        extra.push((name, nodes::dispatch!(ty, counter(&ctx, name, ty))?, 0u64));
+    }
     let pose = ctx.subscriber(topics::ROBOT_POSE)?;
     let events = ctx.subscriber(topics::EPISODE_EVENTS)?;
     let chunks = ctx.subscriber(topics::ACTIONS)?;
@@ -208,14 +225,23 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
             let mean = m.payload().iter().filter(|d| **d > 0.0).sum::<f32>() / valid.max(1) as f32;
             last_preview = Some((m.header().intrinsics.width, m.header().intrinsics.height, mean));
         }
-        heard_anything |= counts.iter().any(|&c| c > 0);
+        for (_, count, n) in extra.iter_mut() {
+            *n += count()?;
+        }
+        heard_anything |= counts.iter().any(|&c| c > 0) || extra.iter().any(|e| e.2 > 0);
         if !heard_anything && !hinted && t0.elapsed() >= Duration::from_secs(3) {
             hinted = true;
-            // This monitor is itself a live node of `a.stack`: count that stack only if some
+            // This monitor is itself a live node of the stack: count that stack only if some
             // other node of it is alive.
-            let others = ctx.live_nodes(Duration::from_millis(500)).unwrap_or_default().iter().any(|n| n != "monitor");
-            let stacks: Vec<String> = ctx.live_stacks(Duration::from_millis(500)).unwrap_or_default().into_iter().filter(|s| *s != a.stack || others).collect();
-            eprintln!("{}", silent_stack_hint(&a.stack, &a.connect, &stacks));
+            let others = ctx.live_nodes(Duration::from_millis(500)).unwrap_or_default().iter().any(|n| n != ctx.node());
+            let stacks: Vec<String> = ctx.live_stacks(Duration::from_millis(500)).unwrap_or_default().into_iter().filter(|s| *s != stack || others).collect();
+            if a.at.connect.is_some() {
+                eprintln!("{}", silent_stack_hint(&stack, &endpoint, &stacks));
+            } else if others {
+                eprintln!("monitor: stack `{stack}` is up on this host but has published nothing monitored in 3 s");
+            } else {
+                eprintln!("monitor: no live node of stack `{stack}` on this host (pass --stack NAME, or --connect a robot's bridge)");
+            }
         }
         if last_tick.elapsed() >= Duration::from_secs(1) {
             let dt = last_tick.elapsed().as_secs_f64();
@@ -223,7 +249,10 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
                 .map(|p| format!("x={:.2} y={:.2} yaw={:.2}", p.world_from_base.position_m[0], p.world_from_base.position_m[1], p.world_from_base.yaw()))
                 .unwrap_or_else(|| "-".into());
             let pv = last_preview.map(|(w, h, m)| format!("{w}x{h} mean {m:.2} m")).unwrap_or_else(|| "-".into());
-            let live = ctx.live_nodes(Duration::from_millis(300)).map(|v| v.join(",")).unwrap_or_else(|e| format!("? ({e})"));
+            let live = ctx
+                .live_nodes(Duration::from_millis(300))
+                .map(|v| v.into_iter().filter(|n| n != ctx.node()).collect::<Vec<_>>().join(","))
+                .unwrap_or_else(|e| format!("? ({e})"));
             println!("[{:6.1}s] nodes: {live}", t0.elapsed().as_secs_f64());
             println!(
                 "[{:6.1}s] pose {:5.1} Hz ({p}, path {path_m:.1} m) | plans {:4.1} Hz, latency {} | preview {:4.1} Hz ({pv}) | last episode {}",
@@ -238,6 +267,11 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
                 counts[3] as f64 / dt,
                 last_event.map(|e| format!("{} {:?}", e.goal_id, e.kind)).unwrap_or_else(|| "-".into())
             );
+            if !extra.is_empty() {
+                let rates: Vec<String> = extra.iter().map(|(name, _, n)| format!("{name} {:.1} Hz", *n as f64 / dt)).collect();
+                println!("[{:6.1}s] {}", t0.elapsed().as_secs_f64(), rates.join(" | "));
+            }
+            extra.iter_mut().for_each(|e| e.2 = 0);
             counts = [0; 4];
             latencies_ms.clear();
             last_tick = Instant::now();
@@ -248,7 +282,7 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
 
 /// Checks that a `tcp/` or `tls/` endpoint accepts connections within `timeout`; other
 /// protocols are left to zenoh.
-fn probe_endpoint(endpoint: &str, timeout: Duration) -> anyhow::Result<()> {
+pub(crate) fn probe_endpoint(endpoint: &str, timeout: Duration) -> anyhow::Result<()> {
     use std::net::ToSocketAddrs;
     let Some(addr) = endpoint.strip_prefix("tcp/").or_else(|| endpoint.strip_prefix("tls/")) else { return Ok(()) };
     // zenoh endpoints may carry `#`-options after the address.

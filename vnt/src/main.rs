@@ -7,6 +7,7 @@ mod bench_matmul;
 mod cmd_data;
 mod cmd_sim;
 mod cmd_stack;
+mod cmd_topic;
 mod cmd_train;
 mod compare;
 mod report;
@@ -38,10 +39,27 @@ enum Cmd {
     Demo(cmd_train::DemoArgs),
     /// Starts a stack from a manifest and supervises it.
     Launch(cmd_stack::LaunchArgs),
-    /// Runs one node of the stack (what manifests start).
+    /// Runs one node of the stack (what manifests start); `vnt node list` lists the live ones.
     Node {
-        /// sim_camera, keyframe_filter, encoder, planner, controller, logger or bridge.
+        /// sim_camera, keyframe_filter, encoder, planner, controller, logger, bridge,
+        /// depth_replay; or `list`.
         name: String,
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
+    /// A running stack's topics: list, echo, hz.
+    Topic {
+        #[command(subcommand)]
+        cmd: cmd_topic::TopicCmd,
+    },
+    /// Records a stack's topics into MCAP (the logger node: `vnt record --out F.mcap`).
+    Record {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
+    /// Publishes a recorded MCAP log back onto a stack's topics (`vnt play LOG.mcap
+    /// --stack NAME [--topic T] [--rate R]`).
+    Play {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<std::ffi::OsString>,
     },
@@ -120,6 +138,22 @@ fn main() -> anyhow::Result<()> {
         Cmd::Demo(a) if a.in_process => cmd_train::demo(a),
         Cmd::Demo(a) => cmd_stack::demo_stack(a),
         Cmd::Launch(a) => cmd_stack::launch(a),
+        Cmd::Node { name, args } if name == "list" => {
+            let mut argv = vec![std::ffi::OsString::from("vnt node list")];
+            argv.extend(args);
+            cmd_topic::node_list(argv)
+        }
+        Cmd::Topic { cmd } => cmd_topic::topic(cmd),
+        Cmd::Play { args } => {
+            let mut argv = vec![std::ffi::OsString::from("vnt play")];
+            argv.extend(args);
+            nodes::cli::run("play", argv)
+        }
+        Cmd::Record { args } => {
+            let mut argv = vec![std::ffi::OsString::from("vnt record")];
+            argv.extend(args);
+            nodes::cli::run("logger", argv)
+        }
         Cmd::Node { name, args } => {
             let mut argv = vec![std::ffi::OsString::from(format!("vnt node {name}"))];
             argv.extend(args);

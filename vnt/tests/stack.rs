@@ -183,6 +183,29 @@ subscribes = ["camera/depth", "robot/pose"]
     let pid = l.pid_of("started", "cam");
     let before = receive_frames(&sub, 5, Duration::from_secs(30));
     assert!(before.windows(2).all(|w| w[1] > w[0]), "sequence numbers increase: {before:?}");
+    // The terminal tools see the same stack from other processes.
+    let tool = |args: &[&str]| {
+        let out = Command::new(VNT).args(args).args(["--stack", &stack]).output().expect("vnt tool");
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        assert!(out.status.success(), "vnt {args:?}: {text}\n{}", String::from_utf8_lossy(&out.stderr));
+        text
+    };
+    let list = tool(&["topic", "list"]);
+    assert!(list.lines().any(|l| l.starts_with("camera/depth ") && l.contains("DepthFrame") && l.contains("Stream")), "{list}");
+    assert!(list.lines().any(|l| l.starts_with("robot/reset ") && l.contains("RobotPose") && l.contains("Command")), "{list}");
+    let echo = tool(&["topic", "echo", "camera/depth", "--count", "1"]);
+    let frame: serde_json::Value = serde_json::from_str(echo.trim()).expect("one JSON frame");
+    assert_eq!(frame["intrinsics"]["width"], 272, "{frame}");
+    assert_eq!(frame["header"]["frame_id"], "camera_optical", "{frame}");
+    assert_eq!(frame["payload"]["len"], 272 * 160, "{frame}");
+    assert!(frame["world_from_camera"]["position_m"][2].as_f64().is_some_and(|z| z > 0.0), "{frame}");
+    let hz = tool(&["topic", "hz", "robot/pose", "--seconds", "2.5"]);
+    let rate: f64 = hz.lines().filter_map(|l| l.split("average rate ").nth(1)?.split(' ').next()?.parse().ok()).last().expect(&hz);
+    // The camera idles at 20 Hz.
+    assert!((10.0..40.0).contains(&rate), "{hz}");
+    let nodes = tool(&["node", "list"]);
+    assert!(nodes.lines().any(|l| l == "cam") && nodes.lines().any(|l| l == "log") && nodes.lines().any(|l| l == "test_subscriber"), "{nodes}");
+    assert!(!nodes.contains("node_list"), "the tool does not list itself: {nodes}");
     // Kill the camera: the supervisor restarts it and the same subscriber hears it again.
     unsafe {
         libc::kill(pid, libc::SIGKILL);
@@ -241,6 +264,20 @@ subscribes = ["robot/pose", "camera/depth", "controller/episodes"]
     assert!(!live.is_empty(), "the monitor saw no pose:\n{text}");
     assert!(text.contains("x="), "{text}");
     assert!(text.lines().any(|l| l.contains("preview") && l.contains("68x40")), "no 68x40 depth preview:\n{text}");
+    // The terminal tools reach the robot through the same bridge, and find its stack alone.
+    let remote = |args: &[&str]| {
+        let out = Command::new(VNT).args(args).args(["--connect", &format!("tcp/127.0.0.1:{port}")]).output().expect("vnt tool");
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        assert!(out.status.success(), "vnt {args:?}: {text}\n{}", String::from_utf8_lossy(&out.stderr));
+        text
+    };
+    let pose: serde_json::Value = serde_json::from_str(remote(&["topic", "echo", "robot/pose", "--count", "1"]).trim()).expect("one JSON pose");
+    assert_eq!(pose["header"]["frame_id"], "base_link", "{pose}");
+    let list = remote(&["topic", "list", "--seconds", "1.5"]);
+    assert!(list.lines().any(|l| l.starts_with("robot/pose ") && l.contains("RobotPose")), "{list}");
+    assert!(list.lines().any(|l| l.starts_with("camera/depth/preview ") && l.contains("DepthFrame")), "{list}");
+    let nodes = remote(&["node", "list"]);
+    assert!(nodes.lines().any(|l| l == "cam") && nodes.lines().any(|l| l == "bridge"), "{nodes}");
     // The camera (an iceoryx2 node) is visible remotely through the bridge's liveliness tokens.
     assert!(text.lines().any(|l| l.contains("nodes:") && l.contains("cam") && l.contains("bridge")), "nodes not listed:\n{text}");
     // Watching a stack name that is not there says so, and names the one that is.
@@ -321,6 +358,68 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
         let d = s["final_geodesic_m"].as_f64().expect("final distance");
         assert!((d - r.final_geodesic_m).abs() < 1e-3, "{s} vs {r:?}");
     }
+
+    // The demo's log, played back into a planner alone (its inputs: keyframe embeddings,
+    // poses, goal requests, episode events), gives every chunk the live planner sent.
+    let log = dir.join("demo.mcap");
+    let mut logged = std::collections::BTreeMap::new();
+    nodes::logger::for_each_recorded(&log, |r| {
+        if r.topic == topics::ACTIONS.name {
+            let (c, _) = messages::decode::<messages::ActionChunk>(&r.wire).expect("a recorded chunk decodes");
+            logged.entry(c.header.seq).or_insert((c.goal_id, c.actions().to_vec(), c.world_from_base));
+        }
+        Ok(true)
+    })
+    .expect("the demo log reads");
+    assert!(logged.len() >= 20, "{} chunks logged", logged.len());
+    let replay = format!("{stack}p");
+    let planner_log = std::fs::File::create(dir.join("replay-planner.log")).expect("log file");
+    let mut planner = Command::new(VNT)
+        .args(["node", "planner", "--stack", &replay, "--weights", "models/weights/vnt-pa-cpu.bpk"])
+        .current_dir(repo())
+        .stderr(planner_log)
+        .spawn()
+        .expect("planner");
+    let ctx = transport::Context::new(&transport::Backend::Iceoryx2, &replay, "test_answers").expect("ctx");
+    let answers = ctx.subscriber(topics::ACTIONS).expect("sub");
+    let mut play = Command::new(VNT)
+        .arg("play")
+        .arg(&log)
+        .args(["--stack", &replay, "--lockstep", "--wait-s", "3"])
+        .args(["--topic", "perception/embeddings", "--topic", "robot/pose", "--topic", "planner/goal", "--topic", "controller/episodes"])
+        .current_dir(repo())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("vnt play");
+    let mut replayed = std::collections::BTreeMap::new();
+    let t0 = Instant::now();
+    let status = loop {
+        while let Some(m) = answers.try_recv().expect("recv") {
+            let c = *m.header();
+            replayed.entry(c.header.seq).or_insert((c.goal_id, c.actions().to_vec(), c.world_from_base));
+        }
+        if let Some(s) = play.try_wait().expect("wait") {
+            break s;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(180), "vnt play still running after 180 s");
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    while let Some(m) = answers.try_recv().expect("recv") {
+        let c = *m.header();
+        replayed.entry(c.header.seq).or_insert((c.goal_id, c.actions().to_vec(), c.world_from_base));
+    }
+    let _ = planner.kill();
+    let _ = planner.wait();
+    let mut err = String::new();
+    if let Some(mut e) = play.stderr.take() {
+        let _ = std::io::Read::read_to_string(&mut e, &mut err);
+    }
+    assert!(status.success(), "vnt play failed:\n{err}");
+    assert!(!err.contains("unanswered"), "{err}");
+    let differ: Vec<_> = logged.iter().filter(|(seq, c)| replayed.get(*seq) != Some(*c)).map(|(seq, _)| *seq).collect();
+    assert!(differ.is_empty(), "{} of {} chunks differ from the live run's (requests {differ:?})", differ.len(), logged.len());
+    assert_eq!(replayed.len(), logged.len());
 }
 
 /// A TUM-layout recording of a validation bag, replayed by `depth_replay` in place of the

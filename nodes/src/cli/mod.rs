@@ -7,6 +7,7 @@ pub mod encoder;
 pub mod keyframe_filter;
 pub mod logger;
 pub mod planner;
+pub mod play;
 pub mod sim_camera;
 
 /// Runs node `name` with `args` (the first is the program name).
@@ -19,9 +20,10 @@ pub fn run(name: &str, args: Vec<std::ffi::OsString>) -> anyhow::Result<()> {
         "keyframe_filter" => keyframe_filter::main_from(args),
         "logger" => logger::main_from(args),
         "planner" => planner::main_from(args),
+        "play" => play::main_from(args),
         "sim_camera" => sim_camera::main_from(args),
         other => anyhow::bail!("no node {other:?} (nodes: {})", NAMES.join(", ")),
     }
 }
 
-pub const NAMES: &[&str] = &["bridge", "controller", "depth_replay", "encoder", "keyframe_filter", "logger", "planner", "sim_camera"];
+pub const NAMES: &[&str] = &["bridge", "controller", "depth_replay", "encoder", "keyframe_filter", "logger", "planner", "play", "sim_camera"];

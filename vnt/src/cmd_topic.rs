@@ -1,0 +1,230 @@
+//! `vnt topic list|echo|hz` and `vnt node list`: a running stack seen from a terminal, on
+//! this host over iceoryx2 or from another machine through the stack's zenoh bridge.
+
+use anyhow::Context as _;
+use nodes::introspect::{message_json, RateMeter};
+use std::time::{Duration, Instant};
+use transport::{Context, Message};
+
+/// Which stack, and how to reach it.
+#[derive(clap::Args, Clone)]
+pub struct StackArgs {
+    /// Stack name (the manifest's `[stack] name`; the demo's is `demo`). Through a bridge
+    /// with one stack alive, that one.
+    #[arg(long, env = "VNT_STACK")]
+    pub stack: Option<String>,
+    /// Reach the stack through its zenoh bridge (e.g. tcp/192.168.1.20:7447) instead of
+    /// shared memory on this host.
+    #[arg(long)]
+    pub connect: Option<String>,
+    #[command(flatten)]
+    pub tls: nodes::TlsArgs,
+}
+
+const DEFAULT_STACK: &str = "demo";
+
+impl StackArgs {
+    /// Joins the stack as node `role` (suffixed with this process id, so two tools never
+    /// collide); returns the context and the stack name.
+    pub fn join(&self, role: &str) -> anyhow::Result<(Context, String)> {
+        let node = format!("{role}_{}", std::process::id());
+        match &self.connect {
+            None => {
+                let stack = self.stack.clone().unwrap_or_else(|| DEFAULT_STACK.to_string());
+                let ctx = Context::new(&transport::Backend::Iceoryx2, &stack, &node).with_context(|| format!("joining stack {stack} over iceoryx2"))?;
+                Ok((ctx, stack))
+            }
+            Some(endpoint) => {
+                crate::cmd_stack::probe_endpoint(endpoint, Duration::from_secs(5))?;
+                let cfg = transport::ZenohConfig { tls: self.tls.config(), ..transport::ZenohConfig::client(&[endpoint]) };
+                let backend = transport::Backend::Zenoh(cfg);
+                let stack = match &self.stack {
+                    Some(s) => s.clone(),
+                    None => {
+                        // The probe's own liveliness token names its stack: one no stack uses.
+                        let own = format!("probe-{}", std::process::id());
+                        let probe = Context::new(&backend, &own, &node)?;
+                        let live: Vec<String> = probe.live_stacks(Duration::from_millis(800))?.into_iter().filter(|s| *s != own).collect();
+                        match live.as_slice() {
+                            [one] => one.clone(),
+                            [] => DEFAULT_STACK.to_string(),
+                            many => anyhow::bail!("--connect {endpoint}: stacks alive there: {}; pass --stack NAME", many.join(", ")),
+                        }
+                    }
+                };
+                let ctx = Context::new(&backend, &stack, &node).with_context(|| format!("joining stack {stack} at {endpoint}"))?;
+                Ok((ctx, stack))
+            }
+        }
+    }
+}
+
+#[derive(clap::Subcommand)]
+pub enum TopicCmd {
+    /// The stack's topics with their types (over zenoh: those heard within --seconds).
+    List {
+        #[command(flatten)]
+        at: StackArgs,
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+    },
+    /// Prints messages of TOPIC as JSON, one per line.
+    Echo {
+        /// A topic name, or NAME:TYPE for a topic of no standard type.
+        topic: String,
+        #[command(flatten)]
+        at: StackArgs,
+        /// Stop after this many messages.
+        #[arg(long)]
+        count: Option<u64>,
+        /// Give up after this many seconds without the --count messages (an error).
+        #[arg(long, default_value_t = 30.0)]
+        timeout: f64,
+        /// Every payload value instead of its length and range.
+        #[arg(long)]
+        full: bool,
+    },
+    /// Prints the arrival rate of TOPIC once a second.
+    Hz {
+        topic: String,
+        #[command(flatten)]
+        at: StackArgs,
+        /// Messages the rate is averaged over.
+        #[arg(long, default_value_t = 100)]
+        window: usize,
+        /// Stop after this many seconds (default: until Ctrl-C).
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
+}
+
+/// `vnt node list`: the stack's live nodes (iceoryx2's registry, or zenoh liveliness
+/// tokens through a bridge).
+#[derive(clap::Parser)]
+#[command(name = "vnt node list")]
+pub struct NodeListArgs {
+    #[command(flatten)]
+    at: StackArgs,
+}
+
+pub fn topic(c: TopicCmd) -> anyhow::Result<()> {
+    match c {
+        TopicCmd::List { at, seconds } => {
+            let (ctx, stack) = at.join("topic_list")?;
+            let topics = ctx.topics(Duration::from_secs_f64(seconds.max(0.0)))?;
+            if topics.is_empty() {
+                eprintln!("topic list: stack `{stack}` has no topics{}", if at.connect.is_some() { " heard through the bridge" } else { " on this host" });
+            }
+            for t in topics {
+                let qos = t.qos.map(|q| format!("{q:?}")).unwrap_or_else(|| "-".into());
+                let extra = match t.heard {
+                    Some(n) => format!("{n} heard"),
+                    None => format!("{} nodes", t.nodes),
+                };
+                println!("{:32} {:18} {:8} {extra}", t.name, t.type_name.unwrap_or("?"), qos);
+            }
+            Ok(())
+        }
+        TopicCmd::Echo { topic, at, count, timeout, full } => {
+            let (ctx, stack) = at.join("topic_echo")?;
+            let (name, ty) = resolve(&ctx, &stack, &topic)?;
+            nodes::dispatch!(ty, echo(&ctx, name, ty, count, Duration::from_secs_f64(timeout.max(0.0)), full))
+        }
+        TopicCmd::Hz { topic, at, window, seconds } => {
+            let (ctx, stack) = at.join("topic_hz")?;
+            let (name, ty) = resolve(&ctx, &stack, &topic)?;
+            nodes::dispatch!(ty, hz(&ctx, name, ty, window, seconds))
+        }
+    }
+}
+
+pub fn node_list(args: Vec<std::ffi::OsString>) -> anyhow::Result<()> {
+    let at = <NodeListArgs as clap::Parser>::parse_from(args).at;
+    let (ctx, stack) = at.join("node_list")?;
+    let me = ctx.node().to_string();
+    let nodes: Vec<String> = ctx.live_nodes(Duration::from_millis(800))?.into_iter().filter(|n| *n != me).collect();
+    if nodes.is_empty() {
+        eprintln!("node list: no live node in stack `{stack}`");
+    }
+    for n in nodes {
+        println!("{n}");
+    }
+    Ok(())
+}
+
+/// A topic's name and type: a standard topic's, `NAME:TYPE` as given, or the type the
+/// stack's own listing reports.
+fn resolve(ctx: &Context, stack: &str, spec: &str) -> anyhow::Result<(&'static str, &'static str)> {
+    if let Ok(t) = nodes::parse_topic(spec) {
+        return Ok(t);
+    }
+    let listed = ctx.topics(Duration::from_secs(1))?;
+    match listed.iter().find(|t| t.name == spec) {
+        Some(t) => {
+            let ty = t.type_name.with_context(|| format!("topic {spec} in stack {stack} carries a type this build does not know"))?;
+            Ok((Box::leak(spec.to_string().into_boxed_str()), ty))
+        }
+        None => {
+            let names: Vec<&str> = listed.iter().map(|t| t.name.as_str()).collect();
+            let names = if names.is_empty() { "none".to_string() } else { names.join(", ") };
+            anyhow::bail!("topic {spec}: not a standard topic and not found in stack `{stack}` (its topics: {names}); or name its type as {spec}:TYPE")
+        }
+    }
+}
+
+fn echo<T: Message + serde::Serialize>(ctx: &Context, name: &'static str, ty: &str, count: Option<u64>, timeout: Duration, full: bool) -> anyhow::Result<()> {
+    let sub = ctx.subscriber::<T>(nodes::topic_of(name, ty))?;
+    let mut seen = 0u64;
+    let mut last = Instant::now();
+    while count.is_none_or(|c| seen < c) {
+        match ctx.wait(Duration::from_millis(200)) {
+            Err(transport::TransportError::Terminated) => return Ok(()),
+            r => {
+                r?;
+            }
+        }
+        while let Some(m) = sub.try_recv()? {
+            println!("{}", message_json(m.header(), m.payload(), full));
+            seen += 1;
+            last = Instant::now();
+            if count.is_some_and(|c| seen >= c) {
+                return Ok(());
+            }
+        }
+        if count.is_some() && last.elapsed() >= timeout {
+            anyhow::bail!("topic {name}: {seen} of {} messages within {:.0} s", count.unwrap_or(0), timeout.as_secs_f64());
+        }
+    }
+    Ok(())
+}
+
+fn hz<T: Message>(ctx: &Context, name: &'static str, ty: &str, window: usize, seconds: Option<f64>) -> anyhow::Result<()> {
+    let sub = ctx.subscriber::<T>(nodes::topic_of(name, ty))?;
+    let mut meter = RateMeter::new(window);
+    let t0 = Instant::now();
+    let mut tick = Instant::now();
+    loop {
+        if seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s) {
+            return Ok(());
+        }
+        match ctx.wait(Duration::from_millis(100)) {
+            Err(transport::TransportError::Terminated) => return Ok(()),
+            r => {
+                r?;
+            }
+        }
+        while sub.try_recv()?.is_some() {
+            meter.see(t0.elapsed().as_secs_f64());
+        }
+        if tick.elapsed() >= Duration::from_secs(1) {
+            tick = Instant::now();
+            match meter.rate() {
+                Some(r) => println!(
+                    "{name}: average rate {:.3} Hz, min {:.4} s max {:.4} s std dev {:.5} s, window {} ({} messages)",
+                    r.hz, r.min_period_s, r.max_period_s, r.std_period_s, r.periods, meter.count
+                ),
+                None => println!("{name}: {} messages so far, no rate yet", meter.count),
+            }
+        }
+    }
+}
