@@ -129,6 +129,12 @@ pub struct Derived {
 /// left, z up), as a quaternion (x, y, z, w).
 const BODY_FROM_OPTICAL: [f64; 4] = [-0.5, 0.5, -0.5, 0.5];
 
+/// The orientation of a camera's optical frame in the world, from the camera's pose
+/// (`world_from_camera`, x forward): what Foxglove needs to place its depth.
+pub fn world_from_optical(world_from_camera: &messages::Pose3) -> [f64; 4] {
+    quat_mul(world_from_camera.orientation_xyzw, BODY_FROM_OPTICAL)
+}
+
 /// Hamilton product `a * b` of (x, y, z, w) quaternions.
 fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
     let [ax, ay, az, aw] = a;
@@ -234,7 +240,7 @@ impl Loggable for DepthFrameHeader {
         let calibration = json!({"timestamp": time(stamp), "frame_id": frame, "width": k.width, "height": k.height, "distortion_model": "plumb_bob",
             "D": [0.0, 0.0, 0.0, 0.0, 0.0], "K": [k.fx, 0.0, cx, 0.0, k.fy, cy, 0.0, 0.0, 1.0], "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
             "P": [k.fx, 0.0, cx, 0.0, 0.0, k.fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]});
-        let q = quat_mul(self.world_from_camera.orientation_xyzw, BODY_FROM_OPTICAL);
+        let q = world_from_optical(&self.world_from_camera);
         let tf = json!({"transforms": [transform_json(stamp, "map", frame, self.world_from_camera.position_m, q)]});
         vec![
             Derived { topic: format!("{topic}/calibration"), schema_name: "foxglove.CameraCalibration", schema: camera_calibration_schema, body: calibration },

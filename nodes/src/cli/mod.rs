@@ -4,6 +4,7 @@ pub mod bridge;
 pub mod controller;
 pub mod depth_replay;
 pub mod encoder;
+pub mod foxglove;
 pub mod keyframe_filter;
 pub mod logger;
 pub mod planner;
@@ -17,6 +18,7 @@ pub fn run(name: &str, args: Vec<std::ffi::OsString>) -> anyhow::Result<()> {
         "controller" => controller::main_from(args),
         "depth_replay" => depth_replay::main_from(args),
         "encoder" => encoder::main_from(args),
+        "foxglove" => foxglove::main_from(args),
         "keyframe_filter" => keyframe_filter::main_from(args),
         "logger" => logger::main_from(args),
         "planner" => planner::main_from(args),
@@ -26,4 +28,4 @@ pub fn run(name: &str, args: Vec<std::ffi::OsString>) -> anyhow::Result<()> {
     }
 }
 
-pub const NAMES: &[&str] = &["bridge", "controller", "depth_replay", "encoder", "keyframe_filter", "logger", "planner", "play", "sim_camera"];
+pub const NAMES: &[&str] = &["bridge", "controller", "depth_replay", "encoder", "foxglove", "keyframe_filter", "logger", "planner", "play", "sim_camera"];
