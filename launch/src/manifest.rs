@@ -310,8 +310,12 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
             )
         })?;
         let transport = n.transport.as_ref().unwrap_or(&m.stack.transport).get_ref().clone();
-        let mut env: Vec<(String, String)> =
-            vec![("VNT_STACK".into(), stack.clone()), ("VNT_NODE".into(), n.name.get_ref().clone()), ("VNT_TRANSPORT".into(), transport)];
+        let mut env: Vec<(String, String)> = vec![
+            ("VNT_STACK".into(), stack.clone()),
+            ("VNT_NODE".into(), n.name.get_ref().clone()),
+            ("VNT_TRANSPORT".into(), transport),
+            ("VNT_MANIFEST".into(), text.to_string()),
+        ];
         if !n.remap.is_empty() {
             env.push(("VNT_REMAP".into(), n.remap.iter().map(|(a, b)| format!("{a}={b}")).collect::<Vec<_>>().join(",")));
         }

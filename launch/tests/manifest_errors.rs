@@ -36,6 +36,8 @@ fn the_good_manifest_plans_in_dependency_order_with_the_stack_environment() {
     let env = &plan.nodes[1].env;
     assert!(env.contains(&("VNT_STACK".into(), "demo".into())));
     assert!(env.contains(&("VNT_NODE".into(), "ctl".into())));
+    // A logger records the manifest its stack was started from.
+    assert!(env.contains(&("VNT_MANIFEST".into(), GOOD.into())));
     assert_eq!(plan.nodes[1].on_exit, launch::OnExit::Shutdown);
     assert_eq!(plan.nodes[0].restart, launch::Restart::OnFailure);
 }

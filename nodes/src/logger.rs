@@ -110,6 +110,10 @@ pub trait Loggable {
     fn derived(&self, _topic: &str) -> Vec<Derived> {
         vec![]
     }
+    /// The pose this message adds to its topic's path (`TOPIC/path`), for robot poses.
+    fn path_pose(&self) -> Option<messages::Pose3> {
+        None
+    }
     /// Which numbering `seq` belongs to, where several publishers share one topic and number
     /// their messages independently: gaps are counted within a stream, never across.
     fn seq_stream(&self) -> u8 {
@@ -158,6 +162,14 @@ fn camera_calibration_schema() -> Value {
     let nums = json!({"type": "array", "items": {"type": "number"}});
     json!({"title": "foxglove.CameraCalibration", "type": "object", "properties": {"timestamp": time_schema(), "frame_id": {"type": "string"},
         "width": {"type": "integer"}, "height": {"type": "integer"}, "distortion_model": {"type": "string"}, "D": nums, "K": nums, "R": nums, "P": nums}})
+}
+
+fn grid_schema() -> Value {
+    let field = json!({"type": "object", "properties": {"name": {"type": "string"}, "offset": {"type": "integer"}, "type": {"type": "integer"}}});
+    json!({"title": "foxglove.Grid", "type": "object", "properties": {"timestamp": time_schema(), "frame_id": {"type": "string"}, "pose": pose_schema(),
+        "column_count": {"type": "integer"}, "cell_size": {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}}},
+        "row_stride": {"type": "integer"}, "cell_stride": {"type": "integer"}, "fields": {"type": "array", "items": field},
+        "data": {"type": "string", "contentEncoding": "base64"}}})
 }
 
 /// The transforms topic (`/tf` in ROS).
@@ -249,16 +261,48 @@ impl Loggable for DepthFrameHeader {
     }
 }
 
+fn pose_in_frame_schema() -> Value {
+    json!({"title": "foxglove.PoseInFrame", "type": "object", "properties": {"timestamp": time_schema(), "frame_id": {"type": "string"}, "pose": pose_schema()}})
+}
+
+fn poses_in_frame_schema() -> Value {
+    json!({"title": "foxglove.PosesInFrame", "type": "object", "properties": {"timestamp": time_schema(), "frame_id": {"type": "string"}, "poses": {"type": "array", "items": pose_schema()}}})
+}
+
+/// The poses a chunk of discrete actions visits from `start`, without collisions: the plan
+/// as the planner meant it.
+pub fn dead_reckon(start: &messages::Pose3, actions: &[u8]) -> Vec<messages::Pose3> {
+    let [mut x, mut y, z] = start.position_m;
+    let mut yaw = start.yaw();
+    let mut poses = vec![*start];
+    for &a in actions {
+        match a {
+            messages::ACTION_FORWARD => {
+                x += sim::robot::FORWARD_STEP_M * yaw.cos();
+                y += sim::robot::FORWARD_STEP_M * yaw.sin();
+            }
+            messages::ACTION_TURN_LEFT => yaw += sim::robot::TURN_ANGLE_RAD,
+            messages::ACTION_TURN_RIGHT => yaw -= sim::robot::TURN_ANGLE_RAD,
+            _ => break,
+        }
+        poses.push(messages::Pose3::planar(x, y, z, yaw));
+    }
+    poses
+}
+
 impl Loggable for RobotPose {
     const SCHEMA: &'static str = "foxglove.PoseInFrame";
     fn schema() -> Value {
-        json!({"title": "foxglove.PoseInFrame", "type": "object", "properties": {"timestamp": time_schema(), "frame_id": {"type": "string"}, "pose": pose_schema()}})
+        pose_in_frame_schema()
     }
     fn to_json(&self, _: &[f32]) -> Value {
         json!({"timestamp": time(self.header.stamp_ns), "frame_id": "map", "pose": pose_json(&self.world_from_base)})
     }
     fn header(&self) -> &messages::Header {
         &self.header
+    }
+    fn path_pose(&self) -> Option<messages::Pose3> {
+        Some(self.world_from_base)
     }
     fn derived(&self, _topic: &str) -> Vec<Derived> {
         let child = self.header.frame_id.as_str();
@@ -279,6 +323,12 @@ impl Loggable for Goal {
     fn header(&self) -> &messages::Header {
         &self.header
     }
+    /// The goal as a pose in the map on `TOPIC/pose`, for the 3-D panel.
+    fn derived(&self, topic: &str) -> Vec<Derived> {
+        let p = messages::Pose3::planar(self.position_m[0], self.position_m[1], 0.0, 0.0);
+        let body = json!({"timestamp": time(self.header.stamp_ns), "frame_id": "map", "pose": pose_json(&p)});
+        vec![Derived { topic: format!("{topic}/pose"), schema_name: "foxglove.PoseInFrame", schema: pose_in_frame_schema, body }]
+    }
 }
 
 impl Loggable for ActionChunk {
@@ -293,6 +343,16 @@ impl Loggable for ActionChunk {
     }
     fn header(&self) -> &messages::Header {
         &self.header
+    }
+    /// The chunk as the poses it visits (dead-reckoned from the pose it was planned from) on
+    /// `TOPIC/plan`.
+    fn derived(&self, topic: &str) -> Vec<Derived> {
+        let poses: Vec<Value> = dead_reckon(&self.world_from_base, self.actions()).iter().map(pose_json).collect();
+        let body = json!({"timestamp": time(self.header.stamp_ns), "frame_id": "map", "poses": poses});
+        vec![Derived { topic: format!("{topic}/plan"), schema_name: "foxglove.PosesInFrame", schema: poses_in_frame_schema, body }]
+    }
+    fn path_pose(&self) -> Option<messages::Pose3> {
+        None
     }
 }
 
@@ -359,6 +419,8 @@ impl TopicGaps {
 pub struct McapLog<W: Write + Seek> {
     writer: mcap::Writer<'static, W>,
     channels: BTreeMap<String, u16>,
+    /// Per pose topic: the path of the current episode (a jump of over 1 m starts a new one).
+    paths: BTreeMap<String, Vec<messages::Pose3>>,
     pub messages: u64,
 }
 
@@ -372,7 +434,7 @@ impl McapLog<BufWriter<std::fs::File>> {
 impl<W: Write + Seek> McapLog<W> {
     pub fn new(w: W) -> Result<Self, LogError> {
         let writer = mcap::WriteOptions::new().profile("").compression(Some(mcap::Compression::Lz4)).chunk_size(Some(1 << 20)).create(w)?;
-        Ok(Self { writer, channels: BTreeMap::new(), messages: 0 })
+        Ok(Self { writer, channels: BTreeMap::new(), paths: BTreeMap::new(), messages: 0 })
     }
 
     /// Logs one message on `topic`, and what it derives; `log_time_ns` is when the logger
@@ -394,12 +456,58 @@ impl<W: Write + Seek> McapLog<W> {
         let header = mcap::records::MessageHeader { channel_id: id, sequence, log_time: log_time_ns, publish_time: m.stamp_ns() };
         self.writer.write_to_known_channel(&header, body.as_bytes())?;
         self.messages += 1;
-        for d in m.derived(topic) {
+        let mut derived = m.derived(topic);
+        // A path is a pose stream's (robot/pose), not a command's (robot/reset).
+        if let (Some(p), messages::Qos::Stream) = (m.path_pose(), crate::qos_of(topic, "RobotPose")) {
+            derived.extend(self.extend_path(topic, p, m.stamp_ns()));
+        }
+        for d in derived {
             let id = self.channel(&d.topic, d.schema_name, d.schema)?;
             let header = mcap::records::MessageHeader { channel_id: id, sequence, log_time: log_time_ns, publish_time: m.stamp_ns() };
             self.writer.write_to_known_channel(&header, d.body.to_string().as_bytes())?;
             self.messages += 1;
         }
+        Ok(())
+    }
+
+    /// Adds `p` to `topic`'s path; every `PATH_EVERY` poses (and at each new episode) the
+    /// path so far as a `PosesInFrame` on `TOPIC/path`.
+    fn extend_path(&mut self, topic: &str, p: messages::Pose3, stamp_ns: u64) -> Option<Derived> {
+        const PATH_EVERY: usize = 10;
+        let path = self.paths.entry(topic.to_string()).or_default();
+        let jump = path.last().is_some_and(|q| (q.position_m[0] - p.position_m[0]).hypot(q.position_m[1] - p.position_m[1]) > 1.0);
+        if jump {
+            path.clear();
+        }
+        // Standing still (a camera repeating its view) adds nothing.
+        if path.last() == Some(&p) {
+            return None;
+        }
+        path.push(p);
+        if path.len() % PATH_EVERY != 1 {
+            return None;
+        }
+        let poses: Vec<Value> = path.iter().map(pose_json).collect();
+        let body = json!({"timestamp": time(stamp_ns), "frame_id": "map", "poses": poses});
+        Some(Derived { topic: format!("{topic}/path"), schema_name: "foxglove.PosesInFrame", schema: poses_in_frame_schema, body })
+    }
+
+    /// Logs the known map as a `foxglove.Grid` on `map` (one `uint8` field `occupied`: 100
+    /// where the robot's disc cannot stand, 0 where it can), in the world frame `map`.
+    pub fn log_map(&mut self, world: &sim::World, stamp_ns: u64) -> Result<(), LogError> {
+        let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
+        let g = &nav.free;
+        let w = g.width;
+        // Row-major from cell (0, 0) at the lower-left corner, as Grid's rows run along +y.
+        let cells: Vec<u8> = g.data.iter().map(|&free| if free { 0 } else { 100 }).collect();
+        let origin = messages::Pose3::planar(g.origin_m[0], g.origin_m[1], 0.0, 0.0);
+        let body = json!({"timestamp": time(stamp_ns), "frame_id": "map", "pose": pose_json(&origin), "column_count": w,
+            "cell_size": {"x": g.resolution_m, "y": g.resolution_m}, "row_stride": w, "cell_stride": 1,
+            "fields": [{"name": "occupied", "offset": 0, "type": 1}], "data": base64(&cells)});
+        let id = self.channel("map", "foxglove.Grid", grid_schema)?;
+        let header = mcap::records::MessageHeader { channel_id: id, sequence: 0, log_time: stamp_ns, publish_time: stamp_ns };
+        self.writer.write_to_known_channel(&header, body.to_string().as_bytes())?;
+        self.messages += 1;
         Ok(())
     }
 
@@ -600,6 +708,56 @@ mod tests {
     }
 
     #[test]
+    fn plans_paths_goals_and_the_map_are_logged_for_foxglove() {
+        use messages::*;
+        let start = Pose3::planar(1.0, 2.0, 0.0, 0.0);
+        let plan = dead_reckon(&start, &[ACTION_FORWARD, ACTION_TURN_LEFT, ACTION_FORWARD, ACTION_STOP, ACTION_FORWARD]);
+        assert_eq!(plan.len(), 4, "the plan ends at STOP");
+        assert!((plan[3].position_m[0] - (1.25 + 0.25 * (std::f64::consts::PI / 6.0).cos())).abs() < 1e-12);
+        assert!((plan[3].yaw() - std::f64::consts::PI / 6.0).abs() < 1e-12);
+        let path = std::env::temp_dir().join(format!("vnt-log-fox-{}.mcap", std::process::id()));
+        let mut log = McapLog::create(&path).expect("create");
+        let world = sim::procgen::generate(sim::procgen::Split::Val, 0, &Default::default());
+        log.log_map(&world, 1).expect("map");
+        let c = ActionChunk::new(Header::default(), 1, start, &[1, 1, 2, 1]).expect("chunk");
+        log.log("planner/actions", &c, &[], 2).expect("log");
+        log.log("planner/goal", &Goal { goal_id: 1, position_m: [3.0, 4.0], ..Default::default() }, &[], 3).expect("log");
+        // 25 poses along a line, then a jump (a new episode).
+        for k in 0..25 {
+            let r = RobotPose { world_from_base: Pose3::planar(k as f64 * 0.25, 0.0, 0.0, 0.0), ..Default::default() };
+            log.log("robot/pose", &r, &[], 10 + k).expect("log");
+        }
+        let r = RobotPose { world_from_base: Pose3::planar(40.0, 0.0, 0.0, 0.0), ..Default::default() };
+        log.log("robot/pose", &r, &[], 40).expect("log");
+        log.metadata("run", [("stack".to_string(), "s".to_string())].into()).expect("metadata");
+        log.finish().expect("finish");
+        let bytes = std::fs::read(&path).expect("read");
+        let bodies = |topic: &str| -> Vec<Value> {
+            mcap::MessageStream::new(&bytes)
+                .expect("stream")
+                .filter_map(|m| m.ok())
+                .filter(|m| m.channel.topic == topic)
+                .map(|m| serde_json::from_slice(&m.data).expect("json"))
+                .collect()
+        };
+        let grid = &bodies("map")[0];
+        let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
+        let cells = base64_decode(grid["data"].as_str().expect("data")).expect("base64");
+        assert_eq!(cells.len(), nav.free.data.len());
+        assert_eq!(grid["column_count"], nav.free.width);
+        let (i, j) = (nav.free.width / 2, nav.free.height / 3);
+        assert_eq!(cells[j * nav.free.width + i] == 0, *nav.free.at(i, j));
+        assert_eq!(bodies("planner/actions/plan")[0]["poses"].as_array().expect("poses").len(), 5);
+        assert_eq!(bodies("planner/goal/pose")[0]["pose"]["position"]["y"], 4.0);
+        // Paths after poses 1, 11, 21, then the new episode's first.
+        let paths: Vec<usize> = bodies("robot/pose/path").iter().map(|b| b["poses"].as_array().expect("poses").len()).collect();
+        assert_eq!(paths, [1, 11, 21, 1]);
+        let summary = mcap::read::Summary::read(&bytes).expect("summary").expect("finished");
+        assert_eq!(summary.metadata_indexes.len(), 1);
+        let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
     fn base64_matches_rfc4648_vectors() {
         for (i, o) in [("", ""), ("f", "Zg=="), ("fo", "Zm8="), ("foo", "Zm9v"), ("foob", "Zm9vYg=="), ("fooba", "Zm9vYmE="), ("foobar", "Zm9vYmFy")] {
             assert_eq!(base64(i.as_bytes()), o);
@@ -653,7 +811,7 @@ mod tests {
             Ok(true)
         })
         .expect("read");
-        assert_eq!(derived, 3, "calibration and two transforms carry no wire frame");
+        assert_eq!(derived, 6, "calibration, two transforms, a path, a goal pose and a plan carry no wire frame");
         assert_eq!(
             back.iter().map(|r| r.type_name).collect::<Vec<_>>(),
             ["DepthFrame", "RobotPose", "Goal", "ActionChunk", "KeyframeEmbedding", "EpisodeEvent"]
@@ -670,9 +828,13 @@ mod tests {
         assert_eq!(back[4].topic, "perception/embeddings");
         // The MCAP sequence is the message's own.
         let bytes = std::fs::read(&path).expect("read");
-        let seqs: Vec<u32> =
-            mcap::MessageStream::new(&bytes).expect("stream").filter_map(|m| m.ok()).filter(|m| !m.channel.topic.contains("tf")).map(|m| m.sequence).collect();
-        assert_eq!(seqs, [3, 3, 4, 5, 6, 7, 8]);
+        let seqs: Vec<u32> = mcap::MessageStream::new(&bytes)
+            .expect("stream")
+            .filter_map(|m| m.ok())
+            .filter(|m| serde_json::from_slice::<Value>(&m.data).is_ok_and(|v| v.get("vnt_wire").is_some()))
+            .map(|m| m.sequence)
+            .collect();
+        assert_eq!(seqs, [3, 4, 5, 6, 7, 8]);
         let _ = std::fs::remove_file(&path);
     }
 
@@ -758,8 +920,10 @@ mod tests {
         log.finish().expect("finish");
         let i = info(&path).expect("info");
         assert!(i.finished);
-        // Each pose with its transform, the frame with its calibration and transform.
-        assert_eq!(i.messages, 9);
+        // Each pose with its transform (and the path, once: the robot stood still), the frame
+        // with its calibration and transform.
+        assert_eq!(i.messages, 10);
+        assert!(i.channels.contains(&("robot/pose/path".into(), "foxglove.PosesInFrame".into(), 1)));
         assert_eq!((i.start_ns, i.end_ns), (10, 20));
         assert!(i.channels.contains(&("tf".into(), "foxglove.FrameTransforms".into(), 4)));
         assert!(i.channels.contains(&("camera/depth/calibration".into(), "foxglove.CameraCalibration".into(), 1)));

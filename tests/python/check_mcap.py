@@ -10,7 +10,12 @@ import sys
 from mcap.reader import make_reader
 
 
-def main(path: str) -> None:
+# What a demo log holds for Foxglove's panels, by schema, and the run's metadata.
+DEMO_SCHEMAS = {"foxglove.RawImage", "foxglove.CameraCalibration", "foxglove.FrameTransforms", "foxglove.PoseInFrame", "foxglove.PosesInFrame", "foxglove.Grid"}
+DEMO_METADATA = {"run": {"stack", "manifest", "commit"}, "digests": {"planner", "encoder", "bags"}}
+
+
+def main(path: str, demo: bool) -> None:
     counts = {}
     depth_ok = 0
     images, calibrations, transforms = {}, {}, {}
@@ -66,8 +71,18 @@ def main(path: str) -> None:
         assert -1e-3 < wz < t["z"], f"frame at {stamp}: bottom-centre pixel projects to z = {wz} (camera at {t['z']})"
         projected += 1
     assert projected > 0, "no depth frame had a valid bottom-centre pixel"
+    if demo:
+        missing = DEMO_SCHEMAS - {s for (_, s) in counts}
+        assert not missing, f"{path}: no {sorted(missing)}"
+        with open(path, "rb") as f:
+            meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+        for name, keys in DEMO_METADATA.items():
+            assert name in meta and keys <= set(meta[name]), f"{path}: metadata {name} lacks {keys - set(meta.get(name, {}))}"
+        assert "[[node]]" in meta["run"]["manifest"], "the manifest recorded is the stack's"
+        assert all(v.startswith("sha256:") for v in meta["digests"].values()), meta["digests"]
     print(f"mcap (python): {path}: " + ", ".join(f"{t} [{s}] x{n}" for (t, s), n in sorted(counts.items())))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    args = sys.argv[1:]
+    main(args[-1], "--demo" in args)

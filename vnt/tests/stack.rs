@@ -359,6 +359,10 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
         assert!((d - r.final_geodesic_m).abs() < 1e-3, "{s} vs {r:?}");
     }
 
+    // Keep the log for the CI's check of its schemas with the official mcap reader.
+    if let Ok(keep) = std::env::var("VNT_KEEP_DEMO_MCAP") {
+        std::fs::copy(dir.join("demo.mcap"), keep).expect("copy the demo log");
+    }
     // The demo's log, played back into a planner alone (its inputs: keyframe embeddings,
     // poses, goal requests, episode events), gives every chunk the live planner sent.
     let log = dir.join("demo.mcap");

@@ -19,6 +19,17 @@ struct Args {
     /// Topics to record: NAME or NAME:TYPE (repeatable; default: every standard topic).
     #[arg(long)]
     topic: Vec<String>,
+    /// The known map (a world spec: `procgen:val:0`, `map:PATH.yaml`), logged once as a
+    /// `foxglove.Grid` on `map`.
+    #[arg(long)]
+    map: Option<String>,
+    /// `KEY=VALUE` recorded in the log's `run` metadata (repeatable).
+    #[arg(long)]
+    metadata: Vec<String>,
+    /// `NAME=PATH`: the SHA-256 of the file recorded in the log's `digests` metadata
+    /// (repeatable; weights, bag files).
+    #[arg(long)]
+    digest: Vec<String>,
     /// Megabytes of received messages that may wait for the writer thread before new ones
     /// are dropped (and counted): 64 MB holds over 10 s of the demo's depth stream.
     #[arg(long, default_value_t = 64)]
@@ -74,6 +85,43 @@ fn recorder<T: Message + Loggable>(ctx: &Context, name: &'static str, ty: &str) 
     }))
 }
 
+/// What the run was, as MCAP metadata: the stack, the manifest the launcher ran (its
+/// `VNT_MANIFEST`), the commit, `--metadata` and `--digest` entries; and the known map.
+fn record_run(log: &mut Log, a: &Args, out: &std::path::Path) -> anyhow::Result<()> {
+    use std::collections::BTreeMap;
+    let mut run = BTreeMap::new();
+    run.insert("stack".to_string(), a.common.stack.clone());
+    if let Ok(m) = std::env::var("VNT_MANIFEST") {
+        run.insert("manifest".into(), m);
+    }
+    // Best effort: a stack run outside a git checkout has no commit to record.
+    if let Ok(o) = std::process::Command::new("git").args(["rev-parse", "HEAD"]).stderr(std::process::Stdio::null()).output() {
+        if o.status.success() {
+            run.insert("commit".into(), String::from_utf8_lossy(&o.stdout).trim().to_string());
+        }
+    }
+    for kv in &a.metadata {
+        let (k, v) = kv.split_once('=').with_context(|| format!("--metadata {kv}: expected KEY=VALUE"))?;
+        run.insert(k.to_string(), v.to_string());
+    }
+    log.metadata("run", run).with_context(|| format!("writing {}", out.display()))?;
+    let mut digests = BTreeMap::new();
+    for nv in &a.digest {
+        let (name, path) = nv.split_once('=').with_context(|| format!("--digest {nv}: expected NAME=PATH"))?;
+        let bytes = std::fs::read(path).with_context(|| format!("--digest {nv}: reading {path}"))?;
+        let hex: String = <sha2::Sha256 as sha2::Digest>::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+        digests.insert(name.to_string(), format!("sha256:{hex} {path}"));
+    }
+    if !digests.is_empty() {
+        log.metadata("digests", digests).with_context(|| format!("writing {}", out.display()))?;
+    }
+    if let Some(spec) = &a.map {
+        let world = crate::load_world(spec).with_context(|| format!("--map {spec}"))?;
+        log.log_map(&world, Clock::Wall.now_ns()).with_context(|| format!("writing {}", out.display()))?;
+    }
+    Ok(())
+}
+
 /// Runs the node with command-line `args` (the first is the program name).
 pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow::Result<()> {
     let a = Args::parse_from(args);
@@ -94,7 +142,8 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
         0 => a.out.clone(),
         n => a.out.with_extension(format!("restart{n}.mcap")),
     };
-    let log = McapLog::create(&out)?;
+    let mut log = McapLog::create(&out)?;
+    record_run(&mut log, &a, &out)?;
     // Rendering (JSON, base64 depth) and compression run on their own thread, so receiving
     // keeps pace with the publishers; the bounded queue caps memory when the disk cannot
     // keep up, and what overflows is counted instead of blocking anyone.
