@@ -757,6 +757,22 @@ mod tests {
         let _ = std::fs::remove_file(&path);
     }
 
+    /// A log whose wire frames were damaged is refused with the file, topic and time named.
+    #[test]
+    fn a_damaged_wire_frame_names_the_file_topic_and_time() {
+        let path = std::env::temp_dir().join(format!("vnt-log-bad-{}.mcap", std::process::id()));
+        let mut log = McapLog::create(&path).expect("create");
+        let id = log.channel("robot/pose", "foxglove.PoseInFrame", pose_in_frame_schema).expect("channel");
+        for (t, body) in [(5u64, r#"{"vnt_wire":"Zm9v!"}"#), (6, r#"{"vnt_wire":"Zm9vYmFy"}"#)] {
+            let header = mcap::records::MessageHeader { channel_id: id, sequence: 0, log_time: t, publish_time: t };
+            log.writer.write_to_known_channel(&header, body.as_bytes()).expect("write");
+        }
+        log.finish().expect("finish");
+        let e = for_each_recorded(&path, |_| Ok(true)).expect_err("bad base64").to_string();
+        assert!(e.contains(&path.display().to_string()) && e.contains("topic robot/pose at log time 5 ns") && e.contains("vnt_wire"), "{e}");
+        let _ = std::fs::remove_file(&path);
+    }
+
     #[test]
     fn base64_matches_rfc4648_vectors() {
         for (i, o) in [("", ""), ("f", "Zg=="), ("fo", "Zm8="), ("foo", "Zm9v"), ("foob", "Zm9vYg=="), ("fooba", "Zm9vYmE="), ("foobar", "Zm9vYmFy")] {
