@@ -139,6 +139,13 @@ pub fn world_from_optical(world_from_camera: &messages::Pose3) -> [f64; 4] {
     quat_mul(world_from_camera.orientation_xyzw, BODY_FROM_OPTICAL)
 }
 
+/// The camera matrix K and projection P of `k` in ROS's pixel convention (a pixel's centre
+/// at integer coordinates; `messages` puts it at +0.5), row-major.
+pub fn ros_camera_matrices(k: &messages::CameraIntrinsics) -> ([f64; 9], [f64; 12]) {
+    let (cx, cy) = (k.cx - 0.5, k.cy - 0.5);
+    ([k.fx, 0.0, cx, 0.0, k.fy, cy, 0.0, 0.0, 1.0], [k.fx, 0.0, cx, 0.0, 0.0, k.fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0])
+}
+
 /// Hamilton product `a * b` of (x, y, z, w) quaternions.
 fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
     let [ax, ay, az, aw] = a;
@@ -246,12 +253,11 @@ impl Loggable for DepthFrameHeader {
     /// frame's pose in the map on `tf`.
     fn derived(&self, topic: &str) -> Vec<Derived> {
         let k = &self.intrinsics;
-        let (cx, cy) = (k.cx - 0.5, k.cy - 0.5);
         let frame = self.header.frame_id.as_str();
         let stamp = self.header.stamp_ns;
+        let (km, p) = ros_camera_matrices(k);
         let calibration = json!({"timestamp": time(stamp), "frame_id": frame, "width": k.width, "height": k.height, "distortion_model": "plumb_bob",
-            "D": [0.0, 0.0, 0.0, 0.0, 0.0], "K": [k.fx, 0.0, cx, 0.0, k.fy, cy, 0.0, 0.0, 1.0], "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-            "P": [k.fx, 0.0, cx, 0.0, 0.0, k.fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]});
+            "D": [0.0, 0.0, 0.0, 0.0, 0.0], "K": km, "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], "P": p});
         let q = world_from_optical(&self.world_from_camera);
         let tf = json!({"transforms": [transform_json(stamp, "map", frame, self.world_from_camera.position_m, q)]});
         vec![

@@ -63,7 +63,7 @@ pub fn depth_messages(h: &messages::DepthFrameHeader, depth_m: &[f32]) -> (RawIm
         step: k.width * 4,
         data: data.into(),
     };
-    let (cx, cy) = (k.cx - 0.5, k.cy - 0.5);
+    let (km, p) = crate::logger::ros_camera_matrices(k);
     let calibration = CameraCalibration {
         timestamp: stamp(h.header.stamp_ns),
         frame_id: frame.clone(),
@@ -71,9 +71,9 @@ pub fn depth_messages(h: &messages::DepthFrameHeader, depth_m: &[f32]) -> (RawIm
         height: k.height,
         distortion_model: "plumb_bob".into(),
         d: vec![0.0; 5],
-        k: vec![k.fx, 0.0, cx, 0.0, k.fy, cy, 0.0, 0.0, 1.0],
+        k: km.to_vec(),
         r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: vec![k.fx, 0.0, cx, 0.0, 0.0, k.fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        p: p.to_vec(),
     };
     let q = crate::logger::world_from_optical(&h.world_from_camera);
     let tf = FrameTransforms { transforms: vec![transform(h.header.stamp_ns, &frame, h.world_from_camera.position_m, q)] };

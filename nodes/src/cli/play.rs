@@ -75,8 +75,10 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
     for f in &frames {
         let e = topics.entry(f.topic.clone()).or_insert((f.type_name, 0, 0));
         anyhow::ensure!(e.0 == f.type_name, "{}: topic {} carries both {} and {}", a.log.display(), f.topic, e.0, f.type_name);
-        let header: usize = crate::dispatch!(f.type_name, wire_header_len())?;
-        e.1 = e.1.max(f.wire.len().saturating_sub(header) / 4);
+        // Every frame is decoded once here, so a damaged log is refused before anything is sent.
+        let floats: usize = crate::dispatch!(f.type_name, payload_len(&f.wire))
+            .with_context(|| format!("{}: topic {} at log time {} ns", a.log.display(), f.topic, f.log_time_ns))?;
+        e.1 = e.1.max(floats);
         e.2 += 1;
         t0 = Some(t0.map_or(f.publish_time_ns, |x| x.min(f.publish_time_ns)));
     }
@@ -151,9 +153,9 @@ fn republish_on<T: Message>(ctx: &Context, name: &'static str, ty: &str, max_pay
     Ok(Box::new(Typed(ctx.publisher::<T>(crate::topic_of(name, ty), PublisherOptions { max_payload })?)))
 }
 
-/// Bytes of a `T`'s wire frame before its payload.
-fn wire_header_len<T: Message>() -> anyhow::Result<usize> {
-    Ok(messages::encode(&T::default(), &[]).len())
+/// The payload length of a wire frame that decodes as a `T`.
+fn payload_len<T: Message>(wire: &[u8]) -> anyhow::Result<usize> {
+    Ok(messages::decode::<T>(wire)?.1.len())
 }
 
 use crate::logger as nodes_log;
