@@ -61,7 +61,8 @@ fn wire(data: &[u8]) -> Result<(), String> {
     try_type!(ActionChunk);
     try_type!(KeyframeEmbeddingHeader);
     try_type!(EpisodeEvent);
-    if errs.len() == 6 {
+    try_type!(LogLine);
+    if errs.len() == 7 {
         // All failed: report the first (the kind drives novelty).
         Err(errs.swap_remove(0))
     } else {
@@ -110,6 +111,7 @@ fn seeds_wire() -> Vec<Vec<u8>> {
     }
     v.push(encode(&KeyframeEmbeddingHeader { header: h, tokens: 2, dim: 3, encoder: Name32::new("patch-cnn-v1"), ..Default::default() }, &[1.0; 6]));
     v.push(encode(&EpisodeEvent { kind: EpisodeEventKind::Finished, success: true, spl: 0.9, ..Default::default() }, &[]));
+    v.push(encode(&LogLine::new(h, "planner", LOG_WARNING, "planner: goal 3 rejected"), &[]));
     v
 }
 

@@ -10,6 +10,11 @@
 //! touch (`transport::watchdog`, done by its main loop); one that stops touching it for
 //! longer than its period is hung, and is killed with SIGKILL and handled as a failed exit.
 //!
+//! Node output: every line a node writes is forwarded to the launcher's own stdout or
+//! stderr, prefixed with the node's name, and on an iceoryx2 stack also published on `log`
+//! (`messages::LogLine`, from the launcher's own iceoryx2 node `launcher`), where a logger
+//! records it as `foxglove.Log`.
+//!
 //! Exit codes of `vnt launch`: 0 when a `on_exit = "shutdown"` node finished cleanly, 130
 //! when stopped by SIGINT/SIGTERM, 1 when a node failed beyond its restart budget.
 
@@ -71,9 +76,69 @@ fn hung(n: &Running) -> Option<String> {
     }
 }
 
+/// A line of node output on its way to the `log` topic: node, from stderr, text.
+type Line = (String, bool, String);
+
+/// Publishes node output on the stack's `log` topic from a thread of its own (iceoryx2
+/// ports stay on the thread that made them); lines are dropped when the topic cannot be
+/// joined, never held back from the terminal.
+struct LogPublisher {
+    tx: std::sync::mpsc::Sender<Line>,
+    done: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl LogPublisher {
+    fn start(plan: &Plan) -> Self {
+        let (tx, rx) = std::sync::mpsc::channel::<Line>();
+        let done = Arc::new(AtomicBool::new(false));
+        let iceoryx2 = plan.nodes.iter().any(|n| n.env.iter().any(|(k, v)| k == "VNT_TRANSPORT" && v == "iceoryx2"));
+        let (stack, d) = (plan.stack.clone(), done.clone());
+        let thread = std::thread::Builder::new()
+            .name("log-publisher".into())
+            .spawn(move || {
+                let publisher = iceoryx2
+                    .then(|| transport::Context::new(&transport::Backend::Iceoryx2, &stack, "launcher").ok())
+                    .flatten()
+                    .and_then(|ctx| Some((ctx.publisher(messages::topics::LOG, transport::PublisherOptions::default()).ok()?, ctx)));
+                let mut publisher = publisher;
+                let mut seq = 0u64;
+                while !d.load(Ordering::Acquire) {
+                    let Ok((node, is_err, line)) = rx.recv_timeout(Duration::from_millis(100)) else { continue };
+                    let Some((p, _ctx)) = publisher.as_mut() else { continue };
+                    seq += 1;
+                    let stamp_ns = transport::Clock::Wall.now_ns();
+                    let header = messages::Header { seq, stamp_ns, frame_id: messages::Name32::default() };
+                    let _ = p.publish(&messages::LogLine::new(header, &node, level_of(is_err, &line), &line), &[]);
+                }
+            })
+            .ok();
+        Self { tx, done, thread }
+    }
+
+    fn stop(mut self) {
+        self.done.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// A line's severity from its words: nodes print errors and warnings as plain text.
+fn level_of(is_err: bool, line: &str) -> u8 {
+    let l = line.to_ascii_lowercase();
+    if is_err && (l.starts_with("error") || l.contains("panicked") || l.contains(" error")) {
+        messages::LOG_ERROR
+    } else if l.contains("warn") {
+        messages::LOG_WARNING
+    } else {
+        messages::LOG_INFO
+    }
+}
+
 /// `restarts`: how many times this node was restarted before (0 on the first start); the
 /// node sees it as `VNT_RESTART` and can resume instead of starting over.
-fn spawn(spec: &PlannedNode, watchdog_file: Option<&Path>, restarts: u32) -> std::io::Result<Child> {
+fn spawn(spec: &PlannedNode, watchdog_file: Option<&Path>, restarts: u32, lines: &std::sync::mpsc::Sender<Line>) -> std::io::Result<Child> {
     use std::os::unix::process::CommandExt;
     let mut cmd = Command::new(&spec.program);
     cmd.args(&spec.args)
@@ -96,6 +161,7 @@ fn spawn(spec: &PlannedNode, watchdog_file: Option<&Path>, restarts: u32) -> std
     ] {
         if let Some(p) = pipe {
             let name = spec.name.clone();
+            let lines = lines.clone();
             std::thread::spawn(move || {
                 // Bytes, not UTF-8 lines, and write errors ignored: the pipe must be drained
                 // whatever the node writes or wherever our output goes, or the node dies of
@@ -110,6 +176,7 @@ fn spawn(spec: &PlannedNode, watchdog_file: Option<&Path>, restarts: u32) -> std
                         true => writeln!(std::io::stderr().lock(), "[{name}] {line}"),
                         false => writeln!(std::io::stdout().lock(), "[{name}] {line}"),
                     };
+                    let _ = lines.send((name.clone(), is_err, line.to_string()));
                     buf.clear();
                 }
             });
@@ -155,16 +222,19 @@ pub fn supervise(plan: &Plan, stop: &AtomicBool, log: &mut dyn FnMut(&str)) -> s
         std::fs::create_dir_all(&wd_dir).map_err(|e| std::io::Error::new(e.kind(), format!("watchdog directory {}: {e}", wd_dir.display())))?;
     }
     let wd_file = |spec: &PlannedNode| spec.watchdog.map(|_| wd_dir.join(&spec.name));
+    let lines = LogPublisher::start(plan);
     let mut nodes: Vec<Running> = vec![];
     for spec in &plan.nodes {
         let f = wd_file(spec);
-        let child =
-            spawn(spec, f.as_deref(), 0).map_err(|e| std::io::Error::new(e.kind(), format!("node {}: starting {}: {e}", spec.name, spec.program.display())))?;
+        let child = spawn(spec, f.as_deref(), 0, &lines.tx)
+            .map_err(|e| std::io::Error::new(e.kind(), format!("node {}: starting {}: {e}", spec.name, spec.program.display())))?;
         log(&format!("started {} (pid {})", spec.name, child.id()));
         nodes.push(Running { spec: spec.clone(), child: Some(child), restarts: 0, restart_at: None, watchdog: f.map(|f| (f, Instant::now())) });
     }
-    let outcome = run_loop(plan, &mut nodes, stop, log, &wd_file);
-    shutdown(&mut nodes, Duration::from_secs_f64(plan.grace_period_s.max(0.0)), log)?;
+    let outcome = run_loop(plan, &mut nodes, stop, log, &wd_file, &lines.tx);
+    let down = shutdown(&mut nodes, Duration::from_secs_f64(plan.grace_period_s.max(0.0)), log);
+    lines.stop();
+    down?;
     let _ = transport::cleanup_dead_nodes(&plan.stack);
     let _ = std::fs::remove_dir_all(&wd_dir);
     outcome
@@ -176,6 +246,7 @@ fn run_loop(
     stop: &AtomicBool,
     log: &mut dyn FnMut(&str),
     wd_file: &dyn Fn(&PlannedNode) -> Option<PathBuf>,
+    lines: &std::sync::mpsc::Sender<Line>,
 ) -> std::io::Result<Outcome> {
     let outcome = loop {
         if stop.load(Ordering::SeqCst) {
@@ -217,7 +288,7 @@ fn run_loop(
                     // The dead process's shared memory would block the new one's services.
                     let cleaned = transport::cleanup_dead_nodes(&plan.stack).unwrap_or(0);
                     let f = wd_file(&n.spec);
-                    let child = spawn(&n.spec, f.as_deref(), n.restarts + 1)?;
+                    let child = spawn(&n.spec, f.as_deref(), n.restarts + 1, lines)?;
                     n.watchdog = f.map(|f| (f, Instant::now()));
                     n.restarts += 1;
                     n.restart_at = None;

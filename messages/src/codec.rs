@@ -143,6 +143,7 @@ pub fn type_name_of(bytes: &[u8]) -> Option<&'static str> {
         (ActionChunk::TAG, ActionChunk::NAME),
         (KeyframeEmbeddingHeader::TAG, KeyframeEmbeddingHeader::NAME),
         (EpisodeEvent::TAG, EpisodeEvent::NAME),
+        (LogLine::TAG, LogLine::NAME),
     ];
     tags.iter().find(|(t, _)| *t == bytes[3]).map(|(_, n)| *n)
 }
@@ -294,6 +295,38 @@ impl WireMessage for KeyframeEmbeddingHeader {
     }
 }
 
+impl WireMessage for LogLine {
+    const TAG: u8 = 7;
+    const NAME: &'static str = "LogLine";
+    fn write(&self, _: &[f32], out: &mut Vec<u8>) {
+        let mut w = begin(Self::TAG);
+        w.header(&self.header);
+        w.0.extend_from_slice(&self.node.0);
+        w.u8(self.level);
+        let text = self.text().as_bytes();
+        w.u32(text.len() as u32);
+        w.0.extend_from_slice(text);
+        out.extend_from_slice(&w.0);
+    }
+    fn read(bytes: &[u8]) -> Result<(Self, Vec<f32>), WireError> {
+        let mut r = open(bytes, Self::TAG, Self::NAME)?;
+        let header = r.header()?;
+        let mut node = [0u8; 32];
+        node.copy_from_slice(r.take(32)?);
+        let level = r.u8()?;
+        let len = r.u32()? as usize;
+        if len > LOG_TEXT {
+            return Err(WireError::Invalid(MessageError::Text(format!("{len} bytes, at most {LOG_TEXT}"))));
+        }
+        let mut text = [0u8; LOG_TEXT];
+        text[..len].copy_from_slice(r.take(len)?);
+        r.end()?;
+        let m = Self { header, node: Name32(node), level, len: len as u16, text };
+        m.validate()?;
+        Ok((m, vec![]))
+    }
+}
+
 impl WireMessage for EpisodeEvent {
     const TAG: u8 = 6;
     const NAME: &'static str = "EpisodeEvent";
@@ -353,6 +386,24 @@ mod tests {
             world_from_camera: Pose3::planar(1.0, 2.0, 0.6, 0.5),
         };
         (h, vec![1.0, 2.0, 0.0, f32::NAN, 3.0, f32::INFINITY, 4.0, 5.0])
+    }
+
+    #[test]
+    fn a_log_line_round_trips_cut_at_a_character_boundary() {
+        let long = "é".repeat(200);
+        let l = LogLine::new(Header { seq: 3, ..Default::default() }, "planner", LOG_WARNING, &long);
+        assert_eq!(l.text().len(), 240);
+        assert_eq!(l.text(), "é".repeat(120));
+        let (back, _) = decode::<LogLine>(&encode(&l, &[])).expect("log line");
+        assert_eq!(back, l);
+        assert_eq!(type_name_of(&encode(&l, &[])), Some("LogLine"));
+        let mut bad = encode(&LogLine::new(Header::default(), "n", LOG_INFO, "ab"), &[]);
+        let at = bad.len() - 2;
+        bad[at] = 0xff;
+        assert!(decode::<LogLine>(&bad).expect_err("not UTF-8").to_string().contains("UTF-8"));
+        let json = serde_json::to_value(l).expect("json");
+        assert_eq!(json["node"], "planner");
+        assert_eq!(json["level"], 3);
     }
 
     #[test]

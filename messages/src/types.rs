@@ -17,6 +17,8 @@ pub enum MessageError {
     EmbeddingSize { got: usize, tokens: u32, dim: u32 },
     #[error("action chunk: {0}")]
     Actions(String),
+    #[error("log line: {0}")]
+    Text(String),
 }
 
 /// A fixed-size, NUL-padded UTF-8 name (frame ids, encoder names).
@@ -332,4 +334,69 @@ pub struct EpisodeEvent {
     pub spl: f64,
     pub path_length_m: f64,
     pub geodesic_m: f64,
+}
+
+/// Bytes of text a [`LogLine`] carries; a longer line is cut at a character boundary.
+pub const LOG_TEXT: usize = 240;
+
+/// Severity, as Foxglove's `Log` numbers it.
+pub const LOG_INFO: u8 = 2;
+pub const LOG_WARNING: u8 = 3;
+pub const LOG_ERROR: u8 = 4;
+
+/// One line a node wrote to its output, as the launcher publishes it on `log`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LogLine {
+    pub header: Header,
+    /// The node that wrote it (its manifest name).
+    pub node: Name32,
+    /// `LOG_INFO`, `LOG_WARNING` or `LOG_ERROR`.
+    pub level: u8,
+    pub len: u16,
+    pub text: [u8; LOG_TEXT],
+}
+
+impl Default for LogLine {
+    fn default() -> Self {
+        Self { header: Header::default(), node: Name32::default(), level: LOG_INFO, len: 0, text: [0; LOG_TEXT] }
+    }
+}
+
+impl LogLine {
+    pub fn new(header: Header, node: &str, level: u8, line: &str) -> Self {
+        let mut end = line.len().min(LOG_TEXT);
+        while !line.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mut text = [0u8; LOG_TEXT];
+        text[..end].copy_from_slice(&line.as_bytes()[..end]);
+        Self { header, node: Name32::new(node), level, len: end as u16, text }
+    }
+
+    pub fn text(&self) -> &str {
+        std::str::from_utf8(&self.text[..(self.len as usize).min(LOG_TEXT)]).unwrap_or("")
+    }
+
+    pub fn validate(&self) -> Result<(), MessageError> {
+        if self.len as usize > LOG_TEXT || std::str::from_utf8(&self.text[..(self.len as usize).min(LOG_TEXT)]).is_err() {
+            return Err(MessageError::Text(format!("{} bytes, at most {LOG_TEXT} of UTF-8", self.len)));
+        }
+        if !(LOG_INFO..=LOG_ERROR).contains(&self.level) {
+            return Err(MessageError::Text(format!("level {}", self.level)));
+        }
+        Ok(())
+    }
+}
+
+impl serde::Serialize for LogLine {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        let mut st = s.serialize_struct("LogLine", 4)?;
+        st.serialize_field("header", &self.header)?;
+        st.serialize_field("node", &self.node)?;
+        st.serialize_field("level", &self.level)?;
+        st.serialize_field("text", self.text())?;
+        st.end()
+    }
 }

@@ -27,4 +27,5 @@ zero_copy! {
     ActionChunk => "vnt.ActionChunk.v1",
     KeyframeEmbeddingHeader => "vnt.KeyframeEmbeddingHeader.v1",
     EpisodeEvent => "vnt.EpisodeEvent.v2",
+    LogLine => "vnt.LogLine.v1",
 }

@@ -217,6 +217,7 @@ macro_rules! dispatch {
             "ActionChunk" => $f::<messages::ActionChunk>($($args),*),
             "KeyframeEmbedding" => $f::<messages::KeyframeEmbeddingHeader>($($args),*),
             "EpisodeEvent" => $f::<messages::EpisodeEvent>($($args),*),
+            "LogLine" => $f::<messages::LogLine>($($args),*),
             other => anyhow::bail!("unknown message type {other}"),
         }
     };

@@ -406,6 +406,20 @@ impl Loggable for EpisodeEvent {
     }
 }
 
+impl Loggable for messages::LogLine {
+    const SCHEMA: &'static str = "foxglove.Log";
+    fn schema() -> Value {
+        json!({"title": "foxglove.Log", "type": "object", "properties": {"timestamp": time_schema(), "level": {"type": "integer"}, "message": {"type": "string"},
+               "name": {"type": "string"}, "file": {"type": "string"}, "line": {"type": "integer"}}})
+    }
+    fn to_json(&self, _: &[f32]) -> Value {
+        json!({"timestamp": time(self.header.stamp_ns), "level": self.level, "message": self.text(), "name": self.node.as_str(), "file": "", "line": 0})
+    }
+    fn header(&self) -> &messages::Header {
+        &self.header
+    }
+}
+
 /// [`GapCounter`]s of one topic, one per [`Loggable::seq_stream`].
 #[derive(Clone, Debug, Default)]
 pub struct TopicGaps {

@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 
 
 # What a demo log holds for Foxglove's panels, by schema, and the run's metadata.
-DEMO_SCHEMAS = {"foxglove.RawImage", "foxglove.CameraCalibration", "foxglove.FrameTransforms", "foxglove.PoseInFrame", "foxglove.PosesInFrame", "foxglove.Grid"}
+DEMO_SCHEMAS = {"foxglove.RawImage", "foxglove.CameraCalibration", "foxglove.FrameTransforms", "foxglove.PoseInFrame", "foxglove.PosesInFrame", "foxglove.Grid", "foxglove.Log"}
 DEMO_METADATA = {"run": {"stack", "manifest", "commit"}, "digests": {"planner", "encoder", "bags"}}
 
 

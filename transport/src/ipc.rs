@@ -281,13 +281,14 @@ pub(crate) fn alive_nodes(stack: &str) -> Result<Vec<String>> {
 pub(crate) fn list_topics(stack: &str) -> Result<Vec<crate::TopicInfo>> {
     use iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
     let cfg = config_for(stack)?;
-    let types: [(&'static str, fn() -> &'static str); 6] = [
+    let types: [(&'static str, fn() -> &'static str); 7] = [
         ("DepthFrame", type_name::<messages::DepthFrameHeader>),
         ("RobotPose", type_name::<messages::RobotPose>),
         ("Goal", type_name::<messages::Goal>),
         ("ActionChunk", type_name::<messages::ActionChunk>),
         ("KeyframeEmbedding", type_name::<messages::KeyframeEmbeddingHeader>),
         ("EpisodeEvent", type_name::<messages::EpisodeEvent>),
+        ("LogLine", type_name::<messages::LogLine>),
     ];
     let mut topics = vec![];
     ipc::Service::list(&cfg, |s| {

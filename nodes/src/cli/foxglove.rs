@@ -178,7 +178,10 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
     let channels = Channels { tf: Arc::new(fox.channel_builder("/tf").build::<FrameTransforms>()), ctx: fox.clone() };
     let specs: Vec<String> = if a.topic.is_empty() {
         use messages::topics::*;
-        [DEPTH.name, ROBOT_POSE.name, GOAL.name, ACTIONS.name, EPISODE_EVENTS.name, ROBOT_ACTION.name, ROBOT_RESET.name].iter().map(|s| s.to_string()).collect()
+        [DEPTH.name, ROBOT_POSE.name, GOAL.name, ACTIONS.name, EPISODE_EVENTS.name, ROBOT_ACTION.name, ROBOT_RESET.name, LOG.name]
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
     } else {
         a.topic.clone()
     };
