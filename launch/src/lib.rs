@@ -97,11 +97,10 @@ impl LogPublisher {
         let thread = std::thread::Builder::new()
             .name("log-publisher".into())
             .spawn(move || {
-                let publisher = iceoryx2
+                let mut publisher = iceoryx2
                     .then(|| transport::Context::new(&transport::Backend::Iceoryx2, &stack, "launcher").ok())
                     .flatten()
                     .and_then(|ctx| Some((ctx.publisher(messages::topics::LOG, transport::PublisherOptions::default()).ok()?, ctx)));
-                let mut publisher = publisher;
                 let mut seq = 0u64;
                 while !d.load(Ordering::Acquire) {
                     let Ok((node, is_err, line)) = rx.recv_timeout(Duration::from_millis(100)) else { continue };

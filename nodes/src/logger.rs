@@ -357,9 +357,6 @@ impl Loggable for ActionChunk {
         let body = json!({"timestamp": time(self.header.stamp_ns), "frame_id": "map", "poses": poses});
         vec![Derived { topic: format!("{topic}/plan"), schema_name: "foxglove.PosesInFrame", schema: poses_in_frame_schema, body }]
     }
-    fn path_pose(&self) -> Option<messages::Pose3> {
-        None
-    }
 }
 
 impl Loggable for KeyframeEmbeddingHeader {
@@ -473,9 +470,7 @@ impl<W: Write + Seek> McapLog<W> {
             body.push_str("\"}");
         }
         let sequence = m.seq() as u32;
-        let header = mcap::records::MessageHeader { channel_id: id, sequence, log_time: log_time_ns, publish_time: m.stamp_ns() };
-        self.writer.write_to_known_channel(&header, body.as_bytes())?;
-        self.messages += 1;
+        self.write(id, sequence, log_time_ns, m.stamp_ns(), body.as_bytes())?;
         let mut derived = m.derived(topic);
         // A path is a pose stream's (robot/pose), not a command's (robot/reset).
         if let (Some(p), messages::Qos::Stream) = (m.path_pose(), crate::qos_of(topic, "RobotPose")) {
@@ -483,10 +478,15 @@ impl<W: Write + Seek> McapLog<W> {
         }
         for d in derived {
             let id = self.channel(&d.topic, d.schema_name, d.schema)?;
-            let header = mcap::records::MessageHeader { channel_id: id, sequence, log_time: log_time_ns, publish_time: m.stamp_ns() };
-            self.writer.write_to_known_channel(&header, d.body.to_string().as_bytes())?;
-            self.messages += 1;
+            self.write(id, sequence, log_time_ns, m.stamp_ns(), d.body.to_string().as_bytes())?;
         }
+        Ok(())
+    }
+
+    fn write(&mut self, channel_id: u16, sequence: u32, log_time: u64, publish_time: u64, body: &[u8]) -> Result<(), LogError> {
+        let header = mcap::records::MessageHeader { channel_id, sequence, log_time, publish_time };
+        self.writer.write_to_known_channel(&header, body)?;
+        self.messages += 1;
         Ok(())
     }
 
@@ -525,10 +525,7 @@ impl<W: Write + Seek> McapLog<W> {
             "cell_size": {"x": g.resolution_m, "y": g.resolution_m}, "row_stride": w, "cell_stride": 1,
             "fields": [{"name": "occupied", "offset": 0, "type": 1}], "data": base64(&cells)});
         let id = self.channel("map", "foxglove.Grid", grid_schema)?;
-        let header = mcap::records::MessageHeader { channel_id: id, sequence: 0, log_time: stamp_ns, publish_time: stamp_ns };
-        self.writer.write_to_known_channel(&header, body.to_string().as_bytes())?;
-        self.messages += 1;
-        Ok(())
+        self.write(id, 0, stamp_ns, stamp_ns, body.to_string().as_bytes())
     }
 
     /// Records `name` as MCAP metadata (what the run was: manifest, weights, commit).

@@ -57,8 +57,8 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
     let a = Args::parse_from(args);
     anyhow::ensure!(a.rate >= 0.0 && a.rate.is_finite(), "--rate {}: expected a pace >= 0", a.rate);
     // With --lockstep the answers are the stack's own: the recorded ones are not replayed.
-    let answer_topic = a.common.topic(messages::topics::ACTIONS)?.name;
-    let wanted = |t: &str| if a.topic.is_empty() { !(a.lockstep && t == answer_topic) } else { a.topic.iter().any(|x| x == t) };
+    let answer_topic = a.common.topic(messages::topics::ACTIONS)?;
+    let wanted = |t: &str| if a.topic.is_empty() { !(a.lockstep && t == answer_topic.name) } else { a.topic.iter().any(|x| x == t) };
     // First pass: each topic's type and largest payload, so that every publisher is sized
     // once (iceoryx2 never reallocates a publisher's chunks).
     let mut frames: Vec<crate::logger::Recorded> = vec![];
@@ -71,7 +71,6 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
     // Stable: messages of one stamp keep their file order.
     frames.sort_by_key(|f| f.publish_time_ns);
     let mut topics: BTreeMap<String, (&'static str, usize, u64)> = BTreeMap::new();
-    let mut t0: Option<u64> = None;
     for f in &frames {
         let e = topics.entry(f.topic.clone()).or_insert((f.type_name, 0, 0));
         anyhow::ensure!(e.0 == f.type_name, "{}: topic {} carries both {} and {}", a.log.display(), f.topic, e.0, f.type_name);
@@ -80,7 +79,6 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
             .with_context(|| format!("{}: topic {} at log time {} ns", a.log.display(), f.topic, f.log_time_ns))?;
         e.1 = e.1.max(floats);
         e.2 += 1;
-        t0 = Some(t0.map_or(f.publish_time_ns, |x| x.min(f.publish_time_ns)));
     }
     for t in &a.topic {
         anyhow::ensure!(
@@ -102,9 +100,9 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
     let summary: Vec<String> = topics.iter().map(|(t, (ty, _, n))| format!("{t} [{ty}] x{n}")).collect();
     eprintln!("play: {} to stack {}: {}", a.log.display(), a.common.stack, summary.join(", "));
     ctx.sleep(Duration::from_secs_f64(a.wait_s.max(0.0)))?;
-    let t0 = t0.unwrap_or(0);
+    let t0 = frames.first().map_or(0, |f| f.publish_time_ns);
     let goal_topic = a.common.topic(messages::topics::GOAL)?.name;
-    let answers = if a.lockstep { Some(ctx.subscriber(a.common.topic(messages::topics::ACTIONS)?)?) } else { None };
+    let answers = if a.lockstep { Some(ctx.subscriber(answer_topic)?) } else { None };
     let start = Instant::now();
     let mut sent = 0u64;
     let mut unanswered = 0u64;
