@@ -7,8 +7,18 @@
 //! period, then SIGKILL.
 //!
 //! Health checks: a node with a watchdog (`watchdog_s` in the manifest) gets a file to
-//! touch (`transport::watchdog`, done by its main loop); one that stops touching it for
-//! longer than its period is hung, and is killed with SIGKILL and handled as a failed exit.
+//! touch (`transport::watchdog`, done by its main loop); one whose file does not change for
+//! longer than its period, timed on the launcher's monotonic clock, is hung, and is killed
+//! with SIGKILL and handled as a failed exit.
+//!
+//! Restarts: `max_restarts` within `restart_window_s`, with a doubling backoff; exit codes in
+//! `permanent_exit_codes` are never retried. A critical node given up on stops the stack; a
+//! non-critical one is left down and the rest keeps running.
+//!
+//! No orphans: a stack holds a lock (`lock`), so a second launch of it is refused; the
+//! sentinel (`sentinel`) stops the nodes if the launcher dies, and nodes also get SIGTERM
+//! from the kernel when it does (`PR_SET_PDEATHSIG`). Each launch writes into its own
+//! directory (`rundir`).
 //!
 //! Node output: every line a node writes is forwarded to the launcher's own stdout or
 //! stderr, prefixed with the node's name, and on an iceoryx2 stack also published on `log`
@@ -16,11 +26,17 @@
 //! records it as `foxglove.Log`.
 //!
 //! Exit codes of `vnt launch`: 0 when a `on_exit = "shutdown"` node finished cleanly, 130
-//! when stopped by SIGINT/SIGTERM, 1 when a node failed beyond its restart budget.
+//! when stopped by SIGINT/SIGTERM, 1 when a critical node failed beyond its restart budget
+//! or permanently.
 
+pub mod lock;
 pub mod manifest;
+pub mod rundir;
+mod sentinel;
 
-pub use manifest::{load, parse, ManifestError, OnExit, Plan, PlannedNode, Restart};
+pub use manifest::{load, parse, ManifestError, OnExit, Plan, PlannedNode, Restart, EXIT_PERMANENT};
+pub use rundir::RunDir;
+use sentinel::Sentinel;
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -54,26 +70,69 @@ impl Outcome {
 struct Running {
     spec: PlannedNode,
     child: Option<Child>,
+    /// Restarts since launch (the node's `VNT_RESTART`).
     restarts: u32,
+    /// When the recent ones happened, for the budget over `restart_window_s`.
+    recent: std::collections::VecDeque<Instant>,
     restart_at: Option<Instant>,
-    /// The watchdog file and when the current process was started.
-    watchdog: Option<(PathBuf, Instant)>,
+    watchdog: Option<Watch>,
+}
+
+/// A node's watchdog file, seen from the launcher. Liveness is timed on the launcher's
+/// monotonic clock: the file only says *that* the node did something (its contents, size or
+/// times changed since the last look), never *when*, so a step of the wall clock cannot make
+/// a healthy node look hung or a hung one alive.
+struct Watch {
+    /// Open from creation: a file deleted under the stack (a /tmp cleaner) is still read.
+    file: std::fs::File,
+    started: Instant,
+    last: Option<Signature>,
+    alive_at: Option<Instant>,
+}
+
+/// What changes when a node kicks its watchdog: `transport::watchdog` writes a counter, a
+/// shell script's `touch` sets the times.
+type Signature = (i64, i64, i64, i64, u64, [u8; 8]);
+
+impl Watch {
+    fn new(path: &Path) -> std::io::Result<Self> {
+        // Created before the spawn; its state now is "not yet alive".
+        let file = std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(true).open(path)?;
+        let mut w = Self { file, started: Instant::now(), last: None, alive_at: None };
+        w.last = w.signature();
+        Ok(w)
+    }
+
+    fn signature(&self) -> Option<Signature> {
+        use std::os::unix::fs::{FileExt, MetadataExt};
+        let m = self.file.metadata().ok()?;
+        let mut head = [0u8; 8];
+        let _ = self.file.read_at(&mut head, 0);
+        Some((m.mtime(), m.mtime_nsec(), m.ctime(), m.ctime_nsec(), m.len(), head))
+    }
+
+    /// Looks at the file; why the node is hung, if it is.
+    fn check(&mut self, period: f64, startup: f64) -> Option<String> {
+        let now = self.signature();
+        if now != self.last {
+            self.last = now;
+            self.alive_at = Some(Instant::now());
+        }
+        match self.alive_at {
+            None => {
+                let since_start = self.started.elapsed().as_secs_f64();
+                (since_start > startup).then(|| format!("no sign of life {since_start:.1} s after start (startup allowance {startup} s)"))
+            }
+            Some(t) => (t.elapsed().as_secs_f64() > period).then(|| format!("no sign of life for {:.1} s (watchdog {period} s)", t.elapsed().as_secs_f64())),
+        }
+    }
 }
 
 /// Why a running node is considered hung, if it is.
-fn hung(n: &Running) -> Option<String> {
+fn hung(n: &mut Running) -> Option<String> {
     n.child.as_ref()?;
-    let ((period, startup), (file, started)) = (n.spec.watchdog?, n.watchdog.as_ref()?);
-    let age = std::fs::metadata(file).and_then(|m| m.modified()).ok().and_then(|t| t.elapsed().ok());
-    let since_start = started.elapsed().as_secs_f64();
-    match age {
-        // Not touched yet since the spawn (its mtime predates it): still starting.
-        Some(a) if a.as_secs_f64() >= since_start => {
-            (since_start > startup).then(|| format!("no sign of life {since_start:.1} s after start (startup allowance {startup} s)"))
-        }
-        Some(a) => (a.as_secs_f64() > period).then(|| format!("no sign of life for {:.1} s (watchdog {period} s)", a.as_secs_f64())),
-        None => Some(format!("its watchdog file {} is gone", file.display())),
-    }
+    let (period, startup) = n.spec.watchdog?;
+    n.watchdog.as_mut()?.check(period, startup)
 }
 
 /// A line of node output on its way to the `log` topic: node, from stderr, text.
@@ -137,7 +196,7 @@ fn level_of(is_err: bool, line: &str) -> u8 {
 
 /// `restarts`: how many times this node was restarted before (0 on the first start); the
 /// node sees it as `VNT_RESTART` and can resume instead of starting over.
-fn spawn(spec: &PlannedNode, watchdog_file: Option<&Path>, restarts: u32, lines: &std::sync::mpsc::Sender<Line>) -> std::io::Result<Child> {
+fn spawn(spec: &PlannedNode, watchdog_file: Option<&Path>, restarts: u32, lines: &std::sync::mpsc::Sender<Line>) -> std::io::Result<(Child, Option<Watch>)> {
     use std::os::unix::process::CommandExt;
     let mut cmd = Command::new(&spec.program);
     cmd.args(&spec.args)
@@ -147,9 +206,22 @@ fn spawn(spec: &PlannedNode, watchdog_file: Option<&Path>, restarts: u32, lines:
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .process_group(0);
+    let launcher = std::process::id() as libc::pid_t;
+    // SAFETY: prctl and getppid are async-signal-safe; nothing else runs in the child.
+    unsafe {
+        cmd.pre_exec(move || {
+            // The node gets SIGTERM when the launcher's thread that started it dies, even
+            // if the sentinel is killed with it; if the launcher is already gone, stop here.
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong, 0, 0, 0);
+            if libc::getppid() != launcher {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
+    let mut watch = None;
     if let (Some(f), Some((period, _))) = (watchdog_file, spec.watchdog) {
-        // Created before the spawn, so its mtime marks "not yet alive".
-        std::fs::write(f, b"")?;
+        watch = Some(Watch::new(f)?);
         cmd.env(transport::watchdog::ENV_FILE, f).env(transport::watchdog::ENV_PERIOD, period.to_string());
     }
     let mut child = cmd.spawn()?;
@@ -181,7 +253,7 @@ fn spawn(spec: &PlannedNode, watchdog_file: Option<&Path>, restarts: u32, lines:
             });
         }
     }
-    Ok(child)
+    Ok((child, watch))
 }
 
 /// Signals the node's whole process group (each node leads its own), so that helpers a
@@ -210,136 +282,252 @@ pub fn termination_flag() -> Result<Arc<AtomicBool>, ctrlc::Error> {
     Ok(flag)
 }
 
-/// Runs the plan until it completes, fails, or `stop` turns true.
-pub fn supervise(plan: &Plan, stop: &AtomicBool, log: &mut dyn FnMut(&str)) -> std::io::Result<Outcome> {
+/// Why a launch could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    #[error(transparent)]
+    Locked(#[from] lock::LockError),
+    #[error(transparent)]
+    RunDir(#[from] rundir::RunDirError),
+    #[error("node {node}: starting {program}: {source}")]
+    Spawn { node: String, program: String, source: std::io::Error },
+    #[error("{what}: {source}")]
+    Io { what: String, source: std::io::Error },
+}
+
+fn io_err(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> LaunchError {
+    let what = what.into();
+    move |source| LaunchError::Io { what, source }
+}
+
+/// The running nodes. Dropped without [`Stack::shutdown`] (a panic in the launcher), it
+/// still stops every node.
+struct Stack {
+    nodes: Vec<Running>,
+    grace: Duration,
+    sentinel: Sentinel,
+}
+
+impl Drop for Stack {
+    fn drop(&mut self) {
+        let _ = self.shutdown(&mut |_| {});
+    }
+}
+
+impl Stack {
+    fn reaped(&self, c: &Child) {
+        self.sentinel.forget(c.id());
+    }
+
+    /// SIGTERM in reverse start order, then SIGKILL to what is left after the grace period.
+    fn shutdown(&mut self, log: &mut dyn FnMut(&str)) -> std::io::Result<()> {
+        for n in self.nodes.iter().rev() {
+            if let Some(c) = &n.child {
+                signal(c, libc::SIGTERM);
+            }
+        }
+        let t0 = Instant::now();
+        loop {
+            let mut alive = 0;
+            for i in 0..self.nodes.len() {
+                let Some(c) = self.nodes[i].child.as_mut() else { continue };
+                match c.try_wait()? {
+                    Some(s) => {
+                        log(&format!("{} stopped: {}", self.nodes[i].spec.name, describe(&s)));
+                        if let Some(c) = self.nodes[i].child.take() {
+                            self.reaped(&c);
+                        }
+                    }
+                    None => alive += 1,
+                }
+            }
+            if alive == 0 {
+                return Ok(());
+            }
+            if t0.elapsed() >= self.grace {
+                for i in 0..self.nodes.len() {
+                    if let Some(mut c) = self.nodes[i].child.take() {
+                        log(&format!("{} ignored SIGTERM for {:.1} s: killing it", self.nodes[i].spec.name, self.grace.as_secs_f64()));
+                        signal(&c, libc::SIGKILL);
+                        c.wait()?;
+                        self.reaped(&c);
+                    }
+                }
+                return Ok(());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+/// Runs the plan until it completes, fails, or `stop` turns true. Takes the stack's lock
+/// first (a second launch of a running stack is refused, naming the holder), makes the
+/// run's directory, and on every way out (an error, a panic, a SIGKILL of the launcher
+/// through the sentinel) stops the nodes it started.
+pub fn supervise(plan: &Plan, stop: &AtomicBool, log: &mut dyn FnMut(&str)) -> Result<Outcome, LaunchError> {
+    let names: Vec<&str> = plan.nodes.iter().map(|n| n.name.as_str()).collect();
+    let lock = lock::StackLock::acquire(&plan.stack, &names, &format!("manifest {}", plan.source))?;
     // A run that crashed as a whole leaves its nodes' shared memory behind.
     if let Ok(n @ 1..) = transport::cleanup_dead_nodes(&plan.stack) {
         log(&format!("cleaned {n} dead iceoryx2 nodes left by an earlier run of stack {}", plan.stack));
     }
+    let specs: Vec<PlannedNode> = match &plan.run_dir {
+        Some(r) => {
+            let dir = r.create()?;
+            log(&format!("run directory {}", dir.display()));
+            plan.nodes.iter().map(|n| n.in_run_dir(&dir)).collect()
+        }
+        None => plan.nodes.clone(),
+    };
     let wd_dir = std::env::temp_dir().join(format!("vnt-watchdog-{}-{}", plan.stack, std::process::id()));
-    if plan.nodes.iter().any(|n| n.watchdog.is_some()) {
-        std::fs::create_dir_all(&wd_dir).map_err(|e| std::io::Error::new(e.kind(), format!("watchdog directory {}: {e}", wd_dir.display())))?;
+    if specs.iter().any(|n| n.watchdog.is_some()) {
+        std::fs::create_dir_all(&wd_dir).map_err(io_err(format!("watchdog directory {}", wd_dir.display())))?;
     }
     let wd_file = |spec: &PlannedNode| spec.watchdog.map(|_| wd_dir.join(&spec.name));
+    let grace = Duration::from_secs_f64(plan.grace_period_s.clamp(0.0, 3600.0));
+    let sentinel = Sentinel::start(grace, &lock.raw_fds()).map_err(io_err("starting the sentinel process"))?;
     let lines = LogPublisher::start(plan);
-    let mut nodes: Vec<Running> = vec![];
-    for spec in &plan.nodes {
-        let f = wd_file(spec);
-        let child = spawn(spec, f.as_deref(), 0, &lines.tx)
-            .map_err(|e| std::io::Error::new(e.kind(), format!("node {}: starting {}: {e}", spec.name, spec.program.display())))?;
-        log(&format!("started {} (pid {})", spec.name, child.id()));
-        nodes.push(Running { spec: spec.clone(), child: Some(child), restarts: 0, restart_at: None, watchdog: f.map(|f| (f, Instant::now())) });
-    }
-    let outcome = run_loop(plan, &mut nodes, stop, log, &wd_file, &lines.tx);
-    let down = shutdown(&mut nodes, Duration::from_secs_f64(plan.grace_period_s.max(0.0)), log);
+    let mut stack = Stack { nodes: vec![], grace, sentinel };
+    let outcome = start_all(&specs, &mut stack, log, &wd_file, &lines.tx).and_then(|()| run_loop(plan, &mut stack, stop, log, &wd_file, &lines.tx));
+    let down = stack.shutdown(log);
+    drop(stack);
     lines.stop();
-    down?;
+    down.map_err(io_err("stopping the stack"))?;
     let _ = transport::cleanup_dead_nodes(&plan.stack);
     let _ = std::fs::remove_dir_all(&wd_dir);
+    drop(lock);
     outcome
+}
+
+fn start_all(
+    specs: &[PlannedNode],
+    stack: &mut Stack,
+    log: &mut dyn FnMut(&str),
+    wd_file: &dyn Fn(&PlannedNode) -> Option<PathBuf>,
+    lines: &std::sync::mpsc::Sender<Line>,
+) -> Result<(), LaunchError> {
+    for spec in specs {
+        let f = wd_file(spec);
+        let (child, watchdog) = spawn(spec, f.as_deref(), 0, lines).map_err(|source| {
+            log(&format!("node {} failed to start: {source}; stopping the stack", spec.name));
+            LaunchError::Spawn { node: spec.name.clone(), program: spec.program.display().to_string(), source }
+        })?;
+        stack.sentinel.register(child.id());
+        log(&format!("started {} (pid {})", spec.name, child.id()));
+        stack.nodes.push(Running { spec: spec.clone(), child: Some(child), restarts: 0, recent: Default::default(), restart_at: None, watchdog });
+    }
+    Ok(())
+}
+
+/// What to do with a node that exited and is due a restart by its policy.
+enum Verdict {
+    Restart(f64),
+    GiveUp(String),
+}
+
+fn verdict(n: &mut Running, status: &ExitStatus) -> Verdict {
+    if let Some(c) = status.code().filter(|c| n.spec.permanent_exit_codes.contains(c)) {
+        return Verdict::GiveUp(format!("{} failed permanently (exit code {c}: a restart would fail the same way)", n.spec.name));
+    }
+    let window = Duration::from_secs_f64(n.spec.restart_window_s);
+    while n.recent.front().is_some_and(|t| t.elapsed() > window) {
+        n.recent.pop_front();
+    }
+    if n.recent.len() as u32 >= n.spec.max_restarts {
+        return Verdict::GiveUp(format!("{} exceeded {} restarts within {} s", n.spec.name, n.spec.max_restarts, n.spec.restart_window_s));
+    }
+    Verdict::Restart((n.spec.backoff_s * 2f64.powi(n.recent.len() as i32)).min(10.0))
 }
 
 fn run_loop(
     plan: &Plan,
-    nodes: &mut [Running],
+    stack: &mut Stack,
     stop: &AtomicBool,
     log: &mut dyn FnMut(&str),
     wd_file: &dyn Fn(&PlannedNode) -> Option<PathBuf>,
     lines: &std::sync::mpsc::Sender<Line>,
-) -> std::io::Result<Outcome> {
+) -> Result<Outcome, LaunchError> {
+    let io = |what: &str| io_err(what.to_string());
     let outcome = loop {
         if stop.load(Ordering::SeqCst) {
             break Outcome::Stopped;
         }
         let mut decided = None;
-        for n in nodes.iter_mut() {
-            if let (Some(why), Some(c)) = (hung(n), n.child.as_mut()) {
-                log(&format!("{} is hung: {why}; killing it", n.spec.name));
-                signal(c, libc::SIGKILL);
-                c.wait()?;
+        for i in 0..stack.nodes.len() {
+            let n = &mut stack.nodes[i];
+            if let Some(why) = hung(n) {
+                if let Some(c) = n.child.as_mut() {
+                    log(&format!("{} is hung: {why}; killing it", n.spec.name));
+                    signal(c, libc::SIGKILL);
+                    c.wait().map_err(io("reaping a hung node"))?;
+                }
             }
+            let n = &mut stack.nodes[i];
             if let Some(c) = n.child.as_mut() {
-                if let Some(status) = c.try_wait()? {
-                    n.child = None;
-                    log(&format!("{} exited: {}", n.spec.name, describe(&status)));
-                    if status.success() && n.spec.on_exit == OnExit::Shutdown {
-                        decided = Some(Outcome::Completed(n.spec.name.clone()));
+                let Some(status) = c.try_wait().map_err(io("waiting for a node"))? else { continue };
+                if let Some(c) = n.child.take() {
+                    stack.sentinel.forget(c.id());
+                }
+                log(&format!("{} exited: {}", n.spec.name, describe(&status)));
+                if status.success() && n.spec.on_exit == OnExit::Shutdown {
+                    decided = Some(Outcome::Completed(n.spec.name.clone()));
+                    break;
+                }
+                let again = match n.spec.restart {
+                    Restart::Never => false,
+                    Restart::OnFailure => !status.success(),
+                    Restart::Always => true,
+                };
+                if !again {
+                    continue;
+                }
+                match verdict(n, &status) {
+                    Verdict::Restart(delay) => {
+                        n.restart_at = Some(Instant::now() + Duration::from_secs_f64(delay));
+                        log(&format!(
+                            "restarting {} in {delay:.1} s ({}/{} within {} s)",
+                            n.spec.name,
+                            n.recent.len() + 1,
+                            n.spec.max_restarts,
+                            n.spec.restart_window_s
+                        ));
+                    }
+                    Verdict::GiveUp(why) if n.spec.critical => {
+                        log(&why);
+                        decided = Some(Outcome::Failed(n.spec.name.clone()));
                         break;
                     }
-                    let again = match n.spec.restart {
-                        Restart::Never => false,
-                        Restart::OnFailure => !status.success(),
-                        Restart::Always => true,
-                    };
-                    if again {
-                        if n.restarts >= n.spec.max_restarts {
-                            log(&format!("{} exceeded {} restarts", n.spec.name, n.spec.max_restarts));
-                            decided = Some(Outcome::Failed(n.spec.name.clone()));
-                            break;
-                        }
-                        let delay = (n.spec.backoff_s * 2f64.powi(n.restarts as i32)).min(10.0);
-                        n.restart_at = Some(Instant::now() + Duration::from_secs_f64(delay));
-                        log(&format!("restarting {} in {delay:.1} s ({}/{})", n.spec.name, n.restarts + 1, n.spec.max_restarts));
+                    Verdict::GiveUp(why) => {
+                        log(&format!("{why}; {} is not critical: left down, the stack keeps running", n.spec.name));
                     }
                 }
-            } else if let Some(t) = n.restart_at {
-                if Instant::now() >= t {
-                    // The dead process's shared memory would block the new one's services.
-                    let cleaned = transport::cleanup_dead_nodes(&plan.stack).unwrap_or(0);
-                    let f = wd_file(&n.spec);
-                    let child = spawn(&n.spec, f.as_deref(), n.restarts + 1, lines)?;
-                    n.watchdog = f.map(|f| (f, Instant::now()));
-                    n.restarts += 1;
-                    n.restart_at = None;
-                    log(&format!("restarted {} (pid {}, cleaned {cleaned} dead iceoryx2 nodes)", n.spec.name, child.id()));
-                    n.child = Some(child);
-                }
+            } else if n.restart_at.is_some_and(|t| Instant::now() >= t) {
+                // The dead process's shared memory would block the new one's services.
+                let cleaned = transport::cleanup_dead_nodes(&plan.stack).unwrap_or(0);
+                let f = wd_file(&n.spec);
+                let (child, watchdog) = spawn(&n.spec, f.as_deref(), n.restarts + 1, lines).map_err(|source| LaunchError::Spawn {
+                    node: n.spec.name.clone(),
+                    program: n.spec.program.display().to_string(),
+                    source,
+                })?;
+                stack.sentinel.register(child.id());
+                let n = &mut stack.nodes[i];
+                n.watchdog = watchdog;
+                n.restarts += 1;
+                n.recent.push_back(Instant::now());
+                n.restart_at = None;
+                log(&format!("restarted {} (pid {}, cleaned {cleaned} dead iceoryx2 nodes)", n.spec.name, child.id()));
+                n.child = Some(child);
             }
         }
         if let Some(o) = decided {
             break o;
         }
-        if nodes.iter().all(|n| n.child.is_none() && n.restart_at.is_none()) {
+        let up = |n: &Running| n.child.is_some() || n.restart_at.is_some();
+        if !stack.nodes.iter().any(up) {
             break Outcome::AllExited;
         }
         std::thread::sleep(Duration::from_millis(50));
     };
     Ok(outcome)
-}
-
-fn shutdown(nodes: &mut [Running], grace: Duration, log: &mut dyn FnMut(&str)) -> std::io::Result<()> {
-    for n in nodes.iter().rev() {
-        if let Some(c) = &n.child {
-            signal(c, libc::SIGTERM);
-        }
-    }
-    let t0 = Instant::now();
-    loop {
-        let mut alive = 0;
-        for n in nodes.iter_mut() {
-            if let Some(c) = n.child.as_mut() {
-                match c.try_wait()? {
-                    Some(s) => {
-                        log(&format!("{} stopped: {}", n.spec.name, describe(&s)));
-                        n.child = None;
-                    }
-                    None => alive += 1,
-                }
-            }
-        }
-        if alive == 0 {
-            return Ok(());
-        }
-        if t0.elapsed() >= grace {
-            for n in nodes.iter_mut() {
-                if let Some(mut c) = n.child.take() {
-                    log(&format!("{} ignored SIGTERM for {:.1} s: killing it", n.spec.name, grace.as_secs_f64()));
-                    signal(&c, libc::SIGKILL);
-                    c.wait()?;
-                }
-            }
-            return Ok(());
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }

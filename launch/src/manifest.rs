@@ -30,6 +30,9 @@ pub struct StackSection {
     /// Default watchdog period for every node (see `NodeSpec::watchdog_s`); 0 = none.
     #[serde(default)]
     pub watchdog_s: f64,
+    /// Each launch makes a new directory under this one (`launch::rundir`), named
+    /// `${run_dir}` in the nodes' arguments and environment.
+    pub run_dir: Option<Spanned<String>>,
 }
 
 fn default_transport() -> Spanned<String> {
@@ -97,7 +100,30 @@ pub struct NodeSpec {
     /// Time allowed before the first sign of life (loading weights, replaying a bag).
     #[serde(default = "default_startup")]
     pub startup_s: f64,
+    /// A critical node that fails beyond its restart budget stops the stack; any other is
+    /// reported and left down while the rest keeps running (a logger, a bridge).
+    #[serde(default = "default_critical")]
+    pub critical: bool,
+    /// `max_restarts` counts the restarts within this many seconds; older ones are forgiven.
+    #[serde(default = "default_restart_window")]
+    pub restart_window_s: f64,
+    /// Exit codes that mean a restart would fail the same way (bad arguments, a missing
+    /// weights file): the node is not restarted. Default: 2 (usage) and 78 (configuration).
+    #[serde(default = "default_permanent")]
+    pub permanent_exit_codes: Vec<i32>,
 }
+
+fn default_critical() -> bool {
+    true
+}
+fn default_restart_window() -> f64 {
+    60.0
+}
+fn default_permanent() -> Vec<i32> {
+    vec![2, EXIT_PERMANENT]
+}
+
+pub use transport::watchdog::EXIT_PERMANENT;
 
 fn default_restart() -> Restart {
     Restart::OnFailure
@@ -136,6 +162,21 @@ pub struct PlannedNode {
     pub on_exit: OnExit,
     /// `Some((period_s, startup_s))` when the node has a watchdog.
     pub watchdog: Option<(f64, f64)>,
+    pub critical: bool,
+    pub restart_window_s: f64,
+    pub permanent_exit_codes: Vec<i32>,
+}
+
+impl PlannedNode {
+    /// The node with `${run_dir}` expanded in its arguments and environment, and
+    /// `VNT_RUN_DIR` set.
+    pub fn in_run_dir(&self, dir: &Path) -> PlannedNode {
+        let mut n = self.clone();
+        n.args = n.args.iter().map(|a| crate::rundir::expand(a, dir)).collect();
+        n.env = n.env.into_iter().map(|(k, v)| if k == "VNT_MANIFEST" { (k, v) } else { (k, crate::rundir::expand(&v, dir)) }).collect();
+        n.env.push(("VNT_RUN_DIR".into(), dir.display().to_string()));
+        n
+    }
 }
 
 /// A checked manifest: nodes in start order.
@@ -144,6 +185,16 @@ pub struct Plan {
     pub stack: String,
     pub grace_period_s: f64,
     pub nodes: Vec<PlannedNode>,
+    /// Where this launch writes (`stack.run_dir`, or `vnt launch --run-dir`).
+    pub run_dir: Option<crate::rundir::RunDir>,
+    /// The manifest's name, for the stack lock's "who holds it".
+    pub source: String,
+}
+
+/// Where `key = ` first appears in `text` (for a line number on a value serde read).
+fn find_key(text: &str, key: &str) -> std::ops::Range<usize> {
+    let at = text.find(&format!("{key} =")).or_else(|| text.find(key)).unwrap_or(0);
+    at..at
 }
 
 struct Ctx<'a> {
@@ -205,6 +256,14 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
         }
     };
     check_transport(&m.stack.transport, "stack.transport")?;
+    // Finite and bounded: it becomes a Duration, and a stack must stop in reasonable time.
+    if !(m.stack.grace_period_s.is_finite() && (0.0..=3600.0).contains(&m.stack.grace_period_s)) {
+        return Err(ManifestError {
+            file: file.to_string(),
+            line: cx.line_of(find_key(text, "grace_period_s")),
+            msg: format!("field `stack.grace_period_s`: {} is not a number of seconds in [0, 3600]", m.stack.grace_period_s),
+        });
+    }
     if m.nodes.is_empty() {
         return Err(ManifestError { file: file.to_string(), line: 0, msg: "no [[node]]".into() });
     }
@@ -222,6 +281,16 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
         }
         if !(n.backoff_s.is_finite() && n.backoff_s >= 0.0) {
             return Err(cx.err(&n.name, format!("node {:?}: field `backoff_s` must be >= 0", n.name.get_ref())));
+        }
+        if !(n.restart_window_s.is_finite() && n.restart_window_s > 0.0) {
+            return Err(cx.err(&n.name, format!("node {:?}: field `restart_window_s` must be a number of seconds > 0", n.name.get_ref())));
+        }
+        if n.permanent_exit_codes.iter().any(|&c| !(1..=255).contains(&c)) {
+            return Err(cx.err(&n.name, format!("node {:?}: field `permanent_exit_codes`: exit codes are 1-255", n.name.get_ref())));
+        }
+        let uses_run_dir = n.args.iter().chain(n.env.values()).any(|a| a.contains(crate::rundir::PLACEHOLDER));
+        if uses_run_dir && m.stack.run_dir.is_none() {
+            return Err(cx.err(&n.name, format!("node {:?} uses {} but `stack.run_dir` is not set", n.name.get_ref(), crate::rundir::PLACEHOLDER)));
         }
         for (v, field) in [(n.watchdog_s.unwrap_or(m.stack.watchdog_s), "watchdog_s"), (n.startup_s, "startup_s")] {
             if !(v.is_finite() && v >= 0.0) {
@@ -330,7 +399,11 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
             backoff_s: n.backoff_s,
             on_exit: n.on_exit,
             watchdog: Some(n.watchdog_s.unwrap_or(m.stack.watchdog_s)).filter(|&w| w > 0.0).map(|w| (w, n.startup_s.max(w))),
+            critical: n.critical,
+            restart_window_s: n.restart_window_s,
+            permanent_exit_codes: n.permanent_exit_codes.clone(),
         });
     }
-    Ok(Plan { stack, grace_period_s: m.stack.grace_period_s, nodes })
+    let run_dir = m.stack.run_dir.as_ref().map(|d| crate::rundir::RunDir::Under(PathBuf::from(d.get_ref())));
+    Ok(Plan { stack, grace_period_s: m.stack.grace_period_s, nodes, run_dir, source: file.to_string() })
 }

@@ -67,6 +67,12 @@ fn malformed_manifests_name_file_line_and_field() {
             "topic t is RobotPose here but Goal on line 6",
         ),
         ("[stack\nname = \"s\"\n".into(), 1, "invalid table header"),
+        // A grace period that is not a duration (it made the launcher panic at shutdown).
+        ("[stack]\nname = \"s\"\ngrace_period_s = inf\n[[node]]\nname = \"a\"\ncmd = \"x\"\n".into(), 3, "field `stack.grace_period_s`"),
+        ("[stack]\nname = \"s\"\ngrace_period_s = -1.0\n[[node]]\nname = \"a\"\ncmd = \"x\"\n".into(), 3, "not a number of seconds in [0, 3600]"),
+        (node("restart_window_s = 0.0"), 5, "field `restart_window_s`"),
+        (node("permanent_exit_codes = [0]"), 5, "field `permanent_exit_codes`"),
+        (node("args = [\"--out\", \"${run_dir}/x\"]"), 5, "uses ${run_dir} but `stack.run_dir` is not set"),
     ];
     let mut table = String::new();
     for (text, line, fragment) in &cases {

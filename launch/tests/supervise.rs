@@ -161,3 +161,170 @@ max_restarts = 0
     assert_eq!(r.count("binary exited: exit code 7"), 1, "{:?}", r.log);
     assert_eq!(r.count("signal 13"), 0, "{:?}", r.log);
 }
+
+#[test]
+fn the_watchdog_times_changes_on_its_own_clock_not_the_files_times() {
+    // The node's touches set its file's time an hour back, then a day ahead: what a step of
+    // the wall clock does to file times. Read as times, the first looks 3,600 s stale and
+    // the second lies in the future; as changes, the node is alive.
+    let r = run(r#"
+[stack]
+name = "sup-clock"
+watchdog_s = 0.5
+grace_period_s = 1.0
+
+[[node]]
+name = "stepped"
+cmd = "sh"
+args = ["-c", "i=0; while [ $i -lt 25 ]; do touch -d '1 hour ago' \"$VNT_WATCHDOG_FILE\"; sleep 0.05; touch -d 'tomorrow' \"$VNT_WATCHDOG_FILE\"; sleep 0.05; i=$((i+1)); done"]
+on_exit = "shutdown"
+max_restarts = 0
+"#);
+    assert_eq!(r.outcome, Outcome::Completed("stepped".into()), "{:?}", r.log);
+    assert_eq!(r.count("hung"), 0, "{:?}", r.log);
+    assert!(r.elapsed >= Duration::from_secs(2), "the node ran its 2.5 s: {:?}", r.elapsed);
+}
+
+#[test]
+fn a_non_critical_node_beyond_its_budget_is_left_down_and_the_stack_runs_on() {
+    let r = run(r#"
+[stack]
+name = "sup-noncrit"
+grace_period_s = 1.0
+
+[[node]]
+name = "flaky"
+cmd = "sh"
+args = ["-c", "exit 1"]
+critical = false
+max_restarts = 2
+backoff_s = 0.05
+
+[[node]]
+name = "robot"
+cmd = "sh"
+args = ["-c", "sleep 1.5"]
+on_exit = "shutdown"
+"#);
+    assert_eq!(r.outcome, Outcome::Completed("robot".into()), "{:?}", r.log);
+    assert_eq!(r.count("flaky exited: exit code 1"), 3, "{:?}", r.log);
+    assert_eq!(r.count("flaky exceeded 2 restarts within 60 s; flaky is not critical: left down, the stack keeps running"), 1, "{:?}", r.log);
+    let left_down = r.at("left down")[0];
+    assert!(left_down < 1.0, "the budget ran out while the robot was still running: {:?}", r.log);
+}
+
+#[test]
+fn a_permanent_exit_code_is_not_retried() {
+    let r = run(r#"
+[stack]
+name = "sup-perm"
+grace_period_s = 1.0
+
+[[node]]
+name = "steady"
+cmd = "sh"
+args = ["-c", "exec sleep 30"]
+
+[[node]]
+name = "misconfigured"
+cmd = "sh"
+args = ["-c", "echo 'weights file not found' >&2; exit 78"]
+max_restarts = 5
+backoff_s = 0.05
+"#);
+    assert_eq!(r.outcome, Outcome::Failed("misconfigured".into()), "{:?}", r.log);
+    assert_eq!(r.count("restarted misconfigured"), 0, "{:?}", r.log);
+    assert_eq!(r.count("misconfigured failed permanently (exit code 78"), 1, "{:?}", r.log);
+    assert!(r.elapsed < Duration::from_secs(3), "{:?}", r.elapsed);
+}
+
+#[test]
+fn the_restart_budget_forgives_restarts_older_than_its_window() {
+    // A crash every ~0.35 s, 2 restarts allowed per 0.3 s: never more than one recent.
+    let r = run(r#"
+[stack]
+name = "sup-window"
+grace_period_s = 1.0
+
+[[node]]
+name = "occasional"
+cmd = "sh"
+args = ["-c", "sleep 0.3; exit 3"]
+max_restarts = 2
+restart_window_s = 0.3
+backoff_s = 0.05
+
+[[node]]
+name = "robot"
+cmd = "sh"
+args = ["-c", "sleep 2.5"]
+on_exit = "shutdown"
+"#);
+    assert_eq!(r.outcome, Outcome::Completed("robot".into()), "{:?}", r.log);
+    assert!(r.count("restarted occasional") >= 4, "{:?}", r.log);
+    assert_eq!(r.count("exceeded"), 0, "{:?}", r.log);
+}
+
+#[test]
+fn a_second_launch_of_a_running_stack_is_refused_and_names_the_holder() {
+    let plan = parse(
+        "[stack]\nname = \"sup-lock\"\ngrace_period_s = 1.0\n\n[[node]]\nname = \"steady\"\ncmd = \"sh\"\nargs = [\"-c\", \"exec sleep 30\"]\n",
+        "lock.toml",
+        Path::new("."),
+        &resolve_program,
+    )
+    .expect("plan");
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let (p1, s1) = (plan.nodes.clone(), stop.clone());
+    let first = std::thread::spawn(move || {
+        let plan = launch::Plan { stack: "sup-lock".into(), grace_period_s: 1.0, nodes: p1, run_dir: None, source: "lock.toml".into() };
+        supervise(&plan, &s1, &mut |_| {}).map_err(|e| e.to_string())
+    });
+    let t0 = Instant::now();
+    let refused = loop {
+        std::thread::sleep(Duration::from_millis(50));
+        match supervise(&plan, &AtomicBool::new(true), &mut |_| {}) {
+            Err(e) => break e.to_string(),
+            Ok(_) => assert!(t0.elapsed() < Duration::from_secs(10), "the first launch never took the lock"),
+        }
+    };
+    assert!(
+        refused.contains("node \"steady\" of stack \"sup-lock\" is already running") && refused.contains(&format!("launcher pid {}", std::process::id())),
+        "{refused}"
+    );
+    assert!(refused.contains("lock.toml"), "the holder's manifest is named: {refused}");
+    stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    assert_eq!(first.join().expect("first launch").expect("first launch ran"), Outcome::Stopped);
+    // Released with the first launch: the stack can be launched again.
+    assert_eq!(supervise(&plan, &AtomicBool::new(true), &mut |_| {}).expect("relaunch"), Outcome::Stopped);
+}
+
+fn alive(pid: i32) -> bool {
+    // A zombie (exited, not yet reaped by whoever adopted it) is not alive.
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| s.rsplit(')').next().is_some_and(|r| !r.trim_start().starts_with('Z')))
+}
+
+#[test]
+fn a_node_that_fails_to_start_stops_those_started_before_it() {
+    let dir = std::env::temp_dir().join(format!("vnt-spawnfail-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let not_executable = dir.join("node.sh");
+    std::fs::write(&not_executable, "#!/bin/sh\nexit 0\n").expect("script");
+    let pid_file = dir.join("first.pid");
+    let manifest = format!(
+        "[stack]\nname = \"sup-spawnfail\"\ngrace_period_s = 1.0\n\n[[node]]\nname = \"first\"\ncmd = \"sh\"\nargs = [\"-c\", \"echo $$ > {}; exec sleep 30\"]\n\n[[node]]\nname = \"broken\"\ncmd = \"{}\"\nafter = [\"first\"]\n",
+        pid_file.display(),
+        not_executable.display()
+    );
+    let plan = parse(&manifest, "spawnfail.toml", &dir, &resolve_program).expect("plan");
+    let mut log = vec![];
+    let e = supervise(&plan, &AtomicBool::new(false), &mut |l| log.push(l.to_string())).expect_err("the second node cannot start");
+    assert!(e.to_string().contains("node broken") && e.to_string().contains("node.sh"), "{e}");
+    assert!(log.iter().any(|l| l.starts_with("first stopped")), "{log:?}");
+    // The first node wrote its pid before the second failed (it was started first and the
+    // shell writes at once), or it never ran at all.
+    if let Some(pid) = std::fs::read_to_string(&pid_file).ok().and_then(|s| s.trim().parse::<i32>().ok()) {
+        assert!(!alive(pid), "the first node (pid {pid}) outlived the failed launch");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

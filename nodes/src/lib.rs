@@ -120,6 +120,44 @@ pub fn run_until_terminated(f: impl FnOnce() -> anyhow::Result<()>) -> anyhow::R
     }
 }
 
+/// An error a restart cannot fix (a missing or invalid weights, world or bag file): the
+/// process exits with `transport::watchdog::EXIT_PERMANENT` and the launcher does not
+/// retry it. Bad arguments already exit with 2, which launchers treat the same way.
+#[derive(Debug)]
+pub struct Permanent(pub anyhow::Error);
+
+impl std::fmt::Display for Permanent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:#} (permanent: a restart would fail the same way)", self.0)
+    }
+}
+
+impl std::error::Error for Permanent {}
+
+pub trait Permanently<T> {
+    /// Marks the error [`Permanent`].
+    fn permanent(self) -> anyhow::Result<T>;
+}
+
+impl<T, E: Into<anyhow::Error>> Permanently<T> for Result<T, E> {
+    fn permanent(self) -> anyhow::Result<T> {
+        self.map_err(|e| anyhow::Error::new(Permanent(e.into())))
+    }
+}
+
+/// A node process's exit: the error printed, and the permanent exit code for a
+/// [`Permanent`] one.
+pub fn exit_code(r: anyhow::Result<()>) -> std::process::ExitCode {
+    match r {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("Error: {e:?}");
+            let permanent = e.is::<Permanent>();
+            std::process::ExitCode::from(if permanent { transport::watchdog::EXIT_PERMANENT as u8 } else { 1 })
+        }
+    }
+}
+
 /// How many times the launcher restarted this node before (`VNT_RESTART`; 0 when started
 /// by hand or for the first time). Nodes with state on disk resume from it when > 0.
 pub fn restart_count() -> u32 {
@@ -164,6 +202,51 @@ fn replace_file(path: &std::path::Path, bytes: &[u8], sync: bool) -> std::io::Re
     // The rename itself is durable once the directory is synced.
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
     std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(named(format!("syncing directory {}", dir.display())))
+}
+
+/// A state file a node rewrites as it runs (the point it resumes from after a restart). A
+/// failed write is reported, the first at once and then at most every 10 s with a count, and
+/// the node keeps running; the next save tries again. A full disk costs the resume point,
+/// never the robot.
+pub struct StateFile {
+    pub path: std::path::PathBuf,
+    synced: bool,
+    failed: u64,
+    reported: Option<std::time::Instant>,
+}
+
+impl StateFile {
+    /// `synced`: [`write_atomic`] (survives a machine crash) or [`write_atomic_unsynced`].
+    pub fn new(path: std::path::PathBuf, synced: bool) -> Self {
+        Self { path, synced, failed: 0, reported: None }
+    }
+
+    /// Writes `bytes`; whether it worked.
+    pub fn write(&mut self, bytes: &[u8]) -> bool {
+        let r = if self.synced { write_atomic(&self.path, bytes) } else { write_atomic_unsynced(&self.path, bytes) };
+        match r {
+            Ok(()) => {
+                if self.failed > 0 {
+                    eprintln!("state file {}: written again after {} failed writes", self.path.display(), self.failed);
+                    (self.failed, self.reported) = (0, None);
+                }
+                true
+            }
+            Err(e) => {
+                self.failed += 1;
+                if self.reported.is_none_or(|t| t.elapsed() >= std::time::Duration::from_secs(10)) {
+                    eprintln!("warning: {e} ({} failed writes so far; running on, a restart would resume from the last good state)", self.failed);
+                    self.reported = Some(std::time::Instant::now());
+                }
+                false
+            }
+        }
+    }
+
+    /// Failed writes since the last good one.
+    pub fn failures(&self) -> u64 {
+        self.failed
+    }
 }
 
 /// A world named on the command line: a `sim::spec` world spec (`val:3`,
@@ -246,6 +329,20 @@ mod tests {
         let e = super::write_atomic(&missing, b"x").expect_err("a missing directory");
         assert!(e.to_string().contains(&missing.display().to_string()), "{e}");
         assert_eq!(std::fs::read(&p).expect("read"), b"second", "the old file is intact");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_state_file_that_cannot_be_written_is_reported_and_retried() {
+        let dir = std::env::temp_dir().join(format!("vnt-state-{}", std::process::id()));
+        let mut f = super::StateFile::new(dir.join("robot.json"), true);
+        assert!(!f.write(b"one"), "the directory does not exist yet");
+        assert!(!f.write(b"two"));
+        assert_eq!(f.failures(), 2);
+        std::fs::create_dir_all(&dir).expect("tmp");
+        assert!(f.write(b"three"), "the next write after the cause is gone works");
+        assert_eq!(f.failures(), 0);
+        assert_eq!(std::fs::read(dir.join("robot.json")).expect("read"), b"three");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -141,6 +141,11 @@ impl PlannerCore {
     /// a crash mid-write leaves the previous file.
     pub fn save(&self, path: &std::path::Path, exploration_end: Option<u64>) -> Result<(), PlanError> {
         let err = |e: std::io::Error| PlanError::ContextFile { path: path.display().to_string(), msg: e.to_string() };
+        crate::write_atomic(path, &self.context_bytes(exploration_end)).map_err(err)
+    }
+
+    /// The context as [`Self::save`] writes it and [`Self::load`] reads it.
+    pub fn context_bytes(&self, exploration_end: Option<u64>) -> Vec<u8> {
         let mut b = Vec::with_capacity(32 + self.features.len() * 4 + self.poses.len() * 20);
         b.extend_from_slice(CONTEXT_MAGIC);
         b.extend_from_slice(&(self.tokens as u32).to_le_bytes());
@@ -153,7 +158,7 @@ impl PlannerCore {
             self.poses[i].iter().for_each(|v| b.extend_from_slice(&v.to_le_bytes()));
             self.features[i * per..(i + 1) * per].iter().for_each(|v| b.extend_from_slice(&v.to_le_bytes()));
         }
-        crate::write_atomic(path, &b).map_err(err)
+        b
     }
 
     /// Replaces the context by the one saved in `path`; returns the saved exploration end.

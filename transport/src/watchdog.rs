@@ -2,18 +2,22 @@
 //!
 //! A launcher that wants to detect hung nodes sets `VNT_WATCHDOG_FILE` (a path it created)
 //! and `VNT_WATCHDOG_S` (the period) in the node's environment. The node shows it is alive
-//! by touching that file's modification time, which happens inside [`crate::Context::wait`],
+//! by changing that file (a counter written at its start), which happens inside [`crate::Context::wait`],
 //! [`crate::Context::sleep`] and [`crate::Subscriber::recv_timeout`]: the calls every node's
 //! main loop makes. A deadlocked or stopped main loop stops touching it, while a background
 //! thread would not. A file rather than a pipe keeps the protocol open to any program (a
-//! shell script: `touch "$VNT_WATCHDOG_FILE"`).
+//! shell script: `touch "$VNT_WATCHDOG_FILE"`). The launcher times the changes on its own
+//! monotonic clock; what the file's times say is never read as a time.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::OnceLock;
-use std::time::{Instant, SystemTime};
+use std::time::Instant;
 
 pub const ENV_FILE: &str = "VNT_WATCHDOG_FILE";
 pub const ENV_PERIOD: &str = "VNT_WATCHDOG_S";
+/// The exit code with which a node says its error is permanent (bad arguments, a missing
+/// weights file; EX_CONFIG): a launcher does not restart it.
+pub const EXIT_PERMANENT: i32 = 78;
 
 struct Watchdog {
     file: std::fs::File,
@@ -21,6 +25,7 @@ struct Watchdog {
     every_ms: u64,
     t0: Instant,
     last_ms: AtomicU64,
+    kicks: AtomicU64,
 }
 
 static WATCHDOG: OnceLock<Option<Watchdog>> = OnceLock::new();
@@ -31,7 +36,7 @@ fn get() -> Option<&'static Watchdog> {
             let path = std::env::var_os(ENV_FILE)?;
             let period: f64 = std::env::var(ENV_PERIOD).ok()?.parse().ok()?;
             let file = std::fs::OpenOptions::new().write(true).open(path).ok()?;
-            Some(Watchdog { file, every_ms: ((period * 250.0) as u64).max(1), t0: Instant::now(), last_ms: AtomicU64::new(u64::MAX) })
+            Some(Watchdog { file, every_ms: ((period * 250.0) as u64).max(1), t0: Instant::now(), last_ms: AtomicU64::new(u64::MAX), kicks: AtomicU64::new(0) })
         })
         .as_ref()
 }
@@ -46,7 +51,8 @@ pub fn kick() {
         return;
     }
     w.last_ms.store(now, Ordering::Relaxed);
-    // A failed touch shows up as a missed watchdog: the supervisor restarts the node,
+    // A failed write shows up as a missed watchdog: the supervisor restarts the node,
     // which is the right answer to a file system gone read-only under it.
-    let _ = w.file.set_modified(SystemTime::now());
+    let n = w.kicks.fetch_add(1, Ordering::Relaxed) + 1;
+    let _ = std::os::unix::fs::FileExt::write_at(&w.file, &n.to_le_bytes(), 0);
 }

@@ -15,6 +15,10 @@ pub struct LaunchArgs {
     /// Check the manifest and print the plan without starting anything.
     #[arg(long)]
     pub check: bool,
+    /// Write this run's files (`${run_dir}` in the manifest) into DIR, which must not exist
+    /// or be empty, instead of a new directory under the manifest's `stack.run_dir`.
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
 }
 
 fn run_plan(plan: &launch::Plan) -> anyhow::Result<i32> {
@@ -26,7 +30,10 @@ fn run_plan(plan: &launch::Plan) -> anyhow::Result<i32> {
 }
 
 pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
-    let plan = launch::load(&a.manifest)?;
+    let mut plan = launch::load(&a.manifest)?;
+    if let Some(d) = a.run_dir {
+        plan.run_dir = Some(launch::RunDir::Exactly(d));
+    }
     if a.check {
         for n in &plan.nodes {
             println!("{:16} {} {}", n.name, n.program.display(), n.args.join(" "));
@@ -51,14 +58,17 @@ pub fn demo_stack(a: crate::cmd_train::DemoArgs) -> anyhow::Result<()> {
     if let Some(n) = a.episodes {
         text = text.replace("\"--limit\", \"3\"", &format!("\"--limit\", \"{n}\""));
     }
-    let plan = launch::parse(&text, "launch/sim_nav.toml (embedded)", std::path::Path::new("."), &launch::manifest::resolve_program)?;
-    std::fs::create_dir_all("runs").context("creating runs/")?;
+    let mut plan = launch::parse(&text, "launch/sim_nav.toml (embedded)", std::path::Path::new("."), &launch::manifest::resolve_program)?;
+    // Made here rather than by the launcher, so that the files can be read back after it.
+    let run = launch::rundir::fresh_under(std::path::Path::new("runs/demo"))?;
+    plan.run_dir = Some(launch::RunDir::Exactly(run.clone()));
     let code = run_plan(&plan)?;
     if code == 0 {
-        if let Ok(i) = nodes::logger::info(std::path::Path::new("runs/demo.mcap")) {
-            eprintln!("demo: runs/demo.mcap holds {} messages on {} topics (finished: {})", i.messages, i.channels.len(), i.finished);
+        let log = run.join("log.mcap");
+        if let Ok(i) = nodes::logger::info(&log) {
+            eprintln!("demo: {} holds {} messages on {} topics (finished: {})", log.display(), i.messages, i.channels.len(), i.finished);
         }
-        draw_paths(&bags, &a.episode_set, a.bag, std::path::Path::new("runs/demo-stack.json"), &a.out)?;
+        draw_paths(&bags, &a.episode_set, a.bag, &run.join("results.json"), &a.out)?;
     }
     std::process::exit(code);
 }
@@ -336,8 +346,7 @@ pub fn bench_stack(a: BenchStackArgs) -> anyhow::Result<()> {
         .replace("name = \"demo\"", &format!("name = \"{stack}\""))
         .replace("\"--limit\", \"3\"", &format!("\"--limit\", \"{}\"", a.episodes))
         .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{port}"))
-        .replace("runs/demo.mcap", "runs/bench-stack.mcap")
-        .replace("runs/demo-stack.json", "runs/bench-stack.json");
+        .replace("run_dir = \"runs/demo\"", "run_dir = \"runs/bench-stack\"");
     let plan = launch::parse(&text, "launch/sim_nav.toml (embedded)", std::path::Path::new("."), &launch::manifest::resolve_program)?;
     let ctx = transport::Context::new(&transport::Backend::Iceoryx2, &stack, "bench_observer")?;
     let depth = ctx.subscriber(topics::DEPTH)?;

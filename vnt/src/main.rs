@@ -123,13 +123,17 @@ fn fuzz_cmd(target: &str, seconds: f64, seed: u64, crashes: &std::path::Path) ->
     Ok(())
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     alloc::keep_freed_memory();
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()))
         .with_writer(std::io::stderr)
         .init();
-    let cli = Cli::parse();
+    // Errors a restart cannot fix exit with their own code, which the launcher does not retry.
+    nodes::exit_code(run(Cli::parse()))
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Sim { cmd } => cmd_sim::run(cmd),
         Cmd::Data { cmd } => cmd_data::run(cmd),

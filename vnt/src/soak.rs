@@ -81,12 +81,15 @@ pub fn soak(a: SoakArgs) -> anyhow::Result<()> {
     let manifest = crate::cmd_stack::DEMO_MANIFEST
         .replace("name = \"demo\"", &format!("name = \"{stack}\""))
         .replace("\"--limit\", \"3\"", "\"--limit\", \"4\", \"--repeat\", \"1000000\"")
-        .replace(", \"--results\", \"runs/demo-stack.json\"", "")
-        .replace("\"runs/demo", "\"runs/soak")
-        .replace("args = [\"node\", \"logger\", \"--out\", \"runs/soak.mcap\"]", "args = [\"node\", \"logger\", \"--out\", \"runs/soak.mcap\", \"--topic\", \"robot/pose\", \"--topic\", \"planner/goal\", \"--topic\", \"planner/actions\", \"--topic\", \"robot/action\", \"--topic\", \"controller/episodes\", \"--topic\", \"perception/embeddings\"]")
+        .replace(", \"--results\", \"${run_dir}/results.json\"", "")
+        .replace("run_dir = \"runs/demo\"", "run_dir = \"runs/soak\"")
+        .replace(
+            "\"--out\", \"${run_dir}/log.mcap\", ",
+            "\"--out\", \"${run_dir}/log.mcap\", \"--topic\", \"robot/pose\", \"--topic\", \"planner/goal\", \"--topic\", \"planner/actions\", \"--topic\", \"robot/action\", \"--topic\", \"controller/episodes\", \"--topic\", \"perception/embeddings\", ",
+        )
         .replace("tcp/127.0.0.1:7447", "tcp/127.0.0.1:7457");
     anyhow::ensure!(
-        manifest.contains("--repeat") && !manifest.contains("--results") && manifest.contains("\"--topic\""),
+        manifest.contains("--repeat") && !manifest.contains("--results") && manifest.contains("\"--topic\"") && manifest.contains("runs/soak"),
         "the demo manifest changed: update vnt soak"
     );
     std::fs::create_dir_all("runs").context("creating runs/")?;

@@ -304,7 +304,8 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
     let stack = unique("d");
     let dir = std::env::temp_dir().join(&stack);
     std::fs::create_dir_all(&dir).expect("tmp");
-    let results = dir.join("demo-stack.json");
+    let run = dir.join("demo").join("latest");
+    let results = run.join("results.json");
     let manifest = std::fs::read_to_string(repo().join("launch/sim_nav.toml"))
         .expect("demo manifest")
         .replace("name = \"demo\"", &format!("name = \"{stack}\""))
@@ -361,11 +362,11 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
 
     // Keep the log for the CI's check of its schemas with the official mcap reader.
     if let Ok(keep) = std::env::var("VNT_KEEP_DEMO_MCAP") {
-        std::fs::copy(dir.join("demo.mcap"), keep).expect("copy the demo log");
+        std::fs::copy(run.join("log.mcap"), keep).expect("copy the demo log");
     }
     // The demo's log, played back into a planner alone (its inputs: keyframe embeddings,
     // poses, goal requests, episode events), gives every chunk the live planner sent.
-    let log = dir.join("demo.mcap");
+    let log = run.join("log.mcap");
     let mut logged = std::collections::BTreeMap::new();
     nodes::logger::for_each_recorded(&log, |r| {
         if r.topic == topics::ACTIONS.name {
@@ -439,9 +440,9 @@ fn a_replayed_tum_sequence_builds_the_planners_context() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let manifest = std::fs::read_to_string(repo().join("launch/replay.toml"))
         .expect("replay manifest")
-        .replace("name = \"replay\"\nexternal", &format!("name = \"{stack}\"\nexternal"))
+        .replace("name = \"replay\"\nrun_dir", &format!("name = \"{stack}\"\nrun_dir"))
         .replace("runs/tum-val0", &seq.display().to_string())
-        .replace("runs/replay.mcap", &dir.join("replay.mcap").display().to_string());
+        .replace("\"runs/replay\"", &format!("{:?}", dir.join("replay").display().to_string()));
     let mut l = Launched::start(&manifest, &dir);
     let line = l.expect_line("planner: context complete: ", Duration::from_secs(120));
     let n: usize = line.split("complete: ").nth(1).and_then(|s| s.split(' ').next()).and_then(|s| s.parse().ok()).expect("keyframe count");
@@ -580,15 +581,54 @@ fn every_node_killed_or_hung_mid_episode_is_restarted_and_the_episodes_finish() 
     assert!(lines.iter().any(|x| x.contains("controller: restarted;")), "{all}");
     let restored: Vec<usize> = lines.iter().filter_map(|x| x.split("planner: restored ").nth(1)).filter_map(|s| s.split(' ').next()?.parse().ok()).collect();
     assert!(restored.len() >= 2 && restored.iter().all(|&n| n > 0), "the planner restores its context on every restart: {restored:?}\n{all}");
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("demo-stack.json")).expect("results")).expect("json");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("demo/latest/results.json")).expect("results")).expect("json");
     let eps = v["episodes"].as_array().expect("episodes");
     assert_eq!(eps.len(), episodes, "{v}");
     assert!(eps.iter().all(|e| e["steps"].as_u64().unwrap_or(0) > 0), "{v}");
     // The killed logger's file reads back; its successor wrote beside it and finished.
-    let cut = nodes::logger::info(&dir.join("demo.mcap")).expect("the killed logger's file reads back");
+    let cut = nodes::logger::info(&dir.join("demo/latest/log.mcap")).expect("the killed logger's file reads back");
     assert!(!cut.finished && cut.messages > 0, "{cut:?}");
-    let next = nodes::logger::info(&dir.join("demo.restart1.mcap")).expect("the restarted logger's file");
+    let next = nodes::logger::info(&dir.join("demo/latest/log.restart1.mcap")).expect("the restarted logger's file");
     assert!(next.finished && next.messages > 0, "{next:?}");
+}
+
+/// A logger that cannot write (its files capped at 128-256 KB, so its writes fail with
+/// EFBIG as on a full disk) is not critical: it is restarted, runs out of restarts and is
+/// left down, while the camera keeps streaming and the stack stops cleanly on SIGINT.
+#[test]
+fn a_logger_on_a_full_disk_is_left_down_and_the_robot_keeps_driving() {
+    let stack = unique("full");
+    let dir = std::env::temp_dir().join(&stack);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let manifest = stack_with_camera(&stack, "procgen:val:0", 20, "grace_period_s = 2.0")
+        + &format!(
+            r#"
+[[node]]
+name = "log"
+cmd = "sh"
+args = ["-c", "trap '' XFSZ; ulimit -f 256; exec \"$0\" node logger --out {}/log.mcap --topic camera/depth --topic robot/pose", "{VNT}"]
+subscribes = ["camera/depth", "robot/pose"]
+critical = false
+max_restarts = 2
+backoff_s = 0.1
+"#,
+            dir.display()
+        );
+    let mut l = Launched::start(&manifest, &dir);
+    let ctx = transport::Context::new(&transport::Backend::Iceoryx2, &stack, "test_subscriber").expect("ctx");
+    let sub = ctx.subscriber(topics::DEPTH).expect("sub");
+    l.expect_line("log is not critical: left down, the stack keeps running", Duration::from_secs(90));
+    let all = l.seen.join("\n");
+    assert!(all.contains("File too large") || all.contains("file too large"), "the logger names its write error:\n{all}");
+    while sub.try_recv().expect("drain").is_some() {}
+    let frames = receive_frames(&sub, 10, Duration::from_secs(20));
+    assert!(frames.len() >= 10, "the camera streams on after the logger is down: {frames:?}");
+    l.signal(libc::SIGINT);
+    let (code, lines) = l.wait(Duration::from_secs(30));
+    assert_eq!(code, 130, "{}", lines.join("\n"));
+    assert!(lines.iter().any(|x| x.contains("cam stopped")), "{}", lines.join("\n"));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A run that crashed as a whole (launcher and nodes killed with SIGKILL, nothing cleaned

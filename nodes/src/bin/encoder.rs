@@ -1,5 +1,5 @@
 //! The `encoder` node; see `nodes::cli::encoder`.
 
-fn main() -> anyhow::Result<()> {
-    nodes::cli::encoder::main_from(std::env::args_os())
+fn main() -> std::process::ExitCode {
+    nodes::exit_code(nodes::cli::encoder::main_from(std::env::args_os()))
 }

@@ -1,6 +1,7 @@
 //! Episode controller node. See `crate::controller`.
 
 use crate::controller::EpisodeTracker;
+use crate::Permanently as _;
 use crate::{pose2, pose3, Common};
 use anyhow::Context as _;
 use clap::Parser;
@@ -67,12 +68,11 @@ fn resume(path: &std::path::Path, episodes: &[&sim::Episode]) -> anyhow::Result<
     Ok((results, paths))
 }
 
-fn save_results(path: &std::path::Path, results: &[sim::EpisodeResult], paths: &[Vec<[f64; 3]>], bag: usize) -> anyhow::Result<()> {
+/// Writes the results file; a failed write is reported and retried at the next episode.
+fn save_results(file: &mut crate::StateFile, results: &[sim::EpisodeResult], paths: &[Vec<[f64; 3]>], bag: usize) -> anyhow::Result<()> {
     let table = sim::episodes::table(results);
-    Ok(crate::write_atomic(
-        path,
-        serde_json::to_string_pretty(&serde_json::json!({"table": table, "episodes": results, "paths": paths, "bag": bag}))?.as_bytes(),
-    )?)
+    file.write(serde_json::to_string_pretty(&serde_json::json!({"table": table, "episodes": results, "paths": paths, "bag": bag}))?.as_bytes());
+    Ok(())
 }
 
 /// Runs the node with command-line `args` (the first is the program name).
@@ -115,8 +115,8 @@ fn command(publisher: &mut Publisher<ActionChunk>, cmd: &ActionChunk, sub: &Subs
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
-    let bags = sim::bags::BagSet::load(&a.bags)?;
-    let eps = sim::bags::EpisodeSet::load(&a.episodes)?;
+    let bags = sim::bags::BagSet::load(&a.bags).permanent()?;
+    let eps = sim::bags::EpisodeSet::load(&a.episodes).permanent()?;
     let bag = bags.bags.get(a.bag).with_context(|| format!("{}: no bag {}", a.bags.display(), a.bag))?;
     let once: Vec<&sim::Episode> = eps.episodes.iter().filter(|e| e.bag == a.bag).take(a.limit).collect();
     let episodes: Vec<&sim::Episode> = (0..a.repeat.max(1)).flat_map(|_| once.iter().copied()).collect();
@@ -136,14 +136,16 @@ fn run(a: Args) -> anyhow::Result<()> {
     let events = ctx.subscriber::<EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
     let embeddings = ctx.subscriber::<messages::KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
     let clock = Clock::Wall;
-    // A results file at first start is an earlier launch's: this run's restarts must not
-    // resume from it.
+    // A results file at first start is an earlier launch's: never written over, and this
+    // run's restarts must not resume from it.
     if let Some(p) = a.results.as_ref().filter(|p| crate::restart_count() == 0 && p.exists()) {
-        std::fs::remove_file(p).with_context(|| format!("removing the earlier run's {}", p.display()))?;
+        return Err(anyhow::anyhow!("--results {} exists (an earlier run's results): choose another path, or launch into a fresh run directory", p.display()))
+            .permanent();
     }
     // A restarted controller whose predecessor saw the context complete (it wrote its results
     // file then) goes on with the episodes.
     let resumed = crate::restart_count() > 0 && a.results.as_ref().is_some_and(|p| p.exists());
+    let mut results_file = a.results.clone().map(|p| crate::StateFile::new(p, true));
     if a.wait_context && !resumed {
         // The camera announces the exploration (`ContextReady`), the keyframe filter counts
         // its keyframes once it has seen all of its frames (`KeyframesSelected`) and the
@@ -161,8 +163,8 @@ fn run(a: Args) -> anyhow::Result<()> {
             }
         };
         eprintln!("controller: context complete ({held} keyframes in the planner's context); running {} episodes of bag {}", episodes.len(), a.bag);
-        if let Some(p) = &a.results {
-            save_results(p, &[], &[], a.bag)?;
+        if let Some(f) = results_file.as_mut() {
+            save_results(f, &[], &[], a.bag)?;
         }
     } else if !resumed {
         // No exploration to wait for (a live sensor): the context is taken as complete once
@@ -276,9 +278,9 @@ fn run(a: Args) -> anyhow::Result<()> {
         );
         results.push(r);
         // Paths are kept only to be written: a long run without a results file must not grow.
-        if let Some(p) = &a.results {
+        if let Some(f) = results_file.as_mut() {
             paths.push(tracker.path.iter().map(|p| [p.x, p.y, p.heading]).collect());
-            save_results(p, &results, &paths, a.bag)?;
+            save_results(f, &results, &paths, a.bag)?;
         }
     }
     let table = sim::episodes::table(&results);

@@ -2,6 +2,7 @@
 //! and pose topics, in place of `sim_camera`: the template for a real depth camera plus
 //! odometry.
 
+use crate::Permanently as _;
 use anyhow::Context as _;
 use clap::Parser;
 use messages::{topics, CameraIntrinsics, DepthFrameHeader, EpisodeEvent, EpisodeEventKind, Header, Name32, RobotPose};
@@ -35,7 +36,7 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
-    let frames = crate::tum::read_sequence(&a.sequence)?;
+    let frames = crate::tum::read_sequence(&a.sequence).permanent()?;
     anyhow::ensure!(!frames.is_empty(), "{}: no depth frame has a ground-truth pose within 20 ms", a.sequence.display());
     let k = sim::CameraConfig::default().intrinsics;
     let intr = a.fx_fy_cx_cy.clone().unwrap_or_else(|| vec![k.fx, k.fy, k.cx, k.cy]);

@@ -1,6 +1,7 @@
 //! Frozen depth encoder node. See `crate::encoder_node`.
 
 use crate::Common;
+use crate::Permanently as _;
 use anyhow::Context as _;
 use clap::Parser;
 use messages::{topics, DepthFrameHeader};
@@ -30,7 +31,7 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
-    let enc = models::encoder::load_by_name(&a.encoder, &a.weights, models::cpu_device())?;
+    let enc = models::encoder::load_by_name(&a.encoder, &a.weights, models::cpu_device()).permanent()?;
     let ctx = a.common.context("encoder")?;
     let frames = ctx.subscriber::<DepthFrameHeader>(a.common.topic(topics::KEYFRAMES)?)?;
     let per = enc.tokens_per_frame() * enc.token_dim();

@@ -2,6 +2,7 @@
 
 use crate::logger::{Loggable, McapLog};
 use crate::Common;
+use crate::Permanently as _;
 use anyhow::Context as _;
 use clap::Parser;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -16,6 +17,9 @@ struct Args {
     common: Common,
     #[arg(long, default_value = "runs/stack.mcap")]
     out: std::path::PathBuf,
+    /// Replace `--out` if it exists (by default an existing log is never written over).
+    #[arg(long)]
+    overwrite: bool,
     /// Topics to record: NAME or NAME:TYPE (repeatable; default: every standard topic).
     #[arg(long)]
     topic: Vec<String>,
@@ -116,7 +120,7 @@ fn record_run(log: &mut Log, a: &Args, out: &std::path::Path) -> anyhow::Result<
         log.metadata("digests", digests).with_context(|| format!("writing {}", out.display()))?;
     }
     if let Some(spec) = &a.map {
-        let world = crate::load_world(spec).with_context(|| format!("--map {spec}"))?;
+        let world = crate::load_world(spec).with_context(|| format!("--map {spec}")).permanent()?;
         log.log_map(&world, Clock::Wall.now_ns()).with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(())
@@ -142,6 +146,10 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
         0 => a.out.clone(),
         n => a.out.with_extension(format!("restart{n}.mcap")),
     };
+    if out.exists() && !a.overwrite {
+        return Err(anyhow::anyhow!("{} exists (an earlier run's log): a logger never writes over one; pass another --out, or --overwrite", out.display()))
+            .permanent();
+    }
     let mut log = McapLog::create(&out)?;
     record_run(&mut log, &a, &out)?;
     // Rendering (JSON, base64 depth) and compression run on their own thread, so receiving

@@ -2,6 +2,7 @@
 
 use crate::planner_node::{PlanError, PlannerCore};
 use crate::Common;
+use crate::Permanently as _;
 use clap::Parser;
 use messages::{topics, ActionChunk, Goal, KeyframeEmbeddingHeader, RobotPose};
 use std::time::Duration;
@@ -64,7 +65,7 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
 
 fn run(a: Args) -> anyhow::Result<()> {
     let dev = models::cpu_device();
-    let model = models::planner::VntPa::load(&a.weights, &dev)?;
+    let model = models::planner::VntPa::load(&a.weights, &dev).permanent()?;
     let mut core = PlannerCore::new(model, dev, models::encoder::GRID * models::encoder::GRID);
     anyhow::ensure!(a.max_goal_distance_m > 0.0, "--max-goal-distance-m must be > 0, got {}", a.max_goal_distance_m);
     core.max_goal_distance_m = a.max_goal_distance_m;
@@ -91,6 +92,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     // stream in (the 1 s wait bounds what a crash can lose), and at once when it is complete.
     let mut dirty = false;
     let mut saved_at = std::time::Instant::now();
+    let mut context_file = a.context_file.clone().map(|p| crate::StateFile::new(p, true));
     let mut selected: Option<messages::EpisodeEvent> = None;
     // The exploration's frames `1..=n` (known also with --robot-views, which keeps later ones).
     let mut exploration_frames: Option<u64> = exploration_end;
@@ -175,10 +177,10 @@ fn run(a: Args) -> anyhow::Result<()> {
             }
         }
         dirty |= core.context_len() != before;
-        if let Some(path) = &a.context_file {
+        if let Some(file) = context_file.as_mut() {
             if dirty && (complete || saved_at.elapsed() >= Duration::from_secs(1)) {
-                core.save(path, exploration_end)?;
-                dirty = false;
+                // A failed write leaves `dirty` set, so the next pass tries again.
+                dirty = !file.write(&core.context_bytes(exploration_end));
                 saved_at = std::time::Instant::now();
             }
         }

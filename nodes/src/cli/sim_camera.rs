@@ -1,6 +1,7 @@
 //! Simulated depth camera and base. See `crate::sim_camera`.
 
 use crate::sim_camera::SimCamera;
+use crate::Permanently as _;
 use crate::{pose2, Common};
 use anyhow::Context as _;
 use clap::Parser;
@@ -81,10 +82,10 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
-    let world = crate::load_world(&a.world)?;
+    let world = crate::load_world(&a.world).permanent()?;
     let playback: Vec<sim::Pose2> = match &a.bags {
         Some(path) => {
-            let set = sim::bags::BagSet::load(path)?;
+            let set = sim::bags::BagSet::load(path).permanent()?;
             let bag = set.bags.get(a.bag).with_context(|| format!("{}: no bag {} (it has {})", path.display(), a.bag, set.bags.len()))?;
             if bag.world != world.name {
                 anyhow::bail!("{}: bag {} was recorded in world {}, not {} (--world {})", path.display(), a.bag, bag.world, world.name, a.world);
@@ -130,7 +131,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     };
     let frame_ns = (1e9 / a.playback_hz.max(1e-3)) as u64;
     let n_playback = playback.len();
-    let state_file = a.state_file.clone();
+    let mut state_file = a.state_file.clone().map(|p| crate::StateFile::new(p, false));
     // `save`: the state is written only once the exploration has been played out, so that a
     // camera restarted during the playback plays it again instead of skipping the rest.
     let mut publish = |cam: &mut SimCamera, save: bool| -> anyhow::Result<()> {
@@ -138,7 +139,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         let o = cam.observe(&clock);
         depth_pub.publish(&o.depth, &o.pixels_m)?;
         pose_pub.publish(&o.pose, &[])?;
-        if let Some(p) = state_file.as_ref().filter(|_| save) {
+        if let Some(f) = state_file.as_mut().filter(|_| save) {
             let s = RobotState {
                 world: world_name.clone(),
                 pose: [cam.pose.x, cam.pose.y, cam.pose.heading],
@@ -146,7 +147,7 @@ fn run(a: Args) -> anyhow::Result<()> {
                 playback_frames: n_playback,
                 command_stamp_ns: cam.command_stamp_ns(),
             };
-            crate::write_atomic_unsynced(p, &serde_json::to_vec(&s)?)?;
+            f.write(&serde_json::to_vec(&s)?);
         }
         Ok(())
     };
