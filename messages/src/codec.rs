@@ -126,6 +126,9 @@ impl<'a> R<'a> {
 pub trait WireMessage: Sized {
     const TAG: u8;
     const NAME: &'static str;
+    /// The largest wire frame of this type a receiver accepts from a network: anything
+    /// larger is dropped before it is copied or decoded. Header-only types fit in 4 KiB.
+    const MAX_WIRE_BYTES: usize = 4096;
     fn write(&self, payload: &[f32], w: &mut Vec<u8>);
     fn read(bytes: &[u8]) -> Result<(Self, Vec<f32>), WireError>;
 }
@@ -173,7 +176,13 @@ fn open<'a>(bytes: &'a [u8], tag: u8, name: &'static str) -> Result<R<'a>, WireE
     Ok(r)
 }
 
+/// Pixels of the largest depth frame the stack takes from a network (2048 x 2048).
+pub const MAX_DEPTH_PIXELS: usize = 1 << 22;
+/// Floats of the largest embedding payload the stack takes from a network.
+pub const MAX_EMBEDDING_FLOATS: usize = 1 << 20;
+
 impl WireMessage for DepthFrameHeader {
+    const MAX_WIRE_BYTES: usize = 4096 + MAX_DEPTH_PIXELS * 4;
     const TAG: u8 = 1;
     const NAME: &'static str = "DepthFrame";
     fn write(&self, payload: &[f32], out: &mut Vec<u8>) {
@@ -266,6 +275,7 @@ impl WireMessage for ActionChunk {
 }
 
 impl WireMessage for KeyframeEmbeddingHeader {
+    const MAX_WIRE_BYTES: usize = 4096 + MAX_EMBEDDING_FLOATS * 4;
     const TAG: u8 = 5;
     const NAME: &'static str = "KeyframeEmbedding";
     fn write(&self, payload: &[f32], out: &mut Vec<u8>) {

@@ -249,6 +249,54 @@ impl StateFile {
     }
 }
 
+/// Reports of a recurring event (a rejected message): at most `burst` lines per window, then
+/// one line with how many more there were. A flood of bad input costs a few lines of log,
+/// never the disk.
+pub struct Throttle {
+    what: String,
+    burst: u32,
+    every: std::time::Duration,
+    window: std::time::Instant,
+    shown: u32,
+    suppressed: u64,
+    pub total: u64,
+}
+
+impl Throttle {
+    pub fn new(what: impl Into<String>, burst: u32, every: std::time::Duration) -> Self {
+        Self { what: what.into(), burst, every, window: std::time::Instant::now(), shown: 0, suppressed: 0, total: 0 }
+    }
+
+    /// Counts one event; returns the lines to print (the event's own, rendered only when
+    /// shown, and a summary of the window before).
+    pub fn hit(&mut self, line: impl FnOnce() -> String) -> Vec<String> {
+        self.total += 1;
+        let mut out = self.flush();
+        if self.shown < self.burst {
+            self.shown += 1;
+            out.push(line());
+        } else {
+            self.suppressed += 1;
+        }
+        out
+    }
+
+    /// The summary line of a window that is over, if it suppressed anything.
+    pub fn flush(&mut self) -> Vec<String> {
+        if self.window.elapsed() < self.every {
+            return vec![];
+        }
+        let out = (self.suppressed > 0)
+            .then(|| {
+                format!("{}: {} more in the last {:.0} s, not shown ({} in all)", self.what, self.suppressed, self.window.elapsed().as_secs_f64(), self.total)
+            })
+            .into_iter()
+            .collect();
+        (self.window, self.shown, self.suppressed) = (std::time::Instant::now(), 0, 0);
+        out
+    }
+}
+
 /// A world named on the command line: a `sim::spec` world spec (`val:3`,
 /// `buildings:test:7`, `PATH.yaml`), also written `procgen:val:IDX` or `map:PATH.yaml`.
 pub fn load_world(spec: &str) -> anyhow::Result<sim::World> {
@@ -330,6 +378,19 @@ mod tests {
         assert!(e.to_string().contains(&missing.display().to_string()), "{e}");
         assert_eq!(std::fs::read(&p).expect("read"), b"second", "the old file is intact");
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_flood_is_reported_in_a_few_lines_with_its_count() {
+        let mut t = super::Throttle::new("bridge: rejected on planner/goal", 3, std::time::Duration::from_millis(50));
+        let mut lines: Vec<String> = (0..10_000).flat_map(|i| t.hit(|| format!("#{i}"))).collect();
+        assert_eq!(lines, ["#0", "#1", "#2"], "only the burst within the window");
+        std::thread::sleep(std::time::Duration::from_millis(60));
+        lines = t.hit(|| "next".into());
+        assert_eq!(lines.len(), 2, "{lines:?}");
+        assert!(lines[0].contains("9997 more") && lines[0].contains("10001 in all"), "{lines:?}");
+        assert_eq!(lines[1], "next");
+        assert_eq!(t.total, 10_001);
     }
 
     #[test]

@@ -14,6 +14,10 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::ConsolidationMode;
 use zenoh::Wait;
 
+/// The largest message any zenoh session of the stack reassembles: a depth frame of
+/// `messages::codec::MAX_DEPTH_PIXELS`.
+pub const MAX_MESSAGE_BYTES: usize = <messages::DepthFrameHeader as messages::WireMessage>::MAX_WIRE_BYTES;
+
 /// Explicit endpoints; multicast scouting is always off (robot networks rarely allow it,
 /// and it makes tests see each other).
 #[derive(Clone, Debug, Default)]
@@ -60,6 +64,9 @@ impl ZenohConfig {
         }
         cfg.insert_json5("mode", &format!("{mode:?}")).map_err(|e| zerr(&e))?;
         cfg.insert_json5("scouting/multicast/enabled", "false").map_err(|e| zerr(&e))?;
+        // zenoh reassembles fragmented messages up to 1 GiB by default: a peer could make
+        // every session hold that much. No message of the stack is larger than this.
+        cfg.insert_json5("transport/link/rx/max_message_size", &MAX_MESSAGE_BYTES.to_string()).map_err(|e| zerr(&e))?;
         let list = |v: &[String]| format!("[{}]", v.iter().map(|s| format!("{s:?}")).collect::<Vec<_>>().join(","));
         // A node that names no listen endpoint listens nowhere. zenoh's peer default is a
         // random port on every interface, which gossip then advertises: the other side
@@ -316,7 +323,15 @@ impl ZenohContext {
             Qos::Stream => 2,
             Qos::Command => 4096,
         });
-        let inbox = Arc::new(Inbox { queue, cap, bell: self.doorbell.clone(), reorder: Mutex::new(Reorder::default()) });
+        let inbox = Arc::new(Inbox {
+            queue,
+            cap,
+            bell: self.doorbell.clone(),
+            reorder: Mutex::new(Reorder::default()),
+            max_bytes: T::MAX_WIRE_BYTES,
+            oversized: AtomicU64::new(0),
+            queued_bytes: Default::default(),
+        });
         let (session, stack, name) = (self.session.clone(), self.stack.clone(), topic.name);
         let ib = inbox.clone();
         let (session2, stack2, ib2) = (session.clone(), stack.clone(), inbox.clone());
@@ -324,6 +339,11 @@ impl ZenohContext {
             .session
             .declare_subscriber(key_of(&self.stack, topic.name))
             .callback(move |sample| {
+                // Checked before the copy: a peer's huge message costs nothing but a count.
+                if sample.payload().len() > ib.max_bytes {
+                    ib.oversized.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
                 let bytes = sample.payload().to_bytes().into_owned();
                 let tag = tag_of(&sample);
                 let Some(tag) = tag else {
@@ -457,7 +477,7 @@ fn heartbeat_key_any(stack: &str, topic: &str) -> String {
 fn spawn_recovery(session: &zenoh::Session, stack: &str, topic: &'static str, ib: &Arc<Inbox>, source: u64, from: u64, to: u64) {
     let (session, stack, key, ib) = (session.clone(), stack.to_string(), history_key(stack, source, topic), ib.clone());
     std::thread::spawn(move || {
-        let replies = fetch_history(&session, &key, from, to);
+        let replies = fetch_history(&session, &key, from, to, ib.max_bytes);
         let mut r = ib.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let (v, next) = r.recovered(source, replies);
         // Delivered under the lock, as the subscriber's callback does, so a sample that
@@ -484,7 +504,7 @@ fn new_source_id() -> u64 {
 /// Asks a publisher's history for `from..=to`. A publisher that is reachable answers within
 /// milliseconds; its queryable may be routed a moment after its samples on a fresh link,
 /// so an empty answer is retried a few times before the gap is given up.
-fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64) -> Vec<(u64, Vec<u8>)> {
+fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_bytes: usize) -> Vec<(u64, Vec<u8>)> {
     let selector = format!("{key}?from={from};to={to}");
     let mut got = vec![];
     for attempt in 0..4 {
@@ -494,6 +514,9 @@ fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64) -> Vec
         let Ok(replies) = session.get(&selector).consolidation(ConsolidationMode::None).timeout(Duration::from_millis(500)).wait() else { break };
         while let Ok(reply) = replies.recv() {
             let Ok(sample) = reply.result() else { continue };
+            if sample.payload().len() > max_bytes {
+                continue;
+            }
             if let Some(tag) = tag_of(&sample) {
                 got.push((tag.seq, sample.payload().to_bytes().into_owned()));
             }
@@ -516,7 +539,16 @@ struct Inbox {
     cap: usize,
     bell: Arc<Doorbell>,
     reorder: Mutex<Reorder<Vec<u8>>>,
+    /// The type's `MAX_WIRE_BYTES`: larger samples are dropped uncopied and counted.
+    max_bytes: usize,
+    oversized: AtomicU64,
+    /// Bytes in `queue`, kept under `MAX_QUEUED_BYTES` (changed only with its lock held).
+    queued_bytes: std::sync::atomic::AtomicUsize,
 }
+
+/// What one subscriber may hold from the network, whatever its queue length: 4,096 queued
+/// keyframes of the largest size would otherwise be 64 GiB.
+const MAX_QUEUED_BYTES: usize = 64 << 20;
 
 impl Inbox {
     fn deliver(&self, samples: Vec<Vec<u8>>) {
@@ -524,12 +556,16 @@ impl Inbox {
             return;
         }
         if let Ok(mut g) = self.queue.0.lock() {
+            let mut queued = self.queued_bytes.load(Ordering::Relaxed);
             for bytes in samples {
-                if g.len() >= self.cap {
-                    g.pop_front();
+                // The oldest go first, as with a full queue.
+                while !g.is_empty() && (g.len() >= self.cap || queued + bytes.len() > MAX_QUEUED_BYTES) {
+                    queued -= g.pop_front().map_or(0, |b| b.len());
                 }
+                queued += bytes.len();
                 g.push_back(bytes);
             }
+            self.queued_bytes.store(queued, Ordering::Relaxed);
             self.queue.1.notify_all();
         }
         self.bell.ring();
@@ -576,7 +612,13 @@ pub(crate) struct ZenohSubscriber<T: Message> {
 impl<T: Message> ZenohSubscriber<T> {
     pub fn try_recv(&self) -> Result<Option<Received<T>>> {
         let bytes = match self.inbox.queue.0.lock() {
-            Ok(mut g) => g.pop_front(),
+            Ok(mut g) => {
+                let b = g.pop_front();
+                if let Some(b) = &b {
+                    self.inbox.queued_bytes.fetch_sub(b.len(), Ordering::Relaxed);
+                }
+                b
+            }
             Err(_) => None,
         };
         let Some(bytes) = bytes else { return Ok(None) };
@@ -590,9 +632,9 @@ impl<T: Message> ZenohSubscriber<T> {
     }
 
     /// Tagged samples and heartbeats dropped for an implausible sequence number (forged or
-    /// corrupt; see `recovery::MAX_GAP`).
+    /// corrupt; see `recovery::MAX_GAP`), and samples over the type's size limit.
     pub fn rejected(&self) -> u64 {
-        self.inbox.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner).rejected()
+        self.inbox.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner).rejected() + self.inbox.oversized.load(Ordering::Relaxed)
     }
 
     pub fn wait(&self, timeout: Duration) -> Result<()> {

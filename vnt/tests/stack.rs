@@ -513,6 +513,78 @@ subscribes = ["robot/pose"]
     }
 }
 
+/// Hostile input from a network peer: a 1 MB blob on a goal topic, a well-formed depth frame
+/// one row larger than the stack takes (2049 x 2048), and a flood of 20,000 malformed goals.
+/// Each is dropped and counted, the bridge's log stays a few lines long, and a well-formed
+/// goal still gets in afterwards.
+#[test]
+fn oversized_messages_and_floods_from_the_network_are_dropped_counted_and_briefly_logged() {
+    use zenoh::Wait;
+    let stack = unique("hf");
+    let dir = std::env::temp_dir().join(&stack);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let port = free_port();
+    let manifest = stack_with_camera(&stack, "procgen:val:3", 5, "")
+        + &format!(
+            r#"
+[[node]]
+name = "bridge"
+cmd = "{VNT}"
+args = ["node", "bridge", "--listen", "tcp/127.0.0.1:{port}", "--out", "robot/pose", "--allow-in", "planner/goal", "--allow-in", "perception/keyframes"]
+subscribes = ["robot/pose"]
+publishes = ["planner/goal", "perception/keyframes"]
+"#
+        );
+    let mut l = Launched::start(&manifest, &dir);
+    l.expect_line("bridge: stack", Duration::from_secs(30));
+    let local = transport::Context::new(&transport::Backend::Iceoryx2, &stack, "inside").expect("ctx");
+    let goals = local.subscriber(topics::GOAL).expect("sub");
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let remote = transport::Context::new(&transport::Backend::Zenoh(transport::ZenohConfig::client(&[&ep])), &stack, "outsider").expect("zenoh");
+    let mut p = remote.publisher(topics::GOAL, transport::PublisherOptions::default()).expect("pub");
+    let mut cfg = zenoh::Config::default();
+    cfg.insert_json5("mode", "\"client\"").expect("cfg");
+    cfg.insert_json5("connect/endpoints", &format!("[\"{ep}\"]")).expect("cfg");
+    let raw = zenoh::open(cfg).wait().expect("raw session");
+    // The link is up once a goal gets through.
+    let t0 = Instant::now();
+    'linked: while t0.elapsed() < Duration::from_secs(20) {
+        p.publish(&messages::Goal { goal_id: 1, ..Default::default() }, &[]).expect("publish");
+        while let Some(_m) = goals.recv_timeout(Duration::from_millis(100)).expect("recv") {
+            break 'linked;
+        }
+    }
+    raw.put(format!("vnt/{stack}/planner/goal"), vec![7u8; 1 << 20]).wait().expect("put blob");
+    let k = messages::CameraIntrinsics { width: 2049, height: 2048, fx: 1000.0, fy: 1000.0, cx: 1024.5, cy: 1024.0 };
+    let big = messages::DepthFrameHeader { intrinsics: k, ..Default::default() };
+    let mut frame = vec![];
+    messages::WireMessage::write(&big, &vec![1.0f32; 2049 * 2048], &mut frame);
+    raw.put(format!("vnt/{stack}/perception/keyframes"), frame).wait().expect("put frame");
+    for i in 0..20_000u32 {
+        raw.put(format!("vnt/{stack}/planner/goal"), format!("garbage {i}").into_bytes()).wait().expect("put");
+    }
+    let mut got = 0;
+    let t0 = Instant::now();
+    while got == 0 && t0.elapsed() < Duration::from_secs(20) {
+        p.publish(&messages::Goal { goal_id: 77, ..Default::default() }, &[]).expect("publish");
+        while let Some(m) = goals.recv_timeout(Duration::from_millis(100)).expect("recv") {
+            got += usize::from(m.header().goal_id == 77);
+        }
+    }
+    assert!(got > 0, "a well-formed goal after the flood did not get in");
+    // The bridge summarises what it did not show once its 2 s window is over.
+    std::thread::sleep(Duration::from_millis(2500));
+    l.signal(libc::SIGTERM);
+    let (code, lines) = l.wait(Duration::from_secs(30));
+    let all = lines.join("\n");
+    assert_eq!(code, 130, "{all}");
+    assert!(!all.contains("bridge exited"), "the bridge survived: {all}");
+    let bridge_lines = lines.iter().filter(|x| x.contains("[bridge]")).count();
+    assert!(bridge_lines < 60, "{bridge_lines} lines of bridge log for 20,002 bad messages:\n{all}");
+    assert!(all.contains("oversized"), "the oversized messages are counted:\n{all}");
+    assert!(all.contains("not shown"), "the flood is summarised:\n{all}");
+}
+
 /// Issue 8's fault drill on the demo stack: during the episodes, every node in turn is
 /// killed with SIGKILL (the launcher restarts it after its backoff, having cleaned the
 /// dead process's iceoryx2 resources), then the planner is frozen with SIGSTOP (its watchdog

@@ -47,25 +47,38 @@ fn pump_as<T: Message>(from: &Context, to: &Context, name: &'static str, to_name
     let sub = from.subscriber(crate::topic_of::<T>(name, ty))?;
     // Depth frames and embeddings need room for their payload.
     let mut publ = to.publisher(crate::topic_of::<T>(to_name, ty), PublisherOptions { max_payload: 1 << 22 })?;
-    let mut rejected = 0u64;
+    let mut rejects = crate::Throttle::new(format!("bridge: rejected on {name}"), 10, Duration::from_secs(2));
+    let report = |lines: Vec<String>| lines.iter().for_each(|l| eprintln!("{l}"));
+    let mut counted = 0u64;
     Ok(Box::new(move || {
         let mut n = 0;
         loop {
             match sub.try_recv() {
-                Ok(Some(m)) => {
-                    publ.publish(m.header(), m.payload())?;
-                    n += 1;
-                }
+                Ok(Some(m)) => match publ.publish(m.header(), m.payload()) {
+                    Ok(_) => n += 1,
+                    // Too large for the other side's shared memory: dropped, never fatal.
+                    Err(e @ transport::TransportError::PayloadTooLarge { .. }) => report(rejects.hit(|| format!("bridge: dropped a message on {name}: {e}"))),
+                    Err(e) => return Err(e.into()),
+                },
                 Ok(None) => break,
                 // A malformed message from the network is dropped, never forwarded, and never
                 // stops the bridge.
                 Err(e @ transport::TransportError::Decode { .. }) => {
-                    rejected += 1;
-                    eprintln!("bridge: rejected message #{rejected} on {name}: {e}");
+                    let k = rejects.total + 1;
+                    report(rejects.hit(|| format!("bridge: rejected message #{k} on {name}: {e}")));
                 }
                 Err(e) => return Err(e.into()),
             }
         }
+        // Rejected by the transport before decoding: oversized, forged sequence numbers.
+        let seen = sub.rejected();
+        while counted < seen {
+            counted += 1;
+            report(rejects.hit(|| {
+                format!("bridge: rejected on {name} by the transport: oversized (over {} bytes) or a forged sequence number ({seen} so far)", T::MAX_WIRE_BYTES)
+            }));
+        }
+        report(rejects.flush());
         Ok(n)
     }))
 }
