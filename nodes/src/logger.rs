@@ -616,6 +616,128 @@ pub struct LogInfo {
     pub finished: bool,
 }
 
+/// What `recover` salvaged from a damaged log.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Salvage {
+    /// Chunks that decoded with a good checksum, and their messages.
+    pub chunks: u64,
+    pub messages: u64,
+    pub metadata: u64,
+    /// Byte ranges that held no intact record (damaged or cut chunks), as `[start, end)`.
+    pub damaged: Vec<(u64, u64)>,
+}
+
+const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+const OP_CHUNK: u8 = 0x06;
+const OP_METADATA: u8 = 0x0C;
+
+/// Salvages every intact chunk of a damaged or cut MCAP file `input` into a new, finished
+/// file `output`: records are walked in order, and past a damaged one the reader
+/// resynchronises on the next chunk whose checksum holds. Messages keep their channel,
+/// sequence and times; metadata records are kept. `output` must not exist.
+pub fn recover(input: &std::path::Path, output: &std::path::Path) -> Result<Salvage, LogError> {
+    let file_err = |p: &std::path::Path, msg: String| LogError::File { path: p.display().to_string(), msg };
+    let bytes = std::fs::read(input).map_err(|e| file_err(input, e.to_string()))?;
+    if output.exists() {
+        return Err(file_err(output, "exists: recover never writes over a file".into()));
+    }
+    let out = std::fs::File::create_new(output).map_err(|e| file_err(output, e.to_string()))?;
+    let mut w = mcap::WriteOptions::new().profile("").compression(Some(mcap::Compression::Lz4)).create(BufWriter::new(out))?;
+    let mut salvage = Salvage { chunks: 0, messages: 0, metadata: 0, damaged: vec![] };
+    // Per input channel: the output channel, once its chunk showed it.
+    let mut schemas: BTreeMap<u16, Arc<mcap::Schema<'static>>> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, u16> = BTreeMap::new();
+    let mut pos = if bytes.starts_with(MCAP_MAGIC) { MCAP_MAGIC.len() } else { 0 };
+    let mut bad_from: Option<usize> = None;
+    let record_at = |at: usize| -> Option<(u8, usize)> {
+        let op = *bytes.get(at)?;
+        let len = u64::from_le_bytes(bytes.get(at + 1..at + 9)?.try_into().ok()?);
+        let end = (at as u64).checked_add(9)?.checked_add(len)?;
+        (end <= bytes.len() as u64).then_some((op, end as usize))
+    };
+    while pos < bytes.len() {
+        let good = match record_at(pos) {
+            Some((OP_CHUNK, end)) => salvage_chunk(&bytes[pos..end], &mut w, &mut schemas, &mut channels).ok().map(|n| (end, Some(n))),
+            Some((OP_METADATA, end)) => match mcap::read::LinearReader::sans_magic(&bytes[pos..end]).next() {
+                Some(Ok(mcap::records::Record::Metadata(m))) => {
+                    w.write_metadata(&mcap::records::Metadata { name: m.name, metadata: m.metadata }).ok().map(|()| {
+                        salvage.metadata += 1;
+                        (end, None)
+                    })
+                }
+                _ => None,
+            },
+            // Other records (indexes, statistics, the footer) are rebuilt by the writer;
+            // they are stepped over only where the walk is in step, never resynchronised on.
+            Some((op, end)) if bad_from.is_none() && (0x01..=0x0F).contains(&op) => Some((end, None)),
+            _ => None,
+        };
+        match good {
+            Some((end, n)) => {
+                if let Some(b) = bad_from.take() {
+                    salvage.damaged.push((b as u64, pos as u64));
+                }
+                if let Some(n) = n {
+                    salvage.chunks += 1;
+                    salvage.messages += n;
+                }
+                pos = end;
+            }
+            None => {
+                bad_from.get_or_insert(pos);
+                pos += 1;
+            }
+        }
+    }
+    // A trailing magic is not damage.
+    if let Some(b) = bad_from {
+        if !(bytes.len() - b == MCAP_MAGIC.len() && bytes[b..] == *MCAP_MAGIC) {
+            salvage.damaged.push((b as u64, bytes.len() as u64));
+        }
+    }
+    w.finish()?;
+    Ok(salvage)
+}
+
+/// Copies one chunk record's messages; fails, writing nothing, unless the whole chunk
+/// decodes (checksum included).
+fn salvage_chunk<W: Write + Seek>(
+    record: &[u8],
+    w: &mut mcap::Writer<'static, W>,
+    schemas: &mut BTreeMap<u16, Arc<mcap::Schema<'static>>>,
+    channels: &mut BTreeMap<u16, u16>,
+) -> Result<u64, LogError> {
+    use mcap::records::Record;
+    let Some(Ok(Record::Chunk { header, data })) = mcap::read::LinearReader::sans_magic(record).next() else {
+        return Err(LogError::File { path: String::new(), msg: "not a chunk".into() });
+    };
+    let records: Vec<Record> = mcap::read::ChunkReader::new(header, &data)?.collect::<Result<_, _>>()?;
+    let mut n = 0;
+    for r in records {
+        match r {
+            Record::Schema { header, data } => {
+                schemas.insert(
+                    header.id,
+                    Arc::new(mcap::Schema { name: header.name, encoding: header.encoding, data: std::borrow::Cow::Owned(data.into_owned()) }),
+                );
+            }
+            Record::Channel(c) => {
+                let schema = schemas.get(&c.schema_id).cloned();
+                let id = w.add_channel(&mcap::Channel { topic: c.topic, schema, message_encoding: c.message_encoding, metadata: c.metadata })?;
+                channels.insert(c.id, id);
+            }
+            Record::Message { header, data } => {
+                // A message whose channel was declared in a lost chunk cannot be named.
+                let Some(&channel_id) = channels.get(&header.channel_id) else { continue };
+                w.write_to_known_channel(&mcap::records::MessageHeader { channel_id, ..header }, &data)?;
+                n += 1;
+            }
+            _ => {}
+        }
+    }
+    Ok(n)
+}
+
 pub fn info(path: &std::path::Path) -> Result<LogInfo, LogError> {
     let bytes = std::fs::read(path).map_err(|e| LogError::File { path: path.display().to_string(), msg: e.to_string() })?;
     let finished = mcap::read::Summary::read(&bytes).ok().flatten().is_some();
@@ -671,6 +793,56 @@ mod tests {
         // Each frame comes with its calibration and transform: what the open chunk held is lost.
         assert!((30..=40).contains(&frames) && i.messages >= 90 && i.messages < 120, "{frames} of 40 frames, {} of 120 messages readable", i.messages);
         let _ = std::fs::remove_file(&path);
+    }
+
+    #[test]
+    fn a_damaged_log_is_salvaged_chunk_by_chunk() {
+        let dir = std::env::temp_dir().join(format!("vnt-log-salvage-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("tmp");
+        let path = dir.join("run.mcap");
+        let mut log = McapLog::create(&path).expect("create");
+        let mut d = DepthFrameHeader::default();
+        (d.intrinsics.width, d.intrinsics.height) = (272, 160);
+        let px: Vec<f32> = (0..272 * 160).map(|i| (i % 977) as f32 * 0.01).collect();
+        for t in 0..60 {
+            d.header.seq = t;
+            log.log("camera/depth", &d, &px, t).expect("log");
+        }
+        log.metadata("run", BTreeMap::from([("stack".to_string(), "demo".to_string())])).expect("metadata");
+        log.finish().expect("finish");
+        let whole = info(&path).expect("intact");
+        let mut bytes = std::fs::read(&path).expect("read");
+        // One flipped byte in the middle of the data (inside a chunk), and the file cut short.
+        let mid = bytes.len() / 2;
+        bytes[mid] ^= 0xFF;
+        bytes.truncate(bytes.len() - 300);
+        let damaged = dir.join("damaged.mcap");
+        std::fs::write(&damaged, &bytes).expect("write");
+        let out = dir.join("recovered.mcap");
+        let s = recover(&damaged, &out).expect("recover");
+        let got = info(&out).expect("the salvaged log reads");
+        assert!(got.finished, "the salvaged log is a finished MCAP");
+        assert_eq!(got.messages, s.messages, "{s:?}");
+        assert!(s.chunks >= 3 && !s.damaged.is_empty(), "{s:?}");
+        // Exactly one chunk is lost to the flipped byte: ~1 MiB chunks of ~3 messages a frame.
+        let lost = whole.messages - got.messages;
+        assert!(lost > 0 && lost <= 20, "{lost} of {} messages lost: {s:?}", whole.messages);
+        assert_eq!(s.metadata, 1, "the run metadata (written before the summary) is kept: {s:?}");
+        // Every salvaged message is bit for bit the original.
+        let orig = std::fs::read(&path).expect("read");
+        let want: BTreeMap<(String, u32), Vec<u8>> = mcap::MessageStream::new(&orig)
+            .expect("stream")
+            .map(|m| m.expect("msg"))
+            .map(|m| ((m.channel.topic.clone(), m.sequence), m.data.to_vec()))
+            .collect();
+        let rec = std::fs::read(&out).expect("read");
+        for m in mcap::MessageStream::new(&rec).expect("stream") {
+            let m = m.expect("msg");
+            assert_eq!(want.get(&(m.channel.topic.clone(), m.sequence)), Some(&m.data.to_vec()), "{} #{}", m.channel.topic, m.sequence);
+        }
+        assert!(recover(&damaged, &out).is_err(), "never writes over a file");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

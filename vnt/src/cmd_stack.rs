@@ -105,6 +105,8 @@ fn draw_paths(
 pub enum LogCmd {
     /// Summarises an MCAP log: topics, schemas, counts, time range.
     Info { file: PathBuf },
+    /// Salvages every intact chunk of a damaged or cut MCAP log into a new, finished file.
+    Recover { file: PathBuf, out: PathBuf },
 }
 
 pub fn log(c: LogCmd) -> anyhow::Result<()> {
@@ -112,6 +114,20 @@ pub fn log(c: LogCmd) -> anyhow::Result<()> {
         LogCmd::Info { file } => {
             let i = nodes::logger::info(&file)?;
             println!("{}", serde_json::to_string_pretty(&i)?);
+            Ok(())
+        }
+        LogCmd::Recover { file, out } => {
+            let s = nodes::logger::recover(&file, &out)?;
+            eprintln!(
+                "recovered {} messages in {} chunks and {} metadata records from {} into {}; {} damaged ranges skipped",
+                s.messages,
+                s.chunks,
+                s.metadata,
+                file.display(),
+                out.display(),
+                s.damaged.len()
+            );
+            println!("{}", serde_json::to_string_pretty(&s)?);
             Ok(())
         }
     }
