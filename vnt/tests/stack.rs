@@ -580,6 +580,7 @@ publishes = ["planner/goal", "perception/keyframes"]
     assert_eq!(code, 130, "{all}");
     assert!(!all.contains("bridge exited"), "the bridge survived: {all}");
     let bridge_lines = lines.iter().filter(|x| x.contains("[bridge]")).count();
+    eprintln!("{bridge_lines} bridge log lines for 20,002 rejected messages");
     assert!(bridge_lines < 60, "{bridge_lines} lines of bridge log for 20,002 bad messages:\n{all}");
     assert!(all.contains("oversized"), "the oversized messages are counted:\n{all}");
     assert!(all.contains("not shown"), "the flood is summarised:\n{all}");
