@@ -400,3 +400,18 @@ impl serde::Serialize for LogLine {
         st.end()
     }
 }
+
+/// The form [`LogLine`] serializes to: the text as a string (cut at `LOG_TEXT` bytes).
+impl<'de> serde::Deserialize<'de> for LogLine {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(serde::Deserialize)]
+        struct Form {
+            header: Header,
+            node: Name32,
+            level: u8,
+            text: String,
+        }
+        let f = Form::deserialize(d)?;
+        Ok(LogLine::new(f.header, f.node.as_str(), f.level, &f.text))
+    }
+}

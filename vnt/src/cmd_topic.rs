@@ -84,6 +84,24 @@ pub enum TopicCmd {
         #[arg(long)]
         full: bool,
     },
+    /// Publishes a message given as JSON (fields of `vnt topic echo`'s form; those left out
+    /// take their defaults) COUNT times at RATE Hz. Copy i carries `header.seq` = i and the
+    /// time it is sent as its stamp.
+    Pub {
+        topic: String,
+        /// e.g. '{"goal_id": 7, "position_m": [1.0, 2.0]}'
+        json: String,
+        #[command(flatten)]
+        at: StackArgs,
+        #[arg(long, default_value_t = 1)]
+        count: u64,
+        #[arg(long, default_value_t = 10.0)]
+        rate: f64,
+        /// Seconds between joining and the first message: zenoh drops a message that has no
+        /// route yet, and a new session needs a moment to learn its subscribers.
+        #[arg(long, default_value_t = 1.0)]
+        wait_s: f64,
+    },
     /// Prints the arrival rate of TOPIC once a second.
     Hz {
         topic: String,
@@ -129,6 +147,13 @@ pub fn topic(c: TopicCmd) -> anyhow::Result<()> {
             let (ctx, stack) = at.join("topic_echo")?;
             let (name, ty) = resolve(&ctx, &stack, &topic)?;
             nodes::dispatch!(ty, echo(&ctx, name, ty, count, Duration::from_secs_f64(timeout.max(0.0)), full))
+        }
+        TopicCmd::Pub { topic, json, at, count, rate, wait_s } => {
+            let (ctx, stack) = at.join("topic_pub")?;
+            let (name, ty) = resolve(&ctx, &stack, &topic)?;
+            let given: serde_json::Value = serde_json::from_str(&json).with_context(|| format!("topic pub {name}: the message is not JSON: {json}"))?;
+            anyhow::ensure!(rate > 0.0 && rate.is_finite(), "--rate must be > 0, got {rate}");
+            nodes::dispatch!(ty, publish(&ctx, name, ty, &given, count, rate, wait_s))
         }
         TopicCmd::Hz { topic, at, window, seconds } => {
             let (ctx, stack) = at.join("topic_hz")?;
@@ -195,6 +220,49 @@ fn echo<T: Message + serde::Serialize>(ctx: &Context, name: &'static str, ty: &s
             anyhow::bail!("topic {name}: {seen} of {} messages within {:.0} s", count.unwrap_or(0), timeout.as_secs_f64());
         }
     }
+    Ok(())
+}
+
+/// `over` with every field `given` names replaced, recursively.
+fn merge(over: &mut serde_json::Value, given: &serde_json::Value) {
+    match (over, given) {
+        (serde_json::Value::Object(o), serde_json::Value::Object(g)) => {
+            for (k, v) in g {
+                merge(o.entry(k.clone()).or_insert(serde_json::Value::Null), v);
+            }
+        }
+        (o, g) => *o = g.clone(),
+    }
+}
+
+fn publish<T: Message + serde::Serialize + serde::de::DeserializeOwned>(
+    ctx: &Context,
+    name: &'static str,
+    ty: &str,
+    given: &serde_json::Value,
+    count: u64,
+    rate: f64,
+    wait_s: f64,
+) -> anyhow::Result<()> {
+    let mut v = serde_json::to_value(T::default())?;
+    merge(&mut v, given);
+    anyhow::ensure!(v.get("header").is_some_and(|h| h.is_object()), "topic pub: {ty} has no header");
+    let _: T = serde_json::from_value(v.clone()).with_context(|| format!("topic pub {name}: not a {ty}: {given}"))?;
+    let mut p = ctx.publisher(nodes::topic_of::<T>(name, ty), transport::PublisherOptions::default())?;
+    ctx.sleep(Duration::from_secs_f64(wait_s.max(0.0)))?;
+    let period = Duration::from_secs_f64(1.0 / rate);
+    let t0 = Instant::now();
+    for i in 1..=count {
+        v["header"]["seq"] = i.into();
+        v["header"]["stamp_ns"] = transport::Clock::Wall.now_ns().into();
+        let m: T = serde_json::from_value(v.clone())?;
+        p.publish(&m, &[])?;
+        let next = period.mul_f64(i as f64);
+        if let Some(d) = next.checked_sub(t0.elapsed()) {
+            ctx.sleep(d)?;
+        }
+    }
+    eprintln!("topic pub {name}: {count} messages in {:.1} s", t0.elapsed().as_secs_f64());
     Ok(())
 }
 

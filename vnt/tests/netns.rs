@@ -1,0 +1,266 @@
+//! A real network under faults: two hosts in network namespaces joined by a veth pair. The
+//! robot's stack (camera and bridge) runs on one; a `vnt monitor` and a peer sending goals
+//! run on the other. Each side drops 10% of the packets it receives (iptables' `statistic`
+//! match: this machine's kernel has no netem), and the peer's connections pass a relay on
+//! its host that delays every byte by 200 ms each way. Needs root, `ip` and `iptables`:
+//! `.ci/run` runs it with `cargo test -p vnt --test netns -- --ignored`.
+
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{channel, Receiver};
+use std::time::{Duration, Instant};
+
+const VNT: &str = env!("CARGO_BIN_EXE_vnt");
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn run(args: &[&str]) {
+    let out = Command::new(args[0]).args(&args[1..]).output().unwrap_or_else(|e| panic!("{args:?}: {e}"));
+    assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// Two namespaces, `a` at 10.77.0.1 and `b` at 10.77.0.2, deleted on drop.
+struct Hosts {
+    a: String,
+    b: String,
+    dev_a: String,
+    children: Vec<Child>,
+}
+
+impl Hosts {
+    fn new(loss_pct: u32) -> Self {
+        let id = std::process::id() % 100_000;
+        let (a, b, dev_a, dev_b) = (format!("vnta{id}"), format!("vntb{id}"), format!("va{id}"), format!("vb{id}"));
+        let h = Hosts { a: a.clone(), b: b.clone(), dev_a: dev_a.clone(), children: vec![] };
+        run(&["ip", "netns", "add", &a]);
+        run(&["ip", "netns", "add", &b]);
+        run(&["ip", "link", "add", &dev_a, "type", "veth", "peer", "name", &dev_b]);
+        run(&["ip", "link", "set", &dev_a, "netns", &a]);
+        run(&["ip", "link", "set", &dev_b, "netns", &b]);
+        for (ns, dev, addr) in [(&a, &dev_a, "10.77.0.1/24"), (&b, &dev_b, "10.77.0.2/24")] {
+            run(&["ip", "-n", ns, "addr", "add", addr, "dev", dev]);
+            run(&["ip", "-n", ns, "link", "set", dev, "up"]);
+            run(&["ip", "-n", ns, "link", "set", "lo", "up"]);
+            let p = format!("{:.2}", f64::from(loss_pct) / 100.0);
+            run(&["ip", "netns", "exec", ns, "iptables", "-A", "INPUT", "-i", dev, "-m", "statistic", "--mode", "random", "--probability", &p, "-j", "DROP"]);
+        }
+        h
+    }
+
+    /// `vnt ARGS` on host `ns`, its output lines sent with their arrival time.
+    fn vnt(&mut self, ns: &str, args: &[&str]) -> Receiver<(Instant, String)> {
+        let mut child = Command::new("ip")
+            .args(["netns", "exec", ns, VNT])
+            .args(args)
+            .current_dir(repo())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("ip netns exec vnt");
+        let (tx, rx) = channel();
+        for pipe in [
+            child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>),
+            child.stderr.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            let tx = tx.clone();
+            std::thread::spawn(move || {
+                for l in BufReader::new(pipe).lines().map_while(Result::ok) {
+                    let _ = tx.send((Instant::now(), l));
+                }
+            });
+        }
+        self.children.push(child);
+        rx
+    }
+
+    /// The link down (both directions) or up again.
+    fn link(&self, up: bool) {
+        run(&["ip", "-n", &self.a, "link", "set", &self.dev_a, if up { "up" } else { "down" }]);
+    }
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        for c in &mut self.children {
+            // SAFETY: kill(2) on a child this test spawned.
+            unsafe { libc::kill(c.id() as i32, libc::SIGINT) };
+        }
+        std::thread::sleep(Duration::from_secs(2));
+        for c in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        let _ = Command::new("ip").args(["netns", "del", &self.a]).status();
+        let _ = Command::new("ip").args(["netns", "del", &self.b]).status();
+    }
+}
+
+/// A TCP relay listening on `listen` inside network namespace `ns` that forwards every
+/// connection to `target`, each byte `delay` late in both directions (order kept).
+fn delay_relay(ns: &str, listen: &str, target: &str, delay: Duration) {
+    use std::io::{Read, Write};
+    use std::net::{Shutdown, TcpListener, TcpStream};
+    let (ns, listen, target) = (format!("/var/run/netns/{ns}"), listen.to_string(), target.to_string());
+    let (ready_tx, ready_rx) = channel();
+    std::thread::spawn(move || {
+        let f = std::fs::File::open(&ns).expect("netns file");
+        // SAFETY: setns(2) moves this thread (and the threads it spawns) into the namespace.
+        assert_eq!(unsafe { libc::setns(std::os::fd::AsRawFd::as_raw_fd(&f), libc::CLONE_NEWNET) }, 0, "setns {ns}");
+        let l = TcpListener::bind(&listen).expect("relay listen");
+        let _ = ready_tx.send(());
+        for client in l.incoming().flatten() {
+            let Ok(server) = TcpStream::connect(&target) else { continue };
+            for (mut from, mut to) in [(client.try_clone().expect("clone"), server.try_clone().expect("clone")), (server, client)] {
+                let (tx, rx) = channel::<(Instant, Vec<u8>)>();
+                std::thread::spawn(move || {
+                    let mut buf = vec![0u8; 1 << 16];
+                    while let Ok(n @ 1..) = from.read(&mut buf) {
+                        if tx.send((Instant::now() + delay, buf[..n].to_vec())).is_err() {
+                            break;
+                        }
+                    }
+                    let _ = from.shutdown(Shutdown::Read);
+                });
+                std::thread::spawn(move || {
+                    for (due, bytes) in rx {
+                        if let Some(d) = due.checked_duration_since(Instant::now()) {
+                            std::thread::sleep(d);
+                        }
+                        if to.write_all(&bytes).is_err() {
+                            break;
+                        }
+                    }
+                    let _ = to.shutdown(Shutdown::Write);
+                });
+            }
+        }
+    });
+    ready_rx.recv_timeout(Duration::from_secs(5)).expect("relay up");
+}
+
+fn drain(rx: &Receiver<(Instant, String)>, into: &mut Vec<(Instant, String)>) {
+    while let Ok(l) = rx.try_recv() {
+        into.push(l);
+    }
+}
+
+#[test]
+#[ignore = "needs root, ip and tc: .ci/run runs it with --ignored"]
+fn over_a_lossy_delayed_link_commands_arrive_complete_in_order_and_a_cut_recovers() {
+    // SAFETY: geteuid(2) reads the caller's id.
+    assert_eq!(unsafe { libc::geteuid() }, 0, "network namespaces need root: run through .ci/run");
+    let (loss_pct, delay_ms) = (10, 200);
+    let mut hosts = Hosts::new(loss_pct);
+    let stack = format!("net{}", std::process::id() % 100_000);
+    let dir = std::env::temp_dir().join(&stack);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let manifest = format!(
+        r#"
+[stack]
+name = "{stack}"
+external = ["robot/action", "robot/reset"]
+
+[[node]]
+name = "cam"
+cmd = "{VNT}"
+args = ["node", "sim_camera", "--world", "procgen:val:0", "--idle-hz", "10"]
+publishes = ["camera/depth", "robot/pose", "controller/episodes"]
+subscribes = ["robot/action", "robot/reset"]
+
+[[node]]
+name = "bridge"
+cmd = "{VNT}"
+args = ["node", "bridge", "--listen", "tcp/10.77.0.1:7447", "--out", "robot/pose", "--allow-in", "planner/goal"]
+subscribes = ["robot/pose"]
+"#
+    );
+    let path = dir.join("stack.toml");
+    std::fs::write(&path, manifest).expect("manifest");
+    let (a, b) = (hosts.a.clone(), hosts.b.clone());
+    let launcher = hosts.vnt(&a, &["launch", path.to_str().expect("path")]);
+    let mut launch_log = vec![];
+    let t0 = Instant::now();
+    while !launch_log.iter().any(|(_, l): &(Instant, String)| l.contains("bridge: stack")) {
+        assert!(t0.elapsed() < Duration::from_secs(60), "the bridge never came up: {launch_log:?}");
+        std::thread::sleep(Duration::from_millis(100));
+        drain(&launcher, &mut launch_log);
+    }
+    let n = 160u64;
+    let receiver = hosts.vnt(&a, &["topic", "echo", "planner/goal", "--stack", &stack, "--count", &n.to_string(), "--timeout", "120"]);
+    delay_relay(&b, "10.77.0.2:7000", "10.77.0.1:7447", Duration::from_millis(delay_ms));
+    let endpoint = "tcp/10.77.0.2:7000";
+    let monitor = hosts.vnt(&b, &["monitor", "--connect", endpoint, "--stack", &stack, "--seconds", "90"]);
+    // 160 goals at 4 Hz: 40 s, the link cut for 10 s from the 12th second on.
+    let sender = hosts.vnt(
+        &b,
+        &[
+            "topic",
+            "pub",
+            "planner/goal",
+            r#"{"goal_id": 7, "position_m": [1.0, 2.0]}"#,
+            "--connect",
+            endpoint,
+            "--stack",
+            &stack,
+            "--count",
+            &n.to_string(),
+            "--rate",
+            "4",
+            "--wait-s",
+            "3",
+        ],
+    );
+    let start = Instant::now();
+    std::thread::sleep(Duration::from_secs(3 + 12));
+    let cut_at = Instant::now();
+    hosts.link(false);
+    std::thread::sleep(Duration::from_secs(10));
+    hosts.link(true);
+    let restored_at = Instant::now();
+    let (mut goals, mut mon, mut sent) = (vec![], vec![], vec![]);
+    let t0 = Instant::now();
+    loop {
+        drain(&receiver, &mut goals);
+        drain(&monitor, &mut mon);
+        drain(&sender, &mut sent);
+        let seqs = goals.iter().filter(|(_, l)| l.starts_with('{')).count() as u64;
+        if seqs >= n || t0.elapsed() > Duration::from_secs(120) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    std::thread::sleep(Duration::from_secs(3));
+    drain(&monitor, &mut mon);
+    drain(&sender, &mut sent);
+    let got: Vec<(Instant, u64)> = goals
+        .iter()
+        .filter_map(|(t, l)| serde_json::from_str::<serde_json::Value>(l).ok().and_then(|v| v["header"]["seq"].as_u64()).map(|s| (*t, s)))
+        .collect();
+    let seqs: Vec<u64> = got.iter().map(|g| g.1).collect();
+    let all = || format!("goals: {seqs:?}\nsender: {sent:?}\nmonitor: {:?}", mon.iter().map(|m| &m.1).collect::<Vec<_>>());
+    assert_eq!(seqs, (1..=n).collect::<Vec<_>>(), "every goal, once, in order\n{}", all());
+    // The monitor kept updating under loss and delay, and again after the cut by itself.
+    let pose_rate = |l: &str| l.split(" pose ").nth(1).and_then(|s| s.split_whitespace().next()).and_then(|r| r.parse::<f64>().ok());
+    let updating = |from: Instant, to: Instant| mon.iter().filter(|(t, l)| *t >= from && *t < to && pose_rate(l).is_some_and(|r| r > 0.0)).count();
+    let before = updating(start, cut_at);
+    assert!(before >= 5, "the monitor showed the pose in {before} of ~12 seconds before the cut\n{}", all());
+    let first_after = mon.iter().find(|(t, l)| *t >= restored_at && pose_rate(l).is_some_and(|r| r > 0.0)).map(|(t, _)| t.duration_since(restored_at));
+    let monitor_back = first_after.unwrap_or_else(|| panic!("the monitor never saw the pose again after the link came back\n{}", all()));
+    let goals_back = got.iter().find(|(t, _)| *t >= restored_at).map(|(t, _)| t.duration_since(restored_at));
+    let last_before = got.iter().filter(|(t, _)| *t < cut_at).map(|g| g.1).max().unwrap_or(0);
+    eprintln!(
+        "{loss_pct}% packet loss and {delay_ms} ms delay each way; link cut 10 s: {n} of {n} goals in order (last before the cut #{last_before}), \
+         goals again {:.2} s and monitor pose again {:.2} s after the link came back; monitor updates before the cut: {before}",
+        goals_back.map_or(f64::NAN, |d| d.as_secs_f64()),
+        monitor_back.as_secs_f64()
+    );
+    drop(hosts);
+    let _ = std::fs::remove_dir_all(&dir);
+}
