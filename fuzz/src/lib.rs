@@ -2,17 +2,17 @@
 //! mutational fuzzer to run them (`vnt fuzz TARGET --seconds N`).
 //!
 //! Targets: the launch manifest, the zenoh-side wire decoders of every message type, the
-//! map_server loader (YAML + PGM) and the TUM RGB-D loader (`depth.txt`, `groundtruth.txt`,
-//! 16-bit PNG). A target returns `Ok` or a clean error; a panic is a finding.
+//! map_server loader (YAML + PGM), the TUM RGB-D loader (`depth.txt`, `groundtruth.txt`,
+//! 16-bit PNG), the zenoh recovery layer's tags, heartbeats and replies, and MCAP logs (as
+//! `log info`, `play` and `log recover` read them). A target returns `Ok` or a clean error;
+//! a panic is a finding.
 //!
-//! cargo-fuzz (libFuzzer) cannot be installed on the offline build machines, so the
-//! fuzzer is our own: seeds from real inputs, byte- and token-level mutations (flips,
-//! interesting values, insertions, deletions, duplications, splices, a per-target
-//! dictionary), and a cheap novelty signal in place of coverage: an input whose error
-//! *kind* (its message with the numbers taken out) was not seen before joins the corpus.
-//! Each target is a plain `fn(&[u8]) -> Result<(), String>`, so a libFuzzer harness is one
-//! line per target where cargo-fuzz exists. Findings are written to a directory;
-//! `fuzz/regressions/<target>/` holds the ones found so far, replayed by the tests.
+//! Two fuzzers run them. Coverage-guided: libFuzzer through cargo-fuzz on nightly
+//! (`fuzz/libfuzzer`, one line per target). Quick and stable: `vnt fuzz`, our own mutator
+//! (seeds from real inputs, byte and token mutations with a per-target dictionary, and the
+//! kind of each rejection as its novelty signal). `fuzz/corpus/<target>/` (libFuzzer's
+//! corpus) and `fuzz/regressions/<target>/` (inputs that once crashed a target) are
+//! replayed by the tests on the stable build.
 
 use std::collections::HashSet;
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -148,6 +148,73 @@ fn seeds_tum() -> Vec<Vec<u8>> {
     vec![format!("{depth}\0\0{gt}").into_bytes()]
 }
 
+fn recovery(data: &[u8]) -> Result<(), String> {
+    transport::fuzzing::recovery_script(data)
+}
+
+fn seeds_recovery() -> Vec<Vec<u8>> {
+    let tag = |op: u8, source: u64, seq: u64| {
+        let mut b = vec![op];
+        b.extend_from_slice(b"VNTs");
+        b.extend_from_slice(&source.to_le_bytes());
+        b.extend_from_slice(&seq.to_le_bytes());
+        b
+    };
+    // In order; a gap then its recovery; a heartbeat ahead; a hostile u64::MAX.
+    vec![
+        [tag(0, 7, 1), tag(0, 7, 2), tag(0, 7, 3)].concat(),
+        [tag(0, 7, 1), tag(0, 7, 4), tag(2, 0, 0), tag(0, 7, 5)].concat(),
+        [tag(0, 9, 1), tag(1, 9, 3), tag(5, 0, 0)].concat(),
+        [tag(0, 9, 1), tag(0, 9, u64::MAX), tag(1, 9, u64::MAX), tag(0, 9, 2)].concat(),
+    ]
+}
+
+/// A log's bytes, read as `vnt log info`, `vnt play` and `vnt log recover` read a file.
+fn mcap(data: &[u8]) -> Result<(), String> {
+    let dir = std::env::temp_dir().join(format!("vnt-fuzz-mcap-{}-{:?}", std::process::id(), std::thread::current().id()));
+    std::fs::create_dir_all(&dir).map_err(|e| format!("tmp: {e}"))?;
+    let (input, out) = (dir.join("in.mcap"), dir.join("out.mcap"));
+    std::fs::write(&input, data).map_err(|e| format!("tmp: {e}"))?;
+    let _ = std::fs::remove_file(&out);
+    // The outcome's kind, without the temporary path, is the stable fuzzer's novelty signal.
+    let msg = |e: nodes::logger::LogError| match e {
+        nodes::logger::LogError::File { msg, .. } => msg,
+        other => other.to_string(),
+    };
+    let read = nodes::logger::info(&input).map_err(msg);
+    let _ = nodes::logger::for_each_recorded(&input, |_| Ok(true));
+    // Whatever recover salvages is itself a finished log holding what it counted.
+    let salvage = nodes::logger::recover(&input, &out);
+    if let Ok(s) = &salvage {
+        let i = nodes::logger::info(&out).unwrap_or_else(|e| panic!("the salvaged log does not read: {e}"));
+        assert!(i.finished && i.messages == s.messages, "salvage {s:?} reads back as {i:?}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    match (read, salvage) {
+        (Err(e), _) => Err(e),
+        (Ok(_), Err(e)) => Err(format!("recover: {}", msg(e))),
+        (Ok(i), Ok(_)) if !i.finished => Err("a log cut short".into()),
+        (Ok(_), Ok(s)) if !s.damaged.is_empty() => Err("a finished log with damaged ranges".into()),
+        (Ok(_), Ok(_)) => Ok(()),
+    }
+}
+
+fn seeds_mcap() -> Vec<Vec<u8>> {
+    let mut c = std::io::Cursor::new(Vec::new());
+    if let Ok(mut log) = nodes::logger::McapLog::new(&mut c) {
+        let mut d = messages::DepthFrameHeader::default();
+        (d.intrinsics.width, d.intrinsics.height) = (4, 3);
+        for t in 0..3 {
+            d.header.seq = t;
+            let _ = log.log("camera/depth", &d, &[1.0; 12], t);
+            let _ = log.log("planner/goal", &messages::Goal { goal_id: t, ..Default::default() }, &[], t);
+        }
+        let _ = log.metadata("run", [("stack".to_string(), "fuzz".to_string())].into());
+        let _ = log.finish();
+    }
+    vec![c.into_inner()]
+}
+
 fn seeds_png() -> Vec<Vec<u8>> {
     let dir = std::env::temp_dir().join(format!("vnt-fuzz-png-{}", std::process::id()));
     let frames = vec![(0.0, messages::Pose3::planar(0.0, 0.0, 0.6, 0.0), 8u32, 6u32, (0..48).map(|i| 0.5 + i as f32 * 0.1).collect::<Vec<f32>>())];
@@ -227,11 +294,31 @@ pub fn targets() -> Vec<Target> {
             dict: &[b" ", b"\n", b"nan", b"inf", b"-inf", b"1e308", b"0 0 0 0", b"#", b"\0\0", b"../../../etc/passwd"],
         },
         Target { name: "tum_png", run: tum_png, seeds: seeds_png, dict: &[b"IHDR", b"IDAT", b"IEND", b"\xff\xff\xff\xff", b"\x00\x00\x00\x00"] },
+        Target {
+            name: "recovery",
+            run: recovery,
+            seeds: seeds_recovery,
+            dict: &[b"VNTs", b"\xff\xff\xff\xff\xff\xff\xff\xff", b"\x00\x00\x01\x00\x00\x00\x00\x00"],
+        },
+        Target {
+            name: "mcap",
+            run: mcap,
+            seeds: seeds_mcap,
+            dict: &[b"\x89MCAP0\r\n", b"\x06", b"\x05", b"\x0c", b"lz4", b"\xff\xff\xff\xff\xff\xff\xff\xff"],
+        },
     ]
 }
 
 pub fn target(name: &str) -> Option<Target> {
     targets().into_iter().find(|t| t.name == name)
+}
+
+/// Runs target `name` on `data` for a libFuzzer harness (`fuzz/libfuzzer`): a clean error is
+/// an ordinary outcome, a panic the finding.
+pub fn run_target(name: &str, data: &[u8]) {
+    static RUNS: std::sync::OnceLock<Vec<Target>> = std::sync::OnceLock::new();
+    let t = RUNS.get_or_init(targets).iter().find(|t| t.name == name).unwrap_or_else(|| panic!("no fuzz target {name}"));
+    let _ = (t.run)(data);
 }
 
 /// xorshift64*: reproducible runs from a seed.

@@ -6,7 +6,7 @@ use std::time::Duration;
 #[test]
 fn every_target_survives_a_short_fuzz_run() {
     let targets = fuzz::targets();
-    assert_eq!(targets.iter().map(|t| t.name).collect::<Vec<_>>(), ["manifest", "wire", "map_server", "tum", "tum_png"]);
+    assert_eq!(targets.iter().map(|t| t.name).collect::<Vec<_>>(), ["manifest", "wire", "map_server", "tum", "tum_png", "recovery", "mcap"]);
     for t in &targets {
         let seeds = (t.seeds)();
         assert!(!seeds.is_empty(), "{}: no seeds", t.name);
@@ -26,17 +26,25 @@ fn every_target_survives_a_short_fuzz_run() {
     }
 }
 
+/// libFuzzer's corpus (`corpus/`, what the coverage-guided runs kept) and every input that
+/// once crashed a target (`regressions/`), replayed on the stable build.
 #[test]
-fn inputs_that_once_crashed_a_target_are_handled() {
-    let dir = std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("regressions");
-    let mut n = 0;
+fn the_corpus_and_the_inputs_that_once_crashed_a_target_are_handled() {
+    let root = std::path::Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).to_path_buf();
+    let mut counts = std::collections::BTreeMap::new();
     for t in fuzz::targets() {
-        let Ok(rd) = std::fs::read_dir(dir.join(t.name)) else { continue };
-        for f in rd.flatten() {
-            let input = std::fs::read(f.path()).expect("read regression");
-            assert!(fuzz::run_one(&t, &input).is_ok(), "{} panics on {}", t.name, f.path().display());
-            n += 1;
+        for kind in ["corpus", "regressions"] {
+            let Ok(rd) = std::fs::read_dir(root.join(kind).join(t.name)) else { continue };
+            for f in rd.flatten() {
+                let input = std::fs::read(f.path()).expect("read input");
+                assert!(fuzz::run_one(&t, &input).is_ok(), "{} panics on {}", t.name, f.path().display());
+                *counts.entry((kind, t.name)).or_insert(0) += 1;
+            }
         }
     }
-    eprintln!("{n} regression inputs replayed");
+    eprintln!("replayed: {counts:?}");
+    // Every target has a committed corpus: the coverage-guided runs are not optional.
+    for t in fuzz::targets() {
+        assert!(counts.get(&("corpus", t.name)).is_some_and(|&n| n > 0), "no corpus for {} in fuzz/corpus/{}", t.name, t.name);
+    }
 }

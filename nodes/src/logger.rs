@@ -564,15 +564,84 @@ pub struct Recorded {
     pub wire: Vec<u8>,
 }
 
+/// Whether the log has a summary (was finished). mcap 0.9's `Summary::read` slices the
+/// file at the footer's summary offset unchecked, so the offset is checked first.
+fn has_summary(bytes: &[u8]) -> bool {
+    // Footer: opcode, length 20, summary start, summary offset start, CRC; then the magic.
+    let Some(footer) = bytes.len().checked_sub(MCAP_MAGIC.len() + 29).map(|at| &bytes[at..]) else { return false };
+    let start = footer.get(9..17).and_then(|b| <[u8; 8]>::try_from(b).ok()).map(u64::from_le_bytes).unwrap_or(u64::MAX);
+    if footer[0] != 0x02 || start == 0 || start >= (bytes.len() - MCAP_MAGIC.len() - 4) as u64 {
+        return false;
+    }
+    guarded("the summary", || Ok(mcap::read::Summary::read(bytes).ok().flatten().is_some())).unwrap_or(false)
+}
+
+/// Runs a third-party parser on outside input: a panic in it becomes an error (what it
+/// does on malformed files is not ours to vouch for).
+fn guarded<T>(what: &str, f: impl FnOnce() -> Result<T, LogError>) -> Result<T, LogError> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|p| {
+        let msg = p.downcast_ref::<String>().cloned().or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default();
+        Err(LogError::File { path: String::new(), msg: format!("the mcap reader failed on {what}: {msg}") })
+    })
+}
+
+/// The largest chunk a log may declare (uncompressed); the logger writes 1 MiB chunks.
+const MAX_CHUNK_BYTES: u64 = 256 << 20;
+
+/// Refuses what would make the mcap reader allocate without bound: it sizes a buffer from
+/// each record length inside a compressed chunk, so a forged length aborts the process.
+/// Every such length must fit in its chunk's declared size, itself at most
+/// `MAX_CHUNK_BYTES`. Top-level records are walked as far as they parse.
+fn check_chunks(bytes: &[u8]) -> Result<(), String> {
+    let Ok(reader) = mcap::read::LinearReader::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into()) else { return Ok(()) };
+    for (i, r) in reader.enumerate() {
+        match r {
+            Ok(mcap::records::Record::Chunk { header, data }) => check_chunk(&header, &data).map_err(|e| format!("chunk {i}: {e}"))?,
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    Ok(())
+}
+
+fn check_chunk(h: &mcap::records::ChunkHeader, data: &[u8]) -> Result<(), String> {
+    if h.compression.is_empty() {
+        return Ok(());
+    }
+    if h.uncompressed_size > MAX_CHUNK_BYTES {
+        return Err(format!("declares {} bytes uncompressed, more than the {MAX_CHUNK_BYTES} a log may hold in a chunk", h.uncompressed_size));
+    }
+    let mut out = Vec::new();
+    if h.compression == "lz4" {
+        use std::io::Read;
+        // A damaged stream yields what it can; its records are checked as far as they go.
+        let _ = lz4_flex::frame::FrameDecoder::new(data).take(h.uncompressed_size).read_to_end(&mut out);
+    }
+    let mut at = 0usize;
+    while out.len().saturating_sub(at) >= 9 {
+        let len = u64::from_le_bytes(out[at + 1..at + 9].try_into().map_err(|_| "record header")?);
+        if len > h.uncompressed_size {
+            return Err(format!("a record of {len} bytes in a chunk of {}: a forged length", h.uncompressed_size));
+        }
+        at = at.saturating_add(9).saturating_add(len as usize);
+    }
+    Ok(())
+}
+
 /// Calls `f` with every recorded message of the log at `path` that carries its wire frame,
 /// in file order, until `f` returns false; returns how many bodies had none (derived
 /// messages, logs written before the wire frame was kept). A malformed body is an error
 /// naming the file, the topic and the message's log time; a file cut short by a crash
 /// reads to its last complete chunk.
-pub fn for_each_recorded(path: &std::path::Path, mut f: impl FnMut(Recorded) -> Result<bool, LogError>) -> Result<u64, LogError> {
+pub fn for_each_recorded(path: &std::path::Path, f: impl FnMut(Recorded) -> Result<bool, LogError>) -> Result<u64, LogError> {
+    guarded(&path.display().to_string(), || for_each_recorded_unguarded(path, f))
+}
+
+fn for_each_recorded_unguarded(path: &std::path::Path, mut f: impl FnMut(Recorded) -> Result<bool, LogError>) -> Result<u64, LogError> {
     let name = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|e| LogError::File { path: name.clone(), msg: e.to_string() })?;
-    let finished = mcap::read::Summary::read(&bytes).ok().flatten().is_some();
+    check_chunks(&bytes).map_err(|msg| LogError::File { path: name.clone(), msg })?;
+    let finished = has_summary(&bytes);
     let mut without = 0;
     for m in mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
         .map_err(|e| LogError::File { path: name.clone(), msg: e.to_string() })?
@@ -636,6 +705,10 @@ const OP_METADATA: u8 = 0x0C;
 /// resynchronises on the next chunk whose checksum holds. Messages keep their channel,
 /// sequence and times; metadata records are kept. `output` must not exist.
 pub fn recover(input: &std::path::Path, output: &std::path::Path) -> Result<Salvage, LogError> {
+    guarded(&input.display().to_string(), || recover_unguarded(input, output))
+}
+
+fn recover_unguarded(input: &std::path::Path, output: &std::path::Path) -> Result<Salvage, LogError> {
     let file_err = |p: &std::path::Path, msg: String| LogError::File { path: p.display().to_string(), msg };
     let bytes = std::fs::read(input).map_err(|e| file_err(input, e.to_string()))?;
     if output.exists() {
@@ -711,6 +784,7 @@ fn salvage_chunk<W: Write + Seek>(
     let Some(Ok(Record::Chunk { header, data })) = mcap::read::LinearReader::sans_magic(record).next() else {
         return Err(LogError::File { path: String::new(), msg: "not a chunk".into() });
     };
+    check_chunk(&header, &data).map_err(|msg| LogError::File { path: String::new(), msg })?;
     let records: Vec<Record> = mcap::read::ChunkReader::new(header, &data)?.collect::<Result<_, _>>()?;
     let mut n = 0;
     for r in records {
@@ -739,8 +813,13 @@ fn salvage_chunk<W: Write + Seek>(
 }
 
 pub fn info(path: &std::path::Path) -> Result<LogInfo, LogError> {
+    guarded(&path.display().to_string(), || info_unguarded(path))
+}
+
+fn info_unguarded(path: &std::path::Path) -> Result<LogInfo, LogError> {
     let bytes = std::fs::read(path).map_err(|e| LogError::File { path: path.display().to_string(), msg: e.to_string() })?;
-    let finished = mcap::read::Summary::read(&bytes).ok().flatten().is_some();
+    check_chunks(&bytes).map_err(|msg| LogError::File { path: path.display().to_string(), msg })?;
+    let finished = has_summary(&bytes);
     let mut counts: BTreeMap<(String, String), u64> = BTreeMap::new();
     let (mut start, mut end, mut n) = (u64::MAX, 0, 0);
     // Reading message by message also works on a file cut short by a crash.

@@ -16,6 +16,12 @@
 mod clock;
 mod ipc;
 mod recovery;
+/// Entry points for `fuzz`: the recovery layer's state machine over a script of samples,
+/// heartbeats and replies a peer could send.
+#[doc(hidden)]
+pub mod fuzzing {
+    pub use crate::recovery::fuzz_script as recovery_script;
+}
 mod remote;
 pub mod watchdog;
 

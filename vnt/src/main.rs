@@ -98,7 +98,24 @@ enum Cmd {
         seed: u64,
         #[arg(long, default_value = "fuzz/crashes")]
         crashes: std::path::PathBuf,
+        /// Write each target's seed inputs into DIR/<target>/ (libFuzzer's starting corpus)
+        /// instead of fuzzing.
+        #[arg(long)]
+        seeds_out: Option<std::path::PathBuf>,
     },
+}
+
+fn write_seeds(target: &str, dir: &std::path::Path) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    for t in fuzz::targets().iter().filter(|t| target == "all" || t.name == target) {
+        let d = dir.join(t.name);
+        std::fs::create_dir_all(&d).with_context(|| format!("creating {}", d.display()))?;
+        for (i, s) in (t.seeds)().iter().enumerate() {
+            let p = d.join(format!("seed-{i}"));
+            std::fs::write(&p, s).with_context(|| format!("writing {}", p.display()))?;
+        }
+    }
+    Ok(())
 }
 
 fn fuzz_cmd(target: &str, seconds: f64, seed: u64, crashes: &std::path::Path) -> anyhow::Result<()> {
@@ -169,7 +186,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Report(a) => report::report(a),
         Cmd::Compare(a) => compare::compare(a),
         Cmd::Soak(a) => soak::soak(a),
-        Cmd::Fuzz { target, seconds, seed, crashes } => fuzz_cmd(&target, seconds, seed, &crashes),
+        Cmd::Fuzz { target, seeds_out: Some(dir), .. } => write_seeds(&target, &dir),
+        Cmd::Fuzz { target, seconds, seed, crashes, seeds_out: None } => fuzz_cmd(&target, seconds, seed, &crashes),
     }
 }
 
