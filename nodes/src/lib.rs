@@ -89,6 +89,7 @@ impl Common {
                 listen: self.zenoh_listen.clone(),
                 connect: self.zenoh_connect.clone(),
                 tls: self.tls.config(),
+                accept_puts: None,
             })),
             other => anyhow::bail!("--transport {other}: expected iceoryx2 or zenoh"),
         }

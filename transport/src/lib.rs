@@ -27,7 +27,7 @@ pub mod watchdog;
 
 pub use clock::Clock;
 pub use messages::{Qos, Topic};
-pub use remote::{TlsConfig, ZenohConfig};
+pub use remote::{acl_put_keys, TlsConfig, ZenohConfig};
 
 use messages::WireMessage;
 use std::time::Duration;

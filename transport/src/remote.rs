@@ -28,6 +28,16 @@ pub struct ZenohConfig {
     pub connect: Vec<String>,
     /// Certificates for `tls/HOST:PORT` endpoints (PEM files).
     pub tls: Option<TlsConfig>,
+    /// zenoh access control: when set, this session takes puts from the network only on
+    /// these key expressions (see [`acl_put_keys`]); every other kind of message is
+    /// allowed. `None`: no access control.
+    pub accept_puts: Option<Vec<String>>,
+}
+
+/// The keys a session must accept puts on to receive `topics` of `stack` from the
+/// network: the topics themselves and their recovery heartbeats.
+pub fn acl_put_keys(stack: &str, topics: &[&str]) -> Vec<String> {
+    topics.iter().flat_map(|t| [key_of(stack, t), heartbeat_key_any(stack, t)]).collect()
 }
 
 /// TLS on the remote link. The listening side presents `certificate` (its key in
@@ -49,10 +59,11 @@ impl ZenohConfig {
             listen: listen.iter().map(|s| s.to_string()).collect(),
             connect: connect.iter().map(|s| s.to_string()).collect(),
             tls: None,
+            accept_puts: None,
         }
     }
     pub fn client(connect: &[&str]) -> Self {
-        Self { mode: "client".into(), listen: vec![], connect: connect.iter().map(|s| s.to_string()).collect(), tls: None }
+        Self { mode: "client".into(), listen: vec![], connect: connect.iter().map(|s| s.to_string()).collect(), tls: None, accept_puts: None }
     }
 
     pub fn to_zenoh(&self) -> Result<zenoh::Config> {
@@ -67,6 +78,33 @@ impl ZenohConfig {
         // zenoh reassembles fragmented messages up to 1 GiB by default: a peer could make
         // every session hold that much. No message of the stack is larger than this.
         cfg.insert_json5("transport/link/rx/max_message_size", &MAX_MESSAGE_BYTES.to_string()).map_err(|e| zerr(&e))?;
+        if let Some(keys) = &self.accept_puts {
+            // Deny by default, and deny wins over allow in zenoh: so the rules allow
+            // everything but puts and deletes from the network, puts on `keys`, and all egress.
+            // A peer, TLS-authenticated or not, can then publish nothing else through this
+            // session, neither to it nor, routed, to its other peers.
+            let quoted = |v: &[String]| v.iter().map(|k| format!("{k:?}")).collect::<Vec<_>>().join(",");
+            let acl = format!(
+                r#"{{
+                  enabled: true,
+                  default_permission: "deny",
+                  rules: [
+                    {{ id: "control", permission: "allow", flows: ["ingress", "egress"], key_exprs: ["**", "vnt/*/@nodes/**", "vnt/*/@history/**", "vnt/*/@heartbeat/**"],
+                       messages: ["declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"] }},
+                    {{ id: "egress", permission: "allow", flows: ["egress"], key_exprs: ["**"], messages: ["put", "delete"] }}{}
+                  ],
+                  subjects: [{{ id: "anyone" }}],
+                  policies: [{{ rules: ["control", "egress"{}], subjects: ["anyone"] }}]
+                }}"#,
+                if keys.is_empty() {
+                    String::new()
+                } else {
+                    format!(r#", {{ id: "puts_in", permission: "allow", flows: ["ingress"], key_exprs: [{}], messages: ["put"] }}"#, quoted(keys))
+                },
+                if keys.is_empty() { "" } else { ", \"puts_in\"" }
+            );
+            cfg.insert_json5("access_control", &acl).map_err(|e| zerr(&e))?;
+        }
         let list = |v: &[String]| format!("[{}]", v.iter().map(|s| format!("{s:?}")).collect::<Vec<_>>().join(","));
         // A node that names no listen endpoint listens nowhere. zenoh's peer default is a
         // random port on every interface, which gossip then advertises: the other side
@@ -501,17 +539,27 @@ fn new_source_id() -> u64 {
     h.finish()
 }
 
-/// Asks a publisher's history for `from..=to`. A publisher that is reachable answers within
-/// milliseconds; its queryable may be routed a moment after its samples on a fresh link,
-/// so an empty answer is retried a few times before the gap is given up.
+/// How long a gap is asked for before it is given up, and how long one ask may take.
+const RECOVERY_BUDGET: Duration = Duration::from_secs(8);
+const RECOVERY_QUERY_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// Asks a publisher's history for `from..=to`. A reachable publisher on a good link answers
+/// within milliseconds; after a link comes back, its queryable may be routed a moment after
+/// its samples, and over a slow, lossy link one answer can take seconds, so the ask is
+/// repeated for `RECOVERY_BUDGET` before the gap is given up.
 fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_bytes: usize) -> Vec<(u64, Vec<u8>)> {
     let selector = format!("{key}?from={from};to={to}");
     let mut got = vec![];
-    for attempt in 0..4 {
+    let t0 = std::time::Instant::now();
+    for attempt in 0.. {
         if attempt > 0 {
-            std::thread::sleep(Duration::from_millis(100));
+            if t0.elapsed() >= RECOVERY_BUDGET {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(200));
         }
-        let Ok(replies) = session.get(&selector).consolidation(ConsolidationMode::None).timeout(Duration::from_millis(500)).wait() else { break };
+        let timeout = RECOVERY_QUERY_TIMEOUT.min(RECOVERY_BUDGET.saturating_sub(t0.elapsed())).max(Duration::from_millis(100));
+        let Ok(replies) = session.get(&selector).consolidation(ConsolidationMode::None).timeout(timeout).wait() else { break };
         while let Ok(reply) = replies.recv() {
             let Ok(sample) = reply.result() else { continue };
             if sample.payload().len() > max_bytes {

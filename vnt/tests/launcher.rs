@@ -77,7 +77,7 @@ args = ["-c", "sleep 60 & echo $! > {d}/helper.pid; echo $$ > {d}/parent.pid; wa
     for f in ["plain", "stubborn", "parent", "helper"] {
         let _ = std::fs::remove_file(dir.join(format!("{f}.pid")));
     }
-    let mut again = Command::new(VNT).arg("launch").arg(&path).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().expect("vnt launch");
+    let again = Command::new(VNT).arg("launch").arg(&path).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().expect("vnt launch");
     let pid = read_pid(&dir.join("plain.pid"), Duration::from_secs(20));
     assert!(alive(pid));
     // SAFETY: kill(2) on the launcher this test started.

@@ -230,6 +230,7 @@ subscribes = ["robot/pose"]
         drain(&receiver, &mut goals);
         drain(&monitor, &mut mon);
         drain(&sender, &mut sent);
+        drain(&launcher, &mut launch_log);
         let seqs = goals.iter().filter(|(_, l)| l.starts_with('{')).count() as u64;
         if seqs >= n || t0.elapsed() > Duration::from_secs(120) {
             break;
@@ -244,7 +245,11 @@ subscribes = ["robot/pose"]
         .filter_map(|(t, l)| serde_json::from_str::<serde_json::Value>(l).ok().and_then(|v| v["header"]["seq"].as_u64()).map(|s| (*t, s)))
         .collect();
     let seqs: Vec<u64> = got.iter().map(|g| g.1).collect();
-    let all = || format!("goals: {seqs:?}\nsender: {sent:?}\nmonitor: {:?}", mon.iter().map(|m| &m.1).collect::<Vec<_>>());
+    drain(&launcher, &mut launch_log);
+    let all = || {
+        let bridge: Vec<&String> = launch_log.iter().map(|l| &l.1).filter(|l| l.contains("bridge") || l.contains("launch")).collect();
+        format!("goals: {seqs:?}\nsender: {sent:?}\nmonitor: {:?}\nstack: {bridge:#?}", mon.iter().map(|m| &m.1).collect::<Vec<_>>())
+    };
     assert_eq!(seqs, (1..=n).collect::<Vec<_>>(), "every goal, once, in order\n{}", all());
     // The monitor kept updating under loss and delay, and again after the cut by itself.
     let pose_rate = |l: &str| l.split(" pose ").nth(1).and_then(|s| s.split_whitespace().next()).and_then(|r| r.parse::<f64>().ok());

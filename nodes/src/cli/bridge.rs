@@ -109,11 +109,20 @@ fn run(a: Args) -> anyhow::Result<()> {
     }
     let local = a.common.context("bridge")?;
     // The bridge's own --tls-* (in `common`) secure its remote side.
-    let z = ZenohConfig { mode: "peer".into(), listen: a.listen.clone(), connect: a.connect.clone(), tls: a.common.tls.config() };
-    let remote = Context::new(&Backend::Zenoh(z.clone()), &a.common.stack, "bridge")?;
-    let mut pumps = vec![];
     let outs: Vec<(&str, &str)> = a.out.iter().map(|s| crate::parse_topic(s)).collect::<anyhow::Result<_>>()?;
     let ins: Vec<(&str, &str)> = a.allow_in.iter().map(|s| crate::parse_topic(s)).collect::<anyhow::Result<_>>()?;
+    // zenoh's access control enforces the allow list in the session itself: a peer cannot
+    // publish anything else through the bridge, to it or to the bridge's other peers.
+    let in_names: Vec<&str> = ins.iter().map(|(n, _)| *n).collect();
+    let z = ZenohConfig {
+        mode: "peer".into(),
+        listen: a.listen.clone(),
+        connect: a.connect.clone(),
+        tls: a.common.tls.config(),
+        accept_puts: Some(transport::acl_put_keys(&a.common.stack, &in_names)),
+    };
+    let remote = Context::new(&Backend::Zenoh(z.clone()), &a.common.stack, "bridge")?;
+    let mut pumps = vec![];
     for (name, _) in &ins {
         if outs.iter().any(|(o, _)| o == name) {
             anyhow::bail!("topic {name} is both forwarded out and allowed in: it would echo forever");
@@ -135,7 +144,11 @@ fn run(a: Args) -> anyhow::Result<()> {
         let (to, to_ty) = crate::parse_topic(to)?;
         anyhow::ensure!(ty == to_ty, "--import {spec}: {from} carries {ty} but {to} carries {to_ty}");
         anyhow::ensure!(!outs.iter().any(|(o, _)| *o == to), "--import {spec}: {to} is also forwarded out: it would echo");
-        let ctx = Context::new(&Backend::Zenoh(ZenohConfig { listen: vec![], ..z.clone() }), stack, "bridge-import")?;
+        let ctx = Context::new(
+            &Backend::Zenoh(ZenohConfig { listen: vec![], accept_puts: Some(transport::acl_put_keys(stack, &[from])), ..z.clone() }),
+            stack,
+            "bridge-import",
+        )?;
         pumps.push(crate::dispatch!(ty, pump_as(&ctx, &local, from, to, ty))?);
         others.push(ctx);
     }
