@@ -11,7 +11,27 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 pub struct StackLock {
-    files: Vec<std::fs::File>,
+    files: Vec<(std::fs::File, PathBuf)>,
+}
+
+/// Released locks remove their files (a stack name leaves nothing behind in the temporary
+/// directory): a holder that took a file which was removed meanwhile sees that it no longer
+/// is the file at the path, and takes the new one.
+impl Drop for StackLock {
+    fn drop(&mut self) {
+        for (_, path) in &self.files {
+            let _ = std::fs::remove_file(path);
+        }
+    }
+}
+
+/// Whether `file` is still the file at `path` (not removed or replaced since it was opened).
+fn still_at(file: &std::fs::File, path: &std::path::Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (file.metadata(), std::fs::metadata(path)) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
+    }
 }
 
 /// Where the lock of node `node` of `stack` lives.
@@ -61,9 +81,18 @@ impl StackLock {
         for node in nodes {
             let path = path_of(stack, node);
             let io = |source| LockError::Io { path: path.display().to_string(), source };
-            let mut file = std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(io)?;
+            let open = || std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path);
+            let mut file = open().map_err(io)?;
             let t0 = Instant::now();
-            while !try_lock(&file).map_err(io)? {
+            loop {
+                if try_lock(&file).map_err(io)? {
+                    if still_at(&file, &path) {
+                        break;
+                    }
+                    // Its holder released and removed it after we opened it.
+                    file = open().map_err(io)?;
+                    continue;
+                }
                 let mut holder = String::new();
                 let _ = file.rewind();
                 let _ = file.read_to_string(&mut holder);
@@ -76,12 +105,12 @@ impl StackLock {
                 return Err(LockError::Held { stack: stack.to_string(), node: node.to_string(), holder });
             }
             file.set_len(0).and_then(|()| file.rewind()).and_then(|()| file.write_all(text.as_bytes())).map_err(io)?;
-            files.push(file);
+            files.push((file, path));
         }
         Ok(Self { files })
     }
 
     pub fn raw_fds(&self) -> Vec<RawFd> {
-        self.files.iter().map(|f| f.as_raw_fd()).collect()
+        self.files.iter().map(|(f, _)| f.as_raw_fd()).collect()
     }
 }

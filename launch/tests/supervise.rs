@@ -297,6 +297,8 @@ fn a_second_launch_of_a_running_stack_is_refused_and_names_the_holder() {
     assert_eq!(first.join().expect("first launch").expect("first launch ran"), Outcome::Stopped);
     // Released with the first launch: the stack can be launched again.
     assert_eq!(supervise(&plan, &AtomicBool::new(true), &mut |_| {}).expect("relaunch"), Outcome::Stopped);
+    // and a stopped stack leaves no lock file behind.
+    assert!(!launch::lock::path_of("sup-lock", "steady").exists());
 }
 
 fn alive(pid: i32) -> bool {

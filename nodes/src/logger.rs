@@ -611,17 +611,28 @@ fn check_chunk(h: &mcap::records::ChunkHeader, data: &[u8]) -> Result<(), String
     if h.uncompressed_size > MAX_CHUNK_BYTES {
         return Err(format!("declares {} bytes uncompressed, more than the {MAX_CHUNK_BYTES} a log may hold in a chunk", h.uncompressed_size));
     }
+    // The reader decompresses the whole stream whatever the chunk declares, so this does too.
     let mut out = Vec::new();
     if h.compression == "lz4" {
         use std::io::Read;
         // A damaged stream yields what it can; its records are checked as far as they go.
-        let _ = lz4_flex::frame::FrameDecoder::new(data).take(h.uncompressed_size).read_to_end(&mut out);
+        let _ = lz4_flex::frame::FrameDecoder::new(data).take(MAX_CHUNK_BYTES + 1).read_to_end(&mut out);
+    }
+    if out.len() as u64 > MAX_CHUNK_BYTES {
+        return Err(format!("decompresses to more than {MAX_CHUNK_BYTES} bytes"));
     }
     let mut at = 0usize;
     while out.len().saturating_sub(at) >= 9 {
         let len = u64::from_le_bytes(out[at + 1..at + 9].try_into().map_err(|_| "record header")?);
-        if len > h.uncompressed_size {
-            return Err(format!("a record of {len} bytes in a chunk of {}: a forged length", h.uncompressed_size));
+        // What the reader will size a buffer for: what is there, or (a stream cut short)
+        // what the chunk says it holds.
+        let room = ((out.len() - at - 9) as u64).max(h.uncompressed_size);
+        if len > room {
+            return Err(format!("a record of {len} bytes in a chunk of {} ({} decompressed): a forged length", h.uncompressed_size, out.len()));
+        }
+        // The reader takes a message's 22-byte header off its length unchecked.
+        if out[at] == 0x05 && len < 22 {
+            return Err(format!("a message record of {len} bytes, shorter than a message header"));
         }
         at = at.saturating_add(9).saturating_add(len as usize);
     }
