@@ -4,7 +4,7 @@
 //! Targets: the launch manifest, the zenoh-side wire decoders of every message type, the
 //! map_server loader (YAML + PGM), the TUM RGB-D loader (`depth.txt`, `groundtruth.txt`,
 //! 16-bit PNG), the zenoh recovery layer's tags, heartbeats and replies, and MCAP logs (as
-//! `log info`, `play` and `log recover` read them). A target returns `Ok` or a clean error;
+//! `log info`, `play` and `log recover` read them), and the planner's context file. A target returns `Ok` or a clean error;
 //! a panic is a finding.
 //!
 //! Two fuzzers run them. Coverage-guided: libFuzzer through cargo-fuzz on nightly
@@ -215,6 +215,27 @@ fn seeds_mcap() -> Vec<Vec<u8>> {
     vec![c.into_inner()]
 }
 
+/// A planner context file (`--context-file`), for a planner of 4 tokens x 8 features.
+fn context(data: &[u8]) -> Result<(), String> {
+    nodes::planner_node::parse_context(data, 4, 8).map(|_| ())
+}
+
+fn seeds_context() -> Vec<Vec<u8>> {
+    let file = |n: u64, end: u64| {
+        let mut b = nodes::planner_node::CONTEXT_MAGIC.to_vec();
+        b.extend_from_slice(&4u32.to_le_bytes());
+        b.extend_from_slice(&8u32.to_le_bytes());
+        b.extend_from_slice(&n.to_le_bytes());
+        b.extend_from_slice(&end.to_le_bytes());
+        for i in 0..n {
+            b.extend_from_slice(&(i + 1).to_le_bytes());
+            (0..3 + 32).for_each(|k| b.extend_from_slice(&(k as f32 * 0.5).to_le_bytes()));
+        }
+        b
+    };
+    vec![file(0, u64::MAX), file(2, 7), file(3, u64::MAX)]
+}
+
 fn seeds_png() -> Vec<Vec<u8>> {
     let dir = std::env::temp_dir().join(format!("vnt-fuzz-png-{}", std::process::id()));
     let frames = vec![(0.0, messages::Pose3::planar(0.0, 0.0, 0.6, 0.0), 8u32, 6u32, (0..48).map(|i| 0.5 + i as f32 * 0.1).collect::<Vec<f32>>())];
@@ -299,6 +320,12 @@ pub fn targets() -> Vec<Target> {
             run: recovery,
             seeds: seeds_recovery,
             dict: &[b"VNTs", b"\xff\xff\xff\xff\xff\xff\xff\xff", b"\x00\x00\x01\x00\x00\x00\x00\x00"],
+        },
+        Target {
+            name: "context",
+            run: context,
+            seeds: seeds_context,
+            dict: &[b"VNTCTX\x00\x01", b"\xff\xff\xff\xff\xff\xff\xff\xff", b"\x00\x00\xc0\x7f", b"\x04\x00\x00\x00"],
         },
         Target {
             name: "mcap",

@@ -60,7 +60,7 @@ pub enum PlanError {
     NotFinite { what: &'static str, values: Vec<f64> },
 }
 
-const CONTEXT_MAGIC: &[u8; 8] = b"VNTCTX\x00\x01";
+pub const CONTEXT_MAGIC: &[u8; 8] = b"VNTCTX\x00\x01";
 /// Marks the frame numbers of shared keyframes (another robot's camera counts on its own).
 const SHARED: u64 = 1 << 63;
 
@@ -165,33 +165,9 @@ impl PlannerCore {
     pub fn load(&mut self, path: &std::path::Path) -> Result<Option<u64>, PlanError> {
         let bad = |msg: String| PlanError::ContextFile { path: path.display().to_string(), msg };
         let b = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
-        if b.len() < 32 || &b[..8] != CONTEXT_MAGIC {
-            return Err(bad("not a planner context file (bad magic)".into()));
-        }
-        let u32_at = |o: usize| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]) as usize;
-        let u64_at = |o: usize| u64::from_le_bytes(b[o..o + 8].try_into().unwrap_or([0; 8]));
-        let (tokens, dim, n, end) = (u32_at(8), u32_at(12), u64_at(16) as usize, u64_at(24));
-        if (tokens, dim) != (self.tokens, self.dim) {
-            return Err(bad(format!("{tokens} tokens x {dim}, the planner takes {} x {}", self.tokens, self.dim)));
-        }
-        let per = tokens * dim;
-        let rec = 8 + 12 + per * 4;
-        if b.len() != 32 + n * rec {
-            return Err(bad(format!("{} bytes, {n} keyframes need {}", b.len(), 32 + n * rec)));
-        }
-        let f32_at = |o: usize| f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
-        let (mut poses, mut features, mut seqs) = (Vec::with_capacity(n), Vec::with_capacity(n * per), Vec::with_capacity(n));
-        for i in 0..n {
-            let o = 32 + i * rec;
-            seqs.push(u64_at(o));
-            poses.push([f32_at(o + 8), f32_at(o + 12), f32_at(o + 16)]);
-            features.extend((0..per).map(|k| f32_at(o + 20 + 4 * k)));
-        }
-        if features.iter().chain(poses.iter().flatten()).any(|v| !v.is_finite()) {
-            return Err(bad("non-finite values".into()));
-        }
-        (self.poses, self.features, self.frame_seqs, self.cached) = (poses, features, seqs, None);
-        Ok((end != u64::MAX).then_some(end))
+        let c = parse_context(&b, self.tokens, self.dim).map_err(bad)?;
+        (self.poses, self.features, self.frame_seqs, self.cached) = (c.poses, c.features, c.frame_seqs, None);
+        Ok(c.exploration_end)
     }
 
     fn goal_context(&mut self, goal_id: u64, goal: [f64; 2]) -> Result<GoalContext, PlanError> {
@@ -270,8 +246,64 @@ impl PlannerCore {
     }
 }
 
+/// A planner context file's contents (see [`PlannerCore::save`]).
+#[derive(Debug)]
+pub struct SavedContext {
+    pub poses: Vec<[f32; 3]>,
+    pub features: Vec<f32>,
+    pub frame_seqs: Vec<u64>,
+    pub exploration_end: Option<u64>,
+}
+
+/// Parses a context file for a planner that takes `tokens` x `dim` features per keyframe.
+/// Every size comes from the file, so all of it is checked before anything is allocated.
+pub fn parse_context(b: &[u8], tokens: usize, dim: usize) -> Result<SavedContext, String> {
+    if b.len() < 32 || &b[..8] != CONTEXT_MAGIC {
+        return Err("not a planner context file (bad magic)".into());
+    }
+    let u32_at = |o: usize| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]) as usize;
+    let u64_at = |o: usize| u64::from_le_bytes(b[o..o + 8].try_into().unwrap_or([0; 8]));
+    let (t, d, n, end) = (u32_at(8), u32_at(12), u64_at(16), u64_at(24));
+    if (t, d) != (tokens, dim) {
+        return Err(format!("{t} tokens x {d}, the planner takes {tokens} x {dim}"));
+    }
+    let per = tokens * dim;
+    let rec = 8 + 12 + per * 4;
+    let want = usize::try_from(n).ok().and_then(|n| n.checked_mul(rec)).and_then(|x| x.checked_add(32));
+    if want != Some(b.len()) {
+        return Err(format!("{} bytes, which {n} keyframes of {rec} bytes do not fill", b.len()));
+    }
+    let n = n as usize;
+    let f32_at = |o: usize| f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
+    let (mut poses, mut features, mut frame_seqs) = (Vec::with_capacity(n), Vec::with_capacity(n * per), Vec::with_capacity(n));
+    for i in 0..n {
+        let o = 32 + i * rec;
+        frame_seqs.push(u64_at(o));
+        poses.push([f32_at(o + 8), f32_at(o + 12), f32_at(o + 16)]);
+        features.extend((0..per).map(|k| f32_at(o + 20 + 4 * k)));
+    }
+    if features.iter().chain(poses.iter().flatten()).any(|v| !v.is_finite()) {
+        return Err("non-finite values".into());
+    }
+    Ok(SavedContext { poses, features, frame_seqs, exploration_end: (end != u64::MAX).then_some(end) })
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_context_file_whose_keyframe_count_overflows_is_an_error() {
+        let mut b = super::CONTEXT_MAGIC.to_vec();
+        b.extend_from_slice(&4u32.to_le_bytes());
+        b.extend_from_slice(&8u32.to_le_bytes());
+        // n x 148 bytes wraps to 0 in 64 bits: the old size check passed it and sized
+        // vectors for 2^62 keyframes.
+        b.extend_from_slice(&(u64::MAX / 148 * 4 + 1).to_le_bytes());
+        b.extend_from_slice(&u64::MAX.to_le_bytes());
+        let e = super::parse_context(&b, 4, 8).expect_err("an impossible count");
+        assert!(e.contains("do not fill"), "{e}");
+        assert!(super::parse_context(&b[..20], 4, 8).is_err());
+    }
+
     use super::*;
 
     fn core() -> PlannerCore {
