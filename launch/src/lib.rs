@@ -394,6 +394,7 @@ pub fn supervise(plan: &Plan, stop: &AtomicBool, log: &mut dyn FnMut(&str)) -> R
     lines.stop();
     down.map_err(io_err("stopping the stack"))?;
     let _ = transport::cleanup_dead_nodes(&plan.stack);
+    let _ = transport::remove_stack_leftovers(&plan.stack);
     let _ = std::fs::remove_dir_all(&wd_dir);
     drop(lock);
     outcome

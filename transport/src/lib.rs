@@ -384,6 +384,29 @@ pub fn cleanup_dead_nodes(stack: &str) -> Result<usize> {
     ipc::cleanup_dead_nodes(stack)
 }
 
+/// Removes what iceoryx2 leaves of a stack in `/dev/shm` once none of its nodes is alive (a
+/// small, world-writable management file per stack name otherwise accumulates). Does
+/// nothing while any node of the stack lives. Returns how many files went.
+pub fn remove_stack_leftovers(stack: &str) -> Result<usize> {
+    validate_stack_name(stack)?;
+    if !ipc::alive_nodes(stack)?.is_empty() {
+        return Ok(0);
+    }
+    let prefix = format!("vnt_{stack}_");
+    let mut n = 0;
+    for e in std::fs::read_dir("/dev/shm").into_iter().flatten().flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        // `vnt_<stack>_<40 hex>_node...global_mgmt`: the hash right after the prefix keeps
+        // stack `a` from matching stack `a_b`.
+        let Some(rest) = name.strip_prefix(&prefix) else { continue };
+        let hashed = rest.len() > 41 && rest.as_bytes()[40] == b'_' && rest[..40].bytes().all(|b| b.is_ascii_hexdigit());
+        if hashed && name.ends_with(".global_mgmt") && std::fs::remove_file(e.path()).is_ok() {
+            n += 1;
+        }
+    }
+    Ok(n)
+}
+
 /// Names of the iceoryx2 nodes of `stack` that are alive.
 pub fn alive_nodes(stack: &str) -> Result<Vec<String>> {
     validate_stack_name(stack)?;

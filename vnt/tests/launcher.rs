@@ -113,10 +113,21 @@ fn a_second_launch_beside_a_running_stack_is_refused() {
     assert_eq!(second.status.code(), Some(1), "{err}");
     assert!(err.contains("is already running") && err.contains(&format!("launcher pid {}", first.id())) && err.contains("stack.toml"), "{err}");
     assert_eq!(std::fs::read_dir(dir.join("runs")).expect("runs").count(), 2, "the refused launch made no run directory (one run + latest)");
+    let shm = || -> Vec<String> {
+        std::fs::read_dir("/dev/shm")
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with(&format!("vnt_{stack}_")) && n.ends_with(".global_mgmt"))
+            .collect()
+    };
+    assert!(!shm().is_empty(), "the running stack has its iceoryx2 management file");
     // SAFETY: kill(2) on the launcher this test started.
     unsafe { libc::kill(first.id() as i32, libc::SIGINT) };
     let _ = first.wait();
     assert_eq!(std::fs::read_to_string(&latest).expect("first run's file"), "first\n");
+    assert_eq!(shm(), Vec::<String>::new(), "a stopped stack leaves nothing in /dev/shm");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
