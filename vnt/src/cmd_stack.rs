@@ -68,7 +68,7 @@ pub fn demo_stack(a: crate::cmd_train::DemoArgs) -> anyhow::Result<()> {
         if let Ok(i) = nodes::logger::info(&log) {
             eprintln!("demo: {} holds {} messages on {} topics (finished: {})", log.display(), i.messages, i.channels.len(), i.finished);
         }
-        draw_paths(&bags, &a.episode_set, a.bag, &run.join("results.json"), &a.out)?;
+        draw_paths(&bags, &a.episode_set, a.bag, &run.join("results.json"), a.out.as_deref().unwrap_or(&run))?;
     }
     std::process::exit(code);
 }

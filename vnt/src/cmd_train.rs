@@ -409,13 +409,16 @@ pub struct DemoArgs {
     pub bags: PathBuf,
     #[arg(long, default_value = "data/val_episodes_v1.json")]
     pub episode_set: PathBuf,
-    #[arg(long, default_value = "runs/demo")]
-    pub out: PathBuf,
+    /// Where the pictures (and, in-process, the table) go. Default: the stack run's own
+    /// directory, or runs/demo with --in-process.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 /// Encodes only the bags the chosen episodes use, runs them closed loop, prints each result
 /// and the summary, and draws every path.
 pub fn demo(a: DemoArgs) -> anyhow::Result<()> {
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs/demo"));
     let dev = models::cpu_device();
     let model = models::planner::VntPa::load(&a.weights, &dev)?;
     let bags = BagSet::load(&a.bags)?;
@@ -444,7 +447,7 @@ pub fn demo(a: DemoArgs) -> anyhow::Result<()> {
     let pb = bar(eps.episodes.len() as u64, "episodes");
     let traces = pipeline::eval::evaluate(&model, &eps, &sub, &cache, &Default::default(), &dev, &|n| pb.set_position(n as u64));
     pb.finish_and_clear();
-    std::fs::create_dir_all(&a.out)?;
+    std::fs::create_dir_all(&out)?;
     for (ep, t) in eps.episodes.iter().zip(&traces) {
         let r = &t.result;
         println!(
@@ -460,11 +463,11 @@ pub fn demo(a: DemoArgs) -> anyhow::Result<()> {
     }
     let drawn: Vec<_> = eps.episodes.iter().collect();
     let paths: Vec<&[sim::Pose2]> = traces.iter().map(|t| t.path.as_slice()).collect();
-    pipeline::eval::draw_episodes(&sub, &drawn, &paths, &a.out)?;
+    pipeline::eval::draw_episodes(&sub, &drawn, &paths, &out)?;
     let results: Vec<_> = traces.iter().map(|t| t.result.clone()).collect();
     let table = sim::episodes::table(&results);
     let md = sim::episodes::table_markdown("VNT-PA (cpu, shipped)", &table);
-    std::fs::write(a.out.join("table.md"), &md)?;
-    println!("\n{md}\npaths: {}/<episode>.png (orange: expert, magenta: VNT-PA, blue: keyframes)", a.out.display());
+    std::fs::write(out.join("table.md"), &md)?;
+    println!("\n{md}\npaths: {}/<episode>.png (orange: expert, magenta: VNT-PA, blue: keyframes)", out.display());
     Ok(())
 }
