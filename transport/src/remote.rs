@@ -539,14 +539,13 @@ fn new_source_id() -> u64 {
     h.finish()
 }
 
-/// How long a gap is asked for before it is given up, and how long one ask may take.
-const RECOVERY_BUDGET: Duration = Duration::from_secs(8);
-const RECOVERY_QUERY_TIMEOUT: Duration = Duration::from_secs(2);
+/// How long a gap is asked for before it is given up.
+const RECOVERY_BUDGET: Duration = Duration::from_secs(10);
 
 /// Asks a publisher's history for `from..=to`. A reachable publisher on a good link answers
 /// within milliseconds; after a link comes back, its queryable may be routed a moment after
-/// its samples, and over a slow, lossy link one answer can take seconds, so the ask is
-/// repeated for `RECOVERY_BUDGET` before the gap is given up.
+/// its samples (an empty answer comes at once: asked again), and over a slow, lossy link an
+/// answer of keyframes can take seconds (each ask may use what is left of the budget).
 fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_bytes: usize) -> Vec<(u64, Vec<u8>)> {
     let selector = format!("{key}?from={from};to={to}");
     let mut got = vec![];
@@ -558,7 +557,7 @@ fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_by
             }
             std::thread::sleep(Duration::from_millis(200));
         }
-        let timeout = RECOVERY_QUERY_TIMEOUT.min(RECOVERY_BUDGET.saturating_sub(t0.elapsed())).max(Duration::from_millis(100));
+        let timeout = RECOVERY_BUDGET.saturating_sub(t0.elapsed()).max(Duration::from_millis(100));
         let Ok(replies) = session.get(&selector).consolidation(ConsolidationMode::None).timeout(timeout).wait() else { break };
         while let Ok(reply) = replies.recv() {
             let Ok(sample) = reply.result() else { continue };

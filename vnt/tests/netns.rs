@@ -31,9 +31,10 @@ struct Hosts {
 }
 
 impl Hosts {
-    fn new(loss_pct: u32) -> Self {
+    /// `tag`: one character, so that the tests of one run make distinct hosts.
+    fn new(tag: char, loss_pct: u32) -> Self {
         let id = std::process::id() % 100_000;
-        let (a, b, dev_a, dev_b) = (format!("vnta{id}"), format!("vntb{id}"), format!("va{id}"), format!("vb{id}"));
+        let (a, b, dev_a, dev_b) = (format!("vnt{tag}a{id}"), format!("vnt{tag}b{id}"), format!("v{tag}a{id}"), format!("v{tag}b{id}"));
         let h = Hosts { a: a.clone(), b: b.clone(), dev_a: dev_a.clone(), children: vec![] };
         run(&["ip", "netns", "add", &a]);
         run(&["ip", "netns", "add", &b]);
@@ -156,7 +157,7 @@ fn over_a_lossy_delayed_link_commands_arrive_complete_in_order_and_a_cut_recover
     // SAFETY: geteuid(2) reads the caller's id.
     assert_eq!(unsafe { libc::geteuid() }, 0, "network namespaces need root: run through .ci/run");
     let (loss_pct, delay_ms) = (10, 200);
-    let mut hosts = Hosts::new(loss_pct);
+    let mut hosts = Hosts::new('c', loss_pct);
     let stack = format!("net{}", std::process::id() % 100_000);
     let dir = std::env::temp_dir().join(&stack);
     let _ = std::fs::remove_dir_all(&dir);
@@ -265,6 +266,137 @@ subscribes = ["robot/pose"]
          goals again {:.2} s and monitor pose again {:.2} s after the link came back; monitor updates before the cut: {before}",
         goals_back.map_or(f64::NAN, |d| d.as_secs_f64()),
         monitor_back.as_secs_f64()
+    );
+    drop(hosts);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A second robot shares its experience across the same kind of link: robot B explores
+/// (camera, keyframe filter, encoder) and its bridge forwards its keyframe embeddings;
+/// robot A's bridge imports them through a relay that delays every byte 200 ms each way,
+/// with 10% loss both ways and the link cut for 10 s during the exploration. A receives
+/// every one of B's keyframes, once and in order.
+#[test]
+#[ignore = "needs root, ip and iptables: .ci/run runs it with --ignored"]
+fn a_second_robots_keyframes_cross_a_lossy_cut_link_complete_and_in_order() {
+    // SAFETY: geteuid(2) reads the caller's id.
+    assert_eq!(unsafe { libc::geteuid() }, 0, "network namespaces need root: run through .ci/run");
+    let mut hosts = Hosts::new('s', 10);
+    let id = std::process::id() % 100_000;
+    let (sa, sb) = (format!("sha{id}"), format!("shb{id}"));
+    let dir = std::env::temp_dir().join(&sb);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let bags = pipeline::bags::BagSet::load(&repo().join("data/val_bags_v1.json")).expect("bags");
+    let keyframes = bags.bags[1].keyframes.len();
+    let perception = format!(
+        r#"
+[stack]
+name = "{sb}"
+external = ["camera/depth"]
+
+[[node]]
+name = "kf"
+cmd = "{VNT}"
+args = ["node", "keyframe_filter"]
+publishes = ["perception/keyframes", "controller/episodes"]
+subscribes = ["camera/depth", "controller/episodes"]
+after = ["enc"]
+
+[[node]]
+name = "enc"
+cmd = "{VNT}"
+args = ["node", "encoder"]
+publishes = ["perception/embeddings"]
+subscribes = ["perception/keyframes"]
+after = ["bridge"]
+
+[[node]]
+name = "bridge"
+cmd = "{VNT}"
+args = ["node", "bridge", "--listen", "tcp/10.77.0.2:7447", "--out", "perception/embeddings", "--preview-hz", "0"]
+subscribes = ["perception/embeddings"]
+"#
+    );
+    let camera = format!(
+        r#"
+[stack]
+name = "{sb}"
+external = ["robot/action", "robot/reset"]
+
+[[node]]
+name = "cam"
+cmd = "{VNT}"
+args = ["node", "sim_camera", "--world", "procgen:val:0", "--bags", "data/val_bags_v1.json", "--bag", "1", "--playback-hz", "30"]
+publishes = ["camera/depth", "robot/pose", "controller/episodes"]
+subscribes = ["robot/action", "robot/reset"]
+"#
+    );
+    let importer = format!(
+        r#"
+[stack]
+name = "{sa}"
+
+[[node]]
+name = "bridge"
+cmd = "{VNT}"
+args = ["node", "bridge", "--connect", "tcp/10.77.0.1:7001", "--import", "{sb}:perception/embeddings=perception/shared_embeddings", "--preview-hz", "0"]
+publishes = ["perception/shared_embeddings"]
+"#
+    );
+    let write = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).expect("manifest");
+        p.display().to_string()
+    };
+    let (pp, cp, ip) = (write("b.toml", &perception), write("bcam.toml", &camera), write("a.toml", &importer));
+    let (a, b) = (hosts.a.clone(), hosts.b.clone());
+    let b_log = hosts.vnt(&b, &["launch", &pp]);
+    let mut b_lines = vec![];
+    let wait_line = |rx: &Receiver<(Instant, String)>, lines: &mut Vec<(Instant, String)>, needle: &str, secs: u64| {
+        let t0 = Instant::now();
+        while !lines.iter().any(|(_, l)| l.contains(needle)) {
+            assert!(t0.elapsed() < Duration::from_secs(secs), "no {needle:?} within {secs} s: {:?}", lines.iter().map(|l| &l.1).collect::<Vec<_>>());
+            std::thread::sleep(Duration::from_millis(100));
+            drain(rx, lines);
+        }
+    };
+    wait_line(&b_log, &mut b_lines, "bridge: stack", 60);
+    // A reaches B through a relay on A's host.
+    delay_relay(&a, "10.77.0.1:7001", "10.77.0.2:7447", Duration::from_millis(200));
+    let a_log = hosts.vnt(&a, &["launch", &ip]);
+    let mut a_lines = vec![];
+    wait_line(&a_log, &mut a_lines, "bridge: stack", 60);
+    let received = hosts.vnt(&a, &["topic", "echo", "perception/shared_embeddings", "--stack", &sa, "--count", &keyframes.to_string(), "--timeout", "120"]);
+    // zenoh keeps nothing for a subscriber that joins late: let A's import link come up.
+    std::thread::sleep(Duration::from_secs(5));
+    let _cam = hosts.vnt(&b, &["launch", &cp]);
+    std::thread::sleep(Duration::from_secs(8));
+    hosts.link(false);
+    std::thread::sleep(Duration::from_secs(10));
+    hosts.link(true);
+    let mut got = vec![];
+    let t0 = Instant::now();
+    while got.iter().filter(|(_, l): &&(Instant, String)| l.starts_with('{')).count() < keyframes && t0.elapsed() < Duration::from_secs(150) {
+        std::thread::sleep(Duration::from_millis(200));
+        drain(&received, &mut got);
+    }
+    drain(&b_log, &mut b_lines);
+    drain(&a_log, &mut a_lines);
+    let seqs: Vec<u64> = got.iter().filter_map(|(_, l)| serde_json::from_str::<serde_json::Value>(l).ok()?["header"]["seq"].as_u64()).collect();
+    let context = || {
+        format!(
+            "A got {} of {keyframes}: {seqs:?}\nB: {:#?}\nA: {:#?}",
+            seqs.len(),
+            b_lines.iter().map(|l| &l.1).filter(|l| l.contains("keyframe") || l.contains("bridge")).collect::<Vec<_>>(),
+            a_lines.iter().map(|l| &l.1).collect::<Vec<_>>()
+        )
+    };
+    assert_eq!(seqs.len(), keyframes, "every keyframe B selected reached A\n{}", context());
+    assert!(seqs.windows(2).all(|w| w[1] > w[0]), "in order, each once\n{}", context());
+    eprintln!(
+        "10% loss and 200 ms delay each way, link cut 10 s during the exploration: {} of {keyframes} keyframes from robot B reached robot A in order",
+        seqs.len()
     );
     drop(hosts);
     let _ = std::fs::remove_dir_all(&dir);
