@@ -569,8 +569,11 @@ pub struct Recorded {
 fn has_summary(bytes: &[u8]) -> bool {
     // Footer: opcode, length 20, summary start, summary offset start, CRC; then the magic.
     let Some(footer) = bytes.len().checked_sub(MCAP_MAGIC.len() + 29).map(|at| &bytes[at..]) else { return false };
-    let start = footer.get(9..17).and_then(|b| <[u8; 8]>::try_from(b).ok()).map(u64::from_le_bytes).unwrap_or(u64::MAX);
-    if footer[0] != 0x02 || start == 0 || start >= (bytes.len() - MCAP_MAGIC.len() - 4) as u64 {
+    let word = |r: std::ops::Range<usize>| footer.get(r).and_then(|b| <[u8; 8]>::try_from(b).ok()).map(u64::from_le_bytes).unwrap_or(u64::MAX);
+    // The summary runs from its start to the summary offsets (or the footer): both are
+    // sliced unchecked by the reader.
+    let (start, offsets, footer_at) = (word(9..17), word(17..25), (bytes.len() - MCAP_MAGIC.len() - 29) as u64);
+    if footer[0] != 0x02 || start == 0 || start > footer_at || offsets == 0 || offsets < start || offsets > footer_at {
         return false;
     }
     guarded("the summary", || Ok(mcap::read::Summary::read(bytes).ok().flatten().is_some())).unwrap_or(false)
