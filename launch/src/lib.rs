@@ -196,7 +196,13 @@ fn level_of(is_err: bool, line: &str) -> u8 {
 
 /// `restarts`: how many times this node was restarted before (0 on the first start); the
 /// node sees it as `VNT_RESTART` and can resume instead of starting over.
-fn spawn(spec: &PlannedNode, watchdog_file: Option<&Path>, restarts: u32, lines: &std::sync::mpsc::Sender<Line>) -> std::io::Result<(Child, Option<Watch>)> {
+fn spawn(
+    spec: &PlannedNode,
+    watchdog_file: Option<&Path>,
+    restarts: u32,
+    lines: &std::sync::mpsc::Sender<Line>,
+) -> Result<(Child, Option<Watch>), LaunchError> {
+    let failed = |source| LaunchError::Spawn { node: spec.name.clone(), program: spec.program.display().to_string(), source };
     use std::os::unix::process::CommandExt;
     let mut cmd = Command::new(&spec.program);
     cmd.args(&spec.args)
@@ -221,10 +227,10 @@ fn spawn(spec: &PlannedNode, watchdog_file: Option<&Path>, restarts: u32, lines:
     }
     let mut watch = None;
     if let (Some(f), Some((period, _))) = (watchdog_file, spec.watchdog) {
-        watch = Some(Watch::new(f)?);
+        watch = Some(Watch::new(f).map_err(failed)?);
         cmd.env(transport::watchdog::ENV_FILE, f).env(transport::watchdog::ENV_PERIOD, period.to_string());
     }
-    let mut child = cmd.spawn()?;
+    let mut child = cmd.spawn().map_err(failed)?;
     // Prefix every line with the node's name.
     for (pipe, is_err) in [
         (child.stdout.take().map(|p| Box::new(p) as Box<dyn std::io::Read + Send>), false),
@@ -409,10 +415,7 @@ fn start_all(
 ) -> Result<(), LaunchError> {
     for spec in specs {
         let f = wd_file(spec);
-        let (child, watchdog) = spawn(spec, f.as_deref(), 0, lines).map_err(|source| {
-            log(&format!("node {} failed to start: {source}; stopping the stack", spec.name));
-            LaunchError::Spawn { node: spec.name.clone(), program: spec.program.display().to_string(), source }
-        })?;
+        let (child, watchdog) = spawn(spec, f.as_deref(), 0, lines).inspect_err(|e| log(&format!("{e}; stopping the stack")))?;
         stack.sentinel.register(child.id());
         log(&format!("started {} (pid {})", spec.name, child.id()));
         stack.nodes.push(Running { spec: spec.clone(), child: Some(child), restarts: 0, recent: Default::default(), restart_at: None, watchdog });
@@ -506,11 +509,7 @@ fn run_loop(
                 // The dead process's shared memory would block the new one's services.
                 let cleaned = transport::cleanup_dead_nodes(&plan.stack).unwrap_or(0);
                 let f = wd_file(&n.spec);
-                let (child, watchdog) = spawn(&n.spec, f.as_deref(), n.restarts + 1, lines).map_err(|source| LaunchError::Spawn {
-                    node: n.spec.name.clone(),
-                    program: n.spec.program.display().to_string(),
-                    source,
-                })?;
+                let (child, watchdog) = spawn(&n.spec, f.as_deref(), n.restarts + 1, lines)?;
                 stack.sentinel.register(child.id());
                 let n = &mut stack.nodes[i];
                 n.watchdog = watchdog;

@@ -145,6 +145,16 @@ fn delay_relay(ns: &str, listen: &str, target: &str, delay: Duration) {
     ready_rx.recv_timeout(Duration::from_secs(5)).expect("relay up");
 }
 
+/// Collects `rx` into `lines` until one contains `needle`; fails after `secs` seconds.
+fn wait_line(rx: &Receiver<(Instant, String)>, lines: &mut Vec<(Instant, String)>, needle: &str, secs: u64) {
+    let t0 = Instant::now();
+    while !lines.iter().any(|(_, l)| l.contains(needle)) {
+        assert!(t0.elapsed() < Duration::from_secs(secs), "no {needle:?} within {secs} s: {:?}", lines.iter().map(|l| &l.1).collect::<Vec<_>>());
+        std::thread::sleep(Duration::from_millis(100));
+        drain(rx, lines);
+    }
+}
+
 fn drain(rx: &Receiver<(Instant, String)>, into: &mut Vec<(Instant, String)>) {
     while let Ok(l) = rx.try_recv() {
         into.push(l);
@@ -187,12 +197,7 @@ subscribes = ["robot/pose"]
     let (a, b) = (hosts.a.clone(), hosts.b.clone());
     let launcher = hosts.vnt(&a, &["launch", path.to_str().expect("path")]);
     let mut launch_log = vec![];
-    let t0 = Instant::now();
-    while !launch_log.iter().any(|(_, l): &(Instant, String)| l.contains("bridge: stack")) {
-        assert!(t0.elapsed() < Duration::from_secs(60), "the bridge never came up: {launch_log:?}");
-        std::thread::sleep(Duration::from_millis(100));
-        drain(&launcher, &mut launch_log);
-    }
+    wait_line(&launcher, &mut launch_log, "bridge: stack", 60);
     let n = 160u64;
     let receiver = hosts.vnt(&a, &["topic", "echo", "planner/goal", "--stack", &stack, "--count", &n.to_string(), "--timeout", "120"]);
     delay_relay(&b, "10.77.0.2:7000", "10.77.0.1:7447", Duration::from_millis(delay_ms));
@@ -353,14 +358,6 @@ publishes = ["perception/shared_embeddings"]
     let (a, b) = (hosts.a.clone(), hosts.b.clone());
     let b_log = hosts.vnt(&b, &["launch", &pp]);
     let mut b_lines = vec![];
-    let wait_line = |rx: &Receiver<(Instant, String)>, lines: &mut Vec<(Instant, String)>, needle: &str, secs: u64| {
-        let t0 = Instant::now();
-        while !lines.iter().any(|(_, l)| l.contains(needle)) {
-            assert!(t0.elapsed() < Duration::from_secs(secs), "no {needle:?} within {secs} s: {:?}", lines.iter().map(|l| &l.1).collect::<Vec<_>>());
-            std::thread::sleep(Duration::from_millis(100));
-            drain(rx, lines);
-        }
-    };
     wait_line(&b_log, &mut b_lines, "bridge: stack", 60);
     // A reaches B through a relay on A's host.
     delay_relay(&a, "10.77.0.1:7001", "10.77.0.2:7447", Duration::from_millis(200));

@@ -18,6 +18,16 @@ fn unique(tag: &str) -> String {
     format!("it{}{}", tag, std::process::id() % 100_000)
 }
 
+/// A plain zenoh client (none of our transport's framing), for sending what a hostile peer
+/// would.
+fn raw_zenoh_client(endpoint: &str) -> zenoh::Session {
+    use zenoh::Wait;
+    let mut cfg = zenoh::Config::default();
+    cfg.insert_json5("mode", "\"client\"").expect("cfg");
+    cfg.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).expect("cfg");
+    zenoh::open(cfg).wait().expect("raw session")
+}
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("port")
 }
@@ -483,10 +493,7 @@ subscribes = ["robot/pose"]
         let remote = transport::Context::new(&transport::Backend::Zenoh(transport::ZenohConfig::client(&[&ep])), &stack, "outsider").expect("zenoh");
         let mut p = remote.publisher(topics::GOAL, transport::PublisherOptions::default()).expect("pub");
         // A raw session sends bytes that are not a message.
-        let mut cfg = zenoh::Config::default();
-        cfg.insert_json5("mode", "\"client\"").expect("cfg");
-        cfg.insert_json5("connect/endpoints", &format!("[\"{ep}\"]")).expect("cfg");
-        let raw = zenoh::open(cfg).wait().expect("raw session");
+        let raw = raw_zenoh_client(&ep);
         let mut got = 0;
         let t0 = Instant::now();
         while t0.elapsed() < Duration::from_secs(5) {
@@ -542,10 +549,7 @@ publishes = ["planner/goal", "perception/keyframes"]
     let ep = format!("tcp/127.0.0.1:{port}");
     let remote = transport::Context::new(&transport::Backend::Zenoh(transport::ZenohConfig::client(&[&ep])), &stack, "outsider").expect("zenoh");
     let mut p = remote.publisher(topics::GOAL, transport::PublisherOptions::default()).expect("pub");
-    let mut cfg = zenoh::Config::default();
-    cfg.insert_json5("mode", "\"client\"").expect("cfg");
-    cfg.insert_json5("connect/endpoints", &format!("[\"{ep}\"]")).expect("cfg");
-    let raw = zenoh::open(cfg).wait().expect("raw session");
+    let raw = raw_zenoh_client(&ep);
     // The link is up once a goal gets through.
     let t0 = Instant::now();
     'linked: while t0.elapsed() < Duration::from_secs(20) {
