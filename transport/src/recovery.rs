@@ -23,12 +23,24 @@ pub(crate) struct Tag {
 }
 
 const MAGIC: &[u8; 4] = b"VNTs";
+/// The magic of a history's first reply to an ask: the tag's `seq` is then the oldest
+/// sequence number the history still holds (`u64::MAX`: none).
+const KEPT_MAGIC: &[u8; 4] = b"VNTk";
 pub(crate) const TAG_LEN: usize = 20;
 
 impl Tag {
     pub fn encode(&self) -> [u8; TAG_LEN] {
+        self.encode_with(MAGIC)
+    }
+
+    /// The tag of a history's first reply, saying it holds `self.seq` and later.
+    pub fn encode_kept(&self) -> [u8; TAG_LEN] {
+        self.encode_with(KEPT_MAGIC)
+    }
+
+    fn encode_with(&self, magic: &[u8; 4]) -> [u8; TAG_LEN] {
         let mut b = [0u8; TAG_LEN];
-        b[..4].copy_from_slice(MAGIC);
+        b[..4].copy_from_slice(magic);
         b[4..12].copy_from_slice(&self.source.to_le_bytes());
         b[12..].copy_from_slice(&self.seq.to_le_bytes());
         b
@@ -37,7 +49,16 @@ impl Tag {
     /// `None` for anything that is not one of our tags (a sample from a foreign zenoh
     /// publisher is delivered as it comes).
     pub fn decode(b: &[u8]) -> Option<Self> {
-        if b.len() != TAG_LEN || &b[..4] != MAGIC {
+        Self::decode_with(MAGIC, b)
+    }
+
+    /// A history's first reply (see [`Tag::encode_kept`]).
+    pub fn decode_kept(b: &[u8]) -> Option<Self> {
+        Self::decode_with(KEPT_MAGIC, b)
+    }
+
+    fn decode_with(magic: &[u8; 4], b: &[u8]) -> Option<Self> {
+        if b.len() != TAG_LEN || &b[..4] != magic {
             return None;
         }
         let word = |r: std::ops::Range<usize>| b.get(r).and_then(|s| <[u8; 8]>::try_from(s).ok()).map(u64::from_le_bytes);
@@ -68,6 +89,11 @@ impl<B: Clone> History<B> {
                 self.bytes -= l;
             }
         }
+    }
+
+    /// The oldest sequence number kept, if any.
+    pub fn oldest(&self) -> Option<u64> {
+        self.samples.front().map(|(s, _, _)| *s)
     }
 
     /// The kept samples with `from <= seq <= to`, in order.
@@ -261,6 +287,9 @@ mod tests {
         other[0] = b'X';
         assert_eq!(Tag::decode(&other), None);
         assert_eq!(Tag::decode(&tag.encode()[..TAG_LEN - 1]), None);
+        // A history's first reply is not a sample's tag, nor the other way round.
+        assert_eq!(Tag::decode_kept(&tag.encode_kept()), Some(tag));
+        assert_eq!((Tag::decode(&tag.encode_kept()), Tag::decode_kept(&tag.encode())), (None, None));
     }
 
     #[test]
@@ -411,6 +440,8 @@ mod tests {
             h.push(s, s, 10);
         }
         assert_eq!(h.range(0, 99), vec![(3, 3), (4, 4), (5, 5)]);
+        assert_eq!(h.oldest(), Some(3));
+        assert_eq!(History::<u8>::new(3, 10).oldest(), None);
         assert_eq!(h.range(4, 4), vec![(4, 4)]);
         let mut h = History::new(100, 25);
         for s in 1..=5 {

@@ -81,6 +81,8 @@ impl ZenohConfig {
         if let Some(keys) = &self.accept_puts {
             // Deny by default, and deny wins over allow in zenoh: so the rules allow
             // everything but puts and deletes from the network, puts on `keys`, and all egress.
+            // `**` matches no verbatim chunk (`@history`, `@heartbeat`): those are named, or a
+            // bridge's own heartbeats would never leave it and a lost tail never come back.
             // A peer, TLS-authenticated or not, can then publish nothing else through this
             // session, neither to it nor, routed, to its other peers.
             let quoted = |v: &[String]| v.iter().map(|k| format!("{k:?}")).collect::<Vec<_>>().join(",");
@@ -91,7 +93,7 @@ impl ZenohConfig {
                   rules: [
                     {{ id: "control", permission: "allow", flows: ["ingress", "egress"], key_exprs: ["**", "vnt/*/@nodes/**", "vnt/*/@history/**", "vnt/*/@heartbeat/**"],
                        messages: ["declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"] }},
-                    {{ id: "egress", permission: "allow", flows: ["egress"], key_exprs: ["**"], messages: ["put", "delete"] }}{}
+                    {{ id: "egress", permission: "allow", flows: ["egress"], key_exprs: ["**", "vnt/*/@heartbeat/**"], messages: ["put", "delete"] }}{}
                   ],
                   subjects: [{{ id: "anyone" }}],
                   policies: [{{ rules: ["control", "egress"{}], subjects: ["anyone"] }}]
@@ -315,14 +317,24 @@ impl ZenohContext {
                 let p = query.parameters();
                 let bound = |name: &str| p.get(name).and_then(|v| v.parse::<u64>().ok());
                 let (Some(from), Some(to)) = (bound("from"), bound("to")) else { return };
-                let kept = match h.lock() {
-                    Ok(g) => g.range(from, to),
+                let (oldest, kept) = match h.lock() {
+                    Ok(g) => (g.oldest(), g.range(from, to)),
                     Err(_) => return,
                 };
-                for (seq, bytes) in kept {
-                    // A reply that cannot be sent is a gap the subscriber counts as lost.
-                    let _ = query.reply(reply_key.as_str(), bytes).attachment(Tag { source, seq }.encode().to_vec()).wait();
-                }
+                // First what is held at all, so the asker knows what is gone for good and what
+                // was lost on the way (and is worth asking for again).
+                let held = Tag { source, seq: oldest.unwrap_or(u64::MAX) };
+                let reply_key = reply_key.clone();
+                // From a thread of its own: over a slow link megabytes of replies wait for
+                // room in the queue, and zenoh's callback threads must not.
+                let _ = std::thread::Builder::new().name("vnt-history".into()).spawn(move || {
+                    let _ = query.reply(reply_key.as_str(), ZBytes::new()).attachment(held.encode_kept().to_vec()).wait();
+                    for (seq, bytes) in kept {
+                        // A reply that cannot be sent is asked for again while the asker hears
+                        // anything, and then counted lost.
+                        let _ = query.reply(reply_key.as_str(), bytes).attachment(Tag { source, seq }.encode().to_vec()).wait();
+                    }
+                });
             })
             .wait()
             .map_err(|e| TransportError::Topic { topic: topic.to_string(), msg: format!("zenoh history queryable: {e}") })?;
@@ -539,40 +551,52 @@ fn new_source_id() -> u64 {
     h.finish()
 }
 
-/// How long a gap is asked for before it is given up.
-const RECOVERY_BUDGET: Duration = Duration::from_secs(10);
+/// How long a gap is asked for without a single reply before it is given up.
+const RECOVERY_IDLE: Duration = Duration::from_secs(10);
 
-/// Asks a publisher's history for `from..=to`. A reachable publisher on a good link answers
-/// within milliseconds; after a link comes back, its queryable may be routed a moment after
-/// its samples (an empty answer comes at once: asked again), and over a slow, lossy link an
-/// answer of keyframes can take seconds (each ask may use what is left of the budget).
+/// The longest one ask may run while its replies keep coming.
+const RECOVERY_ASK: Duration = Duration::from_secs(300);
+
+/// Asks a publisher's history for `from..=to` until it has every sample the history still
+/// holds of that range, or nothing has come back for [`RECOVERY_IDLE`]. A reachable publisher
+/// on a good link answers within milliseconds. After a link comes back, its queryable may be
+/// routed a moment after its samples (an empty answer comes at once: asked again). Over a
+/// slow, lossy link an answer of keyframes takes as long as its megabytes need, and a link
+/// torn down in the middle of it loses the rest: so an ask runs while replies keep coming,
+/// and what did not arrive of what the history holds (its first reply says from where) is
+/// asked for again.
 fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_bytes: usize) -> Vec<(u64, Vec<u8>)> {
-    let selector = format!("{key}?from={from};to={to}");
-    let mut got = vec![];
-    let t0 = std::time::Instant::now();
-    for attempt in 0.. {
-        if attempt > 0 {
-            if t0.elapsed() >= RECOVERY_BUDGET {
-                break;
+    let mut got = std::collections::BTreeMap::new();
+    let mut held_from: Option<u64> = None;
+    let mut heard = std::time::Instant::now();
+    let (mut lo, mut hi) = (from, to);
+    loop {
+        let selector = format!("{key}?from={lo};to={hi}");
+        if let Ok(replies) = session.get(&selector).consolidation(ConsolidationMode::None).timeout(RECOVERY_ASK).wait() {
+            // Until every answer is in (the channel closes), or the publisher falls silent.
+            while let Ok(Some(reply)) = replies.recv_timeout(RECOVERY_IDLE.saturating_sub(heard.elapsed())) {
+                let Ok(sample) = reply.result() else { continue };
+                // Only samples count as progress: a peer answering with nothing but this
+                // first reply cannot keep the gap open.
+                if let Some(held) = sample.attachment().and_then(|a| Tag::decode_kept(&a.to_bytes())) {
+                    held_from = Some(held.seq);
+                } else if let Some(tag) = tag_of(sample).filter(|t| (from..=to).contains(&t.seq) && sample.payload().len() <= max_bytes) {
+                    got.entry(tag.seq).or_insert_with(|| sample.payload().to_bytes().into_owned());
+                    heard = std::time::Instant::now();
+                }
             }
-            std::thread::sleep(Duration::from_millis(200));
         }
-        let timeout = RECOVERY_BUDGET.saturating_sub(t0.elapsed()).max(Duration::from_millis(100));
-        let Ok(replies) = session.get(&selector).consolidation(ConsolidationMode::None).timeout(timeout).wait() else { break };
-        while let Ok(reply) = replies.recv() {
-            let Ok(sample) = reply.result() else { continue };
-            if sample.payload().len() > max_bytes {
-                continue;
-            }
-            if let Some(tag) = tag_of(&sample) {
-                got.push((tag.seq, sample.payload().to_bytes().into_owned()));
-            }
-        }
-        if !got.is_empty() {
+        // What the history still holds of the range and did not arrive.
+        let first = held_from.map_or(from, |h| h.max(from));
+        let mut missing = (first..=to).filter(|s| !got.contains_key(s));
+        let Some(next) = missing.next() else { break };
+        if heard.elapsed() >= RECOVERY_IDLE {
             break;
         }
+        (lo, hi) = (next, missing.last().unwrap_or(next));
+        std::thread::sleep(Duration::from_millis(200));
     }
-    got
+    got.into_iter().collect()
 }
 
 /// The recovery tag of a sample, if it carries one of ours.

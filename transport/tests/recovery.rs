@@ -18,6 +18,11 @@ struct Proxy {
 
 impl Proxy {
     fn start(upstream: u16) -> Self {
+        Self::throttled(upstream, None)
+    }
+
+    /// A proxy carrying at most `bytes_per_s` each way, where given.
+    fn throttled(upstream: u16, bytes_per_s: Option<f64>) -> Self {
         let listener = TcpListener::bind("127.0.0.1:0").expect("proxy listener");
         let port = listener.local_addr().expect("proxy port").port();
         let open: Arc<Mutex<Vec<TcpStream>>> = Arc::default();
@@ -28,8 +33,8 @@ impl Proxy {
                 let Ok(up) = TcpStream::connect(("127.0.0.1", upstream)) else { continue };
                 let (Ok(d2), Ok(u2), Ok(d3), Ok(u3)) = (down.try_clone(), up.try_clone(), down.try_clone(), up.try_clone()) else { continue };
                 keep.lock().expect("proxy list").extend([d3, u3]);
-                pipe(down, up);
-                pipe(u2, d2);
+                pipe(down, up, bytes_per_s);
+                pipe(u2, d2, bytes_per_s);
             }
         });
         Self { port, open }
@@ -47,12 +52,20 @@ impl Proxy {
     }
 }
 
-fn pipe(mut from: TcpStream, mut to: TcpStream) {
+fn pipe(mut from: TcpStream, mut to: TcpStream, bytes_per_s: Option<f64>) {
     std::thread::spawn(move || {
-        let mut buf = [0u8; 16 * 1024];
+        let mut buf = [0u8; 4 * 1024];
+        let (t0, mut sent) = (Instant::now(), 0usize);
         while let Ok(n) = from.read(&mut buf) {
             if n == 0 || std::io::Write::write_all(&mut to, &buf[..n]).is_err() {
                 break;
+            }
+            sent += n;
+            if let Some(rate) = bytes_per_s {
+                let due = Duration::from_secs_f64(sent as f64 / rate);
+                if let Some(wait) = due.checked_sub(t0.elapsed()) {
+                    std::thread::sleep(wait);
+                }
             }
         }
         let _ = to.shutdown(Shutdown::Both);
@@ -78,13 +91,24 @@ struct Link {
 
 impl Link {
     fn new(name: &str) -> Self {
+        Self::with_acl(name, false)
+    }
+
+    /// With `acl`, both sessions run the access control a bridge configures: the publisher
+    /// accepts no puts from the network, the subscriber only the goal topic's.
+    fn with_acl(name: &str, acl: bool) -> Self {
         let stack = format!("t{}-{name}", std::process::id() % 100_000);
         let port = free_port();
         let proxy = Proxy::start(port);
         let listen = format!("tcp/127.0.0.1:{port}");
         let via_proxy = format!("tcp/127.0.0.1:{}", proxy.port);
-        let a = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[&listen], &[])), &stack, "pub").expect("pub ctx");
-        let b = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[], &[&via_proxy])), &stack, "sub").expect("sub ctx");
+        let (mut pub_cfg, mut sub_cfg) = (ZenohConfig::peer(&[&listen], &[]), ZenohConfig::peer(&[], &[&via_proxy]));
+        if acl {
+            pub_cfg.accept_puts = Some(vec![]);
+            sub_cfg.accept_puts = Some(transport::acl_put_keys(&stack, &[topics::GOAL.name]));
+        }
+        let a = Context::new(&Backend::Zenoh(pub_cfg), &stack, "pub").expect("pub ctx");
+        let b = Context::new(&Backend::Zenoh(sub_cfg), &stack, "sub").expect("sub ctx");
         let p = a.publisher(topics::GOAL, PublisherOptions::default()).expect("publisher");
         let s = b.subscriber(topics::GOAL).expect("subscriber");
         let mut link = Self { p, s, _b: b, _a: a, proxy };
@@ -152,7 +176,18 @@ fn commands_published_while_a_link_is_down_arrive_once_in_order_after_it_is_back
 
 #[test]
 fn commands_lost_at_the_end_of_a_burst_arrive_without_a_later_one() {
-    let mut link = Link::new("tail");
+    tail_comes_back(Link::new("tail"));
+}
+
+/// The same between sessions with a bridge's access control: the publisher's heartbeat, on
+/// a verbatim `@heartbeat` key, must be let out and in (with `**` alone it was not, and a lost
+/// tail never came back through a bridge).
+#[test]
+fn commands_lost_at_the_end_of_a_burst_come_back_through_access_controlled_sessions() {
+    tail_comes_back(Link::with_acl("tail-acl", true));
+}
+
+fn tail_comes_back(mut link: Link) {
     link.send_then_cut();
     // Nothing more is published: only the heartbeat tells the subscriber it is behind.
     let mut got = vec![];
@@ -162,4 +197,67 @@ fn commands_lost_at_the_end_of_a_burst_arrive_without_a_later_one() {
     }
     assert_eq!(got, (21..=40).collect::<Vec<_>>(), "after the cut, with nothing published after it");
     assert_eq!(link.s.unrecovered(), 0);
+}
+
+/// Keyframe embeddings (32 KB each, as the patch encoder makes them) lost while the link was
+/// cut come back over a link so slow that their replies take longer than a recovery waits
+/// for silence (10 s): the ask runs while replies keep coming, and the subscriber gets every
+/// keyframe once and in order. Asked for 10 s at most, as before, 40 keyframes over this link
+/// were cut short and most of them counted lost.
+#[test]
+fn keyframes_lost_in_a_cut_come_back_over_a_link_slower_than_the_recovery_waits() {
+    use messages::{KeyframeEmbeddingHeader, Name32};
+    let stack = format!("t{}-slow", std::process::id() % 100_000);
+    let port = free_port();
+    let proxy = Proxy::throttled(port, Some(96.0 * 1024.0));
+    let a = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[&format!("tcp/127.0.0.1:{port}")], &[])), &stack, "pub").expect("pub ctx");
+    let b = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[], &[&format!("tcp/127.0.0.1:{}", proxy.port)])), &stack, "sub").expect("sub ctx");
+    let mut p = a.publisher(topics::EMBEDDINGS, PublisherOptions { max_payload: 1 << 22 }).expect("publisher");
+    let s = b.subscriber(topics::EMBEDDINGS).expect("subscriber");
+    let payload = vec![0.25f32; 256 * 32];
+    let mut send = |seq: u64| {
+        let h = KeyframeEmbeddingHeader {
+            header: Header { seq, ..Default::default() },
+            frame_seq: seq,
+            tokens: 256,
+            dim: 32,
+            encoder: Name32::new("patch-cnn-v1"),
+            ..Default::default()
+        };
+        p.publish(&h, &payload).expect("publish");
+    };
+    let recv = |within: Duration| s.recv_timeout(within).expect("recv").map(|m| m.header().header.seq);
+    let t0 = Instant::now();
+    loop {
+        send(0);
+        if recv(Duration::from_millis(500)).is_some() {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(20), "never connected");
+    }
+    while s.try_recv().expect("drain").is_some() {}
+    assert!(proxy.cut() >= 2, "the proxy carried no connection");
+    let n = 40;
+    for seq in 1..=n {
+        send(seq);
+    }
+    // The next keyframe, once the session is back, reveals the gap.
+    let (mut got, t1) = (vec![], Instant::now());
+    let mut last = n;
+    while got.is_empty() {
+        assert!(t1.elapsed() < Duration::from_secs(30), "the link never came back");
+        last += 1;
+        send(last);
+        got.extend(recv(Duration::from_millis(500)));
+    }
+    while got.last() != Some(&last) {
+        match recv(Duration::from_secs(30)) {
+            Some(seq) => got.push(seq),
+            None => break,
+        }
+    }
+    let took = t1.elapsed();
+    assert_eq!(got, (1..=last).collect::<Vec<_>>(), "every keyframe of the cut, once and in order ({:.1} s)", took.as_secs_f64());
+    assert_eq!(s.unrecovered(), 0);
+    eprintln!("{n} keyframes of 32 KB lost in a cut came back over a 96 KB/s link in {:.1} s", took.as_secs_f64());
 }
