@@ -6,6 +6,39 @@
 
 use sim::{DistanceField, Episode, EpisodeResult, NavGrid, Pose2};
 
+/// What a controller finished before it restarted: each episode's result and path, in
+/// episode order.
+pub type Finished = (Vec<EpisodeResult>, Vec<Vec<[f64; 3]>>);
+
+/// Reads a results file (`--results`) back for a run of the episodes `ids`. The file
+/// outlives the process that wrote it, so every value that goes into the reported table is
+/// checked: a result of another run, or one no episode can have, is refused.
+pub fn parse_results(bytes: &[u8], ids: &[&str]) -> Result<Finished, String> {
+    let v: serde_json::Value = serde_json::from_slice(bytes).map_err(|e| format!("not JSON: {e}"))?;
+    let results: Vec<EpisodeResult> = serde_json::from_value(v["episodes"].clone()).map_err(|e| format!("field `episodes`: {e}"))?;
+    let paths: Vec<Vec<[f64; 3]>> = serde_json::from_value(v["paths"].clone()).map_err(|e| format!("field `paths`: {e}"))?;
+    if results.len() != paths.len() || results.len() > ids.len() {
+        return Err(format!("{} results and {} paths for {} episodes", results.len(), paths.len(), ids.len()));
+    }
+    for (k, (r, id)) in results.iter().zip(ids).enumerate() {
+        if r.id != *id {
+            return Err(format!("episode {} where this run expects {id}: results of another run", r.id));
+        }
+        let lengths = [r.path_length_m, r.final_geodesic_m, r.geodesic_m, r.kappa];
+        if !(0.0..=1.0).contains(&r.spl)
+            || (r.spl > 0.0 && !r.success)
+            || lengths.iter().any(|x| !x.is_finite() || *x < 0.0)
+            || r.steps > sim::episodes::MAX_EPISODE_STEPS
+        {
+            return Err(format!("field `episodes[{k}]` ({id}): values no episode can have"));
+        }
+        if paths[k].iter().flatten().any(|x| !x.is_finite()) {
+            return Err(format!("field `paths[{k}]`: not finite"));
+        }
+    }
+    Ok((results, paths))
+}
+
 pub struct EpisodeTracker<'a> {
     pub episode: &'a Episode,
     field: DistanceField,
@@ -79,5 +112,34 @@ mod tests {
             t2.moved_to(*p);
         }
         assert!(!t2.finish(false).success);
+    }
+
+    #[test]
+    fn a_results_file_reads_back_and_values_no_episode_has_are_refused() {
+        let r = |id: &str, spl: f64| EpisodeResult {
+            id: id.into(),
+            success: spl > 0.0,
+            spl,
+            path_length_m: 4.0,
+            steps: 30,
+            final_geodesic_m: 0.1,
+            called_stop: true,
+            geodesic_m: 3.5,
+            kappa: 1.2,
+        };
+        let file = |results: Vec<EpisodeResult>| {
+            let paths: Vec<Vec<[f64; 3]>> = results.iter().map(|_| vec![[0.0, 0.0, 0.0]]).collect();
+            serde_json::to_vec(&serde_json::json!({"table": [], "episodes": results, "paths": paths, "bag": 0})).expect("json")
+        };
+        let ids = ["e0", "e1", "e2"];
+        let (back, paths) = parse_results(&file(vec![r("e0", 0.8), r("e1", 0.0)]), &ids).expect("reads back");
+        assert_eq!((back.len(), paths.len(), back[0].spl), (2, 2, 0.8));
+        assert!(parse_results(&file(vec![r("x9", 0.8)]), &ids).expect_err("another run").contains("results of another run"));
+        assert!(parse_results(&file(vec![r("e0", 1.5)]), &ids).expect_err("spl").contains("episodes[0]"));
+        let mut long = r("e0", 0.5);
+        long.steps = 10_000;
+        assert!(parse_results(&file(vec![long]), &ids).expect_err("steps").contains("episodes[0]"));
+        assert!(parse_results(&file(vec![r("e0", 0.1); 4]), &ids).expect_err("too many").contains("for 3 episodes"));
+        assert!(parse_results(b"{\"episodes\": [", &ids).expect_err("torn").contains("not JSON"));
     }
 }

@@ -282,6 +282,21 @@ impl Throttle {
         out
     }
 
+    /// Counts `n` events at once (a counter read from elsewhere); the lines as [`Throttle::hit`]
+    /// gives them, the events beyond the window's burst counted as suppressed.
+    pub fn hits(&mut self, n: u64, line: impl Fn() -> String) -> Vec<String> {
+        if n == 0 {
+            return vec![];
+        }
+        self.total += n;
+        let mut out = self.flush();
+        let shown = n.min(u64::from(self.burst - self.shown.min(self.burst)));
+        out.extend((0..shown).map(|_| line()));
+        self.shown += shown as u32;
+        self.suppressed += n - shown;
+        out
+    }
+
     /// The summary line of a window that is over, if it suppressed anything.
     pub fn flush(&mut self) -> Vec<String> {
         if self.window.elapsed() < self.every {
@@ -392,6 +407,14 @@ mod tests {
         assert!(lines[0].contains("9997 more") && lines[0].contains("10001 in all"), "{lines:?}");
         assert_eq!(lines[1], "next");
         assert_eq!(t.total, 10_001);
+        // A counter's jump is counted at once, as as many single hits would be.
+        let mut many = super::Throttle::new("x", 3, std::time::Duration::from_millis(50));
+        assert_eq!(many.hits(2, || "a".into()), ["a", "a"]);
+        assert_eq!(many.hits(9_998, || "b".into()), ["b"]);
+        assert!(many.hits(0, || "c".into()).is_empty());
+        std::thread::sleep(std::time::Duration::from_millis(60));
+        let l = many.flush();
+        assert!(l.len() == 1 && l[0].contains("9997 more") && l[0].contains("10000 in all"), "{l:?}");
     }
 
     #[test]

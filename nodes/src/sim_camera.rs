@@ -20,6 +20,67 @@ pub struct SimCamera {
     command_stamp_ns: u64,
 }
 
+/// What a camera keeps across its own restarts (`--state-file`): where the robot is, the
+/// last frame number and the last command executed.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RobotState {
+    pub world: String,
+    pub pose: [f64; 3],
+    pub seq: u64,
+    pub playback_frames: usize,
+    /// The last command executed, so that a re-sent one is answered, not run twice.
+    #[serde(default)]
+    pub command_stamp_ns: u64,
+}
+
+/// Frame numbers a resumed camera may continue from: far beyond any run's, and far from the
+/// end of `u64`, which the next frame's number would overflow.
+const MAX_RESUMED_SEQ: u64 = 1 << 62;
+
+impl RobotState {
+    /// The state `cam` is in now.
+    pub fn of(cam: &SimCamera, playback_frames: usize) -> Self {
+        Self {
+            world: cam.world.name.clone(),
+            pose: [cam.pose.x, cam.pose.y, cam.pose.heading],
+            seq: cam.seq,
+            playback_frames,
+            command_stamp_ns: cam.command_stamp_ns,
+        }
+    }
+
+    /// Reads a state file written for `cam`'s world and an exploration of `playback_frames`.
+    /// The file outlives the process that wrote it (another run's file, a damaged disk, a
+    /// hand edit), so every field is checked before the robot is put anywhere.
+    pub fn parse(bytes: &[u8], cam: &SimCamera, playback_frames: usize) -> Result<Self, String> {
+        let s: RobotState = serde_json::from_slice(bytes).map_err(|e| format!("not a sim_camera state: {e}"))?;
+        if s.world != cam.world.name || s.playback_frames != playback_frames {
+            return Err(format!(
+                "state of world {} with {} exploration frames, this camera runs {} with {playback_frames}",
+                s.world, s.playback_frames, cam.world.name
+            ));
+        }
+        if !s.pose.iter().all(|v| v.is_finite()) {
+            return Err("field `pose` is not finite".into());
+        }
+        let (i, j) = cam.world.height_m.cell_of(s.pose[0], s.pose[1]);
+        if cam.world.height_m.get(i, j).is_none() {
+            return Err(format!("field `pose`: ({}, {}) is outside world {}", s.pose[0], s.pose[1], cam.world.name));
+        }
+        if s.seq >= MAX_RESUMED_SEQ {
+            return Err(format!("field `seq`: {} is past any frame number a camera reaches", s.seq));
+        }
+        Ok(s)
+    }
+
+    /// Puts `cam` back where this state left it.
+    pub fn apply(&self, cam: &mut SimCamera) {
+        cam.teleport(Pose2::new(self.pose[0], self.pose[1], self.pose[2]));
+        cam.resume_after(self.seq);
+        cam.resume_command(self.command_stamp_ns);
+    }
+}
+
 /// One rendered observation.
 pub struct Observation {
     pub depth: DepthFrameHeader,
@@ -133,5 +194,35 @@ mod tests {
         assert!(!cam.command(77), "a re-sent command is not new");
         assert_eq!(cam.observe(&Clock::sim(7)).pose.command_stamp_ns, 77);
         assert!(cam.command(78) && cam.command(0) && cam.command(0), "unstamped commands are always new");
+    }
+
+    #[test]
+    fn a_state_file_resumes_the_camera_and_a_bad_one_names_its_field() {
+        let world = sim::procgen::generate(sim::procgen::Split::Val, 0, &Default::default());
+        let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
+        let comp = nav.largest_component().expect("a component");
+        let start = sim::episodes::random_free_point(&nav, comp, &mut Rng::new(1)).map(|(x, y)| Pose2::new(x, y, 0.3)).expect("free point");
+        let mut cam = SimCamera::new(world, start, CameraConfig::default(), 0, false);
+        cam.observe(&Clock::sim(1));
+        cam.command(41);
+        let saved = RobotState::of(&cam, 12);
+        let bytes = serde_json::to_vec(&saved).expect("json");
+        let mut other = SimCamera::new(cam.world.clone(), Pose2::new(start.x + 0.5, start.y, 0.0), CameraConfig::default(), 0, false);
+        let s = RobotState::parse(&bytes, &other, 12).expect("its own state");
+        s.apply(&mut other);
+        // serde_json may round a float's last bit on reading.
+        assert!((other.pose.x - start.x).abs() < 1e-9 && (other.pose.y - start.y).abs() < 1e-9);
+        assert_eq!((other.seq(), other.command_stamp_ns()), (1, 41));
+        assert_eq!(other.observe(&Clock::sim(2)).depth.header.seq, 2, "numbering goes on");
+        let edit = |f: &dyn Fn(&mut serde_json::Value)| {
+            let mut v: serde_json::Value = serde_json::from_slice(&bytes).expect("json");
+            f(&mut v);
+            RobotState::parse(&serde_json::to_vec(&v).expect("json"), &cam, 12).expect_err("refused")
+        };
+        assert!(edit(&|v| v["seq"] = serde_json::json!(u64::MAX)).contains("field `seq`"));
+        assert!(edit(&|v| v["pose"][0] = serde_json::json!(1e9)).contains("field `pose`"));
+        assert!(edit(&|v| v["world"] = serde_json::json!("another")).contains("state of world another"));
+        assert!(RobotState::parse(&bytes, &cam, 13).expect_err("other playback").contains("13"));
+        assert!(RobotState::parse(b"{\"world\": 3", &cam, 12).expect_err("torn").contains("not a sim_camera state"));
     }
 }

@@ -72,12 +72,10 @@ fn pump_as<T: Message>(from: &Context, to: &Context, name: &'static str, to_name
         }
         // Rejected by the transport before decoding: oversized, forged sequence numbers.
         let seen = sub.rejected();
-        while counted < seen {
-            counted += 1;
-            report(rejects.hit(|| {
-                format!("bridge: rejected on {name} by the transport: oversized (over {} bytes) or a forged sequence number ({seen} so far)", T::MAX_WIRE_BYTES)
-            }));
-        }
+        report(rejects.hits(seen.saturating_sub(counted), || {
+            format!("bridge: rejected on {name} by the transport: oversized (over {} bytes) or a forged sequence number ({seen} so far)", T::MAX_WIRE_BYTES)
+        }));
+        counted = counted.max(seen);
         report(rejects.flush());
         Ok(n)
     }))

@@ -48,26 +48,6 @@ struct Args {
     goal_retry_s: f64,
 }
 
-/// Results of the episodes finished by an earlier run of this controller (after a crash).
-fn resume(path: &std::path::Path, episodes: &[&sim::Episode]) -> anyhow::Result<(Vec<sim::EpisodeResult>, Vec<Vec<[f64; 3]>>)> {
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?)
-        .with_context(|| format!("{}: not JSON", path.display()))?;
-    let results: Vec<sim::EpisodeResult> = serde_json::from_value(v["episodes"].clone()).with_context(|| format!("{}: field `episodes`", path.display()))?;
-    let paths: Vec<Vec<[f64; 3]>> = serde_json::from_value(v["paths"].clone()).with_context(|| format!("{}: field `paths`", path.display()))?;
-    anyhow::ensure!(
-        results.len() == paths.len() && results.len() <= episodes.len(),
-        "{}: {} results and {} paths for {} episodes",
-        path.display(),
-        results.len(),
-        paths.len(),
-        episodes.len()
-    );
-    for (r, e) in results.iter().zip(episodes) {
-        anyhow::ensure!(r.id == e.id, "{}: episode {} where this run expects {}: results of another run", path.display(), r.id, e.id);
-    }
-    Ok((results, paths))
-}
-
 /// Writes the results file; a failed write is reported and retried at the next episode.
 fn save_results(file: &mut crate::StateFile, results: &[sim::EpisodeResult], paths: &[Vec<[f64; 3]>], bag: usize) -> anyhow::Result<()> {
     let table = sim::episodes::table(results);
@@ -183,7 +163,11 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut goal_seq = 0u64;
     let mut cmd_stamp = 0u64;
     let (mut results, mut paths) = match &a.results {
-        Some(p) if resumed => resume(p, &episodes)?,
+        Some(p) if resumed => {
+            let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+            let ids: Vec<&str> = episodes.iter().map(|e| e.id.as_str()).collect();
+            crate::controller::parse_results(&bytes, &ids).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
+        }
         _ => (vec![], vec![]),
     };
     if !results.is_empty() {

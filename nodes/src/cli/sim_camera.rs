@@ -1,6 +1,6 @@
 //! Simulated depth camera and base. See `crate::sim_camera`.
 
-use crate::sim_camera::SimCamera;
+use crate::sim_camera::{RobotState, SimCamera};
 use crate::Permanently as _;
 use crate::{pose2, Common};
 use anyhow::Context as _;
@@ -50,31 +50,6 @@ struct Args {
     state_file: Option<std::path::PathBuf>,
 }
 
-#[derive(serde::Serialize, serde::Deserialize)]
-struct RobotState {
-    world: String,
-    pose: [f64; 3],
-    seq: u64,
-    playback_frames: usize,
-    /// The last command executed, so that a re-sent one is answered, not run twice.
-    #[serde(default)]
-    command_stamp_ns: u64,
-}
-
-fn load_state(path: &std::path::Path, world: &str, playback_frames: usize) -> anyhow::Result<RobotState> {
-    let s: RobotState = serde_json::from_str(&std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?)
-        .with_context(|| format!("{}: not a sim_camera state", path.display()))?;
-    anyhow::ensure!(
-        s.world == world && s.playback_frames == playback_frames,
-        "{}: state of world {} with {} exploration frames, this camera runs {world} with {playback_frames}",
-        path.display(),
-        s.world,
-        s.playback_frames
-    );
-    anyhow::ensure!(s.pose.iter().all(|v| v.is_finite()), "{}: field `pose` is not finite", path.display());
-    Ok(s)
-}
-
 /// Runs the node with command-line `args` (the first is the program name).
 pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow::Result<()> {
     let a = Args::parse_from(args);
@@ -99,9 +74,12 @@ fn run(a: Args) -> anyhow::Result<()> {
         [] => playback.first().copied().unwrap_or_else(|| first_free(&world)),
         other => anyhow::bail!("--start {other:?}: expected x,y,heading"),
     };
-    let world_name = world.name.clone();
+    let mut cam = SimCamera::new(world, start, sim::CameraConfig::default(), a.seed, a.noise);
     let restored = match &a.state_file {
-        Some(p) if crate::restart_count() > 0 && p.exists() => Some(load_state(p, &world_name, playback.len())?),
+        Some(p) if crate::restart_count() > 0 && p.exists() => {
+            let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+            Some(RobotState::parse(&bytes, &cam, playback.len()).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?)
+        }
         // A first start owns no state yet: an earlier launch's file must not be taken for
         // this run's if the camera dies before its playback is over.
         Some(p) if crate::restart_count() == 0 && p.exists() => {
@@ -110,11 +88,8 @@ fn run(a: Args) -> anyhow::Result<()> {
         }
         _ => None,
     };
-    let mut cam = SimCamera::new(world, start, sim::CameraConfig::default(), a.seed, a.noise);
     if let Some(s) = &restored {
-        cam.teleport(sim::Pose2::new(s.pose[0], s.pose[1], s.pose[2]));
-        cam.resume_after(s.seq);
-        cam.resume_command(s.command_stamp_ns);
+        s.apply(&mut cam);
         eprintln!("sim_camera: restarted; resuming at frame {} from {}", s.seq, a.state_file.as_ref().map(|p| p.display().to_string()).unwrap_or_default());
     }
     let ctx = a.common.context("sim_camera")?;
@@ -140,14 +115,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         depth_pub.publish(&o.depth, &o.pixels_m)?;
         pose_pub.publish(&o.pose, &[])?;
         if let Some(f) = state_file.as_mut().filter(|_| save) {
-            let s = RobotState {
-                world: world_name.clone(),
-                pose: [cam.pose.x, cam.pose.y, cam.pose.heading],
-                seq: cam.seq(),
-                playback_frames: n_playback,
-                command_stamp_ns: cam.command_stamp_ns(),
-            };
-            f.write(&serde_json::to_vec(&s)?);
+            f.write(&serde_json::to_vec(&RobotState::of(cam, n_playback))?);
         }
         Ok(())
     };
