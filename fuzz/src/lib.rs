@@ -4,8 +4,9 @@
 //! Targets: the launch manifest, the zenoh-side wire decoders of every message type, the
 //! map_server loader (YAML + PGM), the TUM RGB-D loader (`depth.txt`, `groundtruth.txt`,
 //! 16-bit PNG), the zenoh recovery layer's tags, heartbeats and replies, and MCAP logs (as
-//! `log info`, `play` and `log recover` read them), and the planner's context file. A target returns `Ok` or a clean error;
-//! a panic is a finding.
+//! `log info`, `play` and `log recover` read them), the planner's context file, the state files
+//! a restarted camera and controller resume from, and burnpack weights files. A target
+//! returns `Ok` or a clean error; a panic is a finding.
 //!
 //! Two fuzzers run them. Coverage-guided: libFuzzer through cargo-fuzz on nightly
 //! (`fuzz/libfuzzer`, one line per target). Quick and stable: `vnt fuzz`, our own mutator
@@ -236,6 +237,88 @@ fn seeds_context() -> Vec<Vec<u8>> {
     vec![file(0, u64::MAX), file(2, 7), file(3, u64::MAX)]
 }
 
+/// A world small enough to render in a fuzzer's time, and a camera in it, made once.
+fn state_camera() -> &'static std::sync::Mutex<nodes::sim_camera::SimCamera> {
+    static CAM: std::sync::OnceLock<std::sync::Mutex<nodes::sim_camera::SimCamera>> = std::sync::OnceLock::new();
+    CAM.get_or_init(|| {
+        // A 2 m x 1.5 m room with walls round it, at 0.1 m cells.
+        let mut g = sim::grid::Grid::new(20, 15, 0.1, [0.0, 0.0], 0.0f32);
+        for j in 0..15 {
+            for i in 0..20 {
+                if i == 0 || j == 0 || i == 19 || j == 14 {
+                    *g.at_mut(i, j) = 2.5;
+                }
+            }
+        }
+        let world = sim::World { name: "fuzz".into(), height_m: g, ceiling_m: 2.5 };
+        let cam = nodes::sim_camera::SimCamera::new(world, sim::Pose2::new(0.5, 0.5, 0.0), sim::CameraConfig::default(), 0, false);
+        std::sync::Mutex::new(cam)
+    })
+}
+
+/// The node state files a restarted node resumes from: a camera's `--state-file` before
+/// `\0\0`, a controller's `--results` after it. Whatever the camera state parses to must be
+/// a state the camera can render from; whatever results parse to must make a table.
+fn state(data: &[u8]) -> Result<(), String> {
+    let (camera, results) = two_parts(data);
+    let mut cam = state_camera().lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let s = nodes::sim_camera::RobotState::parse(camera, &cam, 3);
+    if let Ok(s) = &s {
+        s.apply(&mut cam);
+        let o = cam.observe(&transport::Clock::Wall);
+        assert_eq!(o.depth.header.seq, s.seq + 1, "a resumed camera numbers its next frame after the state's");
+    }
+    let r = nodes::controller::parse_results(results, &["fuzz-0", "fuzz-1", "fuzz-2"]);
+    if let Ok((results, _)) = &r {
+        for g in sim::episodes::table(results) {
+            assert!(g.episodes == 0 || ((0.0..=100.0).contains(&g.sr) && (0.0..=100.0).contains(&g.spl)), "{g:?} from a resumed results file");
+        }
+    }
+    match (s, r) {
+        (Err(e), _) => Err(format!("camera: {e}")),
+        (_, Err(e)) => Err(format!("results: {e}")),
+        _ => Ok(()),
+    }
+}
+
+fn seeds_state() -> Vec<Vec<u8>> {
+    let state = |x: f64, seq: u64| format!(r#"{{"world":"fuzz","pose":[{x},0.3,1.5],"seq":{seq},"playback_frames":3,"command_stamp_ns":12}}"#);
+    let results = r#"{"table":[],"episodes":[{"id":"fuzz-0","success":true,"spl":0.8,"path_length_m":3.5,"steps":20,"final_geodesic_m":0.1,"called_stop":true,"geodesic_m":2.8,"kappa":1.1}],"paths":[[[0.25,0.25,0.0],[0.5,0.25,0.0]]],"bag":0}"#;
+    vec![format!("{}\0\0{results}", state(0.3, 40)).into_bytes(), format!("{}\0\0{{\"episodes\":[],\"paths\":[]}}", state(0.45, 0)).into_bytes()]
+}
+
+/// A burnpack weights file (`.bpk`) as the planner and encoder load it: every tensor's
+/// bytes must be what its dtype and shape say, which the module that takes them relies on.
+fn weights(data: &[u8]) -> Result<(), String> {
+    let reader = burn_pack::Reader::from_bytes(burn_pack::Bytes::from_bytes_vec(data.to_vec())).map_err(|e| e.to_string())?;
+    for t in reader.into_tensors().map_err(|e| e.to_string())? {
+        let (name, dtype, shape, _, bytes) = t.into_parts().map_err(|e| e.to_string())?;
+        // Quantized tensors pack values and scales: their length is no product.
+        if matches!(dtype, burn_pack::DType::QFloat(_)) {
+            continue;
+        }
+        let want = shape.iter().try_fold(dtype.size(), |n, &d| n.checked_mul(d));
+        if want != Some(bytes.len()) {
+            return Err(format!("tensor {name}: {} bytes for {dtype:?} x {shape:?}", bytes.len()));
+        }
+    }
+    Ok(())
+}
+
+fn seeds_weights() -> Vec<Vec<u8>> {
+    let t = |name: &str, shape: Vec<usize>| {
+        let n: usize = shape.iter().product();
+        let bytes: Vec<u8> = (0..n).flat_map(|i| (i as f32 * 0.25).to_le_bytes()).collect();
+        burn_pack::Tensor::new(name.to_string(), burn_pack::DType::F32, burn_pack::Shape::from(shape), Some(7), burn_pack::Bytes::from_bytes_vec(bytes))
+    };
+    let small = burn_pack::Writer::new(vec![t("layer.weight", vec![3, 4]), t("layer.bias", vec![4])]).into_bytes().map(|b| b.to_vec());
+    let mut v: Vec<Vec<u8>> = small.into_iter().collect();
+    // The shipped encoder (the planner's weights are megabytes: the encoder stands in).
+    let root = Path::new(&std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("../models/weights");
+    v.extend(std::fs::read(root.join("encoder-patch-cnn-v1.bpk")).ok().filter(|b| b.len() < 1 << 20));
+    v
+}
+
 fn seeds_png() -> Vec<Vec<u8>> {
     let dir = std::env::temp_dir().join(format!("vnt-fuzz-png-{}", std::process::id()));
     let frames = vec![(0.0, messages::Pose3::planar(0.0, 0.0, 0.6, 0.0), 8u32, 6u32, (0..48).map(|i| 0.5 + i as f32 * 0.1).collect::<Vec<f32>>())];
@@ -326,6 +409,29 @@ pub fn targets() -> Vec<Target> {
             run: context,
             seeds: seeds_context,
             dict: &[b"VNTCTX\x00\x01", b"\xff\xff\xff\xff\xff\xff\xff\xff", b"\x00\x00\xc0\x7f", b"\x04\x00\x00\x00"],
+        },
+        Target {
+            name: "state",
+            run: state,
+            seeds: seeds_state,
+            dict: &[
+                b"\"world\":",
+                b"\"pose\":[",
+                b"\"seq\":",
+                b"18446744073709551615",
+                b"4611686018427387904",
+                b"1e308",
+                b"-0.0",
+                b"\0\0",
+                b"\"spl\":",
+                b"\"steps\":",
+            ],
+        },
+        Target {
+            name: "weights",
+            run: weights,
+            seeds: seeds_weights,
+            dict: &[b"BURN", b"\xff\xff\xff\xff", b"\x00\x00\x00\x00", b"shape", b"dtype", b"data_offsets", b"F32"],
         },
         Target {
             name: "mcap",

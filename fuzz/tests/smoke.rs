@@ -6,7 +6,10 @@ use std::time::Duration;
 #[test]
 fn every_target_survives_a_short_fuzz_run() {
     let targets = fuzz::targets();
-    assert_eq!(targets.iter().map(|t| t.name).collect::<Vec<_>>(), ["manifest", "wire", "map_server", "tum", "tum_png", "recovery", "context", "mcap"]);
+    assert_eq!(
+        targets.iter().map(|t| t.name).collect::<Vec<_>>(),
+        ["manifest", "wire", "map_server", "tum", "tum_png", "recovery", "context", "state", "weights", "mcap"]
+    );
     for t in &targets {
         let seeds = (t.seeds)();
         assert!(!seeds.is_empty(), "{}: no seeds", t.name);

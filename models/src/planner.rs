@@ -1005,4 +1005,35 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn damaged_weights_fail_their_load_with_the_file_named_and_never_panic() {
+        let dir = std::env::temp_dir().join(format!("vnt-weights-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp");
+        let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights");
+        let good = std::fs::read(shipped.join("vnt-pa-cpu.bpk")).expect("shipped weights");
+        std::fs::copy(shipped.join("vnt-pa-cpu.json"), dir.join("w.json")).expect("sidecar");
+        let path = dir.join("w.bpk");
+        std::fs::write(&path, &good).expect("write");
+        VntPa::load(&path, &crate::cpu_device()).expect("the shipped weights load");
+        // burn-pack checks each tensor's byte range against its shape and dtype and the file's
+        // length (the `weights` fuzz target holds it to that); what is left to the loader is
+        // a file it cannot parse, or one of another model.
+        let mut flipped = good.clone();
+        flipped[1] ^= 0x40;
+        let encoder = std::fs::read(shipped.join("encoder-patch-cnn-v1.bpk")).expect("encoder weights");
+        let cases = [
+            ("a truncated file", good[..good.len() / 2].to_vec()),
+            ("a header byte flipped", flipped),
+            ("an empty file", vec![]),
+            ("the encoder's weights", encoder),
+        ];
+        for (what, bytes) in cases {
+            std::fs::write(&path, &bytes).expect("write");
+            let r = std::panic::catch_unwind(|| VntPa::load(&path, &crate::cpu_device()).map(|_| ()));
+            let err = r.unwrap_or_else(|_| panic!("{what}: the load panicked")).expect_err(what).to_string();
+            assert!(err.contains("w.bpk"), "{what}: {err}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
