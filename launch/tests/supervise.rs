@@ -330,3 +330,32 @@ fn a_node_that_fails_to_start_stops_those_started_before_it() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_panic_in_the_launcher_stops_every_node_it_started() {
+    // A panic anywhere in the supervisor's loop (here in its log sink, at the first restart)
+    // unwinds through the running stack, which stops its nodes on the way out: the one that
+    // ignores SIGTERM after the grace period. The lock goes with it.
+    let dir = std::env::temp_dir().join(format!("vnt-panic-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let d = dir.display();
+    let manifest = format!(
+        "[stack]\nname = \"sup-panic\"\ngrace_period_s = 0.5\n\n[[node]]\nname = \"plain\"\ncmd = \"sh\"\nargs = [\"-c\", \"echo $$ > {d}/plain.pid; exec sleep 60\"]\n\n\
+         [[node]]\nname = \"stubborn\"\ncmd = \"sh\"\nargs = [\"-c\", \"trap '' TERM; echo $$ > {d}/stubborn.pid; while :; do sleep 0.1; done\"]\n\n\
+         [[node]]\nname = \"blip\"\ncmd = \"sh\"\nargs = [\"-c\", \"sleep 0.5; exit 3\"]\nafter = [\"plain\", \"stubborn\"]\n"
+    );
+    let plan = parse(&manifest, "panic.toml", &dir, &resolve_program).expect("plan");
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        supervise(&plan, &AtomicBool::new(false), &mut |l| {
+            if l.starts_with("blip exited") {
+                panic!("a launcher bug");
+            }
+        })
+    }));
+    assert!(r.is_err(), "the log sink panicked");
+    let pids: Vec<i32> =
+        ["plain", "stubborn"].iter().map(|n| std::fs::read_to_string(dir.join(format!("{n}.pid"))).expect("pid").trim().parse().expect("pid")).collect();
+    assert!(pids.iter().all(|&p| !alive(p)), "nodes outlived the launcher's panic: {pids:?}");
+    assert!(!launch::lock::path_of("sup-panic", "plain").exists(), "the lock went with the stack");
+    let _ = std::fs::remove_dir_all(&dir);
+}

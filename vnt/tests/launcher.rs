@@ -146,3 +146,95 @@ fn a_node_that_cannot_ever_start_says_so_in_its_exit_code() {
     let out = Command::new(VNT).args(["node", "planner", "--no-such-flag"]).output().expect("vnt node planner");
     assert_eq!(out.status.code(), Some(2));
 }
+
+/// The wall clock stepped 6 s forward and then an hour back, as every process of the stack
+/// sees it: `tests/support/clockstep.c`, preloaded into the launcher and so into its nodes,
+/// offsets their CLOCK_REALTIME and leaves the monotonic clock and sleeps alone, as a real
+/// step does. The watchdog times its nodes on the monotonic clock, so no healthy node is
+/// taken for hung, and the camera publishes throughout (its stamps show the step).
+#[test]
+fn a_stepped_wall_clock_takes_no_healthy_node_for_hung() {
+    let stack = format!("clockstep{}", std::process::id());
+    let dir = std::env::temp_dir().join(&stack);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let manifest = format!(
+        r#"
+[stack]
+name = "{stack}"
+watchdog_s = 1.0
+grace_period_s = 1.0
+external = ["robot/action", "robot/reset"]
+
+[[node]]
+name = "cam"
+cmd = "{VNT}"
+args = ["node", "sim_camera", "--world", "procgen:val:0", "--idle-hz", "20"]
+publishes = ["camera/depth", "robot/pose", "controller/episodes"]
+subscribes = ["robot/action", "robot/reset"]
+
+[[node]]
+name = "kf"
+cmd = "{VNT}"
+args = ["node", "keyframe_filter"]
+publishes = ["perception/keyframes", "controller/episodes"]
+subscribes = ["camera/depth", "controller/episodes"]
+"#
+    );
+    let path = dir.join("stack.toml");
+    std::fs::write(&path, manifest).expect("manifest");
+    let shim = dir.join("clockstep.so");
+    let cc = Command::new("cc")
+        .args(["-shared", "-fPIC", "-O2", "-o"])
+        .arg(&shim)
+        .arg(repo().join("vnt/tests/support/clockstep.c"))
+        .arg("-ldl")
+        .output()
+        .expect("cc (the C compiler Rust links with)");
+    assert!(cc.status.success(), "building the clock-step shim: {}", String::from_utf8_lossy(&cc.stderr));
+    let offset = dir.join("offset_s");
+    std::fs::write(&offset, "0\n").expect("offset");
+    let mut launcher = Command::new(VNT)
+        .arg("launch")
+        .arg(&path)
+        .current_dir(repo())
+        .env("LD_PRELOAD", &shim)
+        .env("VNT_CLOCK_OFFSET_FILE", &offset)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("vnt launch");
+    let err = launcher.stderr.take().expect("stderr");
+    let log = std::thread::spawn(move || std::io::read_to_string(err).unwrap_or_default());
+    // How far the camera's wall clock is from this process's, from one pose it stamps.
+    let skew_s = || {
+        let out =
+            Command::new(VNT).args(["topic", "echo", "robot/pose", "--stack", &stack, "--count", "1", "--timeout", "30"]).output().expect("vnt topic echo");
+        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).expect("clock").as_secs_f64();
+        let text = String::from_utf8_lossy(&out.stdout);
+        let v: serde_json::Value =
+            text.lines().find_map(|l| serde_json::from_str(l).ok()).unwrap_or_else(|| panic!("no pose: {text} {}", String::from_utf8_lossy(&out.stderr)));
+        v["header"]["stamp_ns"].as_u64().expect("stamp") as f64 * 1e-9 - now
+    };
+    let before = skew_s();
+    std::fs::write(&offset, "6\n").expect("step forward");
+    std::thread::sleep(Duration::from_secs(4));
+    let ahead = skew_s();
+    std::fs::write(&offset, "-3600\n").expect("step back");
+    std::thread::sleep(Duration::from_secs(4));
+    let back = skew_s();
+    std::thread::sleep(Duration::from_secs(3));
+    // SAFETY: kill(2) on the launcher this test spawned.
+    unsafe { libc::kill(launcher.id() as i32, libc::SIGINT) };
+    let _ = launcher.wait();
+    let log = log.join().unwrap_or_default();
+    assert!(
+        before.abs() < 1.0 && (ahead - 6.0).abs() < 1.0 && (back + 3600.0).abs() < 1.0,
+        "the stack's clock did not step as set: {before:.2} / {ahead:.2} / {back:.2} s\n{log}"
+    );
+    for bad in ["hung", "restarting", "exited"] {
+        assert!(!log.lines().any(|l| l.contains(bad) && !l.contains("stopped")), "a healthy node {bad} after a clock step:\n{log}");
+    }
+    eprintln!("wall clock stepped +6 s then -3,600 s under a 1 s watchdog (camera stamps {before:+.2} / {ahead:+.2} / {back:+.2} s from the real clock): no node taken for hung");
+    let _ = std::fs::remove_dir_all(&dir);
+}
