@@ -31,8 +31,9 @@ struct Hosts {
 }
 
 impl Hosts {
-    /// `tag`: one character, so that the tests of one run make distinct hosts.
-    fn new(tag: char, loss_pct: u32) -> Self {
+    /// `tag`: one character, so that the tests of one run make distinct hosts; `loss_pct`:
+    /// the share of packets host `a` and host `b` drop as they receive them.
+    fn new(tag: char, loss_pct: [u32; 2]) -> Self {
         let id = std::process::id() % 100_000;
         let (a, b, dev_a, dev_b) = (format!("vnt{tag}a{id}"), format!("vnt{tag}b{id}"), format!("v{tag}a{id}"), format!("v{tag}b{id}"));
         let h = Hosts { a: a.clone(), b: b.clone(), dev_a: dev_a.clone(), children: vec![] };
@@ -41,11 +42,11 @@ impl Hosts {
         run(&["ip", "link", "add", &dev_a, "type", "veth", "peer", "name", &dev_b]);
         run(&["ip", "link", "set", &dev_a, "netns", &a]);
         run(&["ip", "link", "set", &dev_b, "netns", &b]);
-        for (ns, dev, addr) in [(&a, &dev_a, "10.77.0.1/24"), (&b, &dev_b, "10.77.0.2/24")] {
+        for (ns, dev, addr, loss) in [(&a, &dev_a, "10.77.0.1/24", loss_pct[0]), (&b, &dev_b, "10.77.0.2/24", loss_pct[1])] {
             run(&["ip", "-n", ns, "addr", "add", addr, "dev", dev]);
             run(&["ip", "-n", ns, "link", "set", dev, "up"]);
             run(&["ip", "-n", ns, "link", "set", "lo", "up"]);
-            let p = format!("{:.2}", f64::from(loss_pct) / 100.0);
+            let p = format!("{:.2}", f64::from(loss) / 100.0);
             run(&["ip", "netns", "exec", ns, "iptables", "-A", "INPUT", "-i", dev, "-m", "statistic", "--mode", "random", "--probability", &p, "-j", "DROP"]);
         }
         h
@@ -167,7 +168,7 @@ fn over_a_lossy_delayed_link_commands_arrive_complete_in_order_and_a_cut_recover
     // SAFETY: geteuid(2) reads the caller's id.
     assert_eq!(unsafe { libc::geteuid() }, 0, "network namespaces need root: run through .ci/run");
     let (loss_pct, delay_ms) = (10, 200);
-    let mut hosts = Hosts::new('c', loss_pct);
+    let mut hosts = Hosts::new('c', [loss_pct; 2]);
     let stack = format!("net{}", std::process::id() % 100_000);
     let dir = std::env::temp_dir().join(&stack);
     let _ = std::fs::remove_dir_all(&dir);
@@ -276,24 +277,30 @@ subscribes = ["robot/pose"]
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// A second robot shares its experience across the same kind of link: robot B explores
-/// (camera, keyframe filter, encoder) and its bridge forwards its keyframe embeddings;
-/// robot A's bridge imports them through a relay that delays every byte 200 ms each way,
-/// with 10% loss both ways and the link cut for 10 s during the exploration. A receives
-/// every one of B's keyframes, once and in order.
+/// A second robot shares its experience across a worse link: robot B explores (camera,
+/// keyframe filter, encoder) and its bridge forwards its keyframe embeddings (32 KB each,
+/// more than the link carries in real time); robot A's bridge imports them through a relay
+/// that delays every byte 200 ms each way. Loss is asymmetric (A drops 10% of what it
+/// receives, B 3%), and the link is cut twice: for 10 s during the exploration, and for 5 s
+/// while what the first cut held back is still crossing. A receives every one of B's keyframes,
+/// once and in order.
 #[test]
-#[ignore = "an open defect (RELIABILITY.md, network faults): loses keyframes around the cut in 2 of 4 runs; run by hand"]
+#[ignore = "needs root, ip and iptables: .ci/run runs it with --ignored"]
 fn a_second_robots_keyframes_cross_a_lossy_cut_link_complete_and_in_order() {
     // SAFETY: geteuid(2) reads the caller's id.
     assert_eq!(unsafe { libc::geteuid() }, 0, "network namespaces need root: run through .ci/run");
-    let mut hosts = Hosts::new('s', 10);
+    let mut hosts = Hosts::new('s', [10, 3]);
+    // 128 keyframes, 4.2 MB, in a 20 s exploration.
+    const BAG: usize = 1;
     let id = std::process::id() % 100_000;
     let (sa, sb) = (format!("sha{id}"), format!("shb{id}"));
     let dir = std::env::temp_dir().join(&sb);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("tmp");
     let bags = pipeline::bags::BagSet::load(&repo().join("data/val_bags_v1.json")).expect("bags");
-    let keyframes = bags.bags[1].keyframes.len();
+    let keyframes = bags.bags[BAG].keyframes.len();
+    // `procgen-val-0006` is the world spec `procgen:val:6`.
+    let world = format!("procgen:val:{}", bags.bags[BAG].world.rsplit('-').next().and_then(|i| i.parse::<u32>().ok()).expect("a procedural world"));
     let perception = format!(
         r#"
 [stack]
@@ -332,7 +339,7 @@ external = ["robot/action", "robot/reset"]
 [[node]]
 name = "cam"
 cmd = "{VNT}"
-args = ["node", "sim_camera", "--world", "procgen:val:0", "--bags", "data/val_bags_v1.json", "--bag", "1", "--playback-hz", "30"]
+args = ["node", "sim_camera", "--world", "{world}", "--bags", "data/val_bags_v1.json", "--bag", "{BAG}", "--playback-hz", "30"]
 publishes = ["camera/depth", "robot/pose", "controller/episodes"]
 subscribes = ["robot/action", "robot/reset"]
 "#
@@ -368,23 +375,32 @@ publishes = ["perception/shared_embeddings"]
     // zenoh keeps nothing for a subscriber that joins late: let A's import link come up.
     std::thread::sleep(Duration::from_secs(5));
     let _cam = hosts.vnt(&b, &["launch", &cp]);
-    std::thread::sleep(Duration::from_secs(8));
-    hosts.link(false);
-    std::thread::sleep(Duration::from_secs(10));
-    hosts.link(true);
+    let started = Instant::now();
     let mut got = vec![];
-    let t0 = Instant::now();
-    while got.iter().filter(|(_, l): &&(Instant, String)| l.starts_with('{')).count() < keyframes && t0.elapsed() < Duration::from_secs(150) {
+    let count = |got: &Vec<(Instant, String)>| got.iter().filter(|(_, l)| l.starts_with('{')).count();
+    let mut cuts = vec![];
+    for (after_s, for_s) in [(6, 10), (17, 5)] {
+        std::thread::sleep(Duration::from_secs(after_s).saturating_sub(started.elapsed()));
+        drain(&received, &mut got);
+        let before = count(&got);
+        hosts.link(false);
+        std::thread::sleep(Duration::from_secs(for_s));
+        hosts.link(true);
+        cuts.push((after_s, for_s, before));
+    }
+    while count(&got) < keyframes && started.elapsed() < Duration::from_secs(240) {
         std::thread::sleep(Duration::from_millis(200));
         drain(&received, &mut got);
     }
+    let last_at = got.iter().filter(|(_, l)| l.starts_with('{')).map(|(t, _)| t.duration_since(started)).max().unwrap_or_default();
     drain(&b_log, &mut b_lines);
     drain(&a_log, &mut a_lines);
     let seqs: Vec<u64> = got.iter().filter_map(|(_, l)| serde_json::from_str::<serde_json::Value>(l).ok()?["header"]["seq"].as_u64()).collect();
     let context = || {
         format!(
-            "A got {} of {keyframes}: {seqs:?}\nB: {:#?}\nA: {:#?}",
+            "A got {} of {keyframes}: {seqs:?}\narrived at (s after the camera started): {:?}\ncuts (at s, for s, keyframes in): {cuts:?}\nB: {:#?}\nA: {:#?}",
             seqs.len(),
+            got.iter().filter(|(_, l)| l.starts_with('{')).map(|(t, _)| (t.duration_since(started).as_secs_f64() * 10.0).round() / 10.0).collect::<Vec<_>>(),
             b_lines.iter().map(|l| &l.1).filter(|l| l.contains("keyframe") || l.contains("bridge")).collect::<Vec<_>>(),
             a_lines.iter().map(|l| &l.1).collect::<Vec<_>>()
         )
@@ -392,8 +408,9 @@ publishes = ["perception/shared_embeddings"]
     assert_eq!(seqs.len(), keyframes, "every keyframe B selected reached A\n{}", context());
     assert!(seqs.windows(2).all(|w| w[1] > w[0]), "in order, each once\n{}", context());
     eprintln!(
-        "10% loss and 200 ms delay each way, link cut 10 s during the exploration: {} of {keyframes} keyframes from robot B reached robot A in order",
-        seqs.len()
+        "10% / 3% loss and 200 ms delay each way, link cut twice (at s, for s, keyframes in by then: {cuts:?}): {} of {keyframes} keyframes from robot B reached robot A in order, the last {:.1} s after the camera started",
+        seqs.len(),
+        last_at.as_secs_f64()
     );
     drop(hosts);
     let _ = std::fs::remove_dir_all(&dir);
