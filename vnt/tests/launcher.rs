@@ -7,6 +7,9 @@ use std::time::{Duration, Instant};
 
 const VNT: &str = env!("CARGO_BIN_EXE_vnt");
 
+mod support;
+use support::stack_with_camera;
+
 fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
@@ -158,21 +161,9 @@ fn a_stepped_wall_clock_takes_no_healthy_node_for_hung() {
     let dir = std::env::temp_dir().join(&stack);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("tmp");
-    let manifest = format!(
-        r#"
-[stack]
-name = "{stack}"
-watchdog_s = 1.0
-grace_period_s = 1.0
-external = ["robot/action", "robot/reset"]
-
-[[node]]
-name = "cam"
-cmd = "{VNT}"
-args = ["node", "sim_camera", "--world", "procgen:val:0", "--idle-hz", "20"]
-publishes = ["camera/depth", "robot/pose", "controller/episodes"]
-subscribes = ["robot/action", "robot/reset"]
-
+    let manifest = stack_with_camera(&stack, "procgen:val:0", 20, "watchdog_s = 1.0\ngrace_period_s = 1.0")
+        + &format!(
+            r#"
 [[node]]
 name = "kf"
 cmd = "{VNT}"
@@ -180,7 +171,7 @@ args = ["node", "keyframe_filter"]
 publishes = ["perception/keyframes", "controller/episodes"]
 subscribes = ["camera/depth", "controller/episodes"]
 "#
-    );
+        );
     let path = dir.join("stack.toml");
     std::fs::write(&path, manifest).expect("manifest");
     let shim = dir.join("clockstep.so");

@@ -13,6 +13,9 @@ use std::time::{Duration, Instant};
 
 const VNT: &str = env!("CARGO_BIN_EXE_vnt");
 
+mod support;
+use support::stack_with_camera;
+
 fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
@@ -173,26 +176,16 @@ fn over_a_lossy_delayed_link_commands_arrive_complete_in_order_and_a_cut_recover
     let dir = std::env::temp_dir().join(&stack);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("tmp");
-    let manifest = format!(
-        r#"
-[stack]
-name = "{stack}"
-external = ["robot/action", "robot/reset"]
-
-[[node]]
-name = "cam"
-cmd = "{VNT}"
-args = ["node", "sim_camera", "--world", "procgen:val:0", "--idle-hz", "10"]
-publishes = ["camera/depth", "robot/pose", "controller/episodes"]
-subscribes = ["robot/action", "robot/reset"]
-
+    let manifest = stack_with_camera(&stack, "procgen:val:0", 10, "")
+        + &format!(
+            r#"
 [[node]]
 name = "bridge"
 cmd = "{VNT}"
 args = ["node", "bridge", "--listen", "tcp/10.77.0.1:7447", "--out", "robot/pose", "--allow-in", "planner/goal"]
 subscribes = ["robot/pose"]
 "#
-    );
+        );
     let path = dir.join("stack.toml");
     std::fs::write(&path, manifest).expect("manifest");
     let (a, b) = (hosts.a.clone(), hosts.b.clone());

@@ -10,6 +10,9 @@ use std::time::{Duration, Instant};
 
 const VNT: &str = env!("CARGO_BIN_EXE_vnt");
 
+mod support;
+use support::stack_with_camera;
+
 fn repo() -> PathBuf {
     PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string())).join("..")
 }
@@ -30,24 +33,6 @@ fn raw_zenoh_client(endpoint: &str) -> zenoh::Session {
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("port")
-}
-
-/// The `[stack]` table and a sim camera node, as every test manifest starts.
-fn stack_with_camera(stack: &str, world: &str, idle_hz: u32, extra_stack: &str) -> String {
-    format!(
-        r#"
-[stack]
-name = "{stack}"
-external = ["robot/action", "robot/reset"]
-{extra_stack}
-[[node]]
-name = "cam"
-cmd = "{VNT}"
-args = ["node", "sim_camera", "--world", "{world}", "--idle-hz", "{idle_hz}"]
-publishes = ["camera/depth", "robot/pose", "controller/episodes"]
-subscribes = ["robot/action", "robot/reset"]
-"#
-    )
 }
 
 struct Launched {
