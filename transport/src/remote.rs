@@ -309,10 +309,29 @@ impl ZenohContext {
         let source = new_source_id();
         let history = Arc::new(Mutex::new(History::new(HISTORY_SAMPLES, HISTORY_BYTES)));
         let key = history_key(&self.stack, source, topic);
-        let (h, reply_key) = (history.clone(), key.clone());
+        let h = history.clone();
+        // Answers go out from one thread of the publisher's own: over a slow link megabytes of
+        // replies wait for room in the queue, and zenoh's callback threads must not. Asks
+        // beyond a few waiting are dropped (the asker asks again), so a peer flooding the
+        // history with queries costs a bounded queue, not a thread each.
+        let (asks, answer) = std::sync::mpsc::sync_channel::<(zenoh::query::Query, Tag, Vec<(u64, ZBytes)>)>(REPLY_QUEUE);
+        std::thread::Builder::new()
+            .name("vnt-history".into())
+            .spawn(move || {
+                // Until the queryable, and with it the sending end, is dropped.
+                for (query, held, kept) in answer {
+                    let _ = query.reply(key.as_str(), ZBytes::new()).attachment(held.encode_kept().to_vec()).wait();
+                    for (seq, bytes) in kept {
+                        // A reply that cannot be sent is asked for again while the asker hears
+                        // anything, and then counted lost.
+                        let _ = query.reply(key.as_str(), bytes).attachment(Tag { source, seq }.encode().to_vec()).wait();
+                    }
+                }
+            })
+            .map_err(|e| TransportError::Topic { topic: topic.to_string(), msg: format!("history thread: {e}") })?;
         let queryable = self
             .session
-            .declare_queryable(&key)
+            .declare_queryable(history_key(&self.stack, source, topic))
             .callback(move |query| {
                 let p = query.parameters();
                 let bound = |name: &str| p.get(name).and_then(|v| v.parse::<u64>().ok());
@@ -324,17 +343,7 @@ impl ZenohContext {
                 // First what is held at all, so the asker knows what is gone for good and what
                 // was lost on the way (and is worth asking for again).
                 let held = Tag { source, seq: oldest.unwrap_or(u64::MAX) };
-                let reply_key = reply_key.clone();
-                // From a thread of its own: over a slow link megabytes of replies wait for
-                // room in the queue, and zenoh's callback threads must not.
-                let _ = std::thread::Builder::new().name("vnt-history".into()).spawn(move || {
-                    let _ = query.reply(reply_key.as_str(), ZBytes::new()).attachment(held.encode_kept().to_vec()).wait();
-                    for (seq, bytes) in kept {
-                        // A reply that cannot be sent is asked for again while the asker hears
-                        // anything, and then counted lost.
-                        let _ = query.reply(reply_key.as_str(), bytes).attachment(Tag { source, seq }.encode().to_vec()).wait();
-                    }
-                });
+                let _ = asks.try_send((query, held, kept));
             })
             .wait()
             .map_err(|e| TransportError::Topic { topic: topic.to_string(), msg: format!("zenoh history queryable: {e}") })?;
@@ -505,6 +514,9 @@ const HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
 /// stack, and at most 16 MB however large its samples (keyframes carry depth images).
 const HISTORY_SAMPLES: usize = 1024;
 const HISTORY_BYTES: usize = 16 << 20;
+
+/// History asks a publisher queues for its answering thread before it drops more.
+const REPLY_QUEUE: usize = 16;
 
 /// The key a command publisher's history answers on. `@` makes it a verbatim chunk, so no
 /// wildcard subscription on the stack's topics matches it.

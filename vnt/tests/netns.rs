@@ -166,7 +166,7 @@ fn drain(rx: &Receiver<(Instant, String)>, into: &mut Vec<(Instant, String)>) {
 }
 
 #[test]
-#[ignore = "needs root, ip and tc: .ci/run runs it with --ignored"]
+#[ignore = "needs root, ip and iptables: .ci/run runs it with --ignored"]
 fn over_a_lossy_delayed_link_commands_arrive_complete_in_order_and_a_cut_recovers() {
     // SAFETY: geteuid(2) reads the caller's id.
     assert_eq!(unsafe { libc::geteuid() }, 0, "network namespaces need root: run through .ci/run");
