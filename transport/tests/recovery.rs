@@ -180,8 +180,8 @@ fn commands_lost_at_the_end_of_a_burst_arrive_without_a_later_one() {
 }
 
 /// The same between sessions with a bridge's access control: the publisher's heartbeat, on
-/// a verbatim `@heartbeat` key, must be let out and in (with `**` alone it was not, and a lost
-/// tail never came back through a bridge).
+/// a verbatim `@heartbeat` key, must be let out and in (`**` alone matches no verbatim chunk,
+/// and a lost tail would never come back through a bridge).
 #[test]
 fn commands_lost_at_the_end_of_a_burst_come_back_through_access_controlled_sessions() {
     tail_comes_back(Link::with_acl("tail-acl", true));
@@ -202,8 +202,8 @@ fn tail_comes_back(mut link: Link) {
 /// Keyframe embeddings (32 KB each, as the patch encoder makes them) lost while the link was
 /// cut come back over a link so slow that their replies take longer than a recovery waits
 /// for silence (10 s): the ask runs while replies keep coming, and the subscriber gets every
-/// keyframe once and in order. Asked for 10 s at most, as before, 40 keyframes over this link
-/// were cut short and most of them counted lost.
+/// keyframe once and in order. A recovery that gave up after 10 s in all, or took its first
+/// answer as complete, would count part of them lost.
 #[test]
 fn keyframes_lost_in_a_cut_come_back_over_a_link_slower_than_the_recovery_waits() {
     use messages::{KeyframeEmbeddingHeader, Name32};
