@@ -297,10 +297,9 @@ fn weights(data: &[u8]) -> Result<(), String> {
         if matches!(dtype, burn_pack::DType::QFloat(_)) {
             continue;
         }
+        // burn-pack checks this as it reads; a file that passes it unchecked is a finding.
         let want = shape.iter().try_fold(dtype.size(), |n, &d| n.checked_mul(d));
-        if want != Some(bytes.len()) {
-            return Err(format!("tensor {name}: {} bytes for {dtype:?} x {shape:?}", bytes.len()));
-        }
+        assert_eq!(want, Some(bytes.len()), "tensor {name}: {} bytes for {dtype:?} x {shape:?} passed burn-pack's reader", bytes.len());
     }
     Ok(())
 }

@@ -170,13 +170,18 @@ impl SimCamera {
 mod tests {
     use super::*;
 
-    #[test]
-    fn frames_carry_the_pose_and_pass_validation() {
+    /// A camera at a free point of validation world 0, heading 0.3 rad, and that start pose.
+    fn camera_in_val0() -> (SimCamera, Pose2) {
         let world = sim::procgen::generate(sim::procgen::Split::Val, 0, &Default::default());
         let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
         let comp = nav.largest_component().expect("a component");
         let start = sim::episodes::random_free_point(&nav, comp, &mut Rng::new(1)).map(|(x, y)| Pose2::new(x, y, 0.3)).expect("free point");
-        let mut cam = SimCamera::new(world, start, CameraConfig::default(), 0, false);
+        (SimCamera::new(world, start, CameraConfig::default(), 0, false), start)
+    }
+
+    #[test]
+    fn frames_carry_the_pose_and_pass_validation() {
+        let (mut cam, _) = camera_in_val0();
         let o = cam.observe(&Clock::sim(5));
         assert_eq!(o.pixels_m.len(), cam.pixels());
         assert!(o.depth.validate(&o.pixels_m).expect("valid") > 0);
@@ -198,11 +203,7 @@ mod tests {
 
     #[test]
     fn a_state_file_resumes_the_camera_and_a_bad_one_names_its_field() {
-        let world = sim::procgen::generate(sim::procgen::Split::Val, 0, &Default::default());
-        let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
-        let comp = nav.largest_component().expect("a component");
-        let start = sim::episodes::random_free_point(&nav, comp, &mut Rng::new(1)).map(|(x, y)| Pose2::new(x, y, 0.3)).expect("free point");
-        let mut cam = SimCamera::new(world, start, CameraConfig::default(), 0, false);
+        let (mut cam, start) = camera_in_val0();
         cam.observe(&Clock::sim(1));
         cam.command(41);
         let saved = RobotState::of(&cam, 12);

@@ -35,9 +35,7 @@ fn read_pid(p: &Path, timeout: Duration) -> i32 {
 #[test]
 fn a_sigkilled_launcher_leaves_no_process_of_its_stack_behind() {
     let stack = format!("orphan{}", std::process::id());
-    let dir = std::env::temp_dir().join(&stack);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("tmp");
+    let dir = support::fresh_dir(&stack);
     let d = dir.display();
     let manifest = format!(
         r#"
@@ -95,9 +93,7 @@ args = ["-c", "sleep 60 & echo $! > {d}/helper.pid; echo $$ > {d}/parent.pid; wa
 #[test]
 fn a_second_launch_beside_a_running_stack_is_refused() {
     let stack = format!("twice{}", std::process::id());
-    let dir = std::env::temp_dir().join(&stack);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("tmp");
+    let dir = support::fresh_dir(&stack);
     let manifest = format!(
         "[stack]\nname = \"{stack}\"\ngrace_period_s = 1.0\nrun_dir = \"{}/runs\"\n\n[[node]]\nname = \"writer\"\ncmd = \"sh\"\nargs = [\"-c\", \"echo first > ${{run_dir}}/out.txt; exec sleep 60\"]\n",
         dir.display()
@@ -158,9 +154,7 @@ fn a_node_that_cannot_ever_start_says_so_in_its_exit_code() {
 #[test]
 fn a_stepped_wall_clock_takes_no_healthy_node_for_hung() {
     let stack = format!("clockstep{}", std::process::id());
-    let dir = std::env::temp_dir().join(&stack);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("tmp");
+    let dir = support::fresh_dir(&stack);
     let manifest = stack_with_camera(&stack, "procgen:val:0", 20, "watchdog_s = 1.0\ngrace_period_s = 1.0")
         + &format!(
             r#"

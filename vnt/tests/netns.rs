@@ -173,9 +173,7 @@ fn over_a_lossy_delayed_link_commands_arrive_complete_in_order_and_a_cut_recover
     let (loss_pct, delay_ms) = (10, 200);
     let mut hosts = Hosts::new('c', [loss_pct; 2]);
     let stack = format!("net{}", std::process::id() % 100_000);
-    let dir = std::env::temp_dir().join(&stack);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("tmp");
+    let dir = support::fresh_dir(&stack);
     let manifest = stack_with_camera(&stack, "procgen:val:0", 10, "")
         + &format!(
             r#"
@@ -287,9 +285,7 @@ fn a_second_robots_keyframes_cross_a_lossy_cut_link_complete_and_in_order() {
     const BAG: usize = 1;
     let id = std::process::id() % 100_000;
     let (sa, sb) = (format!("sha{id}"), format!("shb{id}"));
-    let dir = std::env::temp_dir().join(&sb);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("tmp");
+    let dir = support::fresh_dir(&sb);
     let bags = pipeline::bags::BagSet::load(&repo().join("data/val_bags_v1.json")).expect("bags");
     let keyframes = bags.bags[BAG].keyframes.len();
     // `procgen-val-0006` is the world spec `procgen:val:6`.

@@ -660,9 +660,7 @@ fn every_node_killed_or_hung_mid_episode_is_restarted_and_the_episodes_finish() 
 #[test]
 fn a_logger_on_a_full_disk_is_left_down_and_the_robot_keeps_driving() {
     let stack = unique("full");
-    let dir = std::env::temp_dir().join(&stack);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("tmp");
+    let dir = support::fresh_dir(&stack);
     let manifest = stack_with_camera(&stack, "procgen:val:0", 20, "grace_period_s = 2.0")
         + &format!(
             r#"

@@ -19,3 +19,12 @@ subscribes = ["robot/action", "robot/reset"]
 "#
     )
 }
+
+/// An empty directory under the system's temp directory, named `name` (what an earlier run
+/// left there is removed first).
+pub fn fresh_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    dir
+}
