@@ -34,7 +34,7 @@ pub mod manifest;
 pub mod rundir;
 mod sentinel;
 
-pub use manifest::{load, parse, ManifestError, OnExit, Plan, PlannedNode, Restart, EXIT_PERMANENT};
+pub use manifest::{load, parse, ManifestError, OnExit, Plan, PlanEditError, PlannedNode, Restart, EXIT_PERMANENT};
 pub use rundir::RunDir;
 use sentinel::Sentinel;
 

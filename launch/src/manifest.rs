@@ -189,6 +189,83 @@ pub struct Plan {
     pub run_dir: Option<crate::rundir::RunDir>,
     /// The manifest's name, for the stack lock's "who holds it".
     pub source: String,
+    /// Edits made to the plan after its manifest was read ([`Plan::set_arg`]), one per line;
+    /// every node gets them as `VNT_PLAN_EDITS`, so a log records the stack that ran.
+    pub edits: Vec<String>,
+}
+
+/// An edit of a checked plan that does not fit it.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PlanEditError {
+    #[error("{source_name}: no node {node:?}")]
+    NoNode { source_name: String, node: String },
+    #[error("{source_name}: node {node} has no argument {flag}{}", key.as_ref().map(|k| format!(" {k}=...")).unwrap_or_default())]
+    NoArg { source_name: String, node: String, flag: String, key: Option<String> },
+    #[error("stack name {name:?}: use 1-32 characters from [A-Za-z0-9_-]")]
+    StackName { name: String },
+}
+
+impl Plan {
+    /// Sets the value after `flag` in node `node`'s arguments (every occurrence): a plan
+    /// adjusted as a value, with the manifest's checks already passed.
+    pub fn set_arg(&mut self, node: &str, flag: &str, value: impl Into<String>) -> Result<(), PlanEditError> {
+        self.edit_arg(node, flag, None, value.into())
+    }
+
+    /// Sets `KEY=VALUE` after the `flag` whose value starts with `key=` (a repeated flag
+    /// such as `--digest planner=FILE`).
+    pub fn set_keyed_arg(&mut self, node: &str, flag: &str, key: &str, value: impl Into<String>) -> Result<(), PlanEditError> {
+        self.edit_arg(node, flag, Some(key), value.into())
+    }
+
+    fn edit_arg(&mut self, node: &str, flag: &str, key: Option<&str>, value: String) -> Result<(), PlanEditError> {
+        let source_name = self.source.clone();
+        let n = self.nodes.iter_mut().find(|n| n.name == node).ok_or_else(|| PlanEditError::NoNode { source_name: source_name.clone(), node: node.into() })?;
+        let mut found = false;
+        for i in 1..n.args.len() {
+            if n.args[i - 1] != flag {
+                continue;
+            }
+            match key {
+                None => n.args[i] = value.clone(),
+                Some(k) if n.args[i].split_once('=').is_some_and(|(have, _)| have == k) => n.args[i] = format!("{k}={value}"),
+                Some(_) => continue,
+            }
+            found = true;
+        }
+        if !found {
+            return Err(PlanEditError::NoArg { source_name, node: node.into(), flag: flag.into(), key: key.map(String::from) });
+        }
+        let shown = key.map_or(value.clone(), |k| format!("{k}={value}"));
+        self.record_edit(format!("{node}: {flag} {shown}"));
+        Ok(())
+    }
+
+    /// Runs the plan as stack `name` (every node's `VNT_STACK`).
+    pub fn rename_stack(&mut self, name: &str) -> Result<(), PlanEditError> {
+        transport::validate_stack_name(name).map_err(|_| PlanEditError::StackName { name: name.into() })?;
+        self.stack = name.to_string();
+        for n in &mut self.nodes {
+            set_env(&mut n.env, "VNT_STACK", name);
+        }
+        self.record_edit(format!("stack.name = {name}"));
+        Ok(())
+    }
+
+    fn record_edit(&mut self, edit: String) {
+        self.edits.push(edit);
+        let all = self.edits.join("\n");
+        for n in &mut self.nodes {
+            set_env(&mut n.env, "VNT_PLAN_EDITS", &all);
+        }
+    }
+}
+
+fn set_env(env: &mut Vec<(String, String)>, key: &str, value: &str) {
+    match env.iter_mut().find(|(k, _)| k == key) {
+        Some(kv) => kv.1 = value.to_string(),
+        None => env.push((key.to_string(), value.to_string())),
+    }
 }
 
 /// Where `key = ` first appears in `text` (for a line number on a value serde read).
@@ -405,5 +482,5 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
         });
     }
     let run_dir = m.stack.run_dir.as_ref().map(|d| crate::rundir::RunDir::Under(PathBuf::from(d.get_ref())));
-    Ok(Plan { stack, grace_period_s: m.stack.grace_period_s, nodes, run_dir, source: file.to_string() })
+    Ok(Plan { stack, grace_period_s: m.stack.grace_period_s, nodes, run_dir, source: file.to_string(), edits: vec![] })
 }

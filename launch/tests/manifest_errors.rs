@@ -100,9 +100,34 @@ name = "filter"
 cmd = "x"
 subscribes = ["camera/depth"]
 "#;
-    let e = parse(text, "m.toml", Path::new("."), &resolve).err().expect("camera/depth has no publisher after the remap");
+    let e = parse(text, "m.toml", Path::new("."), &resolve).expect_err("camera/depth has no publisher after the remap");
     assert!(e.msg.contains("subscribes to camera/depth"), "{e}");
     let ok = text.replace("subscribes = [\"camera/depth\"]", "subscribes = [\"camera/depth\"]\nremap = { \"camera/depth\" = \"front/depth\" }");
     let plan = parse(&ok, "m.toml", Path::new("."), &resolve).expect("valid");
     assert!(plan.nodes[0].env.contains(&("VNT_REMAP".into(), "camera/depth=front/depth".into())));
+}
+
+#[test]
+fn a_plan_is_adjusted_as_a_value_and_every_node_learns_what_changed() {
+    let text =
+        GOOD.replace("cmd = \"controller\"\n", "cmd = \"controller\"\nargs = [\"--bag\", \"0\", \"--digest\", \"a=x.bin\", \"--digest\", \"b=y.bin\"]\n");
+    let mut plan = parse(&text, "good.toml", Path::new("."), &resolve).expect("valid");
+    plan.set_arg("ctl", "--bag", "7").expect("--bag is there");
+    plan.set_keyed_arg("ctl", "--digest", "b", "z.bin").expect("--digest b= is there");
+    plan.rename_stack("other").expect("a valid name");
+    assert_eq!(plan.nodes[1].args, ["--bag", "7", "--digest", "a=x.bin", "--digest", "b=z.bin"]);
+    assert_eq!(plan.stack, "other");
+    for n in &plan.nodes {
+        assert!(n.env.contains(&("VNT_STACK".into(), "other".into())), "{}: {:?}", n.name, n.env);
+        assert!(n.env.contains(&("VNT_PLAN_EDITS".into(), "ctl: --bag 7\nctl: --digest b=z.bin\nstack.name = other".into())), "{}", n.name);
+    }
+    let e = plan.set_arg("ctl", "--limit", "3").expect_err("no --limit");
+    assert_eq!(e.to_string(), "good.toml: node ctl has no argument --limit");
+    let e = plan.set_keyed_arg("ctl", "--digest", "c", "w.bin").expect_err("no c=");
+    assert_eq!(e.to_string(), "good.toml: node ctl has no argument --digest c=...");
+    assert!(plan.set_arg("nobody", "--bag", "1").expect_err("no node").to_string().contains("no node \"nobody\""));
+    assert!(plan.rename_stack("a b").is_err());
+    // A failed edit changes nothing.
+    assert_eq!(plan.nodes[1].args, ["--bag", "7", "--digest", "a=x.bin", "--digest", "b=z.bin"]);
+    assert_eq!(plan.edits.len(), 3);
 }

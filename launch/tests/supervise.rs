@@ -139,7 +139,7 @@ on_exit = "shutdown"
 #[test]
 fn watchdog_fields_are_checked() {
     let bad = "[stack]\nname = \"s\"\n\n[[node]]\nname = \"n\"\ncmd = \"sh\"\nwatchdog_s = -1.0\n";
-    let e = parse(bad, "bad.toml", Path::new("."), &resolve_program).err().expect("negative watchdog");
+    let e = parse(bad, "bad.toml", Path::new("."), &resolve_program).expect_err("negative watchdog");
     assert!(e.to_string().contains("bad.toml") && e.to_string().contains("watchdog_s"), "{e}");
 }
 
@@ -277,7 +277,7 @@ fn a_second_launch_of_a_running_stack_is_refused_and_names_the_holder() {
     let stop = std::sync::Arc::new(AtomicBool::new(false));
     let (p1, s1) = (plan.nodes.clone(), stop.clone());
     let first = std::thread::spawn(move || {
-        let plan = launch::Plan { stack: "sup-lock".into(), grace_period_s: 1.0, nodes: p1, run_dir: None, source: "lock.toml".into() };
+        let plan = launch::Plan { stack: "sup-lock".into(), grace_period_s: 1.0, nodes: p1, run_dir: None, source: "lock.toml".into(), edits: vec![] };
         supervise(&plan, &s1, &mut |_| {}).map_err(|e| e.to_string())
     });
     let t0 = Instant::now();

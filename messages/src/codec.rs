@@ -108,7 +108,7 @@ impl<'a> R<'a> {
     }
     fn rest_f32(&mut self) -> Result<Vec<f32>, WireError> {
         let rest = &self.b[self.at..];
-        if rest.len() % 4 != 0 {
+        if !rest.len().is_multiple_of(4) {
             return Err(WireError::Payload(rest.len()));
         }
         self.at = self.b.len();

@@ -23,7 +23,7 @@ pub enum MessageError {
 
 /// A fixed-size, NUL-padded UTF-8 name (frame ids, encoder names).
 #[repr(C)]
-#[derive(Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub struct Name32(pub [u8; 32]);
 
 impl Name32 {
@@ -58,12 +58,6 @@ impl<'de> serde::Deserialize<'de> for Name32 {
             return Err(serde::de::Error::custom(format!("name {s:?}: at most 32 bytes, no NUL")));
         }
         Ok(Self::new(&s))
-    }
-}
-
-impl Default for Name32 {
-    fn default() -> Self {
-        Self([0; 32])
     }
 }
 

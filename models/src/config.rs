@@ -274,19 +274,33 @@ impl PlannerConfig {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
-        if self.d_model % self.heads != 0 {
-            return Err(format!("d_model {} is not a multiple of heads {}", self.d_model, self.heads));
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let d_model = self.d_model;
+        if !d_model.is_multiple_of(self.heads) {
+            return Err(ConfigError::Heads { d_model, heads: self.heads });
         }
-        if self.d_model / self.heads != self.rope.head_dim() {
-            return Err(format!("head dim {} must equal 6n = {}", self.d_model / self.heads, self.rope.head_dim()));
+        if d_model / self.heads != self.rope.head_dim() {
+            return Err(ConfigError::HeadDim { head_dim: d_model / self.heads, rope: self.rope.head_dim() });
         }
-        if self.d_model % self.summarizer_heads != 0 {
-            return Err("d_model must be a multiple of summarizer_heads".into());
+        if !d_model.is_multiple_of(self.summarizer_heads) {
+            return Err(ConfigError::SummarizerHeads { d_model, heads: self.summarizer_heads });
         }
         if self.execute == 0 || self.execute > self.horizon {
-            return Err(format!("execute h = {} must be in 1..=H = {}", self.execute, self.horizon));
+            return Err(ConfigError::Execute { execute: self.execute, horizon: self.horizon });
         }
         Ok(())
     }
+}
+
+/// A planner config whose sizes do not fit together.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConfigError {
+    #[error("d_model {d_model} is not a multiple of heads {heads}")]
+    Heads { d_model: usize, heads: usize },
+    #[error("head dim {head_dim} must equal pose RoPE's 6n = {rope}")]
+    HeadDim { head_dim: usize, rope: usize },
+    #[error("d_model {d_model} is not a multiple of summarizer_heads {heads}")]
+    SummarizerHeads { d_model: usize, heads: usize },
+    #[error("execute h = {execute} must be in 1..=H = {horizon}")]
+    Execute { execute: usize, horizon: usize },
 }

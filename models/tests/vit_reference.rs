@@ -4,8 +4,10 @@
 //! state dict), plus the patch tokens of a float64 forward pass including DeFM's input
 //! normalisation. The loader and the Burn forward pass must reproduce them.
 
+#![allow(clippy::unwrap_used)]
+
+use models::encoder::vit::{FfnKind, VitConfig, VitEncoder};
 use models::encoder::FrameEncoder;
-use models::vit::{FfnKind, VitConfig, VitEncoder};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -16,6 +16,7 @@ pub mod bridge;
 pub mod cli;
 pub mod controller;
 pub mod encoder_node;
+pub mod frames;
 pub mod introspect;
 pub mod keyframe_node;
 pub mod logger;

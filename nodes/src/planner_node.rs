@@ -3,8 +3,8 @@
 //! The goal-aware context is computed once per (goal, context size) and reused for every
 //! query while neither changes (paper Sec. III-D).
 
-use models::beam::Decoding;
 use models::burn::prelude::*;
+use models::decode::beam::Decoding;
 use models::decode::{DecodeGuard, LoopGuard};
 use models::planner::{query_features, ContextInput, GoalContext, QueryInput, VntPa};
 
@@ -27,7 +27,7 @@ pub struct PlannerCore {
     /// Decode under `DecodeGuard` (as `vnt eval` does by default): loops broken, STOP masked
     /// where the goal is out of reach.
     pub decode_guard: bool,
-    /// Greedy decoding, a rotation ensemble (`models::ensemble`) or a beam (`models::beam`).
+    /// Greedy decoding, a rotation ensemble (`models::decode::ensemble`) or a beam (`models::decode::beam`).
     pub decoding: Decoding,
     /// The query poses of the current goal, for the loop rule.
     loops: Option<(u64, [f64; 2], LoopGuard)>,
@@ -428,7 +428,7 @@ mod tests {
     fn goals_outside_the_explored_area_and_non_finite_inputs_are_reported() {
         let mut p = core();
         p.add_keyframe(1, [0.0, 0.0, 0.0], &vec![0.1; 256 * 32]).expect("keyframe");
-        let e = p.plan(1, [30.0, 0.0], [0.0, 0.0, 0.0]).err().expect("far goal");
+        let e = p.plan(1, [30.0, 0.0], [0.0, 0.0, 0.0]).expect_err("far goal");
         assert!(matches!(e, PlanError::GoalOutsideContext { nearest_m, .. } if (nearest_m - 30.0).abs() < 1e-6), "{e}");
         assert!(e.to_string().contains("outside the explored area"));
         assert!(matches!(p.plan(1, [f64::NAN, 0.0], [0.0; 3]), Err(PlanError::NotFinite { what: "goal", .. })));

@@ -27,27 +27,7 @@ pub struct TumFrame {
     pub world_from_camera: Pose3,
 }
 
-fn qmul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
-    let [ax, ay, az, aw] = a;
-    let [bx, by, bz, bw] = b;
-    [aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz]
-}
-
-fn qinv(q: [f64; 4]) -> [f64; 4] {
-    [-q[0], -q[1], -q[2], q[3]]
-}
-
-/// The rotation from the optical frame (z forward, x right, y down) to the body frame
-/// (x forward, y left, z up): body x = optical z, body y = -optical x, body z = -optical y.
-const BODY_FROM_OPTICAL: [f64; 4] = [-0.5, 0.5, -0.5, 0.5];
-
-pub fn optical_from_body_pose(world_from_body: &Pose3) -> Pose3 {
-    Pose3 { position_m: world_from_body.position_m, orientation_xyzw: qmul(world_from_body.orientation_xyzw, BODY_FROM_OPTICAL) }
-}
-
-pub fn body_from_optical_pose(world_from_optical: &Pose3) -> Pose3 {
-    Pose3 { position_m: world_from_optical.position_m, orientation_xyzw: qmul(world_from_optical.orientation_xyzw, qinv(BODY_FROM_OPTICAL)) }
-}
+pub use crate::frames::{body_from_optical_pose, optical_from_body_pose};
 
 fn read_text(path: &Path) -> Result<String, TumError> {
     std::fs::read_to_string(path).map_err(|e| TumError::File { path: path.display().to_string(), msg: e.to_string() })
@@ -165,7 +145,7 @@ mod tests {
         let o = optical_from_body_pose(&Pose3::planar(0.0, 0.0, 0.6, 0.0));
         let q = o.orientation_xyzw;
         let rot = |v: [f64; 3]| {
-            let p = qmul(qmul(q, [v[0], v[1], v[2], 0.0]), qinv(q));
+            let p = crate::frames::rotation(q) * nalgebra::Vector3::new(v[0], v[1], v[2]);
             [p[0], p[1], p[2]]
         };
         let z = rot([0.0, 0.0, 1.0]);

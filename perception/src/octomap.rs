@@ -304,7 +304,7 @@ mod tests {
 
     const HIT: f32 = 0.847_297_9; // ln(0.7 / 0.3)
     const MISS: f32 = -0.405_465_1; // ln(0.4 / 0.6)
-    const MIN: f32 = -2.000_027_8; // ln(0.1192 / 0.8808)
+    const MIN: f32 = -2.000_028; // ln(0.1192 / 0.8808)
     const MAX: f32 = 3.511_030_6; // ln(0.971 / 0.029)
 
     fn close(a: f32, b: f32) -> bool {

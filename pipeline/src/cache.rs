@@ -137,7 +137,7 @@ pub fn build_cache(bags: &BagSet, encoder: &dyn FrameEncoder, all_frames: bool, 
                 })
                 .collect();
             let refs: Vec<&[f32]> = frames.iter().map(|f| f.as_slice()).collect();
-            let toks = encoder.encode(&refs).map_err(|e| PipelineError::Other(e.to_string()))?;
+            let toks = encoder.encode(&refs)?;
             for (t, &i) in toks.into_iter().zip(chunk) {
                 data.extend_from_slice(&t);
                 index.poses.push(bag.poses[i]);

@@ -24,15 +24,15 @@ pub struct EvalOptions {
     /// VNT-PA: decode under `models::decode::DecodeGuard` (loops broken, STOP masked where
     /// it cannot succeed), as the planner node does; false: plain greedy decoding.
     pub guard: bool,
-    /// VNT-PA: greedy, a rotation ensemble (`models::ensemble`) or a beam (`models::beam`);
+    /// VNT-PA: greedy, a rotation ensemble (`models::decode::ensemble`) or a beam (`models::decode::beam`);
     /// recorded as the `rotations` and `beam` flags.
     #[serde(flatten)]
-    pub decoding: models::beam::Decoding,
+    pub decoding: models::decode::beam::Decoding,
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0, guard: true, decoding: models::beam::Decoding::default() }
+        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0, guard: true, decoding: models::decode::beam::Decoding::default() }
     }
 }
 
@@ -323,5 +323,5 @@ pub fn draw_episode(
         start: Some(ep.start),
         goal: Some(ep.goal),
     };
-    sim::render::top_down(world, nav, &ov, 2).save(png).map_err(|e| crate::PipelineError::Format { path: png.display().to_string(), msg: e.to_string() })
+    sim::render::top_down(world, nav, &ov, 2).save(png).map_err(|source| crate::PipelineError::Image { path: png.display().to_string(), source })
 }

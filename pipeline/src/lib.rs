@@ -21,13 +21,30 @@ pub enum PipelineError {
     Io { path: String, source: std::io::Error },
     #[error("{path}: {msg}")]
     Format { path: String, msg: String },
+    #[error("{path}: not the JSON expected")]
+    Json { path: String, source: serde_json::Error },
+    #[error("{path}: cannot write the image")]
+    Image { path: String, source: image::ImageError },
+    /// A model's weights or an optimizer's state.
+    #[error("{path}")]
+    Record { path: String, source: models::burn::store::RecordError },
     /// A feature cache that was never made: a fresh clone has none (`data/cache` is not committed).
     #[error("{index}: no feature cache here; make it with `vnt data features --bags <the bags it encodes> --out {stem}`")]
     NoFeatureCache { index: String, stem: String },
     #[error(transparent)]
     Bags(#[from] sim::bags::BagsError),
-    #[error("{0}")]
-    Other(String),
+    #[error(transparent)]
+    Planner(#[from] models::planner::LoadError),
+    #[error("planner config")]
+    Config(#[from] models::config::ConfigError),
+    #[error("encoder")]
+    Encoder(#[from] models::encoder::EncoderError),
+    #[error(transparent)]
+    Train(#[from] train::TrainError),
+    #[error("{path}: a {w} x {h} chart has no room for its plot area")]
+    ChartTooSmall { path: String, w: u32, h: u32 },
+    #[error("merging sample sets needs at least one")]
+    NothingToMerge,
 }
 
 pub type Result<T> = std::result::Result<T, PipelineError>;
@@ -41,12 +58,12 @@ pub(crate) fn write_json<T: serde::Serialize>(path: &std::path::Path, v: &T) -> 
         std::fs::create_dir_all(p).map_err(io_err(p))?;
     }
     let tmp = path.with_extension("tmp");
-    let s = serde_json::to_string(v).map_err(|e| PipelineError::Format { path: path.display().to_string(), msg: e.to_string() })?;
+    let s = serde_json::to_string(v).map_err(|source| PipelineError::Json { path: path.display().to_string(), source })?;
     std::fs::write(&tmp, s).map_err(io_err(&tmp))?;
     std::fs::rename(&tmp, path).map_err(io_err(path))
 }
 
 pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Result<T> {
     let s = std::fs::read_to_string(path).map_err(io_err(path))?;
-    serde_json::from_str(&s).map_err(|e| PipelineError::Format { path: path.display().to_string(), msg: e.to_string() })
+    serde_json::from_str(&s).map_err(|source| PipelineError::Json { path: path.display().to_string(), source })
 }

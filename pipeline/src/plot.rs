@@ -27,7 +27,7 @@ const GRID: [u8; 3] = [228, 228, 228];
 /// a dot, so that it stays readable.
 pub fn line_chart(w: u32, h: u32, x_min: f64, x_max: f64, series: &[Series<'_>], levels: &[(f64, [u8; 3])], out: &Path) -> Result<()> {
     if w < LEFT + RIGHT + 10 || h < TOP + BOTTOM + 10 {
-        return Err(PipelineError::Other(format!("{}: a {w} x {h} chart has no room for its plot area", out.display())));
+        return Err(PipelineError::ChartTooSmall { path: out.display().to_string(), w, h });
     }
     let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
     let span = (x_max - x_min).max(1e-9);
@@ -92,7 +92,7 @@ pub fn line_chart(w: u32, h: u32, x_min: f64, x_max: f64, series: &[Series<'_>],
             prev = Some((u, v));
         }
     }
-    img.save(out).map_err(|e| PipelineError::Format { path: out.display().to_string(), msg: e.to_string() })
+    img.save(out).map_err(|source| PipelineError::Image { path: out.display().to_string(), source })
 }
 
 /// The smallest of 1, 2 and 5 times a power of ten that is at least `raw`.

@@ -82,7 +82,7 @@ impl SampleSet {
     pub fn merge(sets: Vec<(String, SampleSet)>) -> Result<(SampleSet, usize)> {
         let mut it = sets.into_iter();
         let Some((first_name, mut out)) = it.next() else {
-            return Err(PipelineError::Other("merge needs at least one sample set".into()));
+            return Err(PipelineError::NothingToMerge);
         };
         let key = |g: &GoalSample| (g.bag, g.goal[0].to_bits(), g.goal[1].to_bits());
         let mut seen: std::collections::HashSet<_> = out.goals.iter().map(key).collect();

@@ -510,15 +510,18 @@ pub fn train(
     until: Option<usize>,
     progress: &mut dyn FnMut(usize, f32, f32, f64),
 ) -> Result<VntPa> {
-    planner.validate().map_err(PipelineError::Other)?;
-    if cfg.keep_every > 0 && cfg.keep_every % cfg.checkpoint_every != 0 {
-        return Err(PipelineError::Other(format!("keep_every {} must be a multiple of checkpoint_every {}", cfg.keep_every, cfg.checkpoint_every)));
+    planner.validate()?;
+    if cfg.keep_every > 0 && !cfg.keep_every.is_multiple_of(cfg.checkpoint_every) {
+        return Err(TrainError::KeepEvery { keep_every: cfg.keep_every, checkpoint_every: cfg.checkpoint_every }.into());
     }
     if cache.index.dim != planner.d_token {
-        return Err(PipelineError::Other(format!(
-            "feature cache has {}-dim tokens ({}), config {} expects {}",
-            cache.index.dim, cache.index.encoder, planner.name, planner.d_token
-        )));
+        return Err(TrainError::TokenDim {
+            dim: cache.index.dim,
+            encoder: cache.index.encoder.clone(),
+            config: planner.name.clone(),
+            expects: planner.d_token,
+        }
+        .into());
     }
     std::fs::create_dir_all(out_dir).map_err(io_err(out_dir))?;
     let paths = Paths { dir: out_dir.to_path_buf() };
@@ -541,10 +544,10 @@ pub fn train(
                 ),
                 false => String::new(),
             };
-            return Err(PipelineError::Other(format!("{} holds a run of another planner config{hint}; use a fresh --out", out_dir.display())));
+            return Err(TrainError::OtherConfig { dir: out_dir.to_path_buf(), hint }.into());
         }
-        model = model.try_load_file(paths.model()).map_err(|e| PipelineError::Format { path: paths.model().display().to_string(), msg: format!("{e:?}") })?;
-        optim = optim.load(paths.optim()).map_err(|e| PipelineError::Format { path: paths.optim().display().to_string(), msg: format!("{e:?}") })?;
+        model = model.try_load_file(paths.model()).map_err(record_err(&paths.model()))?;
+        optim = optim.load(paths.optim()).map_err(record_err(&paths.optim()))?;
         start = st.step;
         elapsed0 = st.elapsed_s;
         first = st.first_step;
@@ -555,7 +558,7 @@ pub fn train(
         elapsed0 = st.elapsed_s;
         first = st.step;
         if start >= cfg.steps {
-            return Err(PipelineError::Other(format!("--init {} is already at step {start}; ask for more --steps", init.display())));
+            return Err(TrainError::InitDone { init: init.clone(), step: start }.into());
         }
     }
     if start > 0 && paths.metrics().exists() {
@@ -592,7 +595,7 @@ pub fn train(
                 0 => "no checkpoint was written yet: start again with a lower --lr".to_string(),
                 s => format!("the run's checkpoint of step {s} is intact: resume it with a lower --lr"),
             };
-            Err(PipelineError::Other(format!("{}: {what}, and {kept}", out_dir.display())))
+            Err(TrainError::NonFinite { dir: out_dir.to_path_buf(), what, kept }.into())
         };
         if !(lv.is_finite() && av.is_finite()) {
             // One NaN update makes every later weight NaN, and the next checkpoint would
@@ -616,8 +619,8 @@ pub fn train(
         log_row(&mut csv, elapsed)?;
         progress(step + 1, lv, acc, lr);
         if (step + 1) % cfg.checkpoint_every == 0 || step + 1 == end {
-            model.clone().save_file(paths.model()).map_err(|e| PipelineError::Format { path: paths.model().display().to_string(), msg: format!("{e:?}") })?;
-            optim.save(paths.optim()).map_err(|e| PipelineError::Format { path: paths.optim().display().to_string(), msg: format!("{e:?}") })?;
+            model.clone().save_file(paths.model()).map_err(record_err(&paths.model()))?;
+            optim.save(paths.optim()).map_err(record_err(&paths.optim()))?;
             write_json(&paths.state(), &TrainState { step: step + 1, planner: planner.clone(), train: cfg.clone(), elapsed_s: elapsed, first_step: first })?;
             saved = step + 1;
             csv.flush().map_err(io_err(&paths.metrics()))?;
@@ -723,15 +726,14 @@ pub fn read_state(dir: &Path) -> Result<TrainState> {
 /// where the sidecar has no training record. Their planner config must have `planner`'s
 /// parameters ([`PlannerConfig::same_parameters`]): a run may re-scale the pose RoPE.
 fn init_from(planner: &PlannerConfig, init: &Path, dev: &Device) -> Result<(VntPa, TrainState)> {
-    let shown = init.display().to_string();
-    let trained = models::planner::config_for_weights(init).map_err(|e| PipelineError::Other(e.to_string()))?;
+    let trained = models::planner::config_for_weights(init)?;
     if !trained.same_parameters(planner) {
-        return Err(PipelineError::Other(format!("--init {shown}: trained with planner config {}, not the {} asked for", trained.name, planner.name)));
+        return Err(TrainError::InitConfig { init: init.to_path_buf(), trained: trained.name, asked: planner.name.clone() }.into());
     }
     let v: serde_json::Value = read_json(&models::planner::sidecar_of(init))?;
     let step = v.get("step").and_then(|s| s.as_u64()).unwrap_or(0) as usize;
     let elapsed_s = v.get("elapsed_s").and_then(|s| s.as_f64()).unwrap_or(0.0);
-    let model = VntPa::new(planner, dev).try_load_file(init).map_err(|e| PipelineError::Format { path: shown, msg: format!("{e:?}") })?;
+    let model = VntPa::new(planner, dev).try_load_file(init).map_err(record_err(init))?;
     Ok((model, TrainState { step, planner: planner.clone(), train: TrainConfig::default(), elapsed_s, first_step: step }))
 }
 
@@ -773,6 +775,27 @@ pub fn plot_curve(metrics: &Path, out: &Path) -> Result<()> {
         &[],
         out,
     )
+}
+
+/// A training run whose arguments do not fit together or with what is on disk.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("keep_every {keep_every} must be a multiple of checkpoint_every {checkpoint_every}")]
+    KeepEvery { keep_every: usize, checkpoint_every: usize },
+    #[error("feature cache has {dim}-dim tokens ({encoder}), config {config} expects {expects}")]
+    TokenDim { dim: usize, encoder: String, config: String, expects: usize },
+    #[error("{} holds a run of another planner config{hint}; use a fresh --out", dir.display())]
+    OtherConfig { dir: PathBuf, hint: String },
+    #[error("--init {} is already at step {step}; ask for more --steps", init.display())]
+    InitDone { init: PathBuf, step: usize },
+    #[error("--init {}: trained with planner config {trained}, not the {asked} asked for", init.display())]
+    InitConfig { init: PathBuf, trained: String, asked: String },
+    #[error("{}: {what}, and {kept}", dir.display())]
+    NonFinite { dir: PathBuf, what: String, kept: String },
+}
+
+fn record_err(path: &Path) -> impl FnOnce(models::burn::store::RecordError) -> PipelineError + '_ {
+    move |source| PipelineError::Record { path: path.display().to_string(), source }
 }
 
 #[cfg(test)]

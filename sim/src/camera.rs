@@ -387,8 +387,7 @@ mod tests {
     #[test]
     fn range_limits_and_noise() {
         let world = wall_world();
-        let mut cfg = CameraConfig::default();
-        cfg.max_range_m = 2.0;
+        let mut cfg = CameraConfig { max_range_m: 2.0, ..Default::default() };
         let img = DepthRenderer::new(cfg.clone()).render(&world, 0.0, 0.0, 0.0, None);
         assert_eq!(img.at(136, 80), 0.0, "beyond max range is invalid");
         cfg.max_range_m = 10.0;

@@ -61,7 +61,7 @@ impl<'a> Expert<'a> {
                     continue;
                 }
                 let near = self.nav.clearance_m.get(self.nav.free.cell_of(s.pose.x, s.pose.y).0, self.nav.free.cell_of(s.pose.x, s.pose.y).1);
-                let brushing = near.map_or(false, |&c| (c as f64) < self.nav.radius_m + 0.02);
+                let brushing = near.is_some_and(|&c| (c as f64) < self.nav.radius_m + 0.02);
                 let reward = (d0 - d1) / FORWARD_STEP_M - 0.0125 * n as f64 - if s.collided { 0.25 } else { 0.0 } - if brushing { 0.05 } else { 0.0 };
                 if reward > best.0 {
                     best = (reward, if n == 0 { Action::Forward } else { turn }, n);
@@ -80,7 +80,7 @@ impl<'a> Expert<'a> {
         let (_, action, n) = best;
         if self.is_thrashing() && n > 0 {
             // Commit to the rest of the primitive (turns then forward), executed in order.
-            self.committed = std::iter::repeat(action).take(n - 1).chain([Action::Forward]).collect();
+            self.committed = std::iter::repeat_n(action, n - 1).chain([Action::Forward]).collect();
             self.committed.reverse();
         }
         self.history.push(action);

@@ -306,7 +306,7 @@ pub fn explore(world: &World, nav: &NavGrid, renderer: &DepthRenderer, start: Po
                 if blacklist.iter().any(|b| (b.0 - cx).abs() < 0.5 && (b.1 - cy).abs() < 0.5) {
                     continue;
                 }
-                if best.map_or(true, |(bd, _)| d < bd) {
+                if best.is_none_or(|(bd, _)| d < bd) {
                     best = Some((d, c));
                 }
             }

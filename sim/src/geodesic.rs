@@ -60,7 +60,7 @@ impl DistanceField {
             let mut best: Option<(i64, i64, i64)> = None;
             for dj in -2i64..=2 {
                 for di in -2i64..=2 {
-                    if g.get(si + di, sj + dj).copied().unwrap_or(false) && best.map_or(true, |b| di * di + dj * dj < b.2) {
+                    if g.get(si + di, sj + dj).copied().unwrap_or(false) && best.is_none_or(|b| di * di + dj * dj < b.2) {
                         best = Some((si + di, sj + dj, di * di + dj * dj));
                     }
                 }

@@ -42,7 +42,7 @@ impl Split {
         match self {
             Split::Train => 0x7472_6169_6e00,
             Split::Val => 0x7661_6c00,
-            Split::Test => 0x7465_7374_00,
+            Split::Test => 0x74_6573_7400,
         }
     }
 }

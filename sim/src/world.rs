@@ -44,7 +44,7 @@ impl World {
     }
 
     pub fn is_obstacle_cell(&self, i: i64, j: i64) -> bool {
-        self.height_m.get(i, j).map_or(true, |&h| h > 0.0)
+        self.height_m.get(i, j).is_none_or(|&h| h > 0.0)
     }
 
     /// The navigability grid for a robot of `radius_m`.
@@ -161,6 +161,8 @@ pub fn distance_transform(w: usize, h: usize, is_obstacle: impl Fn(usize, usize)
     f.iter().map(|&d| if d >= INF * 0.5 { f64::INFINITY } else { d.sqrt() }).collect()
 }
 
+// Felzenszwalb and Huttenlocher's lower envelope reads clearest by index.
+#[allow(clippy::needless_range_loop)]
 fn dt1d(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
     let n = f.len();
     if n == 0 {
@@ -253,7 +255,7 @@ mod tests {
     #[test]
     fn distance_transform_matches_brute_force() {
         let (w, h) = (23, 17);
-        let obst = |i: usize, j: usize| (i * 7 + j * 3) % 29 == 0 || (i == 11 && j > 4);
+        let obst = |i: usize, j: usize| (i * 7 + j * 3).is_multiple_of(29) || (i == 11 && j > 4);
         let d = distance_transform(w, h, obst);
         for j in 0..h {
             for i in 0..w {

@@ -89,7 +89,7 @@ fn training_learns_resumes_exactly_and_evaluation_is_deterministic() {
     assert!(csv.starts_with("step,loss"), "metrics.csv has its header");
     assert_eq!(csv.lines().count(), 11);
     let other = PlannerConfig { l_read: 2, ..planner.clone() };
-    let err = train(&other, &init_cfg, &samples, &cache, &tmp.join("mismatch"), &dev, None, &mut |_, _, _, _| {}).err().expect("another config is refused");
+    let err = train(&other, &init_cfg, &samples, &cache, &tmp.join("mismatch"), &dev, None, &mut |_, _, _, _| {}).expect_err("another config is refused");
     assert!(err.to_string().contains("--init"), "{err}");
 
     // Closed loop: the same seed gives the same outcomes.
@@ -224,7 +224,7 @@ fn a_fourier_baseline_trains_and_its_run_resumes_only_with_its_own_pose_encoding
     // The same run asked for with the old linear features: refused, and told how to resume.
     let linear = PlannerConfig { pose_encoding: PoseEncoding::Linear, ..planner.clone() };
     let cfg8 = TrainConfig { steps: 8, ..cfg };
-    let err = train(&linear, &cfg8, &samples, &cache, &dir, &dev, None, &mut |_, _, _, _| {}).err().expect("refused").to_string();
+    let err = train(&linear, &cfg8, &samples, &cache, &dir, &dev, None, &mut |_, _, _, _| {}).expect_err("refused").to_string();
     assert!(err.contains("another planner config") && err.contains("--pose-encoding fourier"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -244,7 +244,7 @@ fn a_diverging_run_stops_before_its_nan_update_and_keeps_its_last_checkpoint() {
     // 1e30, so the next forward pass overflows.
     let wild = TrainConfig { steps: 12, peak_lr: 1e30, ..cfg.clone() };
     let mut losses = vec![];
-    let err = train(&planner, &wild, &samples, &cache, &dir, &dev, None, &mut |_, l, _, _| losses.push(l)).err().expect("a NaN run must stop").to_string();
+    let err = train(&planner, &wild, &samples, &cache, &dir, &dev, None, &mut |_, l, _, _| losses.push(l)).expect_err("a NaN run must stop").to_string();
     assert!(err.contains("non-finite training loss at step") && err.contains("checkpoint of step 4 is intact"), "{err}");
     assert!(losses.iter().all(|l| l.is_finite()), "a non-finite step was reported as trained: {losses:?}");
     assert!(losses.len() < 8, "it trained on past the blow-up: {losses:?}");
@@ -260,8 +260,7 @@ fn a_diverging_run_stops_before_its_nan_update_and_keeps_its_last_checkpoint() {
     let good = std::fs::read(dir.join("model.bpk")).expect("model");
     let mut reported = vec![];
     let err = train(&planner, &TrainConfig { steps: 12, peak_lr: 1e40, ..cfg }, &samples, &cache, &dir, &dev, None, &mut |s, _, _, _| reported.push(s))
-        .err()
-        .expect("an infinite update must stop")
+        .expect_err("an infinite update must stop")
         .to_string();
     assert!(err.contains("weights non-finite") && err.contains("its loss was finite") && err.contains("checkpoint of step 6 is intact"), "{err}");
     assert!(reported.is_empty(), "a step with non-finite weights was reported as trained: {reported:?}");

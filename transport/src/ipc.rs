@@ -1,7 +1,7 @@
 //! The iceoryx2 backend: shared-memory publish-subscribe plus a paired event service per
 //! topic for blocking waits.
 
-use crate::{ipc_err, Message, Received, RecvInner, Result, TransportError};
+use crate::{ipc_err, port_err, Message, Received, RecvInner, Result, TransportError};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -64,12 +64,8 @@ impl IpcContext {
         // One SIGINT/SIGTERM handler per process, shared with the zenoh backend (two handlers
         // would replace each other).
         let terminate = crate::termination_flag();
-        let node = NodeBuilder::new()
-            .name(&name)
-            .config(&cfg)
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(|e| ipc_err("node")(&e))?;
+        let node =
+            NodeBuilder::new().name(&name).config(&cfg).signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().map_err(ipc_err("node"))?;
         Ok(Self { node, listeners: RefCell::new(Vec::new()), terminate })
     }
 
@@ -92,7 +88,7 @@ impl IpcContext {
             .max_subscribers(MAX_SUBSCRIBERS)
             .max_nodes(MAX_NODES)
             .open_or_create()
-            .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("iceoryx2 service: {e:?}") })
+            .map_err(port_err(topic.name, "iceoryx2 service"))
     }
 
     fn event<T: Message>(&self, topic: Topic<T>) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>> {
@@ -104,7 +100,7 @@ impl IpcContext {
             .max_listeners(MAX_SUBSCRIBERS)
             .max_nodes(MAX_NODES)
             .open_or_create()
-            .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("iceoryx2 event service: {e:?}") })
+            .map_err(port_err(topic.name, "iceoryx2 event service"))
     }
 
     pub fn publisher<T: Message>(&self, topic: Topic<T>, opts: crate::PublisherOptions) -> Result<IpcPublisher<T>> {
@@ -116,12 +112,8 @@ impl IpcContext {
             .allocation_strategy(AllocationStrategy::Static)
             .max_loaned_samples(2)
             .create()
-            .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("iceoryx2 publisher: {e:?}") })?;
-        let notifier = self
-            .event(topic)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("iceoryx2 notifier: {e:?}") })?;
+            .map_err(port_err(topic.name, "iceoryx2 publisher"))?;
+        let notifier = self.event(topic)?.notifier_builder().create().map_err(port_err(topic.name, "iceoryx2 notifier"))?;
         Ok(IpcPublisher { publisher, notifier, topic: topic.name })
     }
 
@@ -131,13 +123,8 @@ impl IpcContext {
             .subscriber_builder()
             .buffer_size(queue.unwrap_or(buffer_of(topic.qos)).clamp(1, MAX_QUEUE))
             .create()
-            .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("iceoryx2 subscriber: {e:?}") })?;
-        let listener = Rc::new(
-            self.event(topic)?
-                .listener_builder()
-                .create()
-                .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("iceoryx2 listener: {e:?}") })?,
-        );
+            .map_err(port_err(topic.name, "iceoryx2 subscriber"))?;
+        let listener = Rc::new(self.event(topic)?.listener_builder().create().map_err(port_err(topic.name, "iceoryx2 listener"))?);
         self.listeners.borrow_mut().push(listener.clone());
         Ok(IpcSubscriber { subscriber, listener, topic: topic.name })
     }
@@ -156,10 +143,10 @@ impl IpcContext {
             self.sleep(timeout)?;
             return Ok(false);
         }
-        let ws = WaitSetBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().map_err(|e| ipc_err("waitset")(&e))?;
+        let ws = WaitSetBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().map_err(ipc_err("waitset"))?;
         let mut guards = Vec::with_capacity(listeners.len());
         for l in listeners.iter() {
-            guards.push(ws.attach_notification(l.as_ref()).map_err(|e| ipc_err("waitset attach")(&e))?);
+            guards.push(ws.attach_notification(l.as_ref()).map_err(ipc_err("waitset attach"))?);
         }
         let deadline = std::time::Instant::now() + timeout;
         let mut woke = false;
@@ -177,7 +164,7 @@ impl IpcContext {
                     },
                     left.min(SLICE),
                 )
-                .map_err(|e| ipc_err("waitset wait")(&e))?;
+                .map_err(ipc_err("waitset wait"))?;
             if woke || matches!(r, WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) {
                 break;
             }
@@ -213,8 +200,7 @@ pub(crate) struct IpcPublisher<T: Message> {
 impl<T: Message> IpcPublisher<T> {
     pub fn publish_with(&mut self, header: &T, len: usize, fill: impl FnOnce(&mut [f32])) -> Result<usize> {
         let topic = self.topic;
-        let err = |what: &str, e: &dyn std::fmt::Debug| TransportError::Topic { topic: topic.to_string(), msg: format!("{what}: {e:?}") };
-        let mut sample = self.publisher.loan_slice_uninit(len).map_err(|e| err("loan", &e))?;
+        let mut sample = self.publisher.loan_slice_uninit(len).map_err(port_err(topic, "loan"))?;
         *sample.user_header_mut() = *header;
         for x in sample.payload_mut() {
             x.write(0.0);
@@ -222,8 +208,8 @@ impl<T: Message> IpcPublisher<T> {
         // SAFETY: every element was initialised just above.
         let mut sample = unsafe { sample.assume_init() };
         fill(sample.payload_mut());
-        let n = sample.send().map_err(|e| err("send", &e))?;
-        self.notifier.notify().map_err(|e| err("notify", &e))?;
+        let n = sample.send().map_err(port_err(topic, "send"))?;
+        self.notifier.notify().map_err(port_err(topic, "notify"))?;
         Ok(n)
     }
 }
@@ -236,12 +222,12 @@ pub(crate) struct IpcSubscriber<T: Message> {
 
 impl<T: Message> IpcSubscriber<T> {
     pub fn try_recv(&self) -> Result<Option<Received<T>>> {
-        let s = self.subscriber.receive().map_err(|e| TransportError::Topic { topic: self.topic.to_string(), msg: format!("receive: {e:?}") })?;
+        let s = self.subscriber.receive().map_err(port_err(self.topic, "receive"))?;
         Ok(s.map(|s| Received { inner: RecvInner::Ipc(s) }))
     }
 
     pub fn wait(&self, timeout: Duration) -> Result<()> {
-        self.listener.timed_wait(|_| {}, timeout).map(|_| ()).map_err(|e| TransportError::Topic { topic: self.topic.to_string(), msg: format!("wait: {e:?}") })
+        self.listener.timed_wait(|_| {}, timeout).map(|_| ()).map_err(port_err(self.topic, "wait"))
     }
 }
 
@@ -256,7 +242,7 @@ pub(crate) fn cleanup_dead_nodes(stack: &str) -> Result<usize> {
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| ipc_err("node list")(&e))?;
+    .map_err(ipc_err("node list"))?;
     Ok(cleaned)
 }
 
@@ -271,17 +257,20 @@ pub(crate) fn alive_nodes(stack: &str) -> Result<Vec<String>> {
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| ipc_err("node list")(&e))?;
+    .map_err(ipc_err("node list"))?;
     names.sort();
     Ok(names)
 }
+
+/// A message type's iceoryx2 type name.
+type TypeName = fn() -> &'static str;
 
 /// The publish-subscribe services of `stack` (its topics), with the message type their user
 /// header declares and the number of nodes attached.
 pub(crate) fn list_topics(stack: &str) -> Result<Vec<crate::TopicInfo>> {
     use iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
     let cfg = config_for(stack)?;
-    let types: [(&'static str, fn() -> &'static str); 7] = [
+    let types: [(&str, TypeName); 7] = [
         ("DepthFrame", type_name::<messages::DepthFrameHeader>),
         ("RobotPose", type_name::<messages::RobotPose>),
         ("Goal", type_name::<messages::Goal>),
@@ -306,7 +295,7 @@ pub(crate) fn list_topics(stack: &str) -> Result<Vec<crate::TopicInfo>> {
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| ipc_err("service list")(&e))?;
+    .map_err(ipc_err("service list"))?;
     topics.sort_by(|a, b| a.name.cmp(&b.name));
     Ok(topics)
 }

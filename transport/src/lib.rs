@@ -48,18 +48,35 @@ pub enum TransportError {
     PayloadTooLarge { topic: String, len: usize, max: usize },
     #[error("topic {topic}: malformed message: {source}")]
     Decode { topic: String, source: messages::WireError },
-    #[error("iceoryx2 {what}: {msg}")]
-    Ipc { what: &'static str, msg: String },
+    /// A port of a topic (publisher, subscriber, their services) failed on its backend.
+    #[error("topic {topic}: {what}: {source}")]
+    Port { topic: String, what: &'static str, source: BoxError },
+    #[error("iceoryx2 {what}: {source}")]
+    Ipc { what: &'static str, source: BoxError },
+    #[error("zenoh {what}: {source}")]
+    Zenoh { what: &'static str, source: BoxError },
+    /// A zenoh configuration that cannot work (TLS files, modes), found before zenoh runs.
     #[error("zenoh {what}: {msg}")]
-    Zenoh { what: &'static str, msg: String },
+    ZenohConfig { what: &'static str, msg: String },
     #[error("termination requested")]
     Terminated,
 }
 
 pub type Result<T, E = TransportError> = std::result::Result<T, E>;
 
-pub(crate) fn ipc_err(what: &'static str) -> impl FnOnce(&dyn std::fmt::Debug) -> TransportError {
-    move |e| TransportError::Ipc { what, msg: format!("{e:?}") }
+/// A backend's own error, kept as the source.
+pub type BoxError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+pub(crate) fn ipc_err<E: Into<BoxError>>(what: &'static str) -> impl FnOnce(E) -> TransportError {
+    move |e| TransportError::Ipc { what, source: e.into() }
+}
+
+pub(crate) fn zenoh_err<E: Into<BoxError>>(what: &'static str) -> impl FnOnce(E) -> TransportError {
+    move |e| TransportError::Zenoh { what, source: e.into() }
+}
+
+pub(crate) fn port_err<'a, E: Into<BoxError>>(topic: &'a str, what: &'static str) -> impl FnOnce(E) -> TransportError + 'a {
+    move |e| TransportError::Port { topic: topic.to_string(), what, source: e.into() }
 }
 
 /// Checks a stack name (it becomes a file-name prefix and a key-expression chunk).
@@ -82,18 +99,12 @@ pub enum Backend {
 }
 
 /// Per-topic publisher options.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, Default)]
 pub struct PublisherOptions {
     /// Largest payload in floats (a depth frame is width x height). iceoryx2 sizes its
     /// shared-memory chunks from this once; a larger payload is an error, never a silent
     /// reallocation.
     pub max_payload: usize,
-}
-
-impl Default for PublisherOptions {
-    fn default() -> Self {
-        Self { max_payload: 0 }
-    }
 }
 
 /// One process's (or one thread's) connection to a stack.
@@ -231,6 +242,8 @@ pub struct Publisher<T: Message> {
     inner: PubInner<T>,
 }
 
+// Publishers are few and long-lived: boxing the larger one would add a hop to every publish.
+#[allow(clippy::large_enum_variant)]
 enum PubInner<T: Message> {
     Ipc(ipc::IpcPublisher<T>),
     Zenoh(remote::ZenohPublisher<T>),

@@ -270,6 +270,60 @@ impl<B> Reorder<B> {
     }
 }
 
+/// The fuzz target of the recovery layer: `data` is a script of what the network could
+/// send, read in steps of one byte and a 20-byte tag (a sample with that tag, a heartbeat,
+/// or the publisher's replies to the recovery under way). Holds if nothing panics and no
+/// more samples are delivered than arrived, whatever a peer sends.
+pub fn fuzz_script(data: &[u8]) -> Result<(), String> {
+    if data.is_empty() {
+        return Err("empty script".into());
+    }
+    let mut r: Reorder<u64> = Reorder::default();
+    let (mut arrived, mut delivered) = (0u64, 0u64);
+    let mut pending: Option<(u64, u64, u64)> = None;
+    for step in data.chunks(1 + TAG_LEN) {
+        let Some((&op, raw)) = step.split_first() else { break };
+        // Garbage attachments must decode to nothing; well-formed ones need the magic.
+        let tag = Tag::decode(raw).or_else(|| (raw.len() == TAG_LEN).then(|| Tag::decode(&[MAGIC.as_slice(), &raw[4..]].concat())).flatten());
+        let Some(tag) = tag else { continue };
+        match op % 3 {
+            0 => {
+                arrived += 1;
+                match r.on_sample(tag, tag.seq) {
+                    Step::Deliver(v) => delivered += v.len() as u64,
+                    Step::Hold => {}
+                    Step::Recover { from, to } => pending = Some((tag.source, from, to)),
+                }
+            }
+            1 => {
+                if let Some((from, to)) = r.on_heartbeat(tag) {
+                    pending = Some((tag.source, from, to));
+                }
+            }
+            _ => {
+                if let Some((source, from, to)) = pending.take() {
+                    // The publisher answers with part of the range (and, hostile, more).
+                    let replies: Vec<(u64, u64)> = (from..=to.min(from.saturating_add(64))).step_by(usize::from(op / 3 % 4) + 1).map(|s| (s, s)).collect();
+                    arrived += replies.len() as u64;
+                    let (v, next) = r.recovered(source, replies);
+                    delivered += v.len() as u64;
+                    pending = next.map(|(a, b)| (source, a, b));
+                }
+            }
+        }
+        // A broken invariant is a finding, as a panic is.
+        assert!(delivered <= arrived, "the recovery layer delivered {delivered} samples of {arrived} that arrived");
+    }
+    // Outcomes other than "all delivered", told apart for the fuzzer.
+    match (arrived, delivered, pending) {
+        (0, _, _) => Err("no well-formed tag".into()),
+        (_, _, Some(_)) => Err("a recovery still pending at the end".into()),
+        (_, 0, _) => Err("nothing delivered".into()),
+        (a, d, _) if d < a => Err("some samples held or lost".into()),
+        _ => Ok(()),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -451,59 +505,5 @@ mod tests {
         // One sample larger than the byte bound is still kept.
         h.push(6, 6, 400);
         assert_eq!(h.range(0, 99), vec![(6, 6)]);
-    }
-}
-
-/// The fuzz target of the recovery layer: `data` is a script of what the network could
-/// send, read in steps of one byte and a 20-byte tag (a sample with that tag, a heartbeat,
-/// or the publisher's replies to the recovery under way). Holds if nothing panics and no
-/// more samples are delivered than arrived, whatever a peer sends.
-pub fn fuzz_script(data: &[u8]) -> Result<(), String> {
-    if data.is_empty() {
-        return Err("empty script".into());
-    }
-    let mut r: Reorder<u64> = Reorder::default();
-    let (mut arrived, mut delivered) = (0u64, 0u64);
-    let mut pending: Option<(u64, u64, u64)> = None;
-    for step in data.chunks(1 + TAG_LEN) {
-        let Some((&op, raw)) = step.split_first() else { break };
-        // Garbage attachments must decode to nothing; well-formed ones need the magic.
-        let tag = Tag::decode(raw).or_else(|| (raw.len() == TAG_LEN).then(|| Tag::decode(&[MAGIC.as_slice(), &raw[4..]].concat())).flatten());
-        let Some(tag) = tag else { continue };
-        match op % 3 {
-            0 => {
-                arrived += 1;
-                match r.on_sample(tag, tag.seq) {
-                    Step::Deliver(v) => delivered += v.len() as u64,
-                    Step::Hold => {}
-                    Step::Recover { from, to } => pending = Some((tag.source, from, to)),
-                }
-            }
-            1 => {
-                if let Some((from, to)) = r.on_heartbeat(tag) {
-                    pending = Some((tag.source, from, to));
-                }
-            }
-            _ => {
-                if let Some((source, from, to)) = pending.take() {
-                    // The publisher answers with part of the range (and, hostile, more).
-                    let replies: Vec<(u64, u64)> = (from..=to.min(from.saturating_add(64))).step_by(usize::from(op / 3 % 4) + 1).map(|s| (s, s)).collect();
-                    arrived += replies.len() as u64;
-                    let (v, next) = r.recovered(source, replies);
-                    delivered += v.len() as u64;
-                    pending = next.map(|(a, b)| (source, a, b));
-                }
-            }
-        }
-        // A broken invariant is a finding, as a panic is.
-        assert!(delivered <= arrived, "the recovery layer delivered {delivered} samples of {arrived} that arrived");
-    }
-    // Outcomes other than "all delivered", told apart for the fuzzer.
-    match (arrived, delivered, pending) {
-        (0, _, _) => Err("no well-formed tag".into()),
-        (_, _, Some(_)) => Err("a recovery still pending at the end".into()),
-        (_, 0, _) => Err("nothing delivered".into()),
-        (a, d, _) if d < a => Err("some samples held or lost".into()),
-        _ => Ok(()),
     }
 }

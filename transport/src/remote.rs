@@ -2,7 +2,7 @@
 //! `messages::codec` wire format under `vnt/<stack>/<topic>`.
 
 use crate::recovery::{History, Reorder, Step, Tag};
-use crate::{Message, Received, RecvInner, Result, TransportError};
+use crate::{port_err, zenoh_err, Message, Received, RecvInner, Result, TransportError};
 use messages::{Qos, Topic};
 use std::collections::VecDeque;
 use std::marker::PhantomData;
@@ -67,17 +67,16 @@ impl ZenohConfig {
     }
 
     pub fn to_zenoh(&self) -> Result<zenoh::Config> {
-        let zerr = |e: &dyn std::fmt::Display| TransportError::Zenoh { what: "config", msg: e.to_string() };
         let mut cfg = zenoh::Config::default();
         let mode = if self.mode.is_empty() { "peer" } else { self.mode.as_str() };
         if mode != "peer" && mode != "client" {
-            return Err(TransportError::Zenoh { what: "config", msg: format!("mode {mode:?}: use peer or client") });
+            return Err(TransportError::ZenohConfig { what: "config", msg: format!("mode {mode:?}: use peer or client") });
         }
-        cfg.insert_json5("mode", &format!("{mode:?}")).map_err(|e| zerr(&e))?;
-        cfg.insert_json5("scouting/multicast/enabled", "false").map_err(|e| zerr(&e))?;
+        cfg.insert_json5("mode", &format!("{mode:?}")).map_err(zenoh_err("config"))?;
+        cfg.insert_json5("scouting/multicast/enabled", "false").map_err(zenoh_err("config"))?;
         // zenoh reassembles fragmented messages up to 1 GiB by default: a peer could make
         // every session hold that much. No message of the stack is larger than this.
-        cfg.insert_json5("transport/link/rx/max_message_size", &MAX_MESSAGE_BYTES.to_string()).map_err(|e| zerr(&e))?;
+        cfg.insert_json5("transport/link/rx/max_message_size", &MAX_MESSAGE_BYTES.to_string()).map_err(zenoh_err("config"))?;
         if let Some(keys) = &self.accept_puts {
             // Deny by default, and deny wins over allow in zenoh: so the rules allow
             // everything but puts and deletes from the network, puts on `keys`, and all egress.
@@ -105,7 +104,7 @@ impl ZenohConfig {
                 },
                 if keys.is_empty() { "" } else { ", \"puts_in\"" }
             );
-            cfg.insert_json5("access_control", &acl).map_err(|e| zerr(&e))?;
+            cfg.insert_json5("access_control", &acl).map_err(zenoh_err("config"))?;
         }
         let list = |v: &[String]| format!("[{}]", v.iter().map(|s| format!("{s:?}")).collect::<Vec<_>>().join(","));
         // A node that names no listen endpoint listens nowhere. zenoh's peer default is a
@@ -114,23 +113,24 @@ impl ZenohConfig {
         // published while the redundant link is torn down can be lost (seen once as the
         // first goal of a burst missing in the conformance suite), and an open port no one
         // asked for is a door in from the network.
-        cfg.insert_json5("listen/endpoints", &list(&self.listen)).map_err(|e| zerr(&e))?;
+        cfg.insert_json5("listen/endpoints", &list(&self.listen)).map_err(zenoh_err("config"))?;
         if !self.connect.is_empty() {
-            cfg.insert_json5("connect/endpoints", &list(&self.connect)).map_err(|e| zerr(&e))?;
+            cfg.insert_json5("connect/endpoints", &list(&self.connect)).map_err(zenoh_err("config"))?;
             // Keep retrying peers that start later (launch order is not connection order).
-            cfg.insert_json5("connect/timeout_ms", "-1").map_err(|e| zerr(&e))?;
-            cfg.insert_json5("connect/exit_on_failure", "false").map_err(|e| zerr(&e))?;
+            cfg.insert_json5("connect/timeout_ms", "-1").map_err(zenoh_err("config"))?;
+            cfg.insert_json5("connect/exit_on_failure", "false").map_err(zenoh_err("config"))?;
         }
         let uses_tls = self.listen.iter().chain(&self.connect).any(|e| e.starts_with("tls/"));
         match &self.tls {
             Some(t) => {
                 let file = |p: &std::path::Path, what: &'static str| -> Result<String> {
                     if !p.is_file() {
-                        return Err(TransportError::Zenoh { what: "tls", msg: format!("{what} {}: no such file", p.display()) });
+                        return Err(TransportError::ZenohConfig { what: "tls", msg: format!("{what} {}: no such file", p.display()) });
                     }
                     Ok(format!("{:?}", p.display().to_string()))
                 };
-                let set = |cfg: &mut zenoh::Config, key: &str, v: String| cfg.insert_json5(&format!("transport/link/tls/{key}"), &v).map_err(|e| zerr(&e));
+                let set =
+                    |cfg: &mut zenoh::Config, key: &str, v: String| cfg.insert_json5(&format!("transport/link/tls/{key}"), &v).map_err(zenoh_err("config"));
                 set(&mut cfg, "root_ca_certificate", file(&t.root_ca, "root CA")?)?;
                 set(&mut cfg, "verify_name_on_connect", "true".into())?;
                 set(&mut cfg, "enable_mtls", t.mutual.to_string())?;
@@ -147,17 +147,17 @@ impl ZenohConfig {
                         }
                     }
                     (None, None) if !self.listen.is_empty() => {
-                        return Err(TransportError::Zenoh { what: "tls", msg: "a TLS listener needs a certificate and its private key".into() })
+                        return Err(TransportError::ZenohConfig { what: "tls", msg: "a TLS listener needs a certificate and its private key".into() })
                     }
                     (None, None) if t.mutual => {
-                        return Err(TransportError::Zenoh { what: "tls", msg: "mutual TLS needs this side's certificate and private key".into() })
+                        return Err(TransportError::ZenohConfig { what: "tls", msg: "mutual TLS needs this side's certificate and private key".into() })
                     }
                     (None, None) => {}
-                    _ => return Err(TransportError::Zenoh { what: "tls", msg: "give both the certificate and its private key".into() }),
+                    _ => return Err(TransportError::ZenohConfig { what: "tls", msg: "give both the certificate and its private key".into() }),
                 }
             }
             None if uses_tls => {
-                return Err(TransportError::Zenoh {
+                return Err(TransportError::ZenohConfig {
                     what: "tls",
                     msg: "tls/ endpoints need certificates (--tls-ca, and --tls-cert/--tls-key to listen)".into(),
                 })
@@ -206,7 +206,7 @@ pub(crate) struct ZenohContext {
 
 impl ZenohContext {
     pub fn new(cfg: &ZenohConfig, stack: &str, node: &str) -> Result<Self> {
-        let session = zenoh::open(cfg.to_zenoh()?).wait().map_err(|e| TransportError::Zenoh { what: "open", msg: e.to_string() })?;
+        let session = zenoh::open(cfg.to_zenoh()?).wait().map_err(zenoh_err("open"))?;
         // Remote monitors see which nodes are up through liveliness tokens.
         let token = session.liveliness().declare_token(format!("vnt/{stack}/@nodes/{node}")).wait().ok();
         Ok(Self { session, stack: stack.to_string(), doorbell: Arc::new(Doorbell::default()), terminate: crate::termination_flag(), _token: token })
@@ -214,11 +214,7 @@ impl ZenohContext {
 
     /// Announces `name` as a live node of this stack until the token is dropped.
     pub fn declare_presence(&self, name: &str) -> Result<zenoh::liveliness::LivelinessToken> {
-        self.session
-            .liveliness()
-            .declare_token(format!("vnt/{}/@nodes/{name}", self.stack))
-            .wait()
-            .map_err(|e| TransportError::Zenoh { what: "liveliness", msg: e.to_string() })
+        self.session.liveliness().declare_token(format!("vnt/{}/@nodes/{name}", self.stack)).wait().map_err(zenoh_err("liveliness"))
     }
 
     /// The nodes of this stack that zenoh sees alive (their liveliness tokens).
@@ -237,7 +233,7 @@ impl ZenohContext {
     /// topic silent for the whole window is not listed.
     pub fn heard_topics(&self, window: Duration) -> Result<Vec<crate::TopicInfo>> {
         let prefix = format!("vnt/{}/", self.stack);
-        let heard: Arc<Mutex<std::collections::BTreeMap<String, (Option<&'static str>, u64)>>> = Default::default();
+        let heard: Arc<Mutex<Heard>> = Default::default();
         let (h, p) = (heard.clone(), prefix.clone());
         let sub = self
             .session
@@ -251,7 +247,7 @@ impl ZenohContext {
                 e.1 += 1;
             })
             .wait()
-            .map_err(|e| TransportError::Zenoh { what: "subscriber", msg: e.to_string() })?;
+            .map_err(zenoh_err("subscriber"))?;
         self.sleep(window)?;
         drop(sub);
         let heard = heard.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
@@ -270,8 +266,7 @@ impl ZenohContext {
     /// The liveliness tokens matching `selector`, each named by `name` from its key, sorted
     /// and without repeats.
     fn live_tokens(&self, selector: &str, timeout: Duration, name: impl Fn(&str) -> Option<String>) -> Result<Vec<String>> {
-        let replies =
-            self.session.liveliness().get(selector).timeout(timeout).wait().map_err(|e| TransportError::Zenoh { what: "liveliness", msg: e.to_string() })?;
+        let replies = self.session.liveliness().get(selector).timeout(timeout).wait().map_err(zenoh_err("liveliness"))?;
         let mut names = vec![];
         while let Ok(r) = replies.recv() {
             if let Some(n) = r.result().ok().and_then(|s| name(s.key_expr().as_str())) {
@@ -295,7 +290,7 @@ impl ZenohContext {
             .priority(prio)
             .express(true)
             .wait()
-            .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("zenoh publisher: {e}") })?;
+            .map_err(port_err(topic.name, "zenoh publisher"))?;
         let recovery = match topic.qos {
             Qos::Stream => None,
             Qos::Command => Some(self.command_recovery(topic.name)?),
@@ -328,7 +323,7 @@ impl ZenohContext {
                     }
                 }
             })
-            .map_err(|e| TransportError::Topic { topic: topic.to_string(), msg: format!("history thread: {e}") })?;
+            .map_err(port_err(topic, "history thread"))?;
         let queryable = self
             .session
             .declare_queryable(history_key(&self.stack, source, topic))
@@ -346,7 +341,7 @@ impl ZenohContext {
                 let _ = asks.try_send((query, held, kept));
             })
             .wait()
-            .map_err(|e| TransportError::Topic { topic: topic.to_string(), msg: format!("zenoh history queryable: {e}") })?;
+            .map_err(port_err(topic, "zenoh history queryable"))?;
         let beat = self
             .session
             .declare_publisher(heartbeat_key(&self.stack, source, topic))
@@ -356,7 +351,7 @@ impl ZenohContext {
             .priority(Priority::InteractiveHigh)
             .express(true)
             .wait()
-            .map_err(|e| TransportError::Topic { topic: topic.to_string(), msg: format!("zenoh heartbeat publisher: {e}") })?;
+            .map_err(port_err(topic, "zenoh heartbeat publisher"))?;
         let last_sent = Arc::new(AtomicU64::new(0));
         let (stop, stopped) = std::sync::mpsc::channel::<()>();
         let last = last_sent.clone();
@@ -372,7 +367,7 @@ impl ZenohContext {
                     }
                 }
             })
-            .map_err(|e| TransportError::Topic { topic: topic.to_string(), msg: format!("heartbeat thread: {e}") })?;
+            .map_err(port_err(topic, "heartbeat thread"))?;
         Ok(PublisherRecovery { source, next_seq: 1, history, last_sent, heartbeat: Some((stop, thread)), _queryable: queryable })
     }
 
@@ -420,7 +415,7 @@ impl ZenohContext {
                 }
             })
             .wait()
-            .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("zenoh subscriber: {e}") })?;
+            .map_err(port_err(topic.name, "zenoh subscriber"))?;
         let heartbeats = match topic.qos {
             Qos::Stream => None,
             Qos::Command => Some(
@@ -435,7 +430,7 @@ impl ZenohContext {
                         }
                     })
                     .wait()
-                    .map_err(|e| TransportError::Topic { topic: topic.name.to_string(), msg: format!("zenoh heartbeat subscriber: {e}") })?,
+                    .map_err(port_err(topic.name, "zenoh heartbeat subscriber"))?,
             ),
         };
         Ok(ZenohSubscriber { _subscriber: subscriber, _heartbeats: heartbeats, inbox, topic: topic.name, _t: PhantomData })
@@ -605,7 +600,7 @@ fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_by
         if heard.elapsed() >= RECOVERY_IDLE {
             break;
         }
-        (lo, hi) = (next, missing.last().unwrap_or(next));
+        (lo, hi) = (next, missing.next_back().unwrap_or(next));
         std::thread::sleep(Duration::from_millis(200));
     }
     got.into_iter().collect()
@@ -675,7 +670,7 @@ impl<T: Message> ZenohPublisher<T> {
                 self.publisher.put(bytes).attachment(tag.encode().to_vec())
             }
         };
-        put.wait().map_err(|e| TransportError::Zenoh { what: "put", msg: e.to_string() })?;
+        put.wait().map_err(zenoh_err("put"))?;
         if let Some(r) = &self.recovery {
             r.last_sent.store(r.next_seq - 1, Ordering::Release);
         }
@@ -726,3 +721,6 @@ impl<T: Message> ZenohSubscriber<T> {
         Ok(())
     }
 }
+
+/// Per key heard: the message type its samples decode as (if any) and how many came.
+type Heard = std::collections::BTreeMap<String, (Option<&'static str>, u64)>;

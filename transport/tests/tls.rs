@@ -40,7 +40,7 @@ fn pki(dir: &Path, ca: &str, leaves: &[&str]) {
     ]);
     openssl(dir, &a);
     std::fs::write(dir.join("leaf.ext"), "subjectAltName=IP:127.0.0.1,DNS:localhost\nextendedKeyUsage=serverAuth,clientAuth\nbasicConstraints=CA:FALSE\n")
-        .unwrap();
+        .expect("write leaf.ext");
     for leaf in leaves {
         let (key, csr, pem) = (format!("{leaf}.key"), format!("{leaf}.csr"), format!("{leaf}.pem"));
         let mut r = vec!["req"];
@@ -93,7 +93,7 @@ fn refusal_window(trusted_first: Duration) -> Duration {
 
 fn dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("vnt-tls-{tag}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
+    std::fs::create_dir_all(&d).expect("temp dir");
     d
 }
 

@@ -113,8 +113,11 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             let nav = world.nav_grid(ROBOT_RADIUS_M);
             let comp = nav.largest_component().ok_or_else(|| anyhow::anyhow!("no free space"))?;
             let mut rng = sim::rng::Rng::new(1);
-            let poses: Vec<Pose2> =
-                (0..256).filter_map(|_| sim::episodes::random_free_point(&nav, comp, &mut rng).map(|p| Pose2::new(p.0, p.1, rng.range(-3.14, 3.14)))).collect();
+            let poses: Vec<Pose2> = (0..256)
+                .filter_map(|_| {
+                    sim::episodes::random_free_point(&nav, comp, &mut rng).map(|p| Pose2::new(p.0, p.1, rng.range(-std::f64::consts::PI, std::f64::consts::PI)))
+                })
+                .collect();
             let r = DepthRenderer::new(CameraConfig::default());
             let t = Instant::now();
             let mut checksum = 0.0f64;
@@ -174,10 +177,10 @@ fn bench_perception(frames: usize, encoder: &std::path::Path, defm: Option<&std:
         enc.encode(&refs)?;
     }
     let enc_batched_ms = t.elapsed().as_secs_f64() / imgs.len() as f64 * 1e3;
-    let cfg = models::vit::VitConfig::defm_vit_s14();
+    let cfg = models::encoder::vit::VitConfig::defm_vit_s14();
     let vit = match defm {
-        Some(p) => models::vit::VitEncoder::load_pth(&cfg, p, models::cpu_device())?,
-        None => models::vit::VitEncoder::random(&cfg, models::cpu_device()),
+        Some(p) => models::encoder::vit::VitEncoder::load_pth(&cfg, p, models::cpu_device())?,
+        None => models::encoder::vit::VitEncoder::random(&cfg, models::cpu_device()),
     };
     let n_vit = vit_frames.clamp(1, imgs.len());
     vit.encode(&[imgs[0].1.as_slice()])?; // warm-up: first-call allocations

@@ -8,6 +8,11 @@ use std::time::{Duration, Instant};
 /// The demo manifest, embedded so that `vnt demo` needs nothing but the repository data.
 pub const DEMO_MANIFEST: &str = include_str!("../../launch/sim_nav.toml");
 
+/// The demo stack as a checked plan, to adjust with [`launch::Plan::set_arg`].
+fn demo_plan() -> anyhow::Result<launch::Plan> {
+    Ok(launch::parse(DEMO_MANIFEST, "launch/sim_nav.toml (embedded)", std::path::Path::new("."), &launch::manifest::resolve_program)?)
+}
+
 #[derive(clap::Args)]
 pub struct LaunchArgs {
     /// The stack manifest (TOML).
@@ -45,20 +50,31 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
 
 /// The demo stack from the embedded manifest, on the chosen validation bag, then the
 /// top-down pictures of the paths.
-pub fn demo_stack(a: crate::cmd_train::DemoArgs) -> anyhow::Result<()> {
+pub fn demo_stack(a: crate::cmd_demo::DemoArgs) -> anyhow::Result<()> {
     let bags = pipeline::bags::BagSet::load(&a.bags)?;
     let bag = bags.bags.get(a.bag).with_context(|| format!("--bag {}: {} has {} bags", a.bag, a.bags.display(), bags.bags.len()))?;
-    let mut text = DEMO_MANIFEST
-        .replace("\"--bag\", \"0\"", &format!("\"--bag\", \"{}\"", a.bag))
-        .replace("procgen:val:0", &format!("procgen:val:{}", bag.world_index))
-        .replace("models/weights/vnt-pa-cpu.bpk", &a.weights.display().to_string())
-        .replace("models/weights/encoder-patch-cnn-v1.bpk", &a.encoder.display().to_string())
-        .replace("data/val_bags_v1.json", &a.bags.display().to_string())
-        .replace("data/val_episodes_v1.json", &a.episode_set.display().to_string());
-    if let Some(n) = a.episodes {
-        text = text.replace("\"--limit\", \"3\"", &format!("\"--limit\", \"{n}\""));
+    let mut plan = demo_plan()?;
+    let (world, bags_file) = (format!("procgen:val:{}", bag.world_index), a.bags.display().to_string());
+    let (weights, encoder) = (a.weights.display().to_string(), a.encoder.display().to_string());
+    for (node, flag, value) in [
+        ("sim_camera", "--world", &world),
+        ("sim_camera", "--bags", &bags_file),
+        ("sim_camera", "--bag", &a.bag.to_string()),
+        ("encoder", "--weights", &encoder),
+        ("planner", "--weights", &weights),
+        ("controller", "--bags", &bags_file),
+        ("controller", "--episodes", &a.episode_set.display().to_string()),
+        ("controller", "--bag", &a.bag.to_string()),
+        ("logger", "--map", &world),
+    ] {
+        plan.set_arg(node, flag, value.as_str())?;
     }
-    let mut plan = launch::parse(&text, "launch/sim_nav.toml (embedded)", std::path::Path::new("."), &launch::manifest::resolve_program)?;
+    for (key, value) in [("planner", &weights), ("encoder", &encoder), ("bags", &bags_file)] {
+        plan.set_keyed_arg("logger", "--digest", key, value.as_str())?;
+    }
+    if let Some(n) = a.episodes {
+        plan.set_arg("controller", "--limit", n.to_string())?;
+    }
     // Made here rather than by the launcher, so that the files can be read back after it.
     let run = launch::rundir::fresh_under(std::path::Path::new("runs/demo"))?;
     plan.run_dir = Some(launch::RunDir::Exactly(run.clone()));
@@ -138,7 +154,7 @@ pub struct MonitorArgs {
     /// The stack: on this host by default, or through the robot's bridge with
     /// `--connect tcp/192.168.1.20:7447`.
     #[command(flatten)]
-    pub at: crate::cmd_topic::StackArgs,
+    pub at: crate::stack_args::StackArgs,
     /// Stop after this many seconds (default: until Ctrl-C).
     #[arg(long)]
     pub seconds: Option<f64>,
@@ -306,27 +322,6 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Checks that a `tcp/` or `tls/` endpoint accepts connections within `timeout`; other
-/// protocols are left to zenoh.
-pub(crate) fn probe_endpoint(endpoint: &str, timeout: Duration) -> anyhow::Result<()> {
-    use std::net::ToSocketAddrs;
-    let Some(addr) = endpoint.strip_prefix("tcp/").or_else(|| endpoint.strip_prefix("tls/")) else { return Ok(()) };
-    // zenoh endpoints may carry `#`-options after the address.
-    let addr = addr.split('#').next().unwrap_or(addr);
-    let targets: Vec<_> = addr.to_socket_addrs().with_context(|| format!("--connect {endpoint}: cannot resolve {addr}"))?.collect();
-    let mut last = None;
-    for t in &targets {
-        match std::net::TcpStream::connect_timeout(t, timeout) {
-            Ok(_) => return Ok(()),
-            Err(e) => last = Some(e),
-        }
-    }
-    match last {
-        Some(e) => anyhow::bail!("--connect {endpoint}: cannot reach {addr} ({e}); is the robot's bridge listening there?"),
-        None => anyhow::bail!("--connect {endpoint}: {addr} resolves to no address"),
-    }
-}
-
 /// What to tell a user who hears nothing from `stack`, given the stacks seen alive.
 fn silent_stack_hint(stack: &str, endpoint: &str, live: &[String]) -> String {
     match live {
@@ -343,7 +338,7 @@ pub struct BenchStackArgs {
     pub episodes: usize,
 }
 
-fn stats_us(v: &mut Vec<f64>) -> serde_json::Value {
+fn stats_us(v: &mut [f64]) -> serde_json::Value {
     if v.is_empty() {
         return serde_json::json!(null);
     }
@@ -358,12 +353,11 @@ pub fn bench_stack(a: BenchStackArgs) -> anyhow::Result<()> {
     use messages::topics;
     let stack = format!("bench{}", std::process::id());
     let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-    let text = DEMO_MANIFEST
-        .replace("name = \"demo\"", &format!("name = \"{stack}\""))
-        .replace("\"--limit\", \"3\"", &format!("\"--limit\", \"{}\"", a.episodes))
-        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{port}"))
-        .replace("run_dir = \"runs/demo\"", "run_dir = \"runs/bench-stack\"");
-    let plan = launch::parse(&text, "launch/sim_nav.toml (embedded)", std::path::Path::new("."), &launch::manifest::resolve_program)?;
+    let mut plan = demo_plan()?;
+    plan.rename_stack(&stack)?;
+    plan.set_arg("controller", "--limit", a.episodes.to_string())?;
+    plan.set_arg("bridge", "--listen", format!("tcp/127.0.0.1:{port}"))?;
+    plan.run_dir = Some(launch::RunDir::Under(PathBuf::from("runs/bench-stack")));
     let ctx = transport::Context::new(&transport::Backend::Iceoryx2, &stack, "bench_observer")?;
     let depth = ctx.subscriber(topics::DEPTH)?;
     let keyframes = ctx.subscriber(topics::KEYFRAMES)?;

@@ -5,6 +5,8 @@ mod bench;
 mod bench_ipc;
 mod bench_matmul;
 mod cmd_data;
+mod cmd_demo;
+mod cmd_eval;
 mod cmd_sim;
 mod cmd_stack;
 mod cmd_topic;
@@ -12,6 +14,7 @@ mod cmd_train;
 mod compare;
 mod report;
 mod soak;
+mod stack_args;
 
 use clap::{Parser, Subcommand};
 
@@ -36,7 +39,7 @@ enum Cmd {
     },
     /// The main job: the demo stack (sim camera, keyframe filter, encoder, VNT-PA planner,
     /// controller, logger, bridge) as separate processes, with the shipped weights.
-    Demo(cmd_train::DemoArgs),
+    Demo(cmd_demo::DemoArgs),
     /// Starts a stack from a manifest and supervises it.
     Launch(cmd_stack::LaunchArgs),
     /// Runs one node of the stack (what manifests start); `vnt node list` lists the live ones.
@@ -73,7 +76,7 @@ enum Cmd {
     /// Trains a planner on the cached features (resumable).
     Train(cmd_train::TrainArgs),
     /// Closed-loop evaluation on the fixed validation episodes.
-    Eval(cmd_train::EvalArgs),
+    Eval(cmd_eval::EvalArgs),
     /// The paper's Sec. IV experiments as report/REPORT.md (`--run` runs missing rows).
     Report(report::ReportArgs),
     /// VNT-PA (with and without its guard) beside OctoMap + A*, exact and noisy poses, on
@@ -156,7 +159,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Data { cmd } => cmd_data::run(cmd),
         Cmd::Bench { cmd } => bench::run(cmd),
         Cmd::Train(a) => cmd_train::train(a),
-        Cmd::Demo(a) if a.in_process => cmd_train::demo(a),
+        Cmd::Demo(a) if a.in_process => cmd_demo::demo(a),
         Cmd::Demo(a) => cmd_stack::demo_stack(a),
         Cmd::Launch(a) => cmd_stack::launch(a),
         Cmd::Node { name, args } if name == "list" => {
@@ -182,7 +185,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Cmd::Log { cmd } => cmd_stack::log(cmd),
         Cmd::Monitor(a) => cmd_stack::monitor(a),
-        Cmd::Eval(a) => cmd_train::eval(a),
+        Cmd::Eval(a) => cmd_eval::eval(a),
         Cmd::Report(a) => report::report(a),
         Cmd::Compare(a) => compare::compare(a),
         Cmd::Soak(a) => soak::soak(a),

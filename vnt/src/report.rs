@@ -5,7 +5,7 @@
 //! it stopped); without it the report is assembled from what exists and names what does
 //! not. Training is not part of it: models come in as `--model LABEL=WEIGHTS`.
 
-use crate::cmd_train::{eval, EvalArgs};
+use crate::cmd_eval::{eval, EvalArgs};
 use anyhow::Context;
 use clap::Parser;
 use serde::Deserialize;

@@ -195,7 +195,7 @@ subscribes = ["camera/depth", "robot/pose"]
     assert_eq!(frame["payload"]["len"], 272 * 160, "{frame}");
     assert!(frame["world_from_camera"]["position_m"][2].as_f64().is_some_and(|z| z > 0.0), "{frame}");
     let hz = tool(&["topic", "hz", "robot/pose", "--seconds", "2.5"]);
-    let rate: f64 = hz.lines().filter_map(|l| l.split("average rate ").nth(1)?.split(' ').next()?.parse().ok()).last().expect(&hz);
+    let rate: f64 = hz.lines().filter_map(|l| l.split("average rate ").nth(1)?.split(' ').next()?.parse().ok()).next_back().expect(&hz);
     // The camera idles at 20 Hz.
     assert!((10.0..40.0).contains(&rate), "{hz}");
     let nodes = tool(&["node", "list"]);
@@ -539,7 +539,7 @@ publishes = ["planner/goal", "perception/keyframes"]
     let t0 = Instant::now();
     'linked: while t0.elapsed() < Duration::from_secs(20) {
         p.publish(&messages::Goal { goal_id: 1, ..Default::default() }, &[]).expect("publish");
-        while let Some(_m) = goals.recv_timeout(Duration::from_millis(100)).expect("recv") {
+        if goals.recv_timeout(Duration::from_millis(100)).expect("recv").is_some() {
             break 'linked;
         }
     }

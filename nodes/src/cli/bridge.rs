@@ -172,9 +172,9 @@ fn run(a: Args) -> anyhow::Result<()> {
             let alive: std::collections::BTreeSet<String> = transport::alive_nodes(&a.common.stack)?.into_iter().collect();
             presence.retain(|n, _| alive.contains(n));
             for n in alive {
-                if !presence.contains_key(&n) {
-                    if let Some(p) = remote.declare_presence(&n)? {
-                        presence.insert(n, p);
+                if let std::collections::btree_map::Entry::Vacant(slot) = presence.entry(n) {
+                    if let Some(p) = remote.declare_presence(slot.key())? {
+                        slot.insert(p);
                     }
                 }
             }

@@ -90,13 +90,16 @@ fn recorder<T: Message + Loggable>(ctx: &Context, name: &'static str, ty: &str) 
 }
 
 /// What the run was, as MCAP metadata: the stack, the manifest the launcher ran (its
-/// `VNT_MANIFEST`), the commit, `--metadata` and `--digest` entries; and the known map.
+/// `VNT_MANIFEST`, and `VNT_PLAN_EDITS`, what was changed in it before the launch), the commit, `--metadata` and `--digest` entries; and the known map.
 fn record_run(log: &mut Log, a: &Args, out: &std::path::Path) -> anyhow::Result<()> {
     use std::collections::BTreeMap;
     let mut run = BTreeMap::new();
     run.insert("stack".to_string(), a.common.stack.clone());
     if let Ok(m) = std::env::var("VNT_MANIFEST") {
         run.insert("manifest".into(), m);
+    }
+    if let Ok(e) = std::env::var("VNT_PLAN_EDITS") {
+        run.insert("plan_edits".into(), e);
     }
     // Best effort: a stack run outside a git checkout has no commit to record.
     if let Ok(o) = std::process::Command::new("git").args(["rev-parse", "HEAD"]).stderr(std::process::Stdio::null()).output() {

@@ -42,12 +42,12 @@ struct Args {
     #[arg(long)]
     no_guard: bool,
     /// Plan in this many world frames rotated about the origin and decode from the mean of
-    /// their action log-probabilities (`models::ensemble`), as `vnt eval --rotations` does.
-    #[arg(long, default_value_t = models::ensemble::DEFAULT_COPIES)]
+    /// their action log-probabilities (`models::decode::ensemble`), as `vnt eval --rotations` does.
+    #[arg(long, default_value_t = models::decode::ensemble::DEFAULT_COPIES)]
     rotations: usize,
-    /// Decode each chunk by beam search with this many hypotheses (`models::beam`), as
+    /// Decode each chunk by beam search with this many hypotheses (`models::decode::beam`), as
     /// `vnt eval --beam` does; 1: greedy decoding.
-    #[arg(long, default_value_t = models::beam::DEFAULT_WIDTH)]
+    #[arg(long, default_value_t = models::decode::beam::DEFAULT_WIDTH)]
     beam: usize,
 }
 
@@ -70,7 +70,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     anyhow::ensure!(a.max_goal_distance_m > 0.0, "--max-goal-distance-m must be > 0, got {}", a.max_goal_distance_m);
     core.max_goal_distance_m = a.max_goal_distance_m;
     core.decode_guard = !a.no_guard;
-    core.decoding = models::beam::Decoding::new(a.rotations, a.beam)?;
+    core.decoding = models::decode::beam::Decoding::new(a.rotations, a.beam)?;
     let ctx = a.common.context("planner")?;
     let c = &a.common;
     let embeddings = ctx.subscriber::<KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;

@@ -1,6 +1,4 @@
-//! Frozen depth encoders: one trait, chosen by name.
-//!
-//! The default, `patch-cnn-v1`, is the project's own: each of the G x G = 16 x 16 patches
+//! The default encoder, `patch-cnn-v1`, is the project's own: each of the G x G = 16 x 16 patches
 //! of a 160 x 272 frame (10 x 17 pixels) is embedded from its log-depth pixels, two
 //! residual 3x3 convolutions over the patch grid let neighbouring patches share context,
 //! and a LayerNorm + projection gives 32-dimensional tokens. It is pretrained here with a
@@ -16,9 +14,8 @@ use burn::prelude::*;
 use burn::tensor::activation::gelu;
 use serde::{Deserialize, Serialize};
 
-pub const GRID: usize = 16;
-pub const FRAME_H: usize = 160;
-pub const FRAME_W: usize = 272;
+use super::frame::{EncoderError, FrameEncoder, FRAME_H, FRAME_W, GRID};
+
 const PATCH_H: usize = FRAME_H / GRID; // 10
 const PATCH_W: usize = FRAME_W / GRID; // 17
 const PATCH_PIXELS: usize = PATCH_H * PATCH_W;
@@ -26,40 +23,6 @@ const PATCH_PIXELS: usize = PATCH_H * PATCH_W;
 const TARGET_PIXELS: usize = PATCH_H.div_ceil(2) * PATCH_W.div_ceil(2);
 /// Depth normalisation: ln(1 + d) / ln(1 + 10 m).
 const LOG_NORM: f32 = 2.397_895_3; // ln(11)
-
-/// What every depth encoder offers the rest of the stack.
-pub trait FrameEncoder {
-    /// Name and version, recorded in every feature cache.
-    fn name(&self) -> &str;
-    fn tokens_per_frame(&self) -> usize;
-    fn token_dim(&self) -> usize;
-    /// Encodes frames of `FRAME_H x FRAME_W` metric depth (0 / NaN = invalid) into
-    /// `tokens_per_frame * token_dim` floats each.
-    fn encode(&self, frames: &[&[f32]]) -> Result<Vec<Vec<f32>>, EncoderError>;
-}
-
-#[derive(Debug, thiserror::Error)]
-pub enum EncoderError {
-    #[error("frame {index} has {got} pixels, the encoder takes {FRAME_W} x {FRAME_H} = {}", FRAME_W * FRAME_H)]
-    FrameSize { index: usize, got: usize },
-    #[error("weights {path}: {msg}")]
-    Weights { path: String, msg: String },
-    #[error("unknown encoder {0:?}: expected one of {ENCODER_NAMES:?}")]
-    UnknownName(String),
-}
-
-/// The encoders [`load_by_name`] knows.
-pub const ENCODER_NAMES: [&str; 3] = [PatchEncoder::NAME, "defm-vit-s14", "dinov2-vit-s14"];
-
-/// Loads an encoder chosen by name: `patch-cnn-v1` from a `.bpk` of the project's own, or a
-/// ViT (`defm-vit-s14`, `dinov2-vit-s14`) from an official PyTorch checkpoint.
-pub fn load_by_name(name: &str, weights: &std::path::Path, device: Device) -> Result<Box<dyn FrameEncoder + Send>, EncoderError> {
-    if name == PatchEncoder::NAME {
-        return Ok(Box::new(PatchEncoder::load(weights, device)?));
-    }
-    let cfg = crate::vit::VitConfig::by_name(name).ok_or_else(|| EncoderError::UnknownName(name.into()))?;
-    Ok(Box::new(crate::vit::VitEncoder::load_pth(&cfg, weights, device)?))
-}
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PatchEncoderConfig {
@@ -164,7 +127,7 @@ pub struct PatchEncoder {
 }
 
 impl PatchEncoder {
-    pub const NAME: &'static str = "patch-cnn-v1";
+    pub const NAME: &'static str = super::frame::ENCODER_NAMES[0];
 
     pub fn from_model(model: PatchCnn, config: PatchEncoderConfig, device: Device) -> Self {
         Self { model: model.valid(), config, device, name: Self::NAME.into() }
@@ -172,13 +135,12 @@ impl PatchEncoder {
 
     pub fn load(path: &std::path::Path, device: Device) -> Result<Self, EncoderError> {
         let cfg = PatchEncoderConfig::default();
-        let m =
-            PatchCnn::new(&cfg, &device).try_load_file(path).map_err(|e| EncoderError::Weights { path: path.display().to_string(), msg: format!("{e:?}") })?;
+        let m = PatchCnn::new(&cfg, &device).try_load_file(path).map_err(|source| EncoderError::Record { path: path.into(), source })?;
         Ok(Self::from_model(m, cfg, device))
     }
 
     pub fn save(&self, path: &std::path::Path) -> Result<(), EncoderError> {
-        self.model.clone().save_file(path).map_err(|e| EncoderError::Weights { path: path.display().to_string(), msg: format!("{e:?}") })
+        self.model.clone().save_file(path).map_err(|source| EncoderError::Record { path: path.into(), source })
     }
 }
 
@@ -242,7 +204,7 @@ pub fn pretrain(
             rng ^= rng << 13;
             rng ^= rng >> 7;
             rng ^= rng << 17;
-            mbuf.push(if rng % 2 == 0 { 1.0f32 } else { 0.0 });
+            mbuf.push(if rng.is_multiple_of(2) { 1.0f32 } else { 0.0 });
         }
         let n = GRID * GRID;
         let x = Tensor::<3>::from_data(TensorData::new(pbuf, [b, n, PATCH_PIXELS]), dev);

@@ -13,7 +13,7 @@
 //! option for users who have DeFM's weights (and ideally a GPU). The default encoder is
 //! [`crate::encoder::PatchEncoder`].
 
-use crate::encoder::{EncoderError, FrameEncoder, FRAME_H, FRAME_W};
+use super::frame::{EncoderError, FrameEncoder, FRAME_H, FRAME_W};
 use burn::module::Param;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
@@ -86,11 +86,11 @@ impl VitConfig {
     }
 
     fn validate(&self) -> Result<(), String> {
-        if self.patch == 0 || self.image % self.patch != 0 || self.pretrain_image % self.patch != 0 {
-            return Err(format!("{}: image sizes {} and {} must be multiples of the patch {}", self.name, self.image, self.pretrain_image, self.patch));
+        if self.patch == 0 || !self.image.is_multiple_of(self.patch) || !self.pretrain_image.is_multiple_of(self.patch) {
+            return Err(format!("image sizes {} and {} must be multiples of the patch {}", self.image, self.pretrain_image, self.patch));
         }
-        if self.heads == 0 || self.width % self.heads != 0 {
-            return Err(format!("{}: width {} is not divisible by {} heads", self.name, self.width, self.heads));
+        if self.heads == 0 || !self.width.is_multiple_of(self.heads) {
+            return Err(format!("width {} is not divisible by {} heads", self.width, self.heads));
         }
         Ok(())
     }
@@ -308,8 +308,8 @@ impl VitEncoder {
     /// Every parameter of the model must be found with the right shape (`mask_token` may
     /// be absent); the error names the file and the keys that did not match.
     pub fn load_pth(cfg: &VitConfig, path: &Path, device: Device) -> Result<Self, EncoderError> {
-        let err = |msg: String| EncoderError::Weights { path: path.display().to_string(), msg };
-        cfg.validate().map_err(err)?;
+        let err = |msg: String| EncoderError::Tensors { path: path.into(), msg };
+        cfg.validate().map_err(|msg| EncoderError::Config { name: cfg.name.clone(), msg })?;
         if !path.is_file() {
             return Err(err("no such file".into()));
         }
@@ -330,7 +330,7 @@ impl VitEncoder {
                 Ok(r) => r,
                 // An unreadable file fails on the first try; later tries fail when the
                 // top-level key is absent.
-                Err(e) if top.is_none() => return Err(err(format!("{e}"))),
+                Err(source) if top.is_none() => return Err(EncoderError::Checkpoint { path: path.into(), source }),
                 Err(_) => continue,
             };
             if res.applied.is_empty() {

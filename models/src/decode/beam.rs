@@ -19,8 +19,8 @@
 //! radius, a revisited query pose forces the first action, and the chosen chunk is cut at a
 //! later STOP, exactly as in [`VntPa::decode_guarded`].
 
+use super::guard::{alternative_action, cut_at_later_stop, DecodeGuard};
 use crate::config::{N_ACTIONS, START_TOKEN};
-use crate::decode::{alternative_action, cut_at_later_stop, DecodeGuard};
 use crate::planner::VntPa;
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -143,7 +143,7 @@ pub enum Decoding {
 
 impl Default for Decoding {
     fn default() -> Self {
-        Self::Ensemble { copies: crate::ensemble::DEFAULT_COPIES }
+        Self::Ensemble { copies: super::ensemble::DEFAULT_COPIES }
     }
 }
 
