@@ -66,7 +66,7 @@ fn malformed_manifests_name_file_line_and_field() {
             10,
             "topic t is RobotPose here but Goal on line 6",
         ),
-        ("[stack\nname = \"s\"\n".into(), 1, "invalid table header"),
+        ("[stack\nname = \"s\"\n".into(), 1, "unclosed table"),
         // A grace period that is not a duration (it made the launcher panic at shutdown).
         ("[stack]\nname = \"s\"\ngrace_period_s = inf\n[[node]]\nname = \"a\"\ncmd = \"x\"\n".into(), 3, "field `stack.grace_period_s`"),
         ("[stack]\nname = \"s\"\ngrace_period_s = -1.0\n[[node]]\nname = \"a\"\ncmd = \"x\"\n".into(), 3, "not a number of seconds in [0, 3600]"),

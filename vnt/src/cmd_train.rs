@@ -2,7 +2,6 @@
 
 use crate::bar;
 use anyhow::Context;
-
 use pipeline::cache::FeatureCache;
 use std::path::PathBuf;
 
