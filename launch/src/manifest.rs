@@ -33,6 +33,9 @@ pub struct StackSection {
     /// Each launch makes a new directory under this one (`launch::rundir`), named
     /// `${run_dir}` in the nodes' arguments and environment.
     pub run_dir: Option<Spanned<String>>,
+    /// `wall` or `sim`: every node's clock (`VNT_CLOCK`); on `sim` the simulator's stamps are
+    /// the stack's time.
+    pub clock: Option<Spanned<String>>,
 }
 
 fn default_transport() -> Spanned<String> {
@@ -333,6 +336,11 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
         }
     };
     check_transport(&m.stack.transport, "stack.transport")?;
+    if let Some(c) = &m.stack.clock {
+        if !matches!(c.get_ref().as_str(), "wall" | "sim") {
+            return Err(cx.err(c, format!("field `stack.clock`: {:?}: expected wall or sim", c.get_ref())));
+        }
+    }
     // Finite and bounded: it becomes a Duration, and a stack must stop in reasonable time.
     if !(m.stack.grace_period_s.is_finite() && (0.0..=3600.0).contains(&m.stack.grace_period_s)) {
         return Err(ManifestError {
@@ -462,6 +470,9 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
             ("VNT_TRANSPORT".into(), transport),
             ("VNT_MANIFEST".into(), text.to_string()),
         ];
+        if let Some(c) = &m.stack.clock {
+            env.push(("VNT_CLOCK".into(), c.get_ref().clone()));
+        }
         if !n.remap.is_empty() {
             env.push(("VNT_REMAP".into(), n.remap.iter().map(|(a, b)| format!("{a}={b}")).collect::<Vec<_>>().join(",")));
         }

@@ -67,6 +67,7 @@ fn malformed_manifests_name_file_line_and_field() {
             "topic t is RobotPose here but Goal on line 6",
         ),
         ("[stack\nname = \"s\"\n".into(), 1, "unclosed table"),
+        ("[stack]\nname = \"s\"\nclock = \"gps\"\n[[node]]\nname = \"a\"\ncmd = \"x\"\n".into(), 3, "field `stack.clock`: \"gps\": expected wall or sim"),
         // A grace period that is not a duration (it made the launcher panic at shutdown).
         ("[stack]\nname = \"s\"\ngrace_period_s = inf\n[[node]]\nname = \"a\"\ncmd = \"x\"\n".into(), 3, "field `stack.grace_period_s`"),
         ("[stack]\nname = \"s\"\ngrace_period_s = -1.0\n[[node]]\nname = \"a\"\ncmd = \"x\"\n".into(), 3, "not a number of seconds in [0, 3600]"),

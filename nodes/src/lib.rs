@@ -79,9 +79,18 @@ pub struct Common {
     pub remap: Vec<String>,
     #[command(flatten)]
     pub tls: TlsArgs,
+    /// Stamp with the wall clock, or follow the stack's simulation time (`sim`): the
+    /// simulator's clock, carried by the stamps of every message (a manifest's
+    /// `[stack] clock`).
+    #[arg(long, env = "VNT_CLOCK", default_value = "wall", value_parser = ["wall", "sim"])]
+    pub clock: String,
 }
 
 impl Common {
+    pub fn clock(&self) -> anyhow::Result<transport::Clock> {
+        transport::Clock::from_name(&self.clock).with_context(|| format!("--clock {}: expected wall or sim", self.clock))
+    }
+
     pub fn backend(&self) -> anyhow::Result<Backend> {
         match self.transport.as_str() {
             "iceoryx2" => Ok(Backend::Iceoryx2),
@@ -332,6 +341,11 @@ pub fn pose2(p: &messages::Pose3) -> sim::Pose2 {
 /// A message header stamped by `clock`.
 pub fn header(seq: u64, clock: &transport::Clock, frame: &str) -> messages::Header {
     messages::Header { seq, stamp_ns: clock.now_ns(), frame_id: messages::Name32::new(frame) }
+}
+
+/// The header of a message caused by one stamped `cause_ns` ([`transport::Clock::stamp_after`]).
+pub fn header_after(seq: u64, clock: &transport::Clock, cause_ns: u64, frame: &str) -> messages::Header {
+    messages::Header { seq, stamp_ns: clock.stamp_after(cause_ns), frame_id: messages::Name32::new(frame) }
 }
 
 /// A topic named at run time: `NAME` (a standard topic) or `NAME:TYPE`.

@@ -31,6 +31,9 @@ pub struct RobotState {
     /// The last command executed, so that a re-sent one is answered, not run twice.
     #[serde(default)]
     pub command_stamp_ns: u64,
+    /// Simulation time (on `--clock sim`), so that a restarted camera's time goes on.
+    #[serde(default)]
+    pub sim_time_ns: u64,
 }
 
 /// Frame numbers a resumed camera may continue from: far beyond any run's, and far from the
@@ -46,6 +49,7 @@ impl RobotState {
             seq: cam.seq,
             playback_frames,
             command_stamp_ns: cam.command_stamp_ns,
+            sim_time_ns: 0,
         }
     }
 

@@ -422,6 +422,69 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
     assert_eq!(replayed.len(), logged.len());
 }
 
+/// The demo stack on simulation time (`[stack] clock = "sim"`), once at real time and once
+/// with the exploration played five times as fast.
+fn run_on_simulation_time(speed: f64) -> (Vec<serde_json::Value>, std::collections::BTreeMap<String, std::collections::BTreeSet<u64>>, Duration) {
+    let stack = unique("clk");
+    let dir = support::fresh_dir(&stack);
+    let manifest = std::fs::read_to_string(repo().join("launch/sim_nav.toml"))
+        .expect("demo manifest")
+        .replace("name = \"demo\"", &format!("name = \"{stack}\"\nclock = \"sim\""))
+        .replace("\"runs/", &format!("\"{}/", dir.display()))
+        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()))
+        .replace("\"--limit\", \"3\"", "\"--limit\", \"2\"")
+        .replace("\"--playback-hz\", \"60\"", &format!("\"--playback-hz\", \"60\", \"--speed\", \"{speed}\", \"--idle-hz\", \"50\""));
+    let t0 = Instant::now();
+    let mut l = Launched::start(&manifest, &dir);
+    l.expect_line("sim_camera: played", Duration::from_secs(120));
+    let playback = t0.elapsed();
+    let (code, lines) = l.wait(Duration::from_secs(300));
+    assert_eq!(code, 0, "{}", lines.join("\n"));
+    let run = dir.join("demo").join("latest");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("results.json")).expect("results")).expect("json");
+    let mut stamps: std::collections::BTreeMap<String, std::collections::BTreeSet<u64>> = Default::default();
+    nodes::logger::for_each_recorded(&run.join("log.mcap"), |r| {
+        stamps.entry(r.topic).or_default().insert(r.publish_time_ns);
+        Ok(true)
+    })
+    .expect("the log reads");
+    (v["episodes"].as_array().expect("episodes").clone(), stamps, playback)
+}
+
+#[test]
+fn a_stack_on_simulation_time_at_5x_gives_the_same_episodes_and_stamps_as_at_1x() {
+    let (eps1, stamps1, t1) = run_on_simulation_time(1.0);
+    let (eps5, stamps5, t5) = run_on_simulation_time(5.0);
+    eprintln!("exploration played in {t1:?} at 1x, {t5:?} at 5x");
+    assert!(t5 < t1, "the 5x playback took {t5:?}, the 1x one {t1:?}");
+    assert_eq!(eps1.len(), 2);
+    assert_eq!(eps1, eps5, "the episodes differ with the playback speed");
+    let topics = [
+        "camera/depth",
+        "robot/pose",
+        "perception/keyframes",
+        "perception/embeddings",
+        "planner/goal",
+        "planner/actions",
+        "robot/action",
+        "robot/reset",
+        "controller/episodes",
+    ];
+    for t in topics {
+        let (a, b) = (&stamps1[t], &stamps5[t]);
+        assert!(!a.is_empty(), "{t}: nothing logged");
+        assert_eq!(a, b, "{t}: the stamps differ with the playback speed");
+    }
+    // What a node sends in answer carries the stamp of what it answers: a chunk its goal
+    // request's, a request the robot pose it was made from.
+    let (poses, goals) = (&stamps1["robot/pose"], &stamps1["planner/goal"]);
+    assert!(stamps1["planner/actions"].is_subset(goals), "chunks stamped apart from their requests");
+    assert!(goals.is_subset(poses), "goal requests stamped apart from the robot's poses");
+    // Simulation time: frame periods from 0, not nanoseconds since 1970.
+    let last = stamps1["robot/pose"].last().copied().unwrap_or_default();
+    assert!(last > 0 && last < 3_600_000_000_000, "robot/pose ends at {last} ns");
+}
+
 /// A TUM-layout recording of a validation bag, replayed by `depth_replay` in place of the
 /// sim camera, builds the same spatial context as the offline pipeline (up to the 0.2 mm
 /// depth quantisation of the PNGs).

@@ -7,7 +7,7 @@ use anyhow::Context as _;
 use clap::Parser;
 use messages::{topics, ActionChunk, EpisodeEvent, EpisodeEventKind, Goal, Header, RobotPose};
 use std::time::{Duration, Instant};
-use transport::{Clock, Publisher, PublisherOptions, Subscriber};
+use transport::{Publisher, PublisherOptions, Subscriber};
 
 #[derive(Parser)]
 #[command(about = "Runs PointNav episodes through the stack and scores them")]
@@ -115,7 +115,9 @@ fn run(a: Args) -> anyhow::Result<()> {
     let poses = ctx.subscriber::<RobotPose>(c.topic(topics::ROBOT_POSE)?)?;
     let events = ctx.subscriber::<EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
     let embeddings = ctx.subscriber::<messages::KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
-    let clock = Clock::Wall;
+    let clock = a.common.clock()?;
+    // The last robot pose's stamp: what the controller's requests and commands answer.
+    let mut pose_ns = 0u64;
     // A results file at first start is an earlier launch's: never written over, and this
     // run's restarts must not resume from it.
     if let Some(p) = a.results.as_ref().filter(|p| crate::restart_count() == 0 && p.exists()) {
@@ -175,12 +177,13 @@ fn run(a: Args) -> anyhow::Result<()> {
     }
     for (k, ep) in episodes.iter().enumerate().skip(results.len()) {
         let goal_id = k as u64 + 1;
-        let h = Header { seq: goal_id, stamp_ns: clock.now_ns(), frame_id: messages::Name32::new("map") };
+        let h = crate::header_after(goal_id, &clock, pose_ns, "map");
         reset_pub.publish(&RobotPose { header: h, world_from_base: pose3(ep.start, 0.0), ..Default::default() }, &[])?;
         // The first pose after the reset is the start.
         let mut pose = loop {
             let p = wait_pose(&poses, last_pose_seq, Duration::from_secs(10))?;
             last_pose_seq = p.header.seq;
+            pose_ns = p.header.stamp_ns;
             let q = pose2(&p.world_from_base);
             if (q.x - ep.start.x).abs() < 1e-6 && (q.y - ep.start.y).abs() < 1e-6 {
                 break p;
@@ -192,7 +195,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         let mut aborted = false;
         'episode: while !tracker.out_of_steps() {
             goal_seq += 1;
-            let g = Goal { header: Header { seq: goal_seq, stamp_ns: clock.now_ns(), frame_id: messages::Name32::new("map") }, goal_id, position_m: ep.goal };
+            let g = Goal { header: crate::header_after(goal_seq, &clock, pose_ns, "map"), goal_id, position_m: ep.goal };
             goal_pub.publish(&g, &[])?;
             let t0 = Instant::now();
             let mut sent = Instant::now();
@@ -226,11 +229,12 @@ fn run(a: Args) -> anyhow::Result<()> {
                     called_stop = true;
                     break 'episode;
                 }
-                // Stamps are the commands' identity: one wall-clock nanosecond apart at least.
-                cmd_stamp = clock.now_ns().max(cmd_stamp + 1);
+                // Stamps are the commands' identity: one nanosecond apart at least.
+                cmd_stamp = clock.stamp_after(pose_ns).max(cmd_stamp + 1);
                 let cmd = ActionChunk::new(Header { seq: tracker.steps as u64, stamp_ns: cmd_stamp, ..g.header }, goal_id, pose.world_from_base, &[act])?;
                 pose = command(&mut act_pub, &cmd, &poses, Duration::from_secs(10))?;
                 last_pose_seq = pose.header.seq;
+                pose_ns = pose.header.stamp_ns;
                 tracker.moved_to(pose2(&pose.world_from_base));
                 if tracker.out_of_steps() {
                     break 'episode;

@@ -7,7 +7,7 @@ use anyhow::Context as _;
 use clap::Parser;
 use messages::{topics, CameraIntrinsics, DepthFrameHeader, EpisodeEvent, EpisodeEventKind, Header, Name32, RobotPose};
 use std::time::Duration;
-use transport::{Clock, PublisherOptions};
+use transport::PublisherOptions;
 
 #[derive(Parser)]
 #[command(about = "Replays a TUM RGB-D layout depth sequence (16-bit PNG / 5000, groundtruth.txt)")]
@@ -47,7 +47,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut depth_pub = ctx.publisher(c.topic(topics::DEPTH)?, PublisherOptions { max_payload: (w0 * h0) as usize })?;
     let mut pose_pub = ctx.publisher(c.topic(topics::ROBOT_POSE)?, PublisherOptions::default())?;
     let mut events = ctx.publisher(c.topic(topics::EPISODE_EVENTS)?, PublisherOptions::default())?;
-    let clock = Clock::Wall;
+    let clock = a.common.clock()?;
     ctx.sleep(Duration::from_millis(500))?;
     for (i, f) in frames.iter().enumerate() {
         let (w, h, d) = crate::tum::read_depth_png(&f.depth)?;
@@ -68,7 +68,13 @@ fn run(a: Args) -> anyhow::Result<()> {
         ctx.sleep(Duration::from_secs_f64(dt))?;
     }
     eprintln!("depth_replay: played {} frames of {}", frames.len(), a.sequence.display());
-    let ev = EpisodeEvent { header: crate::header(0, &clock, "map"), kind: EpisodeEventKind::ContextReady, steps: frames.len() as u32, ..Default::default() };
+    let last_ns = frames.last().map_or(0, |f| (f.stamp_s * 1e9) as u64);
+    let ev = EpisodeEvent {
+        header: crate::header_after(0, &clock, last_ns, "map"),
+        kind: EpisodeEventKind::ContextReady,
+        steps: frames.len() as u32,
+        ..Default::default()
+    };
     // Stay up (a driver would keep streaming) until the stack stops, repeating the event
     // once a second (latched: a node that starts or restarts later hears it).
     loop {

@@ -40,7 +40,8 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut markers = ctx.publisher(a.common.topic(topics::EPISODE_EVENTS)?, PublisherOptions::default())?;
     let mut stage = KeyframeStage::new(perception::keyframe::KeyframeConfig { eta: a.eta, ..Default::default() });
     // The exploration the camera announced, its frames `1..=n`, until the filter has answered it.
-    let mut announced: Option<u64> = None;
+    let mut announced: Option<(u64, u64)> = None;
+    let clock = a.common.clock()?;
     let mut reported: Option<Exploration> = None;
     loop {
         ctx.wait(Duration::from_secs(1))?;
@@ -58,10 +59,10 @@ fn run(a: Args) -> anyhow::Result<()> {
         // Every keyframe of the exploration is published before the marker that counts them.
         while let Some(m) = events.try_recv()? {
             if m.header().kind == EpisodeEventKind::ContextReady {
-                announced = Some(m.header().steps as u64);
+                announced = Some((m.header().steps as u64, m.header().header.stamp_ns));
             }
         }
-        let Some(n) = announced else { continue };
+        let Some((n, announced_ns)) = announced else { continue };
         let state = stage.exploration(n);
         let (keyframes, complete) = match state {
             Exploration::Pending => continue,
@@ -86,7 +87,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         // Answered once per `ContextReady` heard: the camera repeats it while idle, so the
         // marker is latched the same way for nodes that start later.
         let ev = EpisodeEvent {
-            header: crate::header(0, &transport::Clock::Wall, "map"),
+            header: crate::header_after(0, &clock, announced_ns, "map"),
             kind: EpisodeEventKind::KeyframesSelected,
             steps: keyframes,
             success: complete,

@@ -62,16 +62,19 @@ struct Queue {
 }
 
 /// Drains one topic into the writer's queue; returns the topic's counts so far.
-type Drain = Box<dyn FnMut(&Queue, u64) -> anyhow::Result<Counts>>;
+/// Drains a topic's samples into the writer's queue, each logged at `Clock::stamp_after` its
+/// own stamp (when it arrived on the wall clock; its stamp on simulation time).
+type Drain = Box<dyn FnMut(&Queue, &Clock) -> anyhow::Result<Counts>>;
 
 fn recorder<T: Message + Loggable>(ctx: &Context, name: &'static str, ty: &str) -> anyhow::Result<Drain> {
     // A deep queue: samples wait here while the receive loop serves other topics.
     let sub = ctx.subscriber_with_queue::<T>(crate::topic_of(name, ty), Some(256))?;
     let mut gaps = crate::logger::TopicGaps::default();
     let mut dropped = 0;
-    Ok(Box::new(move |q, now| {
+    Ok(Box::new(move |q, clock| {
         while let Some(m) = sub.try_recv()? {
             gaps.see(m.header());
+            let now = clock.stamp_after(m.header().stamp_ns());
             // Copy out of shared memory at once so that the sample goes back to the publisher.
             let size = std::mem::size_of::<T>() + m.payload().len() * 4;
             if q.bytes.load(Ordering::Acquire) + size > q.budget {
@@ -124,7 +127,7 @@ fn record_run(log: &mut Log, a: &Args, out: &std::path::Path) -> anyhow::Result<
     }
     if let Some(spec) = &a.map {
         let world = crate::load_world(spec).with_context(|| format!("--map {spec}")).permanent()?;
-        log.log_map(&world, Clock::Wall.now_ns()).with_context(|| format!("writing {}", out.display()))?;
+        log.log_map(&world, a.common.clock()?.now_ns()).with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(())
 }
@@ -153,6 +156,7 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
         return Err(anyhow::anyhow!("{} exists (an earlier run's log): a logger never writes over one; pass another --out, or --overwrite", out.display()))
             .permanent();
     }
+    let clock = a.common.clock()?;
     let mut log = McapLog::create(&out)?;
     record_run(&mut log, &a, &out)?;
     // Rendering (JSON, base64 depth) and compression run on their own thread, so receiving
@@ -172,22 +176,19 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
         log.finish()?;
         Ok(n)
     })?;
-    let clock = Clock::Wall;
     eprintln!("logger: recording {} topics into {}", specs.len(), out.display());
     let mut counts = vec![Counts::default(); drains.len()];
     let result = (|| -> anyhow::Result<()> {
         loop {
             ctx.wait(Duration::from_millis(500))?;
-            let now = clock.now_ns();
             for (d, c) in drains.iter_mut().zip(counts.iter_mut()) {
-                *c = d(&queue, now)?;
+                *c = d(&queue, &clock)?;
             }
         }
     })();
     // What is still queued when the stop arrives is part of the run: record it too.
-    let now = clock.now_ns();
     for (d, c) in drains.iter_mut().zip(counts.iter_mut()) {
-        if let Ok(x) = d(&queue, now) {
+        if let Ok(x) = d(&queue, &clock) {
             *c = x;
         }
     }

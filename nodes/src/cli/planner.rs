@@ -6,7 +6,7 @@ use crate::Permanently as _;
 use clap::Parser;
 use messages::{topics, ActionChunk, Goal, KeyframeEmbeddingHeader, RobotPose};
 use std::time::Duration;
-use transport::{Clock, PublisherOptions};
+use transport::PublisherOptions;
 
 #[derive(Parser)]
 #[command(about = "VNT-PA: plans action chunks from the pose-indexed keyframe context")]
@@ -86,7 +86,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut out = ctx.publisher(c.topic(topics::ACTIONS)?, PublisherOptions::default())?;
     // Verdicts on goals (unreachable) go where the controller hears episode events.
     let mut verdicts = ctx.publisher(c.topic(topics::EPISODE_EVENTS)?, PublisherOptions::default())?;
-    let clock = Clock::Wall;
+    let clock = a.common.clock()?;
     let mut robot: Option<RobotPose> = None;
     // The whole context is rewritten on save: do it at most once a second while keyframes
     // stream in (the 1 s wait bounds what a crash can lose), and at once when it is complete.
@@ -159,7 +159,7 @@ fn run(a: Args) -> anyhow::Result<()> {
             let held = core.exploration_len(end);
             if held >= sel.steps as usize || !sel.success {
                 let ev = messages::EpisodeEvent {
-                    header: crate::header(0, &clock, "map"),
+                    header: crate::header_after(0, &clock, sel.header.stamp_ns, "map"),
                     kind: messages::EpisodeEventKind::ContextComplete,
                     steps: held as u32,
                     success: sel.success,
@@ -212,13 +212,14 @@ fn run(a: Args) -> anyhow::Result<()> {
             }
             match answer {
                 Ok(actions) => {
-                    let chunk = ActionChunk::new(crate::header(g.header.seq, &clock, "map"), g.goal_id, pose.world_from_base, &actions)?;
+                    let chunk =
+                        ActionChunk::new(crate::header_after(g.header.seq, &clock, g.header.stamp_ns, "map"), g.goal_id, pose.world_from_base, &actions)?;
                     out.publish(&chunk, &[])?;
                 }
                 Err(e @ PlanError::GoalOutsideContext { .. }) => {
                     eprintln!("planner: goal {}: {e}", g.goal_id);
                     let ev = messages::EpisodeEvent {
-                        header: crate::header(g.header.seq, &clock, "map"),
+                        header: crate::header_after(g.header.seq, &clock, g.header.stamp_ns, "map"),
                         goal_id: g.goal_id,
                         kind: messages::EpisodeEventKind::GoalUnreachable,
                         ..Default::default()

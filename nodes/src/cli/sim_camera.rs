@@ -7,7 +7,7 @@ use anyhow::Context as _;
 use clap::Parser;
 use messages::{topics, ActionChunk, EpisodeEvent, EpisodeEventKind};
 use std::time::Duration;
-use transport::{Clock, PublisherOptions};
+use transport::PublisherOptions;
 
 #[derive(Parser)]
 #[command(about = "Simulated depth camera on a discrete-action base")]
@@ -33,11 +33,10 @@ struct Args {
     noise: bool,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Stamp messages with the wall clock (`wall`) or with simulation time (`sim`: starts at
-    /// 0 and advances by the frame period with every rendered frame, so replays and tests
-    /// are reproducible).
-    #[arg(long, default_value = "wall")]
-    clock: String,
+    /// Real-time factor of the playback on `--clock sim`: 5 plays the exploration five times
+    /// as fast, in the same simulation time (each step still one frame period).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
     /// Re-publish the current frame at this rate while idle (0: only after actions).
     #[arg(long, default_value_t = 2.0)]
     idle_hz: f64,
@@ -99,33 +98,39 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut events = ctx.publisher(c.topic(topics::EPISODE_EVENTS)?, PublisherOptions::default())?;
     let actions = ctx.subscriber::<ActionChunk>(c.topic(topics::ROBOT_ACTION)?)?;
     let resets = ctx.subscriber(c.topic(topics::ROBOT_RESET)?)?;
-    let clock = match a.clock.as_str() {
-        "wall" => Clock::Wall,
-        "sim" => Clock::sim(0),
-        other => anyhow::bail!("--clock {other}: expected wall or sim"),
-    };
+    // On simulation time this camera is the stack's clock: one frame period per simulated
+    // step (an exploration frame, an action, a reset), none for a frame only repeated.
+    let clock = a.common.clock()?;
+    anyhow::ensure!(a.speed > 0.0 && a.speed.is_finite(), "--speed {}: expected a positive real-time factor", a.speed);
+    anyhow::ensure!(a.speed == 1.0 || clock.is_sim(), "--speed {} needs --clock sim: on the wall clock the playback is real time", a.speed);
+    if let Some(s) = &restored {
+        clock.observe(s.sim_time_ns);
+    }
     let frame_ns = (1e9 / a.playback_hz.max(1e-3)) as u64;
     let n_playback = playback.len();
     let mut state_file = a.state_file.clone().map(|p| crate::StateFile::new(p, false));
     // `save`: the state is written only once the exploration has been played out, so that a
     // camera restarted during the playback plays it again instead of skipping the rest.
-    let mut publish = |cam: &mut SimCamera, save: bool| -> anyhow::Result<()> {
-        clock.advance_ns(frame_ns);
+    let mut publish = |cam: &mut SimCamera, save: bool, step: bool| -> anyhow::Result<()> {
+        if step {
+            clock.advance_ns(frame_ns);
+        }
         let o = cam.observe(&clock);
         depth_pub.publish(&o.depth, &o.pixels_m)?;
         pose_pub.publish(&o.pose, &[])?;
         if let Some(f) = state_file.as_mut().filter(|_| save) {
-            f.write(&serde_json::to_vec(&RobotState::of(cam, n_playback))?);
+            let state = RobotState { sim_time_ns: if clock.is_sim() { clock.now_ns() } else { 0 }, ..RobotState::of(cam, n_playback) };
+            f.write(&serde_json::to_vec(&state)?);
         }
         Ok(())
     };
     // Give subscribers a moment to connect before the playback starts.
     ctx.sleep(Duration::from_millis(500))?;
-    let period = Duration::from_secs_f64(1.0 / a.playback_hz.max(1e-3));
+    let period = Duration::from_secs_f64(1.0 / a.playback_hz.max(1e-3) / a.speed);
     if restored.is_none() {
         for p in &playback {
             cam.teleport(*p);
-            publish(&mut cam, false)?;
+            publish(&mut cam, false, true)?;
             ctx.sleep(period)?;
         }
     }
@@ -137,15 +142,17 @@ fn run(a: Args) -> anyhow::Result<()> {
         }
         events.publish(&ready, &[])?;
     }
-    publish(&mut cam, true)?;
+    publish(&mut cam, true, true)?;
     let idle = if a.idle_hz > 0.0 { Duration::from_secs_f64(1.0 / a.idle_hz) } else { Duration::from_secs(3600) };
     loop {
         let woke = ctx.wait(idle)?;
         // A reset is answered with a frame from the new pose; every action with its own frame.
         let mut reset = false;
         while let Some(r) = resets.try_recv()? {
-            cam.teleport(pose2(&r.header().world_from_base));
-            reset = true;
+            let to = pose2(&r.header().world_from_base);
+            // A reset re-sent to where the robot already is repeats the frame, not a step.
+            reset |= cam.pose != to;
+            cam.teleport(to);
         }
         while let Some(m) = actions.try_recv()? {
             let chunk = *m.header();
@@ -159,15 +166,15 @@ fn run(a: Args) -> anyhow::Result<()> {
                 // One frame per action, as the simulator steps.
                 for &act in &acts {
                     cam.execute(act);
-                    publish(&mut cam, true)?;
+                    publish(&mut cam, true, true)?;
                 }
             } else {
                 // The last command re-sent: its pose again, not a second execution.
-                publish(&mut cam, true)?;
+                publish(&mut cam, true, false)?;
             }
         }
         if reset || !woke {
-            publish(&mut cam, true)?;
+            publish(&mut cam, true, reset)?;
         }
         // Latched: repeated while idle, so that a node that (re)starts later hears it.
         if !woke && !playback.is_empty() {
