@@ -385,6 +385,7 @@ impl ZenohContext {
             max_bytes: T::MAX_WIRE_BYTES,
             oversized: AtomicU64::new(0),
             queued_bytes: Default::default(),
+            held: AtomicU64::new(0),
         });
         let (session, stack, name) = (self.session.clone(), self.stack.clone(), topic.name);
         let ib = inbox.clone();
@@ -407,7 +408,9 @@ impl ZenohContext {
                 let mut r = ib.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
                 match r.on_sample(tag, bytes) {
                     Step::Deliver(v) => ib.deliver(v),
-                    Step::Hold => {}
+                    Step::Hold => {
+                        ib.held.fetch_add(1, Ordering::Relaxed);
+                    }
                     Step::Recover { from, to } => {
                         drop(r);
                         spawn_recovery(&session, &stack, name, &ib, tag.source, from, to);
@@ -534,7 +537,7 @@ fn heartbeat_key_any(stack: &str, topic: &str) -> String {
 fn spawn_recovery(session: &zenoh::Session, stack: &str, topic: &'static str, ib: &Arc<Inbox>, source: u64, from: u64, to: u64) {
     let (session, stack, key, ib) = (session.clone(), stack.to_string(), history_key(stack, source, topic), ib.clone());
     std::thread::spawn(move || {
-        let replies = fetch_history(&session, &key, from, to, ib.max_bytes);
+        let replies = fetch_history(&session, &key, from, to, ib.max_bytes, &ib.held);
         let mut r = ib.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let (v, next) = r.recovered(source, replies);
         // Delivered under the lock, as the subscriber's callback does, so a sample that
@@ -558,10 +561,12 @@ fn new_source_id() -> u64 {
     h.finish()
 }
 
-/// How long a gap is asked for without a single reply before it is given up.
+/// How long a gap is asked for without a reply, and without newer samples arriving, before
+/// it is given up.
 const RECOVERY_IDLE: Duration = Duration::from_secs(10);
 
-/// The longest one ask may run while its replies keep coming.
+/// The longest one ask, or a whole recovery, may run while replies or newer samples keep
+/// coming.
 const RECOVERY_ASK: Duration = Duration::from_secs(300);
 
 /// Asks a publisher's history for `from..=to` until it has every sample the history still
@@ -571,17 +576,38 @@ const RECOVERY_ASK: Duration = Duration::from_secs(300);
 /// slow, lossy link an answer of keyframes takes as long as its megabytes need, and a link
 /// torn down in the middle of it loses the rest: so an ask runs while replies keep coming,
 /// and what did not arrive of what the history holds (its first reply says from where) is
-/// asked for again.
-fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_bytes: usize) -> Vec<(u64, Vec<u8>)> {
+/// asked for again. Newer samples held behind the gap (`held` counts them) are progress
+/// too: on a slow link the answer queues behind them.
+fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_bytes: usize, held: &AtomicU64) -> Vec<(u64, Vec<u8>)> {
     let mut got = std::collections::BTreeMap::new();
     let mut held_from: Option<u64> = None;
-    let mut heard = std::time::Instant::now();
+    let (started, mut heard) = (std::time::Instant::now(), std::time::Instant::now());
+    let mut held_seen = held.load(Ordering::Relaxed);
+    let mut link_busy = |heard: &mut std::time::Instant| {
+        let n = held.load(Ordering::Relaxed);
+        if n != held_seen {
+            held_seen = n;
+            *heard = std::time::Instant::now();
+        }
+    };
     let (mut lo, mut hi) = (from, to);
     loop {
         let selector = format!("{key}?from={lo};to={hi}");
         if let Ok(replies) = session.get(&selector).consolidation(ConsolidationMode::None).timeout(RECOVERY_ASK).wait() {
             // Until every answer is in (the channel closes), or the publisher falls silent.
-            while let Ok(Some(reply)) = replies.recv_timeout(RECOVERY_IDLE.saturating_sub(heard.elapsed())) {
+            loop {
+                let wait = RECOVERY_IDLE.saturating_sub(heard.elapsed()).min(Duration::from_secs(1));
+                let reply = match replies.recv_timeout(wait) {
+                    Ok(Some(reply)) => reply,
+                    Ok(None) => {
+                        link_busy(&mut heard);
+                        if heard.elapsed() >= RECOVERY_IDLE {
+                            break;
+                        }
+                        continue;
+                    }
+                    Err(_) => break,
+                };
                 let Ok(sample) = reply.result() else { continue };
                 // Only samples count as progress: a peer answering with nothing but this
                 // first reply cannot keep the gap open.
@@ -597,7 +623,9 @@ fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_by
         let first = held_from.map_or(from, |h| h.max(from));
         let mut missing = (first..=to).filter(|s| !got.contains_key(s));
         let Some(next) = missing.next() else { break };
-        if heard.elapsed() >= RECOVERY_IDLE {
+        link_busy(&mut heard);
+        // Newer samples alone never keep a gap open longer than one ask may run.
+        if heard.elapsed() >= RECOVERY_IDLE || started.elapsed() >= RECOVERY_ASK {
             break;
         }
         (lo, hi) = (next, missing.next_back().unwrap_or(next));
@@ -622,6 +650,9 @@ struct Inbox {
     oversized: AtomicU64,
     /// Bytes in `queue`, kept under `MAX_QUEUED_BYTES` (changed only with its lock held).
     queued_bytes: std::sync::atomic::AtomicUsize,
+    /// Samples held behind a recovery so far: newer samples still arriving mean the link
+    /// is up and busy, and the answer may be queued behind them.
+    held: AtomicU64,
 }
 
 /// What one subscriber may hold from the network, whatever its queue length: 4,096 queued

@@ -294,6 +294,15 @@ subscribes = ["robot/pose", "camera/depth", "controller/episodes"]
 
 /// The demo stack (seven processes, three episodes, live rendering, filtering and encoding) gives the same
 /// episodes, to the step, as the in-process evaluation on the cached pipeline.
+/// The demo manifest as stack `stack`, writing under `dir`, its bridge on a free port.
+fn demo_manifest(stack: &str, dir: &std::path::Path) -> String {
+    std::fs::read_to_string(repo().join("launch/sim_nav.toml"))
+        .expect("demo manifest")
+        .replace("name = \"demo\"", &format!("name = \"{stack}\""))
+        .replace("\"runs/", &format!("\"{}/", dir.display()))
+        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()))
+}
+
 #[test]
 fn the_demo_stack_reproduces_the_in_process_evaluation() {
     let stack = unique("d");
@@ -301,11 +310,7 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
     std::fs::create_dir_all(&dir).expect("tmp");
     let run = dir.join("demo").join("latest");
     let results = run.join("results.json");
-    let manifest = std::fs::read_to_string(repo().join("launch/sim_nav.toml"))
-        .expect("demo manifest")
-        .replace("name = \"demo\"", &format!("name = \"{stack}\""))
-        .replace("\"runs/", &format!("\"{}/", dir.display()))
-        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()))
+    let manifest = demo_manifest(&stack, &dir)
         // Goal requests re-sent after 0.1 s: slower plans (every new goal's context) are
         // retried, as a lost or late chunk would be, and must not change the episodes.
         .replace("\"--results\"", "\"--goal-retry-s\", \"0.1\", \"--results\"")
@@ -427,11 +432,8 @@ fn the_demo_stack_reproduces_the_in_process_evaluation() {
 fn run_on_simulation_time(speed: f64) -> (Vec<serde_json::Value>, std::collections::BTreeMap<String, std::collections::BTreeSet<u64>>, Duration) {
     let stack = unique("clk");
     let dir = support::fresh_dir(&stack);
-    let manifest = std::fs::read_to_string(repo().join("launch/sim_nav.toml"))
-        .expect("demo manifest")
-        .replace("name = \"demo\"", &format!("name = \"{stack}\"\nclock = \"sim\""))
-        .replace("\"runs/", &format!("\"{}/", dir.display()))
-        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()))
+    let manifest = demo_manifest(&stack, &dir)
+        .replace("[stack]\n", "[stack]\nclock = \"sim\"\n")
         .replace("\"--limit\", \"3\"", "\"--limit\", \"2\"")
         .replace("\"--playback-hz\", \"60\"", &format!("\"--playback-hz\", \"60\", \"--speed\", \"{speed}\", \"--idle-hz\", \"50\""));
     let t0 = Instant::now();
@@ -651,12 +653,7 @@ fn every_node_killed_or_hung_mid_episode_is_restarted_and_the_episodes_finish() 
     std::fs::create_dir_all(&dir).expect("tmp");
     // Bag 0 has 4 episodes of a few seconds each; run them over for a long enough drill.
     let episodes = 4 * 12;
-    let manifest = std::fs::read_to_string(repo().join("launch/sim_nav.toml"))
-        .expect("demo manifest")
-        .replace("name = \"demo\"", &format!("name = \"{stack}\""))
-        .replace("\"runs/", &format!("\"{}/", dir.display()))
-        .replace("\"--limit\", \"3\"", "\"--limit\", \"4\", \"--repeat\", \"12\"")
-        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()));
+    let manifest = demo_manifest(&stack, &dir).replace("\"--limit\", \"3\"", "\"--limit\", \"4\", \"--repeat\", \"12\"");
     assert!(
         manifest.contains("watchdog_s = 5.0") && manifest.contains("--state-file") && manifest.contains("--context-file"),
         "the demo manifest is set up for recovery"
