@@ -163,14 +163,32 @@ pub struct MonitorArgs {
     pub topic: Vec<String>,
 }
 
+/// The next message of `sub`; a malformed one (a bad peer on the network) is skipped and
+/// counted in `rejected`, and said on the first and then every power of two: a read-only
+/// monitor never goes down for what another sent.
+fn next_message<T: transport::Message>(sub: &transport::Subscriber<T>, rejected: &mut u64) -> anyhow::Result<Option<transport::Received<T>>> {
+    loop {
+        match sub.try_recv() {
+            Err(e @ transport::TransportError::Decode { .. }) => {
+                *rejected += 1;
+                if rejected.is_power_of_two() {
+                    eprintln!("monitor: {e}; skipped ({rejected} malformed so far)");
+                }
+            }
+            r => return Ok(r?),
+        }
+    }
+}
+
 /// Counts the messages of one topic that arrived since the last call.
 type Counter = Box<dyn FnMut() -> anyhow::Result<u64>>;
 
 fn counter<T: transport::Message>(ctx: &transport::Context, name: &'static str, ty: &str) -> anyhow::Result<Counter> {
     let sub = ctx.subscriber::<T>(nodes::topic_of(name, ty))?;
+    let mut rejected = 0;
     Ok(Box::new(move || {
         let mut n = 0;
-        while sub.try_recv()?.is_some() {
+        while next_message(&sub, &mut rejected)?.is_some() {
             n += 1;
         }
         Ok(n)
@@ -206,6 +224,7 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
     let mut latched: Vec<(messages::EpisodeEventKind, u32, bool)> = vec![];
     let mut heard_anything = false;
     let mut hinted = false;
+    let mut rejected = 0u64;
     loop {
         if a.seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s) {
             break;
@@ -216,7 +235,7 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
                 r?;
             }
         }
-        while let Some(m) = pose.try_recv()? {
+        while let Some(m) = next_message(&pose, &mut rejected)? {
             counts[0] += 1;
             let p = *m.header();
             let xy = [p.world_from_base.position_m[0], p.world_from_base.position_m[1]];
@@ -230,14 +249,14 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
             prev_xy = Some(xy);
             last_pose = Some(p);
         }
-        while let Some(m) = goals.try_recv()? {
+        while let Some(m) = next_message(&goals, &mut rejected)? {
             let g = *m.header();
             goal_stamps.push_back((g.header.seq, g.header.stamp_ns));
             if goal_stamps.len() > 256 {
                 goal_stamps.pop_front();
             }
         }
-        while let Some(m) = events.try_recv()? {
+        while let Some(m) = next_message(&events, &mut rejected)? {
             counts[1] += 1;
             let e = *m.header();
             if e.kind == messages::EpisodeEventKind::Started {
@@ -254,14 +273,14 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
             println!("episode {}: {:?} success={} steps={} spl={:.3} path={:.2} m", e.goal_id, e.kind, e.success, e.steps, e.spl, path_m);
             last_event = Some(e);
         }
-        while let Some(m) = chunks.try_recv()? {
+        while let Some(m) = next_message(&chunks, &mut rejected)? {
             counts[2] += 1;
             let c = *m.header();
             if let Some(&(_, t)) = goal_stamps.iter().find(|(seq, _)| *seq == c.header.seq) {
                 latencies_ms.push(c.header.stamp_ns.saturating_sub(t) as f64 / 1e6);
             }
         }
-        while let Some(m) = preview.try_recv()? {
+        while let Some(m) = next_message(&preview, &mut rejected)? {
             counts[3] += 1;
             let valid = m.payload().iter().filter(|d| **d > 0.0).count();
             let mean = m.payload().iter().filter(|d| **d > 0.0).sum::<f32>() / valid.max(1) as f32;

@@ -294,6 +294,42 @@ subscribes = ["robot/pose", "camera/depth", "controller/episodes"]
 
 /// The demo stack (seven processes, three episodes, live rendering, filtering and encoding) gives the same
 /// episodes, to the step, as the in-process evaluation on the cached pipeline.
+/// A monitor fed a malformed message among good ones (a misbehaving peer) skips and counts
+/// it, and keeps watching.
+#[test]
+fn a_monitor_skips_a_malformed_message_and_keeps_watching() {
+    use zenoh::Wait;
+    let (stack, port) = (unique("m"), free_port());
+    let mut cfg = zenoh::Config::default();
+    cfg.insert_json5("mode", "\"peer\"").expect("cfg");
+    cfg.insert_json5("scouting/multicast/enabled", "false").expect("cfg");
+    cfg.insert_json5("listen/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]")).expect("cfg");
+    let peer = zenoh::open(cfg).wait().expect("a peer the monitor connects to");
+    let mut monitor = Command::new(VNT)
+        .args(["monitor", "--connect", &format!("tcp/127.0.0.1:{port}"), "--stack", &stack, "--seconds", "5"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("vnt monitor");
+    let t0 = Instant::now();
+    let mut k = 0u64;
+    while t0.elapsed() < Duration::from_secs(4) {
+        k += 1;
+        let pose = messages::RobotPose { header: messages::Header { seq: k, ..Default::default() }, ..Default::default() };
+        let mut wire = vec![];
+        messages::WireMessage::write(&pose, &[], &mut wire);
+        // A pose where a chunk belongs, then the pose where it belongs.
+        peer.put(format!("vnt/{stack}/planner/actions"), wire.clone()).wait().expect("put");
+        peer.put(format!("vnt/{stack}/robot/pose"), wire).wait().expect("put");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out = monitor.wait_with_output().expect("monitor output");
+    let (text, err) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{text}\n{err}");
+    assert!(err.contains("topic planner/actions: malformed message") && err.contains("skipped"), "{err}");
+    assert!(text.lines().filter(|l| l.contains("pose") && !l.contains("pose   0.0 Hz")).count() >= 2, "the monitor stopped watching:\n{text}\n{err}");
+}
+
 /// The demo manifest as stack `stack`, writing under `dir`, its bridge on a free port.
 fn demo_manifest(stack: &str, dir: &std::path::Path) -> String {
     std::fs::read_to_string(repo().join("launch/sim_nav.toml"))
