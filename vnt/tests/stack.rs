@@ -305,7 +305,7 @@ fn a_monitor_skips_a_malformed_message_and_keeps_watching() {
     cfg.insert_json5("scouting/multicast/enabled", "false").expect("cfg");
     cfg.insert_json5("listen/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]")).expect("cfg");
     let peer = zenoh::open(cfg).wait().expect("a peer the monitor connects to");
-    let mut monitor = Command::new(VNT)
+    let monitor = Command::new(VNT)
         .args(["monitor", "--connect", &format!("tcp/127.0.0.1:{port}"), "--stack", &stack, "--seconds", "5"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
