@@ -337,7 +337,7 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
     };
     check_transport(&m.stack.transport, "stack.transport")?;
     if let Some(c) = &m.stack.clock {
-        if !matches!(c.get_ref().as_str(), "wall" | "sim") {
+        if transport::Clock::from_name(c.get_ref()).is_none() {
             return Err(cx.err(c, format!("field `stack.clock`: {:?}: expected wall or sim", c.get_ref())));
         }
     }

@@ -164,20 +164,22 @@ pub struct MonitorArgs {
 }
 
 /// The next message of `sub`; a malformed one (a bad peer on the network) is skipped and
-/// counted in `rejected`, and said on the first and then every power of two: a read-only
-/// monitor never goes down for what another sent.
-fn next_message<T: transport::Message>(sub: &transport::Subscriber<T>, rejected: &mut u64) -> anyhow::Result<Option<transport::Received<T>>> {
+/// reported through `rejects`: a read-only monitor never goes down for what another sent.
+fn next_message<T: transport::Message>(sub: &transport::Subscriber<T>, rejects: &mut nodes::Throttle) -> anyhow::Result<Option<transport::Received<T>>> {
     loop {
         match sub.try_recv() {
             Err(e @ transport::TransportError::Decode { .. }) => {
-                *rejected += 1;
-                if rejected.is_power_of_two() {
-                    eprintln!("monitor: {e}; skipped ({rejected} malformed so far)");
-                }
+                let k = rejects.total + 1;
+                rejects.hit(|| format!("monitor: {e}; skipped (#{k})")).iter().for_each(|l| eprintln!("{l}"));
             }
             r => return Ok(r?),
         }
     }
+}
+
+/// The monitor's reports of malformed messages: a few lines every few seconds at most.
+fn monitor_rejects() -> nodes::Throttle {
+    nodes::Throttle::new("monitor: malformed messages", 10, Duration::from_secs(2))
 }
 
 /// Counts the messages of one topic that arrived since the last call.
@@ -185,10 +187,10 @@ type Counter = Box<dyn FnMut() -> anyhow::Result<u64>>;
 
 fn counter<T: transport::Message>(ctx: &transport::Context, name: &'static str, ty: &str) -> anyhow::Result<Counter> {
     let sub = ctx.subscriber::<T>(nodes::topic_of(name, ty))?;
-    let mut rejected = 0;
+    let mut rejects = monitor_rejects();
     Ok(Box::new(move || {
         let mut n = 0;
-        while next_message(&sub, &mut rejected)?.is_some() {
+        while next_message(&sub, &mut rejects)?.is_some() {
             n += 1;
         }
         Ok(n)
@@ -224,7 +226,7 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
     let mut latched: Vec<(messages::EpisodeEventKind, u32, bool)> = vec![];
     let mut heard_anything = false;
     let mut hinted = false;
-    let mut rejected = 0u64;
+    let mut rejects = monitor_rejects();
     loop {
         if a.seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s) {
             break;
@@ -235,7 +237,7 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
                 r?;
             }
         }
-        while let Some(m) = next_message(&pose, &mut rejected)? {
+        while let Some(m) = next_message(&pose, &mut rejects)? {
             counts[0] += 1;
             let p = *m.header();
             let xy = [p.world_from_base.position_m[0], p.world_from_base.position_m[1]];
@@ -249,14 +251,14 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
             prev_xy = Some(xy);
             last_pose = Some(p);
         }
-        while let Some(m) = next_message(&goals, &mut rejected)? {
+        while let Some(m) = next_message(&goals, &mut rejects)? {
             let g = *m.header();
             goal_stamps.push_back((g.header.seq, g.header.stamp_ns));
             if goal_stamps.len() > 256 {
                 goal_stamps.pop_front();
             }
         }
-        while let Some(m) = next_message(&events, &mut rejected)? {
+        while let Some(m) = next_message(&events, &mut rejects)? {
             counts[1] += 1;
             let e = *m.header();
             if e.kind == messages::EpisodeEventKind::Started {
@@ -273,19 +275,20 @@ pub fn monitor(a: MonitorArgs) -> anyhow::Result<()> {
             println!("episode {}: {:?} success={} steps={} spl={:.3} path={:.2} m", e.goal_id, e.kind, e.success, e.steps, e.spl, path_m);
             last_event = Some(e);
         }
-        while let Some(m) = next_message(&chunks, &mut rejected)? {
+        while let Some(m) = next_message(&chunks, &mut rejects)? {
             counts[2] += 1;
             let c = *m.header();
             if let Some(&(_, t)) = goal_stamps.iter().find(|(seq, _)| *seq == c.header.seq) {
                 latencies_ms.push(c.header.stamp_ns.saturating_sub(t) as f64 / 1e6);
             }
         }
-        while let Some(m) = next_message(&preview, &mut rejected)? {
+        while let Some(m) = next_message(&preview, &mut rejects)? {
             counts[3] += 1;
             let valid = m.payload().iter().filter(|d| **d > 0.0).count();
             let mean = m.payload().iter().filter(|d| **d > 0.0).sum::<f32>() / valid.max(1) as f32;
             last_preview = Some((m.header().intrinsics.width, m.header().intrinsics.height, mean));
         }
+        rejects.flush().iter().for_each(|l| eprintln!("{l}"));
         for (_, count, n) in extra.iter_mut() {
             *n += count()?;
         }
