@@ -200,7 +200,8 @@ fn bench_perception(frames: usize, encoder: &std::path::Path, defm: Option<&std:
 }
 
 fn bench_planner(repeats: usize) -> anyhow::Result<()> {
-    // Both CPU backends side by side when the binary is built with `--features ndarray`.
+    // Both CPU backends side by side when the binary is built with `--features ndarray` (with
+    // `--release` for ndarray's timings: the dev profile builds it at opt-level 1).
     #[allow(unused_mut)]
     let mut backends = vec![("flex", models::BackendChoice::Flex)];
     #[cfg(feature = "ndarray")]
