@@ -1,7 +1,7 @@
 //! The two CPU backends give the same planner: the same weights, loaded on flex (the
 //! default) and on burn-ndarray (behind the `ndarray` feature), must produce the same
 //! goal-aware context, read-out and action logits. CI runs this with
-//! `cargo test -p models --features ndarray --test backends`.
+//! `cargo test --workspace --features models/ndarray --test backends`.
 #![cfg(feature = "ndarray")]
 
 use burn::module::Module;
