@@ -9,7 +9,7 @@
 
 use crate::bags::BagSet;
 use crate::cache::FeatureCache;
-use crate::eval::{policy_rollout, EvalOptions};
+use crate::eval::closed_loop::{policy_rollout, EvalOptions};
 use crate::samples::{expert_actions, scan, Query, SampleSet};
 use models::burn::prelude::Device;
 use models::planner::VntPa;

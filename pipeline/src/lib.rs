@@ -45,6 +45,13 @@ pub enum PipelineError {
     ChartTooSmall { path: String, w: u32, h: u32 },
     #[error("merging sample sets needs at least one")]
     NothingToMerge,
+    /// An evaluation plan that cannot run.
+    #[error("evaluation plan: {field} {reason}")]
+    Plan { field: &'static str, reason: &'static str },
+    #[error("{encoder}: its tokens do not match the feature cache's ({tokens} x {dim})")]
+    EncoderMismatch { encoder: String, tokens: usize, dim: usize },
+    #[error("{dir}: no map_server map (.yaml) there")]
+    NoMaps { dir: String },
 }
 
 pub type Result<T> = std::result::Result<T, PipelineError>;

@@ -22,7 +22,7 @@
 //! all its queries), which lets a false obstacle stand for a whole episode.
 
 use crate::bags::{Bag, BagSet, EpisodeSet};
-use crate::eval::{by_world, EpisodeTrace, EvalOptions, PolicyRollout};
+use crate::eval::closed_loop::{by_world, EpisodeTrace, EvalOptions, PolicyRollout};
 use perception::octomap::{OccupancyConfig, VoxelMap};
 use serde::{Deserialize, Serialize};
 use sim::episodes::{EpisodeResult, MAX_EPISODE_STEPS};

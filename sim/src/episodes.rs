@@ -126,8 +126,15 @@ pub const DIST_GROUPS: [(&str, f64, f64); 3] = [("d<10", 0.0, 10.0), ("d[10,15)"
 pub struct GroupScore {
     pub group: String,
     pub episodes: usize,
+    /// NaN for a group without episodes, which JSON writes as null.
+    #[serde(deserialize_with = "null_as_nan")]
     pub sr: f64,
+    #[serde(deserialize_with = "null_as_nan")]
     pub spl: f64,
+}
+
+fn null_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// SR and SPL (in %) overall and per group, in the paper's Table I order.

@@ -7,8 +7,10 @@
 //! cell is one `vnt eval` run under `OUT/runs/KEY/`, run by `--run` when missing, as
 //! `vnt report` does, so an interrupted table resumes.
 
-use crate::report::{load_results, run_missing, slug, Group, Row, NOISE};
+use crate::report::{load_results, run_missing, slug, Row};
 use anyhow::Context;
+use pipeline::eval::{EpisodeSource, EvalPlan, PlannerSpec};
+use sim::episodes::GroupScore;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -61,10 +63,9 @@ pub struct CompareArgs {
 /// One evaluation set (a column group).
 struct Set {
     key: String,
-    args: Vec<String>,
+    source: EpisodeSource,
     needs: Vec<PathBuf>,
     /// What VNT-PA needs as well: its feature cache.
-    vnt_args: Vec<String>,
     vnt_needs: Vec<PathBuf>,
 }
 
@@ -73,69 +74,65 @@ struct Method {
     key: &'static str,
     label: &'static str,
     octomap: bool,
-    args: &'static [&'static str],
+    guard: bool,
+    noisy: bool,
 }
 
 const METHODS: [Method; 6] = [
-    Method { key: "guard-exact", label: "VNT-PA (deployed, with its guard)", octomap: false, args: &[] },
-    Method { key: "alone-exact", label: "VNT-PA, network alone", octomap: false, args: &["--no-guard"] },
-    Method { key: "octomap-exact", label: "OctoMap + A*", octomap: true, args: &[] },
-    Method { key: "guard-noisy", label: "VNT-PA (deployed, with its guard), noisy poses", octomap: false, args: &NOISE },
-    Method { key: "alone-noisy", label: "VNT-PA, network alone, noisy poses", octomap: false, args: &["--no-guard", NOISE[0], NOISE[1], NOISE[2], NOISE[3]] },
-    Method { key: "octomap-noisy", label: "OctoMap + A*, noisy poses", octomap: true, args: &NOISE },
+    Method { key: "guard-exact", label: "VNT-PA (deployed, with its guard)", octomap: false, guard: true, noisy: false },
+    Method { key: "alone-exact", label: "VNT-PA, network alone", octomap: false, guard: false, noisy: false },
+    Method { key: "octomap-exact", label: "OctoMap + A*", octomap: true, guard: true, noisy: false },
+    Method { key: "guard-noisy", label: "VNT-PA (deployed, with its guard), noisy poses", octomap: false, guard: true, noisy: true },
+    Method { key: "alone-noisy", label: "VNT-PA, network alone, noisy poses", octomap: false, guard: false, noisy: true },
+    Method { key: "octomap-noisy", label: "OctoMap + A*, noisy poses", octomap: true, guard: true, noisy: true },
 ];
-
-fn strings(v: &[&str]) -> Vec<String> {
-    v.iter().map(|s| s.to_string()).collect()
-}
 
 pub fn compare(a: CompareArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.noise_maps >= 1, "--noise-maps must be at least 1");
-    let lim: Vec<String> = a.limit.map(|n| vec!["--limit".to_string(), n.to_string()]).unwrap_or_default();
     let first = a.limit.map(|n| format!("-first{n}")).unwrap_or_default();
-    let path = |p: &PathBuf| p.display().to_string();
     let procedural = |key: &str, bags: &PathBuf, episodes: &PathBuf, features: &PathBuf| Set {
         key: format!("{key}{first}"),
-        args: [strings(&["--bags", &path(bags), "--episodes", &path(episodes)]), lim.clone()].concat(),
+        source: EpisodeSource::Files { bags: bags.clone(), episodes: episodes.clone(), features: features.clone() },
         needs: vec![bags.clone(), episodes.clone()],
-        vnt_args: strings(&["--features", &path(features)]),
         vnt_needs: vec![features.with_extension("json")],
     };
     let mut sets = vec![procedural("val", &a.val_bags, &a.val_episodes, &a.val_features), procedural("test", &a.test_bags, &a.test_episodes, &a.test_features)];
     let has_maps = a.maps.is_dir();
     if has_maps {
-        let (b, e, s) = (a.map_bags.to_string(), a.map_episodes.to_string(), a.map_explore_steps.to_string());
         sets.push(Set {
             key: format!("maps-{}x{}-steps{}", a.map_bags, a.map_episodes, a.map_explore_steps),
-            args: strings(&["--maps", &path(&a.maps), "--map-bags", &b, "--map-episodes", &e, "--map-explore-steps", &s]),
+            source: EpisodeSource::Maps { dir: a.maps.clone(), bags_per_map: a.map_bags, explore_steps: a.map_explore_steps, episodes_per_bag: a.map_episodes },
             needs: vec![a.maps.clone()],
-            vnt_args: vec![],
             vnt_needs: vec![],
         });
     }
     let wslug = slug(a.weights.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default().as_str());
-    let (stride, pool) = (a.pixel_stride.to_string(), a.noise_maps.to_string());
     // cells[method][set]
     let cells: Vec<Vec<Row>> = METHODS
         .iter()
         .map(|m| {
             sets.iter()
                 .map(|s| {
-                    let (key, mut args, mut needs) = if m.octomap {
-                        let noisy = if m.key.ends_with("noisy") { format!("-pool{}", a.noise_maps) } else { String::new() };
-                        let mut args = strings(&["--planner", "octomap-astar", "--pixel-stride", &stride]);
-                        if !noisy.is_empty() {
-                            args.extend(strings(&["--noise-maps", &pool]));
-                        }
-                        (format!("cmp-octomap-s{}{noisy}-{}-{}", a.pixel_stride, m.key, s.key), args, vec![])
+                    let (key, planner, mut needs) = if m.octomap {
+                        let pool = if m.noisy { format!("-pool{}", a.noise_maps) } else { String::new() };
+                        let noise_maps = if m.noisy { a.noise_maps } else { pipeline::mapplan::DEFAULT_NOISE_MAPS };
+                        let planner = PlannerSpec::OctomapAstar { all_frames: false, pixel_stride: a.pixel_stride, noise_maps };
+                        (format!("cmp-octomap-s{}{pool}-{}-{}", a.pixel_stride, m.key, s.key), planner, vec![])
                     } else {
-                        let args = [strings(&["--weights", &path(&a.weights)]), s.vnt_args.clone()].concat();
-                        (format!("cmp-{wslug}-{}-{}", m.key, s.key), args, [vec![a.weights.clone()], s.vnt_needs.clone()].concat())
+                        let planner = PlannerSpec::vnt_pa(a.weights.clone());
+                        (format!("cmp-{wslug}-{}-{}", m.key, s.key), planner, [vec![a.weights.clone()], s.vnt_needs.clone()].concat())
                     };
-                    args.extend(strings(m.args));
-                    args.extend(s.args.iter().cloned());
+                    let mut plan = EvalPlan::new(planner);
+                    plan.source = s.source.clone();
+                    if !matches!(s.source, EpisodeSource::Maps { .. }) {
+                        plan.limit = a.limit;
+                    }
+                    plan.options.guard = m.guard;
+                    if m.noisy {
+                        plan = plan.noisy();
+                    }
                     needs.extend(s.needs.iter().cloned());
-                    Row { key, label: m.label.to_string(), args, needs }
+                    Row { key, label: m.label.to_string(), plan, needs }
                 })
                 .collect()
         })
@@ -169,7 +166,7 @@ pub fn compare(a: CompareArgs) -> anyhow::Result<()> {
     if has_maps {
         header.push("real maps overall".into());
     }
-    let overall = |g: &[Group]| g.iter().find(|x| x.group == "overall").map(|x| (x.sr, x.spl, x.episodes));
+    let overall = |g: &[GroupScore]| g.iter().find(|x| x.group == "overall").map(|x| (x.sr, x.spl, x.episodes));
     let cell = |o: Option<(f64, f64, usize)>| o.map_or("not run".to_string(), |(sr, spl, _)| format!("{sr:.1} / {spl:.1}"));
     let mut md = String::from("# VNT-PA beside OctoMap + A*, exact and noisy poses\n\n");
     md.push_str("Written by `vnt compare`. SR / SPL (%), T = 500 steps, success radius 0.2 m. ");
@@ -208,7 +205,7 @@ pub fn compare(a: CompareArgs) -> anyhow::Result<()> {
     md.push_str("\n## Commands\n\n```\n");
     for r in &order {
         let wall = load_results(&runs, r).map(|x| format!("  # {:.0} s", x.wall_s)).unwrap_or_default();
-        let _ = writeln!(md, "vnt eval --out {} {}{wall}", runs.join(&r.key).display(), r.args.join(" "));
+        let _ = writeln!(md, "vnt eval --out {} {}{wall}", runs.join(&r.key).display(), r.plan.flags().join(" "));
     }
     md.push_str("```\n");
     std::fs::create_dir_all(&a.out).with_context(|| a.out.display().to_string())?;

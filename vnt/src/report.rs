@@ -5,10 +5,8 @@
 //! it stopped); without it the report is assembled from what exists and names what does
 //! not. Training is not part of it: models come in as `--model LABEL=WEIGHTS`.
 
-use crate::cmd_eval::{eval, EvalArgs};
 use anyhow::Context;
-use clap::Parser;
-use serde::Deserialize;
+use pipeline::eval::{EvalPlan, PlannerSpec, Report};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -63,56 +61,22 @@ pub struct ReportArgs {
     pub out: PathBuf,
 }
 
-/// One evaluation: where its results live, the table row it fills, and its `vnt eval` flags.
+/// One evaluation: where its results live, the table row it fills, and what it runs.
 #[derive(Clone)]
 pub(crate) struct Row {
     pub key: String,
     pub label: String,
-    pub args: Vec<String>,
+    pub plan: EvalPlan,
     /// The inputs it needs, which must exist to run it.
     pub needs: Vec<PathBuf>,
 }
 
-#[derive(Deserialize)]
-pub(crate) struct Results {
-    pub table: Vec<Group>,
-    pub wall_s: f64,
-    /// With `--maps`: each map's own table.
-    #[serde(default)]
-    pub worlds: Vec<WorldTable>,
+fn row(key: &str, label: &str, plan: EvalPlan, needs: &[&Path]) -> Row {
+    Row { key: key.into(), label: label.into(), plan, needs: needs.iter().map(|p| p.to_path_buf()).collect() }
 }
 
-#[derive(Deserialize)]
-pub(crate) struct WorldTable {
-    pub world: String,
-    pub table: Vec<Group>,
-}
-
-#[derive(Deserialize)]
-pub(crate) struct Group {
-    pub group: String,
-    pub episodes: usize,
-    #[serde(deserialize_with = "null_as_nan")]
-    pub sr: f64,
-    #[serde(deserialize_with = "null_as_nan")]
-    pub spl: f64,
-}
-
-/// A group without episodes has no SR: its NaN is written as JSON null.
-fn null_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
-}
-
-#[derive(Parser)]
-struct EvalCli {
-    #[command(flatten)]
-    a: EvalArgs,
-}
-
-pub(crate) const NOISE: [&str; 4] = ["--pose-noise", "0.1", "--heading-noise", "0.2"];
-
-fn row(key: &str, label: &str, args: &[&str], needs: &[&Path]) -> Row {
-    Row { key: key.into(), label: label.into(), args: args.iter().map(|s| s.to_string()).collect(), needs: needs.iter().map(|p| p.to_path_buf()).collect() }
+fn vnt_pa(weights: &str) -> EvalPlan {
+    EvalPlan::new(PlannerSpec::vnt_pa(weights))
 }
 
 fn split_pair(s: &str, flag: &str) -> anyhow::Result<(String, String)> {
@@ -121,66 +85,54 @@ fn split_pair(s: &str, flag: &str) -> anyhow::Result<(String, String)> {
 
 pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     let w = a.weights.display().to_string();
-    let all = a.all_frames_features.display().to_string();
-    let stride = a.pixel_stride.to_string();
-    let octo = |extra: &[&str]| -> Vec<String> {
-        let mut v: Vec<String> = ["--planner", "octomap-astar", "--pixel-stride", &stride].iter().map(|s| s.to_string()).collect();
-        v.extend(extra.iter().map(|s| s.to_string()));
-        v
-    };
-    let mut t1 = vec![row("vnt-pa", "VNT-PA", &["--weights", &w], &[&a.weights])];
+    let mut t1 = vec![row("vnt-pa", "VNT-PA", vnt_pa(&w), &[&a.weights])];
     for m in &a.model {
         let (label, path) = split_pair(m, "model")?;
-        t1.push(Row { key: format!("t1-{}", slug(&label)), label, args: vec!["--weights".into(), path.clone()], needs: vec![path.into()] });
+        t1.push(Row { key: format!("t1-{}", slug(&label)), label, plan: vnt_pa(&path), needs: vec![path.into()] });
     }
     // The shipped model with its features zeroed at test time; the paper trains poses only
     // (`vnt train --poses-only`), whose from-scratch runs join the step-budget tables as curves.
-    t1.push(row("t1-poses-only", "VNT-PA (features zeroed at test)", &["--weights", &w, "--zero-features"], &[&a.weights]));
+    let zeroed = PlannerSpec::VntPa { weights: a.weights.clone(), zero_features: true, current_views: false };
+    t1.push(row("t1-poses-only", "VNT-PA (features zeroed at test)", EvalPlan::new(zeroed), &[&a.weights]));
     // Tables II and III share their episodes: with --subset, runs of their own (keys say so).
-    let (suffix, lim) = match a.subset {
-        Some(n) => (format!("-first{n}"), vec!["--limit".to_string(), n.to_string()]),
-        None => (String::new(), vec![]),
-    };
+    let suffix = a.subset.map(|n| format!("-first{n}")).unwrap_or_default();
     let all_json = a.all_frames_features.with_extension("json");
-    let sub = |key: &str, label: &str, extra: &[&str], all_frames: bool| -> Row {
+    let all = |p: EvalPlan| p.with_features(&a.all_frames_features);
+    let sub = |key: &str, label: &str, edit: &dyn Fn(EvalPlan) -> EvalPlan, all_frames: bool| -> Row {
         let octomap = key.starts_with("octomap");
-        let mut args: Vec<String> = if octomap { octo(&[]) } else { vec!["--weights".into(), w.clone()] };
-        args.extend(extra.iter().map(|s| s.to_string()));
-        args.extend(lim.iter().cloned());
+        let base = if octomap { EvalPlan::new(PlannerSpec::octomap_astar(a.pixel_stride)) } else { vnt_pa(&w) };
+        let mut plan = edit(base);
+        plan.limit = a.subset;
         let mut needs = if octomap { vec![] } else { vec![a.weights.clone()] };
         if all_frames && !octomap {
             needs.push(all_json.clone());
         }
-        Row { key: format!("{key}{suffix}"), label: label.into(), args, needs }
+        Row { key: format!("{key}{suffix}"), label: label.into(), plan, needs }
     };
-    let all_flags = ["--features", all.as_str()];
+    let same = |p: EvalPlan| p;
     let t2 = vec![
-        sub("vnt-pa", "Keyframes (the trained context)", &[], false),
-        sub("vnt-pa-all", "+ all exploration frames", &all_flags, true),
-        sub("vnt-pa-views", "+ current views", &["--current-views"], false),
-        sub("vnt-pa-all-views", "+ all exploration frames + current views", &[&all_flags[..], &["--current-views"][..]].concat(), true),
+        sub("vnt-pa", "Keyframes (the trained context)", &same, false),
+        sub("vnt-pa-all", "+ all exploration frames", &all, true),
+        sub("vnt-pa-views", "+ current views", &|p| p.with_current_views(), false),
+        sub("vnt-pa-all-views", "+ all exploration frames + current views", &|p| all(p).with_current_views(), true),
     ];
     let t3 = vec![
-        sub("vnt-pa", "Keyframes / VNT-PA / exact", &[], false),
-        sub("vnt-pa-noisy", "Keyframes / VNT-PA / noisy", &NOISE, false),
-        sub("octomap-kf", "Keyframes / OctoMap + A* / exact", &[], false),
-        sub("octomap-kf-noisy", "Keyframes / OctoMap + A* / noisy", &NOISE, false),
-        sub("vnt-pa-all", "All frames / VNT-PA / exact", &all_flags, true),
-        sub("vnt-pa-all-noisy", "All frames / VNT-PA / noisy", &[&all_flags[..], &NOISE[..]].concat(), true),
-        sub("octomap-all", "All frames / OctoMap + A* / exact", &["--all-frames"], true),
-        sub("octomap-all-noisy", "All frames / OctoMap + A* / noisy", &[&["--all-frames"][..], &NOISE[..]].concat(), true),
+        sub("vnt-pa", "Keyframes / VNT-PA / exact", &same, false),
+        sub("vnt-pa-noisy", "Keyframes / VNT-PA / noisy", &|p| p.noisy(), false),
+        sub("octomap-kf", "Keyframes / OctoMap + A* / exact", &same, false),
+        sub("octomap-kf-noisy", "Keyframes / OctoMap + A* / noisy", &|p| p.noisy(), false),
+        sub("vnt-pa-all", "All frames / VNT-PA / exact", &all, true),
+        sub("vnt-pa-all-noisy", "All frames / VNT-PA / noisy", &|p| all(p).noisy(), true),
+        sub("octomap-all", "All frames / OctoMap + A* / exact", &|p| p.with_all_frames(), true),
+        sub("octomap-all-noisy", "All frames / OctoMap + A* / noisy", &|p| p.with_all_frames().noisy(), true),
     ];
     let mut fig3 = vec![];
     for c in &a.checkpoint {
         let (step, path) = split_pair(c, "checkpoint")?;
         let step: usize = step.parse().with_context(|| format!("--checkpoint {c}: STEP must be a number"))?;
-        fig3.push((
-            step,
-            Row { key: format!("fig3-step-{step}"), label: format!("step {step}"), args: vec!["--weights".into(), path.clone()], needs: vec![path.into()] },
-        ));
+        fig3.push((step, Row { key: format!("fig3-step-{step}"), label: format!("step {step}"), plan: vnt_pa(&path), needs: vec![path.into()] }));
     }
     fig3.sort_by_key(|(s, _)| *s);
-    let curve_lim: Vec<String> = a.curve_limit.map(|n| vec!["--limit".to_string(), n.to_string()]).unwrap_or_default();
     let curve_suffix = a.curve_limit.map(|n| format!("-first{n}")).unwrap_or_default();
     // (label, step, row): one row per weights file, so seeds of a label and step stay apart.
     let mut curves: Vec<(String, usize, Row)> = vec![];
@@ -189,27 +141,26 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
         let (label, step) = at.rsplit_once(':').with_context(|| format!("--curve {c}: expected LABEL:STEP=WEIGHTS"))?;
         let step: usize = step.parse().with_context(|| format!("--curve {c}: STEP must be a number"))?;
         let key = format!("curve-{}{curve_suffix}", slug(path.trim_end_matches(".bpk")));
-        let args = [vec!["--weights".to_string(), path.clone()], curve_lim.clone()].concat();
-        curves.push((label.to_string(), step, Row { key, label: format!("{label} step {step}"), args, needs: vec![path.into()] }));
+        let mut plan = vnt_pa(&path);
+        plan.limit = a.curve_limit;
+        curves.push((label.to_string(), step, Row { key, label: format!("{label} step {step}"), plan, needs: vec![path.into()] }));
     }
-    let maps = a.maps.display().to_string();
-    // Table I's rows again, each on the real maps (same weights and flags plus --maps).
+    // Table I's rows again, each on the real maps.
+    let on_maps = |mut plan: EvalPlan| {
+        plan.source = pipeline::eval::EpisodeSource::maps(&a.maps);
+        plan
+    };
     let real = if a.maps.is_dir() {
         let mut v: Vec<Row> = t1
             .iter()
             .map(|r| Row {
                 key: format!("maps-{}", r.key.trim_start_matches("t1-")),
                 label: r.label.clone(),
-                args: [r.args.clone(), vec!["--maps".into(), maps.clone()]].concat(),
+                plan: on_maps(r.plan.clone()),
                 needs: r.needs.clone(),
             })
             .collect();
-        v.push(Row {
-            key: "maps-octomap".into(),
-            label: "OctoMap + A*".into(),
-            args: [octo(&[]), vec!["--maps".into(), maps.clone()]].concat(),
-            needs: vec![],
-        });
+        v.push(row("maps-octomap", "OctoMap + A*", on_maps(EvalPlan::new(PlannerSpec::octomap_astar(a.pixel_stride))), &[]));
         v
     } else {
         vec![]
@@ -311,7 +262,7 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     for r in &every {
         if seen.insert(r.key.clone()) {
             let wall = load(r).map(|x| format!("  # {:.0} s", x.wall_s)).unwrap_or_default();
-            let _ = writeln!(md, "vnt eval --out {} {}{wall}", runs.join(&r.key).display(), r.args.join(" "));
+            let _ = writeln!(md, "vnt eval --out {} {}{wall}", runs.join(&r.key).display(), r.plan.flags().join(" "));
         }
     }
     md.push_str("```\n");
@@ -334,19 +285,17 @@ pub(crate) fn run_missing(rows: &[&Row], runs: &Path) -> anyhow::Result<()> {
             eprintln!("report: skipping {} ({} is missing)", r.key, missing.display());
             continue;
         }
-        eprintln!("report: running {} = vnt eval {}", r.key, r.args.join(" "));
-        let mut argv = vec!["eval".to_string(), "--out".into(), dir.display().to_string(), "--method".into(), r.label.clone(), "--png".into(), "4".into()];
-        argv.extend(r.args.iter().cloned());
-        let cli = EvalCli::try_parse_from(&argv).with_context(|| format!("report row {}", r.key))?;
-        eval(cli.a).with_context(|| format!("report row {}", r.key))?;
+        eprintln!("report: running {} = vnt eval {}", r.key, r.plan.flags().join(" "));
+        let plan = EvalPlan { method: Some(r.label.clone()), ..r.plan.clone() };
+        let ev = crate::cmd_eval::run(&plan).with_context(|| format!("report row {}", r.key))?;
+        ev.save(&dir, 4).with_context(|| format!("report row {}", r.key))?;
     }
     Ok(())
 }
 
 /// A row's results, if it has been run.
-pub(crate) fn load_results(runs: &Path, r: &Row) -> Option<Results> {
-    let p = runs.join(&r.key).join("results.json");
-    std::fs::read_to_string(&p).ok().and_then(|s| serde_json::from_str(&s).ok())
+pub(crate) fn load_results(runs: &Path, r: &Row) -> Option<Report> {
+    Report::load(&runs.join(&r.key).join("results.json")).ok()
 }
 
 /// Where a curve of `(step, SPL in [0, 1])` points first reaches 80% SPL, in words.
@@ -380,7 +329,7 @@ fn mean_pm(v: &[f64]) -> String {
 fn curve_section(
     md: &mut String,
     curves: &[(String, usize, Row)],
-    load: &dyn Fn(&Row) -> Option<Results>,
+    load: &dyn Fn(&Row) -> Option<Report>,
     limit: Option<usize>,
     budgets: &[usize],
     out: &Path,
@@ -413,7 +362,7 @@ fn curve_section(
         steps.dedup();
         let mut spl = vec![];
         for step in steps {
-            let res: Vec<Results> = curves.iter().filter(|c| c.0 == *label && c.1 == step).filter_map(|c| load(&c.2)).collect();
+            let res: Vec<Report> = curves.iter().filter(|c| c.0 == *label && c.1 == step).filter_map(|c| load(&c.2)).collect();
             if res.is_empty() {
                 let _ = writeln!(md, "| {label} | {step} | not run | | 0 |");
                 continue;
@@ -489,16 +438,16 @@ const GROUPS: [&str; 7] = ["overall", "kappa<1.2", "kappa[1.2,1.5)", "kappa>=1.5
 
 /// Table I's groups for each model at one training step: mean ± std over the seeds (one
 /// checkpoint each) evaluated there, the seed count in the last column.
-fn seed_table(md: &mut String, labels: &[&str], done: &[&(String, usize, Row)], step: usize, load: &dyn Fn(&Row) -> Option<Results>) {
+fn seed_table(md: &mut String, labels: &[&str], done: &[&(String, usize, Row)], step: usize, load: &dyn Fn(&Row) -> Option<Report>) {
     group_header(md, &["episodes", "seeds"]);
     for label in labels {
-        let res: Vec<Results> = done.iter().filter(|c| c.0 == *label && c.1 == step).filter_map(|c| load(&c.2)).collect();
+        let res: Vec<Report> = done.iter().filter(|c| c.0 == *label && c.1 == step).filter_map(|c| load(&c.2)).collect();
         if res.is_empty() {
             continue;
         }
         let _ = write!(md, "| {label} |");
         for g in GROUPS {
-            let cells: Vec<&Group> = res.iter().filter_map(|r| r.table.iter().find(|x| x.group == g && x.episodes > 0)).collect();
+            let cells: Vec<&sim::episodes::GroupScore> = res.iter().filter_map(|r| r.table.iter().find(|x| x.group == g && x.episodes > 0)).collect();
             if cells.is_empty() {
                 md.push_str(" - | - |");
                 continue;
@@ -527,7 +476,7 @@ fn group_header(md: &mut String, extra: &[&str]) {
     md.push('\n');
 }
 
-fn table(md: &mut String, rows: &[Row], load: &dyn Fn(&Row) -> Option<Results>) {
+fn table(md: &mut String, rows: &[Row], load: &dyn Fn(&Row) -> Option<Report>) {
     group_header(md, &["episodes"]);
     for r in rows {
         let _ = write!(md, "| {} |", r.label);
@@ -606,8 +555,9 @@ fn attention_figures(weights: &Path, bags: &Path, features: &Path, n: usize, out
 mod tests {
     use super::*;
 
-    fn results(sr: f64, spl: f64) -> Results {
-        Results { table: vec![Group { group: "overall".into(), episodes: 300, sr, spl }], wall_s: 1.0, worlds: vec![] }
+    fn results(sr: f64, spl: f64) -> Report {
+        let table = vec![sim::episodes::GroupScore { group: "overall".into(), episodes: 300, sr, spl }];
+        Report { method: "m".into(), table, wall_s: 1.0, worlds: vec![], episodes: vec![], plan: None }
     }
 
     #[test]
@@ -622,7 +572,9 @@ mod tests {
 
     #[test]
     fn curves_average_seeds_per_step_and_name_what_was_not_run() {
-        let mk = |label: &str, step: usize, key: &str| (label.to_string(), step, Row { key: key.into(), label: String::new(), args: vec![], needs: vec![] });
+        let mk = |label: &str, step: usize, key: &str| {
+            (label.to_string(), step, Row { key: key.into(), label: String::new(), plan: vnt_pa("w.bpk"), needs: vec![] })
+        };
         let curves = vec![
             mk("VNT-PA", 500, "pa-s0-500"),
             mk("VNT-PA", 500, "pa-s1-500"),
@@ -666,7 +618,9 @@ mod tests {
 
     #[test]
     fn models_trained_further_are_also_compared_at_their_largest_shared_step() {
-        let mk = |label: &str, step: usize, key: &str| (label.to_string(), step, Row { key: key.into(), label: String::new(), args: vec![], needs: vec![] });
+        let mk = |label: &str, step: usize, key: &str| {
+            (label.to_string(), step, Row { key: key.into(), label: String::new(), plan: vnt_pa("w.bpk"), needs: vec![] })
+        };
         let curves = vec![
             mk("VNT-PA", 500, "pa-500"),
             mk("VNT-PA", 9000, "pa-9000"),
