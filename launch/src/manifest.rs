@@ -244,6 +244,37 @@ impl Plan {
         Ok(())
     }
 
+    /// Removes `flag` and the value after it from node `node`'s arguments (every occurrence).
+    pub fn remove_arg(&mut self, node: &str, flag: &str) -> Result<(), PlanEditError> {
+        let source_name = self.source.clone();
+        let n = self.nodes.iter_mut().find(|n| n.name == node).ok_or_else(|| PlanEditError::NoNode { source_name: source_name.clone(), node: node.into() })?;
+        let before = n.args.len();
+        let mut kept = Vec::with_capacity(before);
+        let mut args = std::mem::take(&mut n.args).into_iter();
+        while let Some(a) = args.next() {
+            if a == flag {
+                args.next();
+            } else {
+                kept.push(a);
+            }
+        }
+        n.args = kept;
+        if n.args.len() == before {
+            return Err(PlanEditError::NoArg { source_name, node: node.into(), flag: flag.into(), key: None });
+        }
+        self.record_edit(format!("{node}: without {flag}"));
+        Ok(())
+    }
+
+    /// Appends `args` to node `node`'s arguments.
+    pub fn push_args(&mut self, node: &str, args: &[&str]) -> Result<(), PlanEditError> {
+        let source_name = self.source.clone();
+        let n = self.nodes.iter_mut().find(|n| n.name == node).ok_or_else(|| PlanEditError::NoNode { source_name, node: node.into() })?;
+        n.args.extend(args.iter().map(|a| a.to_string()));
+        self.record_edit(format!("{node}: + {}", args.join(" ")));
+        Ok(())
+    }
+
     /// Runs the plan as stack `name` (every node's `VNT_STACK`).
     pub fn rename_stack(&mut self, name: &str) -> Result<(), PlanEditError> {
         transport::validate_stack_name(name).map_err(|_| PlanEditError::StackName { name: name.into() })?;

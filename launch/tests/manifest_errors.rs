@@ -131,4 +131,10 @@ fn a_plan_is_adjusted_as_a_value_and_every_node_learns_what_changed() {
     // A failed edit changes nothing.
     assert_eq!(plan.nodes[1].args, ["--bag", "7", "--digest", "a=x.bin", "--digest", "b=z.bin"]);
     assert_eq!(plan.edits.len(), 3);
+    plan.remove_arg("ctl", "--digest").expect("two --digest");
+    plan.push_args("ctl", &["--repeat", "5"]).expect("ctl is there");
+    assert_eq!(plan.nodes[1].args, ["--bag", "7", "--repeat", "5"]);
+    assert_eq!(plan.remove_arg("ctl", "--digest").expect_err("none left").to_string(), "good.toml: node ctl has no argument --digest");
+    assert!(plan.push_args("nobody", &["-x"]).is_err());
+    assert_eq!(plan.edits[3..], ["ctl: without --digest", "ctl: + --repeat 5"]);
 }

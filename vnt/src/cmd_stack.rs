@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 pub const DEMO_MANIFEST: &str = include_str!("../../launch/sim_nav.toml");
 
 /// The demo stack as a checked plan, to adjust with [`launch::Plan::set_arg`].
-fn demo_plan() -> anyhow::Result<launch::Plan> {
+pub(crate) fn demo_plan() -> anyhow::Result<launch::Plan> {
     Ok(launch::parse(DEMO_MANIFEST, "launch/sim_nav.toml (embedded)", std::path::Path::new("."), &launch::manifest::resolve_program)?)
 }
 
@@ -26,7 +26,7 @@ pub struct LaunchArgs {
     pub run_dir: Option<PathBuf>,
 }
 
-fn run_plan(plan: &launch::Plan) -> anyhow::Result<i32> {
+pub(crate) fn run_plan(plan: &launch::Plan) -> anyhow::Result<i32> {
     let stop = launch::termination_flag().context("installing the SIGINT/SIGTERM handler")?;
     let t0 = Instant::now();
     let outcome = launch::supervise(plan, &stop, &mut |m| eprintln!("launch [{:7.2}s]: {m}", t0.elapsed().as_secs_f64()))?;

@@ -1,7 +1,7 @@
 //! `vnt soak`: the demo stack running episodes for a long time, sampled for resource growth
 //! (RSS and open file descriptors of every node, the stack's shared-memory files).
 //!
-//! The stack is the embedded demo manifest with the controller repeating its episodes, no
+//! The stack is the embedded demo manifest's plan with the controller repeating its episodes, no
 //! results file, and the logger recording everything but the depth stream: at the stack's
 //! full speed depth alone is ~20 MB/s of log, which would measure the disk, not the stack.
 
@@ -22,6 +22,9 @@ pub struct SoakArgs {
     /// Samples as CSV (one row per node per sample).
     #[arg(long, default_value = "runs/soak.csv")]
     pub out: std::path::PathBuf,
+    /// Run the soak stack's launcher (what `vnt soak` starts as its child and watches).
+    #[arg(long, hide = true)]
+    pub launcher: bool,
 }
 
 struct Sample {
@@ -76,27 +79,30 @@ fn shm(stack: &str) -> (usize, u64) {
         .unwrap_or((0, 0))
 }
 
+/// The demo stack adjusted for hours: its own stack name, run directory and port, episodes
+/// repeated without end, no results file (a restarted controller starts over rather than
+/// resuming), and a log of the small topics only.
+fn soak_plan(stack: &str) -> anyhow::Result<launch::Plan> {
+    let mut plan = crate::cmd_stack::demo_plan()?;
+    plan.rename_stack(stack)?;
+    plan.run_dir = Some(launch::RunDir::Under("runs/soak".into()));
+    plan.set_arg("controller", "--limit", "4")?;
+    plan.push_args("controller", &["--repeat", "1000000"])?;
+    plan.remove_arg("controller", "--results")?;
+    let topics = ["robot/pose", "planner/goal", "planner/actions", "robot/action", "controller/episodes", "perception/embeddings"];
+    plan.push_args("logger", &topics.iter().flat_map(|t| ["--topic", t]).collect::<Vec<_>>())?;
+    plan.set_arg("bridge", "--listen", "tcp/127.0.0.1:7457")?;
+    Ok(plan)
+}
+
 pub fn soak(a: SoakArgs) -> anyhow::Result<()> {
     let stack = "soak";
-    let manifest = crate::cmd_stack::DEMO_MANIFEST
-        .replace("name = \"demo\"", &format!("name = \"{stack}\""))
-        .replace("\"--limit\", \"3\"", "\"--limit\", \"4\", \"--repeat\", \"1000000\"")
-        .replace(", \"--results\", \"${run_dir}/results.json\"", "")
-        .replace("run_dir = \"runs/demo\"", "run_dir = \"runs/soak\"")
-        .replace(
-            "\"--out\", \"${run_dir}/log.mcap\", ",
-            "\"--out\", \"${run_dir}/log.mcap\", \"--topic\", \"robot/pose\", \"--topic\", \"planner/goal\", \"--topic\", \"planner/actions\", \"--topic\", \"robot/action\", \"--topic\", \"controller/episodes\", \"--topic\", \"perception/embeddings\", ",
-        )
-        .replace("tcp/127.0.0.1:7447", "tcp/127.0.0.1:7457");
-    anyhow::ensure!(
-        manifest.contains("--repeat") && !manifest.contains("--results") && manifest.contains("\"--topic\"") && manifest.contains("runs/soak"),
-        "the demo manifest changed: update vnt soak"
-    );
+    if a.launcher {
+        std::process::exit(crate::cmd_stack::run_plan(&soak_plan(stack)?)?);
+    }
     std::fs::create_dir_all("runs").context("creating runs/")?;
-    let path = std::path::Path::new("runs/soak.toml");
-    std::fs::write(path, &manifest).with_context(|| format!("writing {}", path.display()))?;
     let exe = std::env::current_exe()?;
-    let mut child = Command::new(&exe).arg("launch").arg(path).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().context("starting vnt launch")?;
+    let mut child = Command::new(&exe).args(["soak", "--launcher"]).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().context("starting vnt launch")?;
     let episodes = Arc::new(AtomicU64::new(0));
     let log = std::sync::Arc::new(std::sync::Mutex::new(std::fs::File::create("runs/soak.log")?));
     for pipe in
