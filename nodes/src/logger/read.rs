@@ -2,10 +2,11 @@
 
 use super::error::LogError;
 use super::schemas::*;
+use mcap::records::Record;
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Seek, Write};
-use std::sync::Arc;
 
 /// One message of a log as it was on the wire: its topic, type and wire frame.
 pub struct Recorded {
@@ -19,8 +20,8 @@ pub struct Recorded {
     pub wire: Vec<u8>,
 }
 
-/// Whether the log has a summary (was finished). mcap 0.9's `Summary::read` slices the
-/// file at the footer's summary offset unchecked, so the offset is checked first.
+/// Whether the log has a summary (was finished). The footer's offsets are outside input:
+/// they are checked here before the summary reader seeks by them.
 pub(super) fn has_summary(bytes: &[u8]) -> bool {
     // Footer: opcode, length 20, summary start, summary offset start, CRC; then the magic.
     let Some(footer) = bytes.len().checked_sub(MCAP_MAGIC.len() + 29).map(|at| &bytes[at..]) else { return false };
@@ -43,58 +44,81 @@ pub(super) fn guarded<T>(what: &str, f: impl FnOnce() -> Result<T, LogError>) ->
     })
 }
 
-/// The largest chunk a log may declare (uncompressed); the logger writes 1 MiB chunks.
-pub(super) const MAX_CHUNK_BYTES: u64 = 256 << 20;
+/// The longest record (and decompressed chunk) a log may hold; the logger writes 1 MiB
+/// chunks. The reader refuses a longer declared length instead of sizing a buffer for it.
+pub(super) const MAX_CHUNK_BYTES: usize = 256 << 20;
 
-/// Refuses what would make the mcap reader allocate without bound: it sizes a buffer from
-/// each record length inside a compressed chunk, so a forged length aborts the process.
-/// Every such length must fit in its chunk's declared size, itself at most
-/// `MAX_CHUNK_BYTES`. Top-level records are walked as far as they parse.
-pub(super) fn check_chunks(bytes: &[u8]) -> Result<(), String> {
-    let Ok(reader) = mcap::read::LinearReader::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into()) else { return Ok(()) };
-    for (i, r) in reader.enumerate() {
-        match r {
-            Ok(mcap::records::Record::Chunk { header, data }) => check_chunk(&header, &data).map_err(|e| format!("chunk {i}: {e}"))?,
-            Ok(_) => {}
-            Err(_) => break,
+/// How every log is read: chunks opened, each chunk's checksum checked before any of its
+/// records is yielded (a chunk cut by a crash yields nothing), and no record longer than
+/// `MAX_CHUNK_BYTES`.
+fn read_options() -> LinearReaderOptions {
+    LinearReaderOptions::default().with_prevalidate_chunk_crcs(true).with_record_length_limit(MAX_CHUNK_BYTES)
+}
+
+/// Calls `f` with every record of `bytes` in file order, until `f` returns false or the
+/// reader meets an error (returned).
+pub(super) fn for_each_record(bytes: &[u8], options: LinearReaderOptions, mut f: impl FnMut(Record<'_>) -> Result<bool, LogError>) -> Result<(), LogError> {
+    let mut reader = LinearReader::new_with_options(options);
+    let mut at = 0;
+    while let Some(event) = reader.next_event() {
+        match event? {
+            LinearReadEvent::ReadRequest(want) => {
+                let n = want.min(bytes.len() - at);
+                reader.insert(n)[..n].copy_from_slice(&bytes[at..at + n]);
+                reader.notify_read(n);
+                at += n;
+            }
+            LinearReadEvent::Record { opcode, data } => {
+                if !f(mcap::parse_record(opcode, data)?)? {
+                    return Ok(());
+                }
+            }
         }
     }
     Ok(())
 }
 
-pub(super) fn check_chunk(h: &mcap::records::ChunkHeader, data: &[u8]) -> Result<(), String> {
-    if h.compression.is_empty() {
-        return Ok(());
-    }
-    if h.uncompressed_size > MAX_CHUNK_BYTES {
-        return Err(format!("declares {} bytes uncompressed, more than the {MAX_CHUNK_BYTES} a log may hold in a chunk", h.uncompressed_size));
-    }
-    // The reader decompresses the whole stream whatever the chunk declares, so this does too.
-    let mut out = Vec::new();
-    if h.compression == "lz4" {
-        use std::io::Read;
-        // A damaged stream yields what it can; its records are checked as far as they go.
-        let _ = lz4_flex::frame::FrameDecoder::new(data).take(MAX_CHUNK_BYTES + 1).read_to_end(&mut out);
-    }
-    if out.len() as u64 > MAX_CHUNK_BYTES {
-        return Err(format!("decompresses to more than {MAX_CHUNK_BYTES} bytes"));
-    }
-    let mut at = 0usize;
-    while out.len().saturating_sub(at) >= 9 {
-        let len = u64::from_le_bytes(out[at + 1..at + 9].try_into().map_err(|_| "record header")?);
-        // What the reader will size a buffer for: what is there, or (a stream cut short)
-        // what the chunk says it holds.
-        let room = ((out.len() - at - 9) as u64).max(h.uncompressed_size);
-        if len > room {
-            return Err(format!("a record of {len} bytes in a chunk of {} ({} decompressed): a forged length", h.uncompressed_size, out.len()));
+/// A channel as its declaration record gave it: topic, message encoding, schema name.
+struct Declared {
+    topic: String,
+    encoding: String,
+    schema: String,
+}
+
+/// Calls `f` with every message of the log in `bytes` and its channel, in file order, until
+/// `f` returns false. A log without its summary (cut short by a crash) reads to its last
+/// intact chunk; in a finished one, damage is an error.
+fn for_each_message(
+    bytes: &[u8],
+    name: &str,
+    mut f: impl FnMut(&Declared, &mcap::records::MessageHeader, &[u8]) -> Result<bool, LogError>,
+) -> Result<(), LogError> {
+    let finished = has_summary(bytes);
+    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, Declared> = BTreeMap::new();
+    let walked = for_each_record(bytes, read_options(), |r| match r {
+        Record::Schema { header, .. } => {
+            schemas.insert(header.id, header.name);
+            Ok(true)
         }
-        // The reader takes a message's 22-byte header off its length unchecked.
-        if out[at] == 0x05 && len < 22 {
-            return Err(format!("a message record of {len} bytes, shorter than a message header"));
+        Record::Channel(c) => {
+            let schema = schemas.get(&c.schema_id).cloned().unwrap_or_default();
+            channels.insert(c.id, Declared { topic: c.topic, encoding: c.message_encoding, schema });
+            Ok(true)
         }
-        at = at.saturating_add(9).saturating_add(len as usize);
+        Record::Message { header, data } => match channels.get(&header.channel_id) {
+            Some(ch) => f(ch, &header, &data),
+            // Past a lost chunk of a cut log, what follows cannot be named: the log ends there.
+            None if !finished => Ok(false),
+            None => Err(LogError::File { path: name.into(), msg: format!("a message on channel {}, which no record declares", header.channel_id) }),
+        },
+        _ => Ok(true),
+    });
+    match walked {
+        Err(LogError::Mcap(_)) if !finished => Ok(()),
+        Err(LogError::Mcap(e)) => Err(LogError::File { path: name.into(), msg: e.to_string() }),
+        other => other,
     }
-    Ok(())
 }
 
 /// Calls `f` with every recorded message of the log at `path` that carries its wire frame,
@@ -109,36 +133,25 @@ pub fn for_each_recorded(path: &std::path::Path, f: impl FnMut(Recorded) -> Resu
 pub(super) fn for_each_recorded_unguarded(path: &std::path::Path, mut f: impl FnMut(Recorded) -> Result<bool, LogError>) -> Result<u64, LogError> {
     let name = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|e| LogError::File { path: name.clone(), msg: e.to_string() })?;
-    check_chunks(&bytes).map_err(|msg| LogError::File { path: name.clone(), msg })?;
-    let finished = has_summary(&bytes);
     let mut without = 0;
-    for m in mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-        .map_err(|e| LogError::File { path: name.clone(), msg: e.to_string() })?
-    {
-        let m = match m {
-            Ok(m) => m,
-            Err(_) if !finished => break,
-            Err(e) => return Err(LogError::File { path: name, msg: e.to_string() }),
-        };
-        let bad = |msg: String| LogError::File { path: name.clone(), msg: format!("topic {} at log time {} ns: {msg}", m.channel.topic, m.log_time) };
-        if m.channel.message_encoding != "json" {
+    for_each_message(&bytes, &name, |ch, header, data| {
+        let bad = |msg: String| LogError::File { path: name.clone(), msg: format!("topic {} at log time {} ns: {msg}", ch.topic, header.log_time) };
+        if ch.encoding != "json" {
             without += 1;
-            continue;
+            return Ok(true);
         }
-        let v: Value = serde_json::from_slice(&m.data).map_err(|e| bad(format!("body is not JSON: {e}")))?;
+        let v: Value = serde_json::from_slice(data).map_err(|e| bad(format!("body is not JSON: {e}")))?;
         let Some(wire) = v.get("vnt_wire") else {
             without += 1;
-            continue;
+            return Ok(true);
         };
         let mut frame = base64_decode(wire.as_str().ok_or_else(|| bad("vnt_wire is not a string".into()))?).map_err(|e| bad(format!("vnt_wire: {e}")))?;
         if let Some(data) = v.get("data") {
             frame.extend(base64_decode(data.as_str().ok_or_else(|| bad("data is not a string".into()))?).map_err(|e| bad(format!("data: {e}")))?);
         }
         let type_name = messages::codec::type_name_of(&frame).ok_or_else(|| bad("vnt_wire is not a VNT wire frame".into()))?;
-        if !f(Recorded { topic: m.channel.topic.clone(), log_time_ns: m.log_time, publish_time_ns: m.publish_time, type_name, wire: frame })? {
-            break;
-        }
-    }
+        f(Recorded { topic: ch.topic.clone(), log_time_ns: header.log_time, publish_time_ns: header.publish_time, type_name, wire: frame })
+    })?;
     Ok(without)
 }
 
@@ -186,8 +199,8 @@ pub(super) fn recover_unguarded(input: &std::path::Path, output: &std::path::Pat
     let out = std::fs::File::create_new(output).map_err(|e| file_err(output, e.to_string()))?;
     let mut w = mcap::WriteOptions::new().profile("").compression(Some(mcap::Compression::Lz4)).create(BufWriter::new(out))?;
     let mut salvage = Salvage { chunks: 0, messages: 0, metadata: 0, damaged: vec![] };
-    // Per input channel: the output channel, once its chunk showed it.
-    let mut schemas: BTreeMap<u16, Arc<mcap::Schema<'static>>> = BTreeMap::new();
+    // Per input schema and channel: the output's, once a chunk showed it.
+    let mut schemas: BTreeMap<u16, u16> = BTreeMap::new();
     let mut channels: BTreeMap<u16, u16> = BTreeMap::new();
     let mut pos = if bytes.starts_with(MCAP_MAGIC) { MCAP_MAGIC.len() } else { 0 };
     let mut bad_from: Option<usize> = None;
@@ -200,13 +213,11 @@ pub(super) fn recover_unguarded(input: &std::path::Path, output: &std::path::Pat
     while pos < bytes.len() {
         let good = match record_at(pos) {
             Some((OP_CHUNK, end)) => salvage_chunk(&bytes[pos..end], &mut w, &mut schemas, &mut channels).ok().map(|n| (end, Some(n))),
-            Some((OP_METADATA, end)) => match mcap::read::LinearReader::sans_magic(&bytes[pos..end]).next() {
-                Some(Ok(mcap::records::Record::Metadata(m))) => {
-                    w.write_metadata(&mcap::records::Metadata { name: m.name, metadata: m.metadata }).ok().map(|()| {
-                        salvage.metadata += 1;
-                        (end, None)
-                    })
-                }
+            Some((OP_METADATA, end)) => match mcap::parse_record(OP_METADATA, &bytes[pos + 9..end]) {
+                Ok(Record::Metadata(m)) => w.write_metadata(&m).ok().map(|()| {
+                    salvage.metadata += 1;
+                    (end, None)
+                }),
                 _ => None,
             },
             // Other records (indexes, statistics, the footer) are rebuilt by the writer;
@@ -245,29 +256,27 @@ pub(super) fn recover_unguarded(input: &std::path::Path, output: &std::path::Pat
 /// decodes (checksum included).
 pub(super) fn salvage_chunk<W: Write + Seek>(
     record: &[u8],
-    w: &mut mcap::Writer<'static, W>,
-    schemas: &mut BTreeMap<u16, Arc<mcap::Schema<'static>>>,
+    w: &mut mcap::Writer<W>,
+    schemas: &mut BTreeMap<u16, u16>,
     channels: &mut BTreeMap<u16, u16>,
 ) -> Result<u64, LogError> {
-    use mcap::records::Record;
-    let Some(Ok(Record::Chunk { header, data })) = mcap::read::LinearReader::sans_magic(record).next() else {
-        return Err(LogError::File { path: String::new(), msg: "not a chunk".into() });
-    };
-    check_chunk(&header, &data).map_err(|msg| LogError::File { path: String::new(), msg })?;
-    let records: Vec<Record> = mcap::read::ChunkReader::new(header, &data)?.collect::<Result<_, _>>()?;
+    // The chunk's records are read whole first, so a chunk that fails late adds nothing.
+    let mut records: Vec<Record<'static>> = vec![];
+    let options = read_options().with_skip_start_magic(true).with_skip_end_magic(true);
+    for_each_record(record, options, |r| {
+        records.push(r.into_owned());
+        Ok(true)
+    })?;
     let mut n = 0;
     for r in records {
         match r {
             Record::Schema { header, data } => {
-                schemas.insert(
-                    header.id,
-                    Arc::new(mcap::Schema { name: header.name, encoding: header.encoding, data: std::borrow::Cow::Owned(data.into_owned()) }),
-                );
+                schemas.insert(header.id, w.add_schema(&header.name, &header.encoding, &data)?);
             }
             Record::Channel(c) => {
-                let schema = schemas.get(&c.schema_id).cloned();
-                let id = w.add_channel(&mcap::Channel { topic: c.topic, schema, message_encoding: c.message_encoding, metadata: c.metadata })?;
-                channels.insert(c.id, id);
+                // A schema declared in a lost chunk is left out (id 0: no schema).
+                let schema = schemas.get(&c.schema_id).copied().unwrap_or(0);
+                channels.insert(c.id, w.add_channel(schema, &c.topic, &c.message_encoding, &c.metadata)?);
             }
             Record::Message { header, data } => {
                 // A message whose channel was declared in a lost chunk cannot be named.
@@ -286,26 +295,19 @@ pub fn info(path: &std::path::Path) -> Result<LogInfo, LogError> {
 }
 
 pub(super) fn info_unguarded(path: &std::path::Path) -> Result<LogInfo, LogError> {
-    let bytes = std::fs::read(path).map_err(|e| LogError::File { path: path.display().to_string(), msg: e.to_string() })?;
-    check_chunks(&bytes).map_err(|msg| LogError::File { path: path.display().to_string(), msg })?;
+    let name = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|e| LogError::File { path: name.clone(), msg: e.to_string() })?;
     let finished = has_summary(&bytes);
     let mut counts: BTreeMap<(String, String), u64> = BTreeMap::new();
     let (mut start, mut end, mut n) = (u64::MAX, 0, 0);
     // Reading message by message also works on a file cut short by a crash.
-    for m in mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-        .map_err(|e| LogError::File { path: path.display().to_string(), msg: e.to_string() })?
-    {
-        let m = match m {
-            Ok(m) => m,
-            Err(_) if !finished => break,
-            Err(e) => return Err(LogError::File { path: path.display().to_string(), msg: e.to_string() }),
-        };
-        let schema = m.channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default();
-        *counts.entry((m.channel.topic.clone(), schema)).or_default() += 1;
-        start = start.min(m.log_time);
-        end = end.max(m.log_time);
+    for_each_message(&bytes, &name, |ch, header, _| {
+        *counts.entry((ch.topic.clone(), ch.schema.clone())).or_default() += 1;
+        start = start.min(header.log_time);
+        end = end.max(header.log_time);
         n += 1;
-    }
+        Ok(true)
+    })?;
     Ok(LogInfo {
         messages: n,
         start_ns: if n == 0 { 0 } else { start },

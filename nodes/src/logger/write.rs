@@ -4,10 +4,8 @@ use super::error::LogError;
 use super::schemas::*;
 use messages::WireMessage;
 use serde_json::{json, Value};
-use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Seek, Write};
-use std::sync::Arc;
 
 /// Counts messages missing from a topic's sequence numbers. A number that goes back means
 /// the publisher restarted; counting starts again from there.
@@ -45,7 +43,7 @@ impl TopicGaps {
 
 /// An MCAP file being written.
 pub struct McapLog<W: Write + Seek> {
-    pub(super) writer: mcap::Writer<'static, W>,
+    pub(super) writer: mcap::Writer<W>,
     channels: BTreeMap<String, u16>,
     /// Per pose topic: the path of the current episode (a jump of over 1 m starts a new one).
     paths: BTreeMap<String, Vec<messages::Pose3>>,
@@ -149,9 +147,8 @@ impl<W: Write + Seek> McapLog<W> {
         if let Some(&id) = self.channels.get(topic) {
             return Ok(id);
         }
-        let schema = mcap::Schema { name: schema_name.into(), encoding: "jsonschema".into(), data: Cow::Owned(schema().to_string().into_bytes()) };
-        let ch = mcap::Channel { topic: topic.into(), schema: Some(Arc::new(schema)), message_encoding: "json".into(), metadata: BTreeMap::new() };
-        let id = self.writer.add_channel(&ch)?;
+        let schema_id = self.writer.add_schema(schema_name, "jsonschema", schema().to_string().as_bytes())?;
+        let id = self.writer.add_channel(schema_id, topic, "json", &BTreeMap::new())?;
         self.channels.insert(topic.to_string(), id);
         Ok(id)
     }
