@@ -50,8 +50,6 @@ pub enum PipelineError {
     Plan { field: &'static str, reason: &'static str },
     #[error("{encoder}: its tokens do not match the feature cache's ({tokens} x {dim})")]
     EncoderMismatch { encoder: String, tokens: usize, dim: usize },
-    #[error("{dir}: no map_server map (.yaml) there")]
-    NoMaps { dir: String },
 }
 
 pub type Result<T> = std::result::Result<T, PipelineError>;

@@ -415,16 +415,7 @@ fn map_benchmark(
     encoder: Option<&Path>,
     dev: &Device,
 ) -> crate::Result<(BagSet, EpisodeSet, Option<FeatureCache>)> {
-    let mut maps: Vec<String> = std::fs::read_dir(dir)
-        .map_err(io_err(dir))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "yaml"))
-        .map(|p| p.display().to_string())
-        .collect();
-    maps.sort();
-    if maps.is_empty() {
-        return Err(PipelineError::NoMaps { dir: dir.display().to_string() });
-    }
+    let maps = crate::bags::map_specs(dir, 0)?;
     let budget = if explore_steps == 0 { Budget::ByArea } else { Budget::Fixed(explore_steps) };
     let mut bags = crate::bags::generate_map_bags(&maps, bags_per_map, 7, budget)?;
     crate::cache::select_keyframes(&mut bags, &perception::KeyframeConfig::default());
