@@ -86,14 +86,14 @@ struct Declared {
 }
 
 /// Calls `f` with every message of the log in `bytes` and its channel, in file order, until
-/// `f` returns false. A log without its summary (cut short by a crash) reads to its last
-/// intact chunk; in a finished one, damage is an error.
+/// `f` returns false. A log without its summary (`finished` false: cut short by a crash)
+/// reads to its last intact chunk; in a finished one, damage is an error.
 fn for_each_message(
     bytes: &[u8],
     name: &str,
+    finished: bool,
     mut f: impl FnMut(&Declared, &mcap::records::MessageHeader, &[u8]) -> Result<bool, LogError>,
 ) -> Result<(), LogError> {
-    let finished = has_summary(bytes);
     let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
     let mut channels: BTreeMap<u16, Declared> = BTreeMap::new();
     let walked = for_each_record(bytes, read_options(), |r| match r {
@@ -134,7 +134,7 @@ pub(super) fn for_each_recorded_unguarded(path: &std::path::Path, mut f: impl Fn
     let name = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|e| LogError::File { path: name.clone(), msg: e.to_string() })?;
     let mut without = 0;
-    for_each_message(&bytes, &name, |ch, header, data| {
+    for_each_message(&bytes, &name, has_summary(&bytes), |ch, header, data| {
         let bad = |msg: String| LogError::File { path: name.clone(), msg: format!("topic {} at log time {} ns: {msg}", ch.topic, header.log_time) };
         if ch.encoding != "json" {
             without += 1;
@@ -301,7 +301,7 @@ pub(super) fn info_unguarded(path: &std::path::Path) -> Result<LogInfo, LogError
     let mut counts: BTreeMap<(String, String), u64> = BTreeMap::new();
     let (mut start, mut end, mut n) = (u64::MAX, 0, 0);
     // Reading message by message also works on a file cut short by a crash.
-    for_each_message(&bytes, &name, |ch, header, _| {
+    for_each_message(&bytes, &name, finished, |ch, header, _| {
         *counts.entry((ch.topic.clone(), ch.schema.clone())).or_default() += 1;
         start = start.min(header.log_time);
         end = end.max(header.log_time);
