@@ -14,6 +14,7 @@
 //! other. A conformance suite in `tests/` runs the same tests on both.
 
 mod clock;
+mod integrity;
 mod ipc;
 mod recovery;
 /// Entry points for `fuzz`: the recovery layer's state machine over a script of samples,

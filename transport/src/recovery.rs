@@ -131,6 +131,8 @@ struct Source<B> {
     recovering: Option<u64>,
     /// When it was last heard, in samples and heartbeats seen by this subscriber.
     heard: u64,
+    /// Heartbeats heard from it: a recovery keeps asking a publisher that is still heard.
+    beats: u64,
 }
 
 /// Per-source ordering: delivers each source's samples once and in sequence order, holding
@@ -178,7 +180,7 @@ impl<B> Reorder<B> {
             // A source first heard now: what it sent before is not ours to recover (a late
             // joiner gets what comes next, as without recovery).
             self.make_room();
-            self.sources.insert(tag.source, Source { next: tag.seq + 1, held: BTreeMap::new(), recovering: None, heard: self.tick });
+            self.sources.insert(tag.source, Source { next: tag.seq + 1, held: BTreeMap::new(), recovering: None, heard: self.tick, beats: 0 });
             return Step::Deliver(vec![sample]);
         }
         let Some(src) = self.sources.get_mut(&tag.source) else { return Step::Deliver(vec![]) };
@@ -212,6 +214,7 @@ impl<B> Reorder<B> {
         self.tick += 1;
         let src = self.sources.get_mut(&last.source)?;
         src.heard = self.tick;
+        src.beats += 1;
         if src.recovering.is_some() || last.seq < src.next {
             return None;
         }
@@ -257,6 +260,11 @@ impl<B> Reorder<B> {
             out.extend(src.held.remove(&seq));
         }
         (out, None)
+    }
+
+    /// Heartbeats heard from `source` so far (0 for a source not known).
+    pub fn beats(&self, source: u64) -> u64 {
+        self.sources.get(&source).map_or(0, |s| s.beats)
     }
 
     /// Samples seen missing that the publisher could not send again.

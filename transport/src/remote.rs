@@ -1,6 +1,7 @@
 //! The zenoh backend: the same typed API over a zenoh session, with messages in the
 //! `messages::codec` wire format under `vnt/<stack>/<topic>`.
 
+use crate::integrity::Seal;
 use crate::recovery::{History, Reorder, Step, Tag};
 use crate::{port_err, zenoh_err, Message, Received, RecvInner, Result, TransportError};
 use messages::{Qos, Topic};
@@ -77,6 +78,11 @@ impl ZenohConfig {
         // zenoh reassembles fragmented messages up to 1 GiB by default: a peer could make
         // every session hold that much. No message of the stack is larger than this.
         cfg.insert_json5("transport/link/rx/max_message_size", &MAX_MESSAGE_BYTES.to_string()).map_err(zenoh_err("config"))?;
+        // A closing link flushes its queue for up to one keep-alive interval (lease over
+        // `keep_alive`, 2.5 s by default). A peer that reconnects meanwhile can get a transport
+        // that the old one's teardown leaves dead: up, keep-alives flowing, no data, never
+        // reconnected (zenoh 1.10, a congested link cut and back). 200 ms closes first.
+        cfg.insert_json5("transport/link/tx/keep_alive", &KEEP_ALIVES_PER_LEASE.to_string()).map_err(zenoh_err("config"))?;
         if let Some(keys) = &self.accept_puts {
             // Deny by default, and deny wins over allow in zenoh: so the rules allow
             // everything but puts and deletes from the network, puts on `keys`, and all egress.
@@ -309,17 +315,17 @@ impl ZenohContext {
         // replies wait for room in the queue, and zenoh's callback threads must not. Asks
         // beyond a few waiting are dropped (the asker asks again), so a peer flooding the
         // history with queries costs a bounded queue, not a thread each.
-        let (asks, answer) = std::sync::mpsc::sync_channel::<(zenoh::query::Query, Tag, Vec<(u64, ZBytes)>)>(REPLY_QUEUE);
+        let (asks, answer) = std::sync::mpsc::sync_channel::<(zenoh::query::Query, Tag, Vec<(u64, (ZBytes, Seal))>)>(REPLY_QUEUE);
         std::thread::Builder::new()
             .name("vnt-history".into())
             .spawn(move || {
                 // Until the queryable, and with it the sending end, is dropped.
                 for (query, held, kept) in answer {
                     let _ = query.reply(key.as_str(), ZBytes::new()).attachment(held.encode_kept().to_vec()).wait();
-                    for (seq, bytes) in kept {
+                    for (_, (bytes, seal)) in kept {
                         // A reply that cannot be sent is asked for again while the asker hears
                         // anything, and then counted lost.
-                        let _ = query.reply(key.as_str(), bytes).attachment(Tag { source, seq }.encode().to_vec()).wait();
+                        let _ = query.reply(key.as_str(), bytes).attachment(seal.encode()).wait();
                     }
                 }
             })
@@ -384,6 +390,7 @@ impl ZenohContext {
             reorder: Mutex::new(Reorder::default()),
             max_bytes: T::MAX_WIRE_BYTES,
             oversized: AtomicU64::new(0),
+            corrupt: AtomicU64::new(0),
             queued_bytes: Default::default(),
             held: AtomicU64::new(0),
         });
@@ -399,9 +406,15 @@ impl ZenohContext {
                     ib.oversized.fetch_add(1, Ordering::Relaxed);
                     return;
                 }
-                let bytes = sample.payload().to_bytes().into_owned();
-                let tag = tag_of(&sample);
-                let Some(tag) = tag else {
+                let payload = sample.payload().to_bytes();
+                let seal = seal_of(&sample);
+                // Dropped: on a command topic the gap it leaves is recovered like a loss.
+                if !seal.intact(&payload) {
+                    ib.corrupt.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
+                let bytes = payload.into_owned();
+                let Some(tag) = seal.tag else {
                     ib.deliver(vec![bytes]);
                     return;
                 };
@@ -487,7 +500,7 @@ pub(crate) struct ZenohPublisher<T: Message> {
 struct PublisherRecovery {
     source: u64,
     next_seq: u64,
-    history: Arc<Mutex<History<ZBytes>>>,
+    history: Arc<Mutex<History<(ZBytes, Seal)>>>,
     /// The last sequence number put, which the heartbeat announces.
     last_sent: Arc<AtomicU64>,
     /// Dropping the sender stops the thread.
@@ -503,6 +516,9 @@ impl Drop for PublisherRecovery {
         }
     }
 }
+
+/// Keep-alives per 10 s lease: one every 200 ms on an idle link (see `ZenohConfig::to_zenoh`).
+const KEEP_ALIVES_PER_LEASE: u32 = 50;
 
 /// How often a command publisher announces its last sequence number: the longest a loss at
 /// the end of a burst waits, once the link is back, before it is asked for.
@@ -537,7 +553,10 @@ fn heartbeat_key_any(stack: &str, topic: &str) -> String {
 fn spawn_recovery(session: &zenoh::Session, stack: &str, topic: &'static str, ib: &Arc<Inbox>, source: u64, from: u64, to: u64) {
     let (session, stack, key, ib) = (session.clone(), stack.to_string(), history_key(stack, source, topic), ib.clone());
     std::thread::spawn(move || {
-        let replies = fetch_history(&session, &key, from, to, ib.max_bytes, &ib.held);
+        // Signs that the publisher is alive and the link carries: samples held behind the
+        // gap, and its heartbeats.
+        let alive = || ib.held.load(Ordering::Relaxed) + ib.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner).beats(source);
+        let replies = fetch_history(&session, &key, from, to, ib.max_bytes, &alive);
         let mut r = ib.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let (v, next) = r.recovered(source, replies);
         // Delivered under the lock, as the subscriber's callback does, so a sample that
@@ -561,32 +580,38 @@ fn new_source_id() -> u64 {
     h.finish()
 }
 
-/// How long a gap is asked for without a reply, and without newer samples arriving, before
-/// it is given up.
+/// How long a gap is asked for without a reply and without a sign of life from its
+/// publisher (a newer sample or a heartbeat) before it is given up.
 const RECOVERY_IDLE: Duration = Duration::from_secs(10);
+
+/// How long one ask waits for its next reply before it is asked again: an ask routed over a
+/// link that was torn down meanwhile is never answered.
+const ASK_PATIENCE: Duration = Duration::from_secs(3);
 
 /// The longest one ask, or a whole recovery, may run while replies or newer samples keep
 /// coming.
 const RECOVERY_ASK: Duration = Duration::from_secs(300);
 
 /// Asks a publisher's history for `from..=to` until it has every sample the history still
-/// holds of that range, or nothing has come back for [`RECOVERY_IDLE`]. A reachable publisher
-/// on a good link answers within milliseconds. After a link comes back, its queryable may be
-/// routed a moment after its samples (an empty answer comes at once: asked again). Over a
-/// slow, lossy link an answer of keyframes takes as long as its megabytes need, and a link
-/// torn down in the middle of it loses the rest: so an ask runs while replies keep coming,
-/// and what did not arrive of what the history holds (its first reply says from where) is
-/// asked for again. Newer samples held behind the gap (`held` counts them) are progress
-/// too: on a slow link the answer queues behind them.
-fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_bytes: usize, held: &AtomicU64) -> Vec<(u64, Vec<u8>)> {
+/// holds of that range, or neither a reply nor a sign of life has come for [`RECOVERY_IDLE`].
+/// A reachable publisher on a good link answers within milliseconds. After a link comes
+/// back, its queryable may be routed a moment after its samples (an empty answer comes at
+/// once: asked again), and an ask that went out over the old link is never answered (asked
+/// again after [`ASK_PATIENCE`]). Over a slow, lossy link an answer of keyframes takes as long
+/// as its megabytes need, and a link torn down in the middle of it loses the rest: so an ask
+/// runs while replies keep coming, and what did not arrive of what the history holds (its
+/// first reply says from where) is asked for again. `alive` counts signs of life (newer
+/// samples held behind the gap, the publisher's heartbeats): while it grows the publisher is
+/// there and the gap is worth asking for, up to [`RECOVERY_ASK`].
+fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_bytes: usize, alive: &dyn Fn() -> u64) -> Vec<(u64, Vec<u8>)> {
     let mut got = std::collections::BTreeMap::new();
     let mut held_from: Option<u64> = None;
     let (started, mut heard) = (std::time::Instant::now(), std::time::Instant::now());
-    let mut held_seen = held.load(Ordering::Relaxed);
+    let mut seen = alive();
     let mut link_busy = |heard: &mut std::time::Instant| {
-        let n = held.load(Ordering::Relaxed);
-        if n != held_seen {
-            held_seen = n;
+        let n = alive();
+        if n != seen {
+            seen = n;
             *heard = std::time::Instant::now();
         }
     };
@@ -594,28 +619,34 @@ fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_by
     loop {
         let selector = format!("{key}?from={lo};to={hi}");
         if let Ok(replies) = session.get(&selector).consolidation(ConsolidationMode::None).timeout(RECOVERY_ASK).wait() {
-            // Until every answer is in (the channel closes), or the publisher falls silent.
+            // Until every answer is in (the channel closes), or this ask falls silent.
+            let mut last_reply = std::time::Instant::now();
             loop {
-                let wait = RECOVERY_IDLE.saturating_sub(heard.elapsed()).min(Duration::from_secs(1));
+                let wait = ASK_PATIENCE.saturating_sub(last_reply.elapsed()).min(Duration::from_secs(1));
                 let reply = match replies.recv_timeout(wait) {
                     Ok(Some(reply)) => reply,
                     Ok(None) => {
                         link_busy(&mut heard);
-                        if heard.elapsed() >= RECOVERY_IDLE {
+                        if last_reply.elapsed() >= ASK_PATIENCE {
                             break;
                         }
                         continue;
                     }
                     Err(_) => break,
                 };
+                last_reply = std::time::Instant::now();
                 let Ok(sample) = reply.result() else { continue };
                 // Only samples count as progress: a peer answering with nothing but this
                 // first reply cannot keep the gap open.
                 if let Some(held) = sample.attachment().and_then(|a| Tag::decode_kept(&a.to_bytes())) {
                     held_from = Some(held.seq);
-                } else if let Some(tag) = tag_of(sample).filter(|t| (from..=to).contains(&t.seq) && sample.payload().len() <= max_bytes) {
-                    got.entry(tag.seq).or_insert_with(|| sample.payload().to_bytes().into_owned());
-                    heard = std::time::Instant::now();
+                } else {
+                    let (seal, payload) = (seal_of(sample), sample.payload().to_bytes());
+                    // A corrupt reply is no progress: it is asked for again.
+                    if let Some(tag) = seal.tag.filter(|t| (from..=to).contains(&t.seq) && payload.len() <= max_bytes && seal.intact(&payload)) {
+                        got.entry(tag.seq).or_insert_with(|| payload.into_owned());
+                        heard = std::time::Instant::now();
+                    }
                 }
             }
         }
@@ -624,7 +655,7 @@ fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_by
         let mut missing = (first..=to).filter(|s| !got.contains_key(s));
         let Some(next) = missing.next() else { break };
         link_busy(&mut heard);
-        // Newer samples alone never keep a gap open longer than one ask may run.
+        // Signs of life alone never keep a gap open longer than one ask may run.
         if heard.elapsed() >= RECOVERY_IDLE || started.elapsed() >= RECOVERY_ASK {
             break;
         }
@@ -634,9 +665,9 @@ fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_by
     got.into_iter().collect()
 }
 
-/// The recovery tag of a sample, if it carries one of ours.
-fn tag_of(sample: &zenoh::sample::Sample) -> Option<Tag> {
-    sample.attachment().and_then(|a| Tag::decode(&a.to_bytes()))
+/// What a sample's attachment says: its recovery tag and payload CRC, where it has them.
+fn seal_of(sample: &zenoh::sample::Sample) -> Seal {
+    sample.attachment().map(|a| Seal::decode(&a.to_bytes())).unwrap_or_default()
 }
 
 /// A subscriber's queue with the ordering state in front of it.
@@ -648,6 +679,8 @@ struct Inbox {
     /// The type's `MAX_WIRE_BYTES`: larger samples are dropped uncopied and counted.
     max_bytes: usize,
     oversized: AtomicU64,
+    /// Samples whose payload did not match their CRC.
+    corrupt: AtomicU64,
     /// Bytes in `queue`, kept under `MAX_QUEUED_BYTES` (changed only with its lock held).
     queued_bytes: std::sync::atomic::AtomicUsize,
     /// Samples held behind a recovery so far: newer samples still arriving mean the link
@@ -690,15 +723,15 @@ impl<T: Message> ZenohPublisher<T> {
         header.write(&self.scratch, &mut self.buf);
         let bytes = ZBytes::from(self.buf.clone());
         let put = match &mut self.recovery {
-            None => self.publisher.put(bytes),
+            None => self.publisher.put(bytes).attachment(Seal::of(None, &self.buf).encode()),
             Some(r) => {
-                let tag = Tag { source: r.source, seq: r.next_seq };
+                let seal = Seal::of(Some(Tag { source: r.source, seq: r.next_seq }), &self.buf);
                 r.next_seq += 1;
                 // Kept before it is sent, so a subscriber that sees the next one can always ask.
                 if let Ok(mut h) = r.history.lock() {
-                    h.push(tag.seq, bytes.clone(), self.buf.len());
+                    h.push(r.next_seq - 1, (bytes.clone(), seal), self.buf.len());
                 }
-                self.publisher.put(bytes).attachment(tag.encode().to_vec())
+                self.publisher.put(bytes).attachment(seal.encode())
             }
         };
         put.wait().map_err(zenoh_err("put"))?;
@@ -741,9 +774,13 @@ impl<T: Message> ZenohSubscriber<T> {
     }
 
     /// Tagged samples and heartbeats dropped for an implausible sequence number (forged or
-    /// corrupt; see `recovery::MAX_GAP`), and samples over the type's size limit.
+    /// corrupt; see `recovery::MAX_GAP`), samples over the type's size limit, and samples
+    /// whose payload failed its CRC.
     pub fn rejected(&self) -> u64 {
-        self.inbox.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner).rejected() + self.inbox.oversized.load(Ordering::Relaxed)
+        let inbox = &self.inbox;
+        inbox.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner).rejected()
+            + inbox.oversized.load(Ordering::Relaxed)
+            + inbox.corrupt.load(Ordering::Relaxed)
     }
 
     pub fn wait(&self, timeout: Duration) -> Result<()> {

@@ -10,6 +10,10 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use transport::{Backend, Context, PublisherOptions, ZenohConfig};
 
+/// Bytes to look for in what the publisher sends; the first chunk read that holds them has
+/// one bit flipped, once.
+type Flip = Arc<Mutex<Option<Vec<u8>>>>;
+
 /// Forwards every connection made to `port` to `upstream` until [`Proxy::cut`].
 struct Proxy {
     port: u16,
@@ -23,6 +27,10 @@ impl Proxy {
 
     /// A proxy carrying at most `bytes_per_s` each way, where given.
     fn throttled(upstream: u16, bytes_per_s: Option<f64>) -> Self {
+        Self::with(upstream, bytes_per_s, Flip::default())
+    }
+
+    fn with(upstream: u16, bytes_per_s: Option<f64>, flip: Flip) -> Self {
         let listener = TcpListener::bind("127.0.0.1:0").expect("proxy listener");
         let port = listener.local_addr().expect("proxy port").port();
         let open: Arc<Mutex<Vec<TcpStream>>> = Arc::default();
@@ -33,8 +41,8 @@ impl Proxy {
                 let Ok(up) = TcpStream::connect(("127.0.0.1", upstream)) else { continue };
                 let (Ok(d2), Ok(u2), Ok(d3), Ok(u3)) = (down.try_clone(), up.try_clone(), down.try_clone(), up.try_clone()) else { continue };
                 keep.lock().expect("proxy list").extend([d3, u3]);
-                pipe(down, up, bytes_per_s);
-                pipe(u2, d2, bytes_per_s);
+                pipe(down, up, bytes_per_s, Flip::default());
+                pipe(u2, d2, bytes_per_s, flip.clone());
             }
         });
         Self { port, open }
@@ -52,11 +60,17 @@ impl Proxy {
     }
 }
 
-fn pipe(mut from: TcpStream, mut to: TcpStream, bytes_per_s: Option<f64>) {
+fn pipe(mut from: TcpStream, mut to: TcpStream, bytes_per_s: Option<f64>, flip: Flip) {
     std::thread::spawn(move || {
         let mut buf = [0u8; 4 * 1024];
         let (t0, mut sent) = (Instant::now(), 0usize);
         while let Ok(n) = from.read(&mut buf) {
+            if let Ok(mut f) = flip.lock() {
+                if let Some(at) = f.as_ref().and_then(|pat| buf[..n].windows(pat.len()).position(|w| w == pat.as_slice())) {
+                    buf[at + 1] ^= 0x01;
+                    *f = None;
+                }
+            }
             if n == 0 || std::io::Write::write_all(&mut to, &buf[..n]).is_err() {
                 break;
             }
@@ -260,4 +274,62 @@ fn keyframes_lost_in_a_cut_come_back_over_a_link_slower_than_the_recovery_waits(
     assert_eq!(got, (1..=last).collect::<Vec<_>>(), "every keyframe of the cut, once and in order ({:.1} s)", took.as_secs_f64());
     assert_eq!(s.unrecovered(), 0);
     eprintln!("{n} keyframes of 32 KB lost in a cut came back over a 96 KB/s link in {:.1} s", took.as_secs_f64());
+}
+
+/// A keyframe whose bytes are changed on the way (one bit, inside its payload, where TCP's
+/// checksum cannot see it: the sender wrote it so) is dropped by its CRC and comes back from
+/// the publisher's history: the subscriber gets every keyframe once, in order and intact.
+#[test]
+fn a_keyframe_changed_on_the_way_is_dropped_and_sent_again_intact() {
+    use messages::{KeyframeEmbeddingHeader, Name32};
+    let stack = format!("t{}-crc", std::process::id() % 100_000);
+    let port = free_port();
+    // Keyframe 5's payload is 1234.5 throughout; the others 0.25.
+    let marked = 1234.5f32;
+    let pattern: Vec<u8> = std::iter::repeat_n(marked.to_le_bytes(), 16).flatten().collect();
+    let flip: Flip = Arc::new(Mutex::new(None));
+    let proxy = Proxy::with(port, None, flip.clone());
+    let a = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[&format!("tcp/127.0.0.1:{port}")], &[])), &stack, "pub").expect("pub ctx");
+    let b = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[], &[&format!("tcp/127.0.0.1:{}", proxy.port)])), &stack, "sub").expect("sub ctx");
+    let mut p = a.publisher(topics::EMBEDDINGS, PublisherOptions { max_payload: 1 << 22 }).expect("publisher");
+    let s = b.subscriber(topics::EMBEDDINGS).expect("subscriber");
+    let value = |seq: u64| if seq == 5 { marked } else { 0.25 };
+    let mut send = |seq: u64| {
+        let h = KeyframeEmbeddingHeader {
+            header: Header { seq, ..Default::default() },
+            frame_seq: seq,
+            tokens: 256,
+            dim: 32,
+            encoder: Name32::new("patch-cnn-v1"),
+            ..Default::default()
+        };
+        p.publish(&h, &vec![value(seq); 256 * 32]).expect("publish");
+    };
+    let t0 = Instant::now();
+    loop {
+        send(0);
+        if s.recv_timeout(Duration::from_millis(200)).expect("recv").is_some() {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(20), "never connected");
+    }
+    while s.try_recv().expect("drain").is_some() {}
+    *flip.lock().expect("flip") = Some(pattern);
+    let n = 10;
+    for seq in 1..=n {
+        send(seq);
+    }
+    let mut got = vec![];
+    while let Some(m) = s.recv_timeout(Duration::from_secs(10)).expect("recv") {
+        let seq = m.header().header.seq;
+        assert!(m.payload().iter().all(|&v| v == value(seq)), "keyframe {seq} arrived changed");
+        got.push(seq);
+        if seq == n {
+            break;
+        }
+    }
+    assert!(flip.lock().expect("flip").is_none(), "the proxy never saw keyframe 5's payload");
+    assert_eq!(got, (1..=n).collect::<Vec<_>>(), "every keyframe once and in order");
+    assert_eq!(s.rejected(), 1, "the changed copy was dropped");
+    assert_eq!(s.unrecovered(), 0);
 }

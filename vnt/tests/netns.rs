@@ -61,6 +61,8 @@ impl Hosts {
             .args(["netns", "exec", ns, VNT])
             .args(args)
             .current_dir(repo())
+            // zenoh's transport events, so that a failure shows how the links came and went.
+            .env("RUST_LOG", std::env::var("RUST_LOG").unwrap_or_else(|_| "info,zenoh=warn,zenoh_transport::unicast=debug".into()))
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -390,7 +392,7 @@ publishes = ["perception/shared_embeddings"]
             "A got {} of {keyframes}: {seqs:?}\narrived at (s after the camera started): {:?}\ncuts (at s, for s, keyframes in): {cuts:?}\nB: {:#?}\nA: {:#?}",
             seqs.len(),
             got.iter().filter(|(_, l)| l.starts_with('{')).map(|(t, _)| (t.duration_since(started).as_secs_f64() * 10.0).round() / 10.0).collect::<Vec<_>>(),
-            b_lines.iter().map(|l| &l.1).filter(|l| l.contains("keyframe") || l.contains("bridge")).collect::<Vec<_>>(),
+            b_lines.iter().map(|l| &l.1).collect::<Vec<_>>(),
             a_lines.iter().map(|l| &l.1).collect::<Vec<_>>()
         )
     };

@@ -73,7 +73,10 @@ fn pump_as<T: Message>(from: &Context, to: &Context, name: &'static str, to_name
         // Rejected by the transport before decoding: oversized, forged sequence numbers.
         let seen = sub.rejected();
         report(rejects.hits(seen.saturating_sub(counted), || {
-            format!("bridge: rejected on {name} by the transport: oversized (over {} bytes) or a forged sequence number ({seen} so far)", T::MAX_WIRE_BYTES)
+            format!(
+                "bridge: rejected on {name} by the transport: oversized (over {} bytes), failing its CRC, or with a forged sequence number ({seen} so far)",
+                T::MAX_WIRE_BYTES
+            )
         }));
         counted = counted.max(seen);
         report(rejects.flush());
