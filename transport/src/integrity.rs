@@ -4,9 +4,12 @@
 //! congested transport can leave a batch cut short on the wire, and the receiver then
 //! decodes a later message's bytes as the rest of it (seen in the network-fault test as a
 //! keyframe embedding full of NaN behind a valid recovery tag). So every sample this crate
-//! publishes carries a CRC-32 of its payload in its attachment, next to its recovery tag on
-//! command topics, and a subscriber drops a sample whose payload does not match: on a
-//! command topic that is a gap, which the recovery layer fills from the publisher's history.
+//! publishes carries a CRC-32 of its key and payload in its attachment, next to its recovery
+//! tag on command topics, and a subscriber drops a sample that does not match the key it
+//! subscribed to and the payload it got: on a command topic that is a gap, which the
+//! recovery layer fills from the publisher's history. The key is in the sum because a
+//! sample delivered under the wrong key is as wrong as a changed one (a pose once reached a
+//! monitor on `planner/actions` after a link came back).
 
 use crate::recovery::{Tag, TAG_LEN};
 
@@ -19,14 +22,22 @@ const CRC_LEN: usize = 4;
 pub(crate) struct Seal {
     /// The recovery tag (command topics).
     pub tag: Option<Tag>,
-    /// The CRC-32 of the payload; `None` from publishers that send none (foreign clients).
+    /// The CRC-32 of the key and the payload; `None` from publishers that send none
+    /// (foreign clients).
     pub crc: Option<u32>,
 }
 
+fn crc(key: &str, payload: &[u8]) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(key.as_bytes());
+    h.update(payload);
+    h.finalize()
+}
+
 impl Seal {
-    /// The seal of `payload` as sent, with `tag` on command topics.
-    pub fn of(tag: Option<Tag>, payload: &[u8]) -> Self {
-        Self { tag, crc: Some(crc32fast::hash(payload)) }
+    /// The seal of `payload` as sent on `key`, with `tag` on command topics.
+    pub fn of(tag: Option<Tag>, key: &str, payload: &[u8]) -> Self {
+        Self { tag, crc: Some(crc(key, payload)) }
     }
 
     pub fn encode(&self) -> Vec<u8> {
@@ -57,9 +68,9 @@ impl Seal {
         }
     }
 
-    /// False only when the seal carries a CRC and `payload` does not match it.
-    pub fn intact(&self, payload: &[u8]) -> bool {
-        self.crc.is_none_or(|c| crc32fast::hash(payload) == c)
+    /// False only when the seal carries a CRC that `key` and `payload` do not match.
+    pub fn intact(&self, key: &str, payload: &[u8]) -> bool {
+        self.crc.is_none_or(|c| crc(key, payload) == c)
     }
 }
 
@@ -67,18 +78,21 @@ impl Seal {
 mod tests {
     use super::*;
 
+    const KEY: &str = "vnt/robot/perception/embeddings";
+
     #[test]
-    fn seals_round_trip_and_catch_a_changed_byte() {
+    fn seals_round_trip_and_catch_a_changed_byte_or_key() {
         let payload: Vec<u8> = (0..32_768u32).map(|i| (i * 7 % 251) as u8).collect();
         for tag in [None, Some(Tag { source: 0xfeed, seq: 42 })] {
-            let seal = Seal::of(tag, &payload);
+            let seal = Seal::of(tag, KEY, &payload);
             let back = Seal::decode(&seal.encode());
             assert_eq!(back, seal);
-            assert!(back.intact(&payload));
+            assert!(back.intact(KEY, &payload));
             let mut bad = payload.clone();
             bad[20_000] ^= 0x10;
-            assert!(!back.intact(&bad), "one flipped bit is caught");
-            assert!(!back.intact(&payload[..payload.len() - 1]), "a short payload is caught");
+            assert!(!back.intact(KEY, &bad), "one flipped bit is caught");
+            assert!(!back.intact(KEY, &payload[..payload.len() - 1]), "a short payload is caught");
+            assert!(!back.intact("vnt/robot/planner/actions", &payload), "another topic's sample is caught");
         }
     }
 
@@ -88,11 +102,11 @@ mod tests {
         for foreign in [&b""[..], b"hello", b"VNTc12", &[0u8; 24]] {
             let s = Seal::decode(foreign);
             assert_eq!(s, Seal::default(), "{foreign:?}");
-            assert!(s.intact(payload));
+            assert!(s.intact(KEY, payload));
         }
         let tag = Tag { source: 3, seq: 9 };
         let older = Seal::decode(&tag.encode());
         assert_eq!(older, Seal { tag: Some(tag), crc: None }, "a tag without a CRC is still a tag");
-        assert!(older.intact(payload));
+        assert!(older.intact(KEY, payload));
     }
 }

@@ -391,6 +391,7 @@ impl ZenohContext {
             max_bytes: T::MAX_WIRE_BYTES,
             oversized: AtomicU64::new(0),
             corrupt: AtomicU64::new(0),
+            key: key_of(&self.stack, topic.name),
             queued_bytes: Default::default(),
             held: AtomicU64::new(0),
         });
@@ -409,7 +410,7 @@ impl ZenohContext {
                 let payload = sample.payload().to_bytes();
                 let seal = seal_of(&sample);
                 // Dropped: on a command topic the gap it leaves is recovered like a loss.
-                if !seal.intact(&payload) {
+                if !seal.intact(&ib.key, &payload) {
                     ib.corrupt.fetch_add(1, Ordering::Relaxed);
                     return;
                 }
@@ -556,7 +557,7 @@ fn spawn_recovery(session: &zenoh::Session, stack: &str, topic: &'static str, ib
         // Signs that the publisher is alive and the link carries: samples held behind the
         // gap, and its heartbeats.
         let alive = || ib.held.load(Ordering::Relaxed) + ib.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner).beats(source);
-        let replies = fetch_history(&session, &key, from, to, ib.max_bytes, &alive);
+        let replies = fetch_history(&session, &key, &ib.key, from, to, ib.max_bytes, &alive);
         let mut r = ib.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let (v, next) = r.recovered(source, replies);
         // Delivered under the lock, as the subscriber's callback does, so a sample that
@@ -603,7 +604,7 @@ const RECOVERY_ASK: Duration = Duration::from_secs(300);
 /// first reply says from where) is asked for again. `alive` counts signs of life (newer
 /// samples held behind the gap, the publisher's heartbeats): while it grows the publisher is
 /// there and the gap is worth asking for, up to [`RECOVERY_ASK`].
-fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_bytes: usize, alive: &dyn Fn() -> u64) -> Vec<(u64, Vec<u8>)> {
+fn fetch_history(session: &zenoh::Session, key: &str, topic_key: &str, from: u64, to: u64, max_bytes: usize, alive: &dyn Fn() -> u64) -> Vec<(u64, Vec<u8>)> {
     let mut got = std::collections::BTreeMap::new();
     let mut held_from: Option<u64> = None;
     let (started, mut heard) = (std::time::Instant::now(), std::time::Instant::now());
@@ -643,7 +644,7 @@ fn fetch_history(session: &zenoh::Session, key: &str, from: u64, to: u64, max_by
                 } else {
                     let (seal, payload) = (seal_of(sample), sample.payload().to_bytes());
                     // A corrupt reply is no progress: it is asked for again.
-                    if let Some(tag) = seal.tag.filter(|t| (from..=to).contains(&t.seq) && payload.len() <= max_bytes && seal.intact(&payload)) {
+                    if let Some(tag) = seal.tag.filter(|t| (from..=to).contains(&t.seq) && payload.len() <= max_bytes && seal.intact(topic_key, &payload)) {
                         got.entry(tag.seq).or_insert_with(|| payload.into_owned());
                         heard = std::time::Instant::now();
                     }
@@ -679,8 +680,10 @@ struct Inbox {
     /// The type's `MAX_WIRE_BYTES`: larger samples are dropped uncopied and counted.
     max_bytes: usize,
     oversized: AtomicU64,
-    /// Samples whose payload did not match their CRC.
+    /// Samples whose key and payload did not match their CRC.
     corrupt: AtomicU64,
+    /// The key subscribed to, which every sample's CRC must match.
+    key: String,
     /// Bytes in `queue`, kept under `MAX_QUEUED_BYTES` (changed only with its lock held).
     queued_bytes: std::sync::atomic::AtomicUsize,
     /// Samples held behind a recovery so far: newer samples still arriving mean the link
@@ -723,9 +726,9 @@ impl<T: Message> ZenohPublisher<T> {
         header.write(&self.scratch, &mut self.buf);
         let bytes = ZBytes::from(self.buf.clone());
         let put = match &mut self.recovery {
-            None => self.publisher.put(bytes).attachment(Seal::of(None, &self.buf).encode()),
+            None => self.publisher.put(bytes).attachment(Seal::of(None, self.publisher.key_expr().as_str(), &self.buf).encode()),
             Some(r) => {
-                let seal = Seal::of(Some(Tag { source: r.source, seq: r.next_seq }), &self.buf);
+                let seal = Seal::of(Some(Tag { source: r.source, seq: r.next_seq }), self.publisher.key_expr().as_str(), &self.buf);
                 r.next_seq += 1;
                 // Kept before it is sent, so a subscriber that sees the next one can always ask.
                 if let Ok(mut h) = r.history.lock() {

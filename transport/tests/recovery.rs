@@ -333,3 +333,54 @@ fn a_keyframe_changed_on_the_way_is_dropped_and_sent_again_intact() {
     assert_eq!(s.rejected(), 1, "the changed copy was dropped");
     assert_eq!(s.unrecovered(), 0);
 }
+
+/// A sample sealed for one topic that arrives under another topic's key (as a pose once
+/// reached a monitor on `planner/actions` after a link came back) is dropped and counted,
+/// never delivered; the same bytes from a foreign publisher, with no seal, are delivered.
+#[test]
+fn a_sample_under_another_topics_key_is_dropped() {
+    use zenoh::Wait;
+    let stack = format!("t{}-key", std::process::id() % 100_000);
+    let port = free_port();
+    let listen = format!("tcp/127.0.0.1:{port}");
+    let a = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[&listen], &[])), &stack, "pub").expect("pub ctx");
+    let b = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[], &[&listen])), &stack, "sub").expect("sub ctx");
+    let mut p = a.publisher(topics::GOAL, PublisherOptions::default()).expect("publisher");
+    let other = messages::Topic::<Goal>::command("test/other_goals");
+    let s = b.subscriber(other).expect("subscriber");
+    let mut cfg = zenoh::Config::default();
+    cfg.insert_json5("mode", "\"client\"").expect("cfg");
+    cfg.insert_json5("connect/endpoints", &format!("[\"{listen}\"]")).expect("cfg");
+    let raw = zenoh::open(cfg).wait().expect("raw session");
+    let sent = raw.declare_subscriber(format!("vnt/{stack}/{}", topics::GOAL.name)).wait().expect("raw subscriber");
+    // What the publisher puts on the goal topic, payload and attachment as they travel.
+    let t0 = Instant::now();
+    let sample = loop {
+        p.publish(&goal(1), &[]).expect("publish");
+        if let Ok(Some(sample)) = sent.recv_timeout(Duration::from_millis(100)) {
+            break sample;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(10), "never connected");
+    };
+    let (payload, attachment) = (sample.payload().to_bytes().into_owned(), sample.attachment().map(|a| a.to_bytes().into_owned()));
+    assert!(attachment.is_some(), "the publisher seals its samples");
+    let key = format!("vnt/{stack}/{}", other.name);
+    // Bare copies until one arrives: the subscriber is routed.
+    let t1 = Instant::now();
+    loop {
+        raw.put(&key, payload.clone()).wait().expect("put");
+        if s.recv_timeout(Duration::from_millis(100)).expect("recv").is_some() {
+            break;
+        }
+        assert!(t1.elapsed() < Duration::from_secs(10), "a bare copy never arrived");
+    }
+    while s.try_recv().expect("drain").is_some() {}
+    // The sealed copy under the wrong key, then a bare one: the second arriving says the
+    // first did too (one publisher, one key, in order).
+    raw.put(&key, payload.clone()).attachment(attachment.unwrap_or_default()).wait().expect("put");
+    raw.put(&key, payload).wait().expect("put");
+    let m = s.recv_timeout(Duration::from_secs(5)).expect("recv").expect("the bare copy after the sealed one");
+    assert_eq!(m.header().goal_id, 1);
+    assert!(s.try_recv().expect("recv").is_none(), "a goal sealed for {} was delivered on {}", topics::GOAL.name, other.name);
+    assert_eq!(s.rejected(), 1, "the mis-keyed copy is counted");
+}
