@@ -554,10 +554,9 @@ fn heartbeat_key_any(stack: &str, topic: &str) -> String {
 fn spawn_recovery(session: &zenoh::Session, stack: &str, topic: &'static str, ib: &Arc<Inbox>, source: u64, from: u64, to: u64) {
     let (session, stack, key, ib) = (session.clone(), stack.to_string(), history_key(stack, source, topic), ib.clone());
     std::thread::spawn(move || {
-        // Signs that the publisher is alive and the link carries: samples held behind the
-        // gap, and its heartbeats.
-        let alive = || ib.held.load(Ordering::Relaxed) + ib.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner).beats(source);
-        let replies = fetch_history(&session, &key, &ib.key, from, to, ib.max_bytes, &alive);
+        let beats = || ib.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner).beats(source);
+        let ask = Ask { key: &key, topic_key: &ib.key, from, to, max_bytes: ib.max_bytes };
+        let replies = fetch_history(&session, &ask, &ib.held, &beats);
         let mut r = ib.reorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let (v, next) = r.recovered(source, replies);
         // Delivered under the lock, as the subscriber's callback does, so a sample that
@@ -581,61 +580,68 @@ fn new_source_id() -> u64 {
     h.finish()
 }
 
-/// How long a gap is asked for without a reply and without a sign of life from its
-/// publisher (a newer sample or a heartbeat) before it is given up.
+/// How long one ask waits without a reply or a newer sample before it is asked again, and
+/// how long a gap is asked for once its publisher's heartbeats have stopped too.
 const RECOVERY_IDLE: Duration = Duration::from_secs(10);
 
-/// How long one ask waits for its next reply before it is asked again: an ask routed over a
-/// link that was torn down meanwhile is never answered.
-const ASK_PATIENCE: Duration = Duration::from_secs(3);
-
-/// The longest one ask, or a whole recovery, may run while replies or newer samples keep
-/// coming.
+/// The longest one ask, or a whole recovery, may run while replies, newer samples or
+/// heartbeats keep coming.
 const RECOVERY_ASK: Duration = Duration::from_secs(300);
 
+/// One gap to ask a publisher's history for.
+struct Ask<'a> {
+    /// The history's key.
+    key: &'a str,
+    /// The topic's key, which the replies' CRCs cover.
+    topic_key: &'a str,
+    from: u64,
+    to: u64,
+    max_bytes: usize,
+}
+
 /// Asks a publisher's history for `from..=to` until it has every sample the history still
-/// holds of that range, or neither a reply nor a sign of life has come for [`RECOVERY_IDLE`].
-/// A reachable publisher on a good link answers within milliseconds. After a link comes
-/// back, its queryable may be routed a moment after its samples (an empty answer comes at
-/// once: asked again), and an ask that went out over the old link is never answered (asked
-/// again after [`ASK_PATIENCE`]). Over a slow, lossy link an answer of keyframes takes as long
-/// as its megabytes need, and a link torn down in the middle of it loses the rest: so an ask
-/// runs while replies keep coming, and what did not arrive of what the history holds (its
-/// first reply says from where) is asked for again. `alive` counts signs of life (newer
-/// samples held behind the gap, the publisher's heartbeats): while it grows the publisher is
-/// there and the gap is worth asking for, up to [`RECOVERY_ASK`].
-fn fetch_history(session: &zenoh::Session, key: &str, topic_key: &str, from: u64, to: u64, max_bytes: usize, alive: &dyn Fn() -> u64) -> Vec<(u64, Vec<u8>)> {
+/// holds of that range. A reachable publisher on a good link answers within milliseconds.
+/// After a link comes back, its queryable may be routed a moment after its samples (an empty
+/// answer comes at once: asked again). Over a slow, lossy link an answer of keyframes takes
+/// as long as its megabytes need, and a link torn down in the middle of it loses the rest:
+/// so an ask runs while replies keep coming, or newer samples held behind the gap (`held`
+/// counts them: on a slow link the answer queues behind them), and what did not arrive of
+/// what the history holds (its first reply says from where) is asked for again. An ask that
+/// went out over a link torn down meanwhile is never answered: after [`RECOVERY_IDLE`] of
+/// silence it is asked again while the publisher's heartbeats (`beats` counts them) say it is
+/// there, and the gap is given up once they have stopped too.
+fn fetch_history(session: &zenoh::Session, ask: &Ask, held: &AtomicU64, beats: &dyn Fn() -> u64) -> Vec<(u64, Vec<u8>)> {
+    let (from, to) = (ask.from, ask.to);
     let mut got = std::collections::BTreeMap::new();
     let mut held_from: Option<u64> = None;
-    let (started, mut heard) = (std::time::Instant::now(), std::time::Instant::now());
-    let mut seen = alive();
+    let now = std::time::Instant::now;
+    let (started, mut heard, mut beat_at) = (now(), now(), now());
+    let (mut held_seen, mut beats_seen) = (held.load(Ordering::Relaxed), beats());
     let mut link_busy = |heard: &mut std::time::Instant| {
-        let n = alive();
-        if n != seen {
-            seen = n;
-            *heard = std::time::Instant::now();
+        let n = held.load(Ordering::Relaxed);
+        if n != held_seen {
+            held_seen = n;
+            *heard = now();
         }
     };
     let (mut lo, mut hi) = (from, to);
     loop {
-        let selector = format!("{key}?from={lo};to={hi}");
+        let selector = format!("{}?from={lo};to={hi}", ask.key);
         if let Ok(replies) = session.get(&selector).consolidation(ConsolidationMode::None).timeout(RECOVERY_ASK).wait() {
             // Until every answer is in (the channel closes), or this ask falls silent.
-            let mut last_reply = std::time::Instant::now();
             loop {
-                let wait = ASK_PATIENCE.saturating_sub(last_reply.elapsed()).min(Duration::from_secs(1));
+                let wait = RECOVERY_IDLE.saturating_sub(heard.elapsed()).min(Duration::from_secs(1));
                 let reply = match replies.recv_timeout(wait) {
                     Ok(Some(reply)) => reply,
                     Ok(None) => {
                         link_busy(&mut heard);
-                        if last_reply.elapsed() >= ASK_PATIENCE {
+                        if heard.elapsed() >= RECOVERY_IDLE {
                             break;
                         }
                         continue;
                     }
                     Err(_) => break,
                 };
-                last_reply = std::time::Instant::now();
                 let Ok(sample) = reply.result() else { continue };
                 // Only samples count as progress: a peer answering with nothing but this
                 // first reply cannot keep the gap open.
@@ -644,9 +650,11 @@ fn fetch_history(session: &zenoh::Session, key: &str, topic_key: &str, from: u64
                 } else {
                     let (seal, payload) = (seal_of(sample), sample.payload().to_bytes());
                     // A corrupt reply is no progress: it is asked for again.
-                    if let Some(tag) = seal.tag.filter(|t| (from..=to).contains(&t.seq) && payload.len() <= max_bytes && seal.intact(topic_key, &payload)) {
+                    if let Some(tag) =
+                        seal.tag.filter(|t| (from..=to).contains(&t.seq) && payload.len() <= ask.max_bytes && seal.intact(ask.topic_key, &payload))
+                    {
                         got.entry(tag.seq).or_insert_with(|| payload.into_owned());
-                        heard = std::time::Instant::now();
+                        heard = now();
                     }
                 }
             }
@@ -656,8 +664,13 @@ fn fetch_history(session: &zenoh::Session, key: &str, topic_key: &str, from: u64
         let mut missing = (first..=to).filter(|s| !got.contains_key(s));
         let Some(next) = missing.next() else { break };
         link_busy(&mut heard);
+        let b = beats();
+        if b != beats_seen {
+            (beats_seen, beat_at) = (b, now());
+        }
+        let silent = heard.elapsed() >= RECOVERY_IDLE && beat_at.elapsed() >= RECOVERY_IDLE;
         // Signs of life alone never keep a gap open longer than one ask may run.
-        if heard.elapsed() >= RECOVERY_IDLE || started.elapsed() >= RECOVERY_ASK {
+        if silent || started.elapsed() >= RECOVERY_ASK {
             break;
         }
         (lo, hi) = (next, missing.next_back().unwrap_or(next));

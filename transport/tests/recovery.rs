@@ -89,6 +89,31 @@ fn pipe(mut from: TcpStream, mut to: TcpStream, bytes_per_s: Option<f64>, flip: 
 mod common;
 use common::free_port;
 
+/// A keyframe embedding's header as the patch encoder makes them (256 tokens of 32).
+fn embedding(seq: u64) -> messages::KeyframeEmbeddingHeader {
+    messages::KeyframeEmbeddingHeader {
+        header: Header { seq, ..Default::default() },
+        frame_seq: seq,
+        tokens: 256,
+        dim: 32,
+        encoder: messages::Name32::new("patch-cnn-v1"),
+        ..Default::default()
+    }
+}
+
+/// An embeddings publisher listening on `port` and a subscriber reaching it through `proxy`.
+fn embeddings_through(
+    stack: &str,
+    port: u16,
+    proxy: &Proxy,
+) -> (Context, Context, transport::Publisher<messages::KeyframeEmbeddingHeader>, transport::Subscriber<messages::KeyframeEmbeddingHeader>) {
+    let a = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[&format!("tcp/127.0.0.1:{port}")], &[])), stack, "pub").expect("pub ctx");
+    let b = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[], &[&format!("tcp/127.0.0.1:{}", proxy.port)])), stack, "sub").expect("sub ctx");
+    let p = a.publisher(topics::EMBEDDINGS, PublisherOptions { max_payload: 1 << 22 }).expect("publisher");
+    let s = b.subscriber(topics::EMBEDDINGS).expect("subscriber");
+    (a, b, p, s)
+}
+
 fn goal(id: u64) -> Goal {
     Goal { header: Header { seq: id, ..Default::default() }, goal_id: id, position_m: [id as f64, 0.5] }
 }
@@ -220,26 +245,12 @@ fn tail_comes_back(mut link: Link) {
 /// answer as complete, would count part of them lost.
 #[test]
 fn keyframes_lost_in_a_cut_come_back_over_a_link_slower_than_the_recovery_waits() {
-    use messages::{KeyframeEmbeddingHeader, Name32};
     let stack = format!("t{}-slow", std::process::id() % 100_000);
     let port = free_port();
     let proxy = Proxy::throttled(port, Some(96.0 * 1024.0));
-    let a = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[&format!("tcp/127.0.0.1:{port}")], &[])), &stack, "pub").expect("pub ctx");
-    let b = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[], &[&format!("tcp/127.0.0.1:{}", proxy.port)])), &stack, "sub").expect("sub ctx");
-    let mut p = a.publisher(topics::EMBEDDINGS, PublisherOptions { max_payload: 1 << 22 }).expect("publisher");
-    let s = b.subscriber(topics::EMBEDDINGS).expect("subscriber");
+    let (_a, _b, mut p, s) = embeddings_through(&stack, port, &proxy);
     let payload = vec![0.25f32; 256 * 32];
-    let mut send = |seq: u64| {
-        let h = KeyframeEmbeddingHeader {
-            header: Header { seq, ..Default::default() },
-            frame_seq: seq,
-            tokens: 256,
-            dim: 32,
-            encoder: Name32::new("patch-cnn-v1"),
-            ..Default::default()
-        };
-        p.publish(&h, &payload).expect("publish");
-    };
+    let mut send = |seq: u64| p.publish(&embedding(seq), &payload).expect("publish");
     let recv = |within: Duration| s.recv_timeout(within).expect("recv").map(|m| m.header().header.seq);
     let t0 = Instant::now();
     loop {
@@ -281,7 +292,6 @@ fn keyframes_lost_in_a_cut_come_back_over_a_link_slower_than_the_recovery_waits(
 /// the publisher's history: the subscriber gets every keyframe once, in order and intact.
 #[test]
 fn a_keyframe_changed_on_the_way_is_dropped_and_sent_again_intact() {
-    use messages::{KeyframeEmbeddingHeader, Name32};
     let stack = format!("t{}-crc", std::process::id() % 100_000);
     let port = free_port();
     // Keyframe 5's payload is 1234.5 throughout; the others 0.25.
@@ -289,22 +299,9 @@ fn a_keyframe_changed_on_the_way_is_dropped_and_sent_again_intact() {
     let pattern: Vec<u8> = std::iter::repeat_n(marked.to_le_bytes(), 16).flatten().collect();
     let flip: Flip = Arc::new(Mutex::new(None));
     let proxy = Proxy::with(port, None, flip.clone());
-    let a = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[&format!("tcp/127.0.0.1:{port}")], &[])), &stack, "pub").expect("pub ctx");
-    let b = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[], &[&format!("tcp/127.0.0.1:{}", proxy.port)])), &stack, "sub").expect("sub ctx");
-    let mut p = a.publisher(topics::EMBEDDINGS, PublisherOptions { max_payload: 1 << 22 }).expect("publisher");
-    let s = b.subscriber(topics::EMBEDDINGS).expect("subscriber");
+    let (_a, _b, mut p, s) = embeddings_through(&stack, port, &proxy);
     let value = |seq: u64| if seq == 5 { marked } else { 0.25 };
-    let mut send = |seq: u64| {
-        let h = KeyframeEmbeddingHeader {
-            header: Header { seq, ..Default::default() },
-            frame_seq: seq,
-            tokens: 256,
-            dim: 32,
-            encoder: Name32::new("patch-cnn-v1"),
-            ..Default::default()
-        };
-        p.publish(&h, &vec![value(seq); 256 * 32]).expect("publish");
-    };
+    let mut send = |seq: u64| p.publish(&embedding(seq), &vec![value(seq); 256 * 32]).expect("publish");
     let t0 = Instant::now();
     loop {
         send(0);
