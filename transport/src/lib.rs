@@ -14,6 +14,7 @@
 //! other. A conformance suite in `tests/` runs the same tests on both.
 
 mod clock;
+mod history;
 mod integrity;
 mod ipc;
 mod recovery;
