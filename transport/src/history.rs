@@ -1,7 +1,7 @@
 //! Asking a command publisher's history for a gap (see [`crate::recovery`]): one ask at a
 //! time, for as long as the publisher shows signs of life.
 
-use crate::integrity::Seal;
+use crate::integrity::seal_of;
 use crate::recovery::Tag;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
@@ -105,9 +105,4 @@ pub(crate) fn fetch_history(session: &zenoh::Session, ask: &Ask, held: &AtomicU6
         std::thread::sleep(Duration::from_millis(200));
     }
     got.into_iter().collect()
-}
-
-/// What a sample's attachment says: its recovery tag and payload CRC, where it has them.
-pub(crate) fn seal_of(sample: &zenoh::sample::Sample) -> Seal {
-    sample.attachment().map(|a| Seal::decode(&a.to_bytes())).unwrap_or_default()
 }

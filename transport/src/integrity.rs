@@ -74,6 +74,11 @@ impl Seal {
     }
 }
 
+/// What a zenoh sample's attachment says: its recovery tag and CRC, where it has them.
+pub(crate) fn seal_of(sample: &zenoh::sample::Sample) -> Seal {
+    sample.attachment().map(|a| Seal::decode(&a.to_bytes())).unwrap_or_default()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,8 +1,8 @@
 //! The zenoh backend: the same typed API over a zenoh session, with messages in the
 //! `messages::codec` wire format under `vnt/<stack>/<topic>`.
 
-use crate::history::{fetch_history, seal_of, Ask};
-use crate::integrity::Seal;
+use crate::history::{fetch_history, Ask};
+use crate::integrity::{seal_of, Seal};
 use crate::recovery::{History, Reorder, Step, Tag};
 use crate::{port_err, zenoh_err, Message, Received, RecvInner, Result, TransportError};
 use messages::{Qos, Topic};
