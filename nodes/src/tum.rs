@@ -16,6 +16,8 @@ pub enum TumError {
     Parse { path: String, line: usize, msg: String },
     #[error("{path}: {msg}")]
     File { path: String, msg: String },
+    #[error(transparent)]
+    Png(#[from] sim::png::PngError),
 }
 
 #[derive(Clone, Debug)]
@@ -103,14 +105,8 @@ pub fn read_depth_png(path: &Path) -> Result<(u32, u32, Vec<f32>), TumError> {
 
 /// [`read_depth_png`] on the file's bytes (`path` names it in errors).
 pub fn decode_depth_png(path: &Path, bytes: &[u8]) -> Result<(u32, u32, Vec<f32>), TumError> {
-    let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Png)
-        .map_err(|e| TumError::File { path: path.display().to_string(), msg: e.to_string() })?;
-    let g = match img {
-        image::DynamicImage::ImageLuma16(g) => g,
-        other => return Err(TumError::File { path: path.display().to_string(), msg: format!("{:?} image, expected 16-bit grey (TUM depth)", other.color()) }),
-    };
-    let (w, h) = g.dimensions();
-    Ok((w, h, g.pixels().map(|p| (p.0[0] as f64 / DEPTH_SCALE) as f32).collect()))
+    let (w, h, samples) = sim::png::decode_grey16(path, bytes)?;
+    Ok((w, h, samples.iter().map(|&s| (s as f64 / DEPTH_SCALE) as f32).collect()))
 }
 
 /// Writes frames (stamp, camera pose in the body convention, depth image) as a TUM sequence.
@@ -122,9 +118,7 @@ pub fn write_sequence(dir: &Path, frames: &[(f64, Pose3, u32, u32, Vec<f32>)]) -
     for (t, pose, w, h, d) in frames {
         let name = format!("depth/{t:.6}.png");
         let px: Vec<u16> = d.iter().map(|&m| if m.is_finite() && m > 0.0 { (m as f64 * DEPTH_SCALE).round().min(65535.0) as u16 } else { 0 }).collect();
-        let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(*w, *h, px)
-            .ok_or_else(|| TumError::File { path: name.clone(), msg: "size mismatch".into() })?;
-        img.save(dir.join(&name)).map_err(|e| TumError::File { path: dir.join(&name).display().to_string(), msg: e.to_string() })?;
+        sim::png::write_grey16(&dir.join(&name), *w, *h, &px)?;
         depth_txt.push_str(&format!("{t:.6} {name}\n"));
         let o = optical_from_body_pose(pose);
         let [x, y, z] = o.position_m;

@@ -23,8 +23,8 @@ pub enum PipelineError {
     Format { path: String, msg: String },
     #[error("{path}: not the JSON expected")]
     Json { path: String, source: serde_json::Error },
-    #[error("{path}: cannot write the image")]
-    Image { path: String, source: image::ImageError },
+    #[error(transparent)]
+    Image(#[from] sim::png::PngError),
     /// A model's weights or an optimizer's state.
     #[error("{path}")]
     Record { path: String, source: models::burn::store::RecordError },

@@ -29,7 +29,7 @@ pub fn line_chart(w: u32, h: u32, x_min: f64, x_max: f64, series: &[Series<'_>],
     if w < LEFT + RIGHT + 10 || h < TOP + BOTTOM + 10 {
         return Err(PipelineError::ChartTooSmall { path: out.display().to_string(), w, h });
     }
-    let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
+    let mut img = sim::png::RgbImage::from_pixel(w, h, [255, 255, 255]);
     let span = (x_max - x_min).max(1e-9);
     let (pw, ph) = (w - LEFT - RIGHT, h - TOP - BOTTOM);
     let px = |x: f64, y: f64| -> (u32, u32) {
@@ -41,7 +41,7 @@ pub fn line_chart(w: u32, h: u32, x_min: f64, x_max: f64, series: &[Series<'_>],
         let y = k as f64 / 5.0;
         let (_, v) = px(x_min, y);
         for u in LEFT..=LEFT + pw {
-            img.put_pixel(u, v, image::Rgb(if k == 0 { AXIS } else { GRID }));
+            img.put_pixel(u, v, if k == 0 { AXIS } else { GRID });
         }
         let label = if k == 5 { "1".to_string() } else { format!("{y:.1}") };
         let lw = text_width(&label);
@@ -53,7 +53,7 @@ pub fn line_chart(w: u32, h: u32, x_min: f64, x_max: f64, series: &[Series<'_>],
     while x <= x_max + step * 1e-6 {
         let (u, v) = px(x, 0.0);
         for dv in 1..=4 {
-            img.put_pixel(u, (v + dv).min(h - 1), image::Rgb(AXIS));
+            img.put_pixel(u, (v + dv).min(h - 1), AXIS);
         }
         let label = format!("{x:.decimals$}");
         let lw = text_width(&label);
@@ -61,12 +61,12 @@ pub fn line_chart(w: u32, h: u32, x_min: f64, x_max: f64, series: &[Series<'_>],
         x += step;
     }
     for v in TOP..=TOP + ph {
-        img.put_pixel(LEFT, v, image::Rgb(AXIS));
+        img.put_pixel(LEFT, v, AXIS);
     }
     for &(y, rgb) in levels {
         let (_, v) = px(x_min, y);
         for u in (LEFT..=LEFT + pw).filter(|u| (u / 6) % 2 == 0) {
-            img.put_pixel(u, v, image::Rgb(rgb));
+            img.put_pixel(u, v, rgb);
         }
     }
     for s in series {
@@ -78,21 +78,21 @@ pub fn line_chart(w: u32, h: u32, x_min: f64, x_max: f64, series: &[Series<'_>],
                 for t in 0..=n {
                     let ui = pu as f64 + (u as f64 - pu as f64) * t as f64 / n as f64;
                     let vi = pv as f64 + (v as f64 - pv as f64) * t as f64 / n as f64;
-                    img.put_pixel((ui.round() as u32).min(w - 1), (vi.round() as u32).min(h - 1), image::Rgb(s.rgb));
+                    img.put_pixel((ui.round() as u32).min(w - 1), (vi.round() as u32).min(h - 1), s.rgb);
                 }
             }
             if s.points.len() < 100 {
                 for (du, dv) in [(0i64, 0i64), (1, 0), (0, 1), (1, 1), (-1, 0), (0, -1), (-1, -1), (1, -1), (-1, 1)] {
                     let (a, b) = (u as i64 + du, v as i64 + dv);
                     if a >= 0 && b >= 0 && (a as u32) < w && (b as u32) < h {
-                        img.put_pixel(a as u32, b as u32, image::Rgb(s.rgb));
+                        img.put_pixel(a as u32, b as u32, s.rgb);
                     }
                 }
             }
             prev = Some((u, v));
         }
     }
-    img.save(out).map_err(|source| PipelineError::Image { path: out.display().to_string(), source })
+    Ok(img.save(out)?)
 }
 
 /// The smallest of 1, 2 and 5 times a power of ten that is at least `raw`.
@@ -125,7 +125,7 @@ fn text_width(s: &str) -> u32 {
 }
 
 /// Draws `s` with its top-left corner at (`x`, `y`); pixels off the canvas are skipped.
-fn draw_text(img: &mut image::RgbImage, x: u32, y: u32, s: &str) {
+fn draw_text(img: &mut sim::png::RgbImage, x: u32, y: u32, s: &str) {
     let (w, h) = img.dimensions();
     for (i, c) in s.chars().enumerate() {
         let Some(rows) = glyph(c) else { continue };
@@ -137,7 +137,7 @@ fn draw_text(img: &mut image::RgbImage, x: u32, y: u32, s: &str) {
                 for (du, dv) in (0..SCALE).flat_map(|a| (0..SCALE).map(move |b| (a, b))) {
                     let (u, v) = (x + (i as u32 * 4 + col) * SCALE + du, y + r as u32 * SCALE + dv);
                     if u < w && v < h {
-                        img.put_pixel(u, v, image::Rgb(AXIS));
+                        img.put_pixel(u, v, AXIS);
                     }
                 }
             }
@@ -156,26 +156,26 @@ mod tests {
         let png = dir.join("c.png");
         let pts = [(0.0, 0.0), (10.0, 1.0)];
         line_chart(200, 100, 0.0, 10.0, &[Series { points: &pts, rgb: [200, 0, 0] }], &[(0.5, [0, 0, 200])], &png).expect("drawn");
-        let img = image::open(&png).expect("png").to_rgb8();
+        let img = sim::png::RgbImage::open(&png).expect("png");
         assert_eq!(img.dimensions(), (200, 100));
         // The plot area spans u 36..=176 and v 76 (y = 0) ..= 10 (y = 1): the diagonal runs
         // from its bottom-left corner to its top-right and through its centre.
-        assert_eq!(img.get_pixel(36, 76).0, [200, 0, 0]);
-        assert_eq!(img.get_pixel(176, 10).0, [200, 0, 0]);
-        assert_eq!(img.get_pixel(106, 43).0, [200, 0, 0], "the line passes the centre");
+        assert_eq!(img.get_pixel(36, 76), [200, 0, 0]);
+        assert_eq!(img.get_pixel(176, 10), [200, 0, 0]);
+        assert_eq!(img.get_pixel(106, 43), [200, 0, 0], "the line passes the centre");
         // The guide at y = 0.5 is dashed, away from the line; the grid line at y = 0.8 is light.
-        assert_eq!(img.get_pixel(84, 43).0, [0, 0, 200]);
-        assert_eq!(img.get_pixel(150, 23).0, GRID);
-        assert_eq!(img.get_pixel(90, 15).0, [255, 255, 255], "nothing between the grid lines");
+        assert_eq!(img.get_pixel(84, 43), [0, 0, 200]);
+        assert_eq!(img.get_pixel(150, 23), GRID);
+        assert_eq!(img.get_pixel(90, 15), [255, 255, 255], "nothing between the grid lines");
         // Axes: the left one, the bottom one, and a tick under x = 4 (ticks every 2) with its
         // label "4" below it (the glyph's top-left pixel).
-        assert_eq!(img.get_pixel(36, 60).0, AXIS);
-        assert_eq!(img.get_pixel(150, 76).0, AXIS);
-        assert_eq!(img.get_pixel(92, 79).0, AXIS);
-        assert_eq!(img.get_pixel(93, 79).0, [255, 255, 255], "a tick is one pixel wide");
-        assert_eq!(img.get_pixel(89, 83).0, AXIS);
+        assert_eq!(img.get_pixel(36, 60), AXIS);
+        assert_eq!(img.get_pixel(150, 76), AXIS);
+        assert_eq!(img.get_pixel(92, 79), AXIS);
+        assert_eq!(img.get_pixel(93, 79), [255, 255, 255], "a tick is one pixel wide");
+        assert_eq!(img.get_pixel(89, 83), AXIS);
         // The y label "0.6" left of its grid line at v = 36, starting with a "0".
-        assert_eq!(img.get_pixel(10, 31).0, AXIS);
+        assert_eq!(img.get_pixel(10, 31), AXIS);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -16,6 +16,7 @@ pub mod geodesic;
 pub mod grid;
 pub mod mapserver;
 pub mod mapstats;
+pub mod png;
 pub mod procgen;
 pub mod render;
 pub mod rng;

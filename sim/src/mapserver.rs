@@ -20,6 +20,8 @@ pub enum MapError {
     Field { path: PathBuf, field: &'static str, msg: String },
     #[error("{path}: image: {msg}")]
     Image { path: PathBuf, msg: String },
+    #[error(transparent)]
+    Png(#[from] crate::png::PngError),
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -208,12 +210,10 @@ fn read_image(path: &Path) -> Result<GreyImage, MapError> {
     if ext == "pgm" {
         return read_pgm(path);
     }
-    let img = image::open(path).map_err(|e| MapError::Image { path: path.into(), msg: e.to_string() })?;
-    let rgba = img.to_rgba8();
-    let (w, h) = rgba.dimensions();
-    let mut pixels = Vec::with_capacity((w * h) as usize);
-    let mut alpha = Vec::with_capacity((w * h) as usize);
-    for p in rgba.pixels() {
+    let (w, h, rgba) = crate::png::read_rgba8(path)?;
+    let mut pixels = Vec::with_capacity(rgba.len());
+    let mut alpha = Vec::with_capacity(rgba.len());
+    for p in &rgba {
         pixels.push(((p[0] as u32 + p[1] as u32 + p[2] as u32) / 3) as u8);
         alpha.push(p[3]);
     }
@@ -316,5 +316,26 @@ mod tests {
         assert_eq!(*g.at(0, 0), Occupancy::Occupied);
         assert!(parse_pgm(b"P5\n3 2\n255\n\x00").is_err());
         assert!(parse_pgm(b"P6\n3 2\n255\n").is_err());
+    }
+
+    #[test]
+    fn a_png_map_reads_as_the_same_pgm_would() {
+        let dir = std::env::temp_dir().join(format!("vnt-map-png-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut img = crate::png::RgbImage::new(3, 2);
+        for (k, v) in [254u8, 0, 205, 0, 254, 254].into_iter().enumerate() {
+            img.put_pixel(k as u32 % 3, k as u32 / 3, [v, v, v]);
+        }
+        img.save(&dir.join("m.png")).unwrap();
+        let png = read_image(&dir.join("m.png")).expect("png map");
+        let mut bytes = b"P5\n3 2\n255\n".to_vec();
+        bytes.extend_from_slice(&[254, 0, 205, 0, 254, 254]);
+        let pgm = parse_pgm(&bytes).expect("pgm");
+        assert_eq!((png.width, png.height, &png.pixels), (pgm.width, pgm.height, &pgm.pixels));
+        assert_eq!(png.alpha.as_deref(), Some(&[255u8; 6][..]));
+        std::fs::write(dir.join("bad.png"), b"\x89PNG\r\n\x1a\n garbage").unwrap();
+        let Err(e) = read_image(&dir.join("bad.png")) else { panic!("garbage read as a PNG") };
+        let e = e.to_string();
+        assert!(e.contains("bad.png"), "{e}");
     }
 }

@@ -1,9 +1,9 @@
 //! Pictures people look at before they trust numbers: top-down maps and depth frames.
 
 use crate::camera::DepthImage;
+use crate::png::RgbImage;
 use crate::robot::Pose2;
 use crate::world::{NavGrid, World};
-use image::{Rgb, RgbImage};
 
 /// What to draw on a top-down view.
 #[derive(Default)]
@@ -37,7 +37,7 @@ pub fn top_down(world: &World, nav: &NavGrid, ov: &Overlay, scale: u32) -> RgbIm
             };
             for dy in 0..scale {
                 for dx in 0..scale {
-                    img.put_pixel(i as u32 * scale + dx, h - 1 - (j as u32 * scale + dy), Rgb(c));
+                    img.put_pixel(i as u32 * scale + dx, h - 1 - (j as u32 * scale + dy), c);
                 }
             }
         }
@@ -55,7 +55,7 @@ pub fn top_down(world: &World, nav: &NavGrid, ov: &Overlay, scale: u32) -> RgbIm
                 if (dx * dx + dy * dy) as f64 <= r * r {
                     let (qx, qy) = (px as i64 + dx, py as i64 + dy);
                     if qx >= 0 && qy >= 0 && (qx as u32) < w && (qy as u32) < h {
-                        img.put_pixel(qx as u32, qy as u32, Rgb(c));
+                        img.put_pixel(qx as u32, qy as u32, c);
                     }
                 }
             }
@@ -69,7 +69,7 @@ pub fn top_down(world: &World, nav: &NavGrid, ov: &Overlay, scale: u32) -> RgbIm
             let f = t as f64 / n as f64;
             let (qx, qy) = (ax + f * (bx - ax), ay + f * (by - ay));
             if qx >= 0.0 && qy >= 0.0 && (qx as u32) < w && (qy as u32) < h {
-                img.put_pixel(qx as u32, qy as u32, Rgb(c));
+                img.put_pixel(qx as u32, qy as u32, c);
             }
         }
     };
@@ -109,7 +109,7 @@ pub fn depth_png(depth: &DepthImage, max_m: f32) -> RgbImage {
                 let t = (1.0 - (d / max_m).clamp(0.0, 1.0)).powf(1.5);
                 [(255.0 * t) as u8, (200.0 * t + 30.0 * (1.0 - t)) as u8, (80.0 + 120.0 * (1.0 - t)) as u8]
             };
-            img.put_pixel(u, v, Rgb(c));
+            img.put_pixel(u, v, c);
         }
     }
     img

@@ -533,15 +533,15 @@ fn attention_figures(weights: &Path, bags: &Path, features: &Path, n: usize, out
         let world = bags.world(bags.bags[b].world_index);
         let depth = renderer.render(&world, p[0] as f64, p[1] as f64, p[2] as f64, None);
         let left = sim::render::depth_png(&depth, renderer.config.max_range_m as f32);
-        let mut img = image::RgbImage::new(2 * k.width + 4, k.height);
+        let mut img = sim::png::RgbImage::new(2 * k.width + 4, k.height);
         for v in 0..k.height {
             for u in 0..k.width {
-                let c = left.get_pixel(u, v).0;
-                img.put_pixel(u, v, image::Rgb(c));
+                let c = left.get_pixel(u, v);
+                img.put_pixel(u, v, c);
                 let gray = (c[0] as f32 * 0.3 + c[1] as f32 * 0.59 + c[2] as f32 * 0.11) * 0.6;
                 let a = w[((v * g / k.height) * g + u * g / k.width) as usize] / wmax;
                 let mix = |base: f32, hot: f32| (base * (1.0 - a) + hot * a).clamp(0.0, 255.0) as u8;
-                img.put_pixel(k.width + 4 + u, v, image::Rgb([mix(gray, 255.0), mix(gray, 30.0), mix(gray, 20.0)]));
+                img.put_pixel(k.width + 4 + u, v, [mix(gray, 255.0), mix(gray, 30.0), mix(gray, 20.0)]);
             }
         }
         let path = out.join(format!("fig4-attention-{fig}.png"));

@@ -323,5 +323,5 @@ pub fn draw_episode(
         start: Some(ep.start),
         goal: Some(ep.goal),
     };
-    sim::render::top_down(world, nav, &ov, 2).save(png).map_err(|source| crate::PipelineError::Image { path: png.display().to_string(), source })
+    Ok(sim::render::top_down(world, nav, &ov, 2).save(png)?)
 }
