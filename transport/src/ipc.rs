@@ -1,5 +1,5 @@
 //! The iceoryx2 backend: shared-memory publish-subscribe plus a paired event service per
-//! topic for blocking waits.
+//! topic for blocking waits, whose listeners' sockets a context waits on in one epoll set.
 
 use crate::{ipc_err, port_err, Message, Received, RecvInner, Result, TransportError};
 use iceoryx2::node::NodeView;
@@ -9,12 +9,12 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
-use iceoryx2::waitset::WaitSetRunResult;
 use iceoryx2_bb_system_types::file_name::FileName;
 use messages::{Qos, Topic};
-use std::cell::RefCell;
-use std::rc::Rc;
-use std::time::Duration;
+use std::cell::{Cell, RefCell};
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::rc::{Rc, Weak};
+use std::time::{Duration, Instant};
 
 pub(crate) type IpcSample<T> = Sample<ipc::Service, [f32], T>;
 
@@ -46,8 +46,120 @@ pub(crate) fn config_for(stack: &str) -> Result<Config> {
 
 pub(crate) struct IpcContext {
     node: Node<ipc::Service>,
-    listeners: RefCell<Vec<Rc<Listener<ipc::Service>>>>,
+    waits: RefCell<Waits>,
+    spin: Cell<bool>,
     terminate: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+/// A subscriber as the context's wait sees it: whether samples are queued.
+trait Queued {
+    fn has_samples(&self) -> bool;
+}
+
+impl<T: Message> Queued for Subscriber<ipc::Service, [f32], T> {
+    fn has_samples(&self) -> bool {
+        // A broken connection counts as data: the caller's `try_recv` then reports it.
+        Subscriber::has_samples(self).unwrap_or(true)
+    }
+}
+
+/// The subscribers of a context and one epoll set over their listeners' sockets, made once,
+/// so a wait is one `epoll_wait` and the wake-up reaches the caller without further calls.
+struct Waits {
+    epoll: OwnedFd,
+    entries: Vec<WaitEntry>,
+    next_id: u64,
+}
+
+struct WaitEntry {
+    id: u64,
+    listener: Weak<Listener<ipc::Service>>,
+    queue: Weak<dyn Queued>,
+    /// Its socket was readable when the last wait returned: the notifications are consumed
+    /// at the start of the next wait, off the path from the publisher to the caller.
+    seen: bool,
+}
+
+impl Waits {
+    fn new() -> Result<Self> {
+        // SAFETY: epoll_create1 takes no pointers; a non-negative result is a new descriptor we own.
+        let fd = unsafe { libc::epoll_create1(libc::EPOLL_CLOEXEC) };
+        if fd < 0 {
+            return Err(TransportError::Ipc { what: "epoll_create1", source: std::io::Error::last_os_error().into() });
+        }
+        // SAFETY: `fd` is a fresh descriptor nothing else owns.
+        Ok(Self { epoll: unsafe { OwnedFd::from_raw_fd(fd) }, entries: Vec::new(), next_id: 0 })
+    }
+
+    fn add(&mut self, listener: &Rc<Listener<ipc::Service>>, queue: Weak<dyn Queued>) -> Result<()> {
+        let id = self.next_id;
+        self.next_id += 1;
+        let mut ev = libc::epoll_event { events: libc::EPOLLIN as u32, u64: id };
+        // SAFETY: the listener's descriptor stays open while the listener lives, and closing it
+        // removes it from the set; `ev` outlives the call.
+        let rc = unsafe { libc::epoll_ctl(self.epoll.as_raw_fd(), libc::EPOLL_CTL_ADD, listener.file_descriptor().native_handle(), &mut ev) };
+        if rc < 0 {
+            return Err(TransportError::Ipc { what: "epoll_ctl", source: std::io::Error::last_os_error().into() });
+        }
+        self.entries.push(WaitEntry { id, listener: Rc::downgrade(listener), queue, seen: false });
+        Ok(())
+    }
+
+    /// Consumes the notifications the last wait reported, drops the entries of dropped
+    /// subscribers, and says whether one of the drained subscribers still holds samples (its
+    /// notification is gone, so only this check can report them).
+    fn settle(&mut self) -> bool {
+        self.entries.retain(|e| e.listener.strong_count() > 0 && e.queue.strong_count() > 0);
+        let mut queued = false;
+        for e in self.entries.iter_mut().filter(|e| e.seen) {
+            e.seen = false;
+            if let Some(l) = e.listener.upgrade() {
+                let _ = l.try_wait(|_| {});
+            }
+            queued |= e.queue.upgrade().is_some_and(|q| q.has_samples());
+        }
+        queued
+    }
+
+    /// Blocks in epoll for at most `timeout`; true when a listener's socket became readable.
+    fn poll(&mut self, timeout: Duration) -> Result<bool> {
+        let mut evs = [libc::epoll_event { events: 0, u64: 0 }; 8];
+        let ms = timeout.as_micros().div_ceil(1000).min(i32::MAX as u128) as i32;
+        // SAFETY: `evs` is valid for `evs.len()` events for the duration of the call.
+        let n = unsafe { libc::epoll_wait(self.epoll.as_raw_fd(), evs.as_mut_ptr(), evs.len() as i32, ms) };
+        if n < 0 {
+            let e = std::io::Error::last_os_error();
+            return if e.kind() == std::io::ErrorKind::Interrupted { Ok(false) } else { Err(TransportError::Ipc { what: "epoll_wait", source: e.into() }) };
+        }
+        for ev in &evs[..n as usize] {
+            let id = ev.u64;
+            if let Some(e) = self.entries.iter_mut().find(|e| e.id == id) {
+                e.seen = true;
+            }
+        }
+        Ok(n > 0)
+    }
+
+    /// Busy-polls the queues (shared memory, no system call) for at most `timeout`.
+    fn spin(&mut self, timeout: Duration, terminate: &std::sync::atomic::AtomicBool) -> bool {
+        let queues: Vec<(usize, Rc<dyn Queued>)> = self.entries.iter().enumerate().filter_map(|(i, e)| e.queue.upgrade().map(|q| (i, q))).collect();
+        let t0 = Instant::now();
+        let mut turns = 0u32;
+        loop {
+            for (i, q) in &queues {
+                if q.has_samples() {
+                    // Its notifications are consumed by the next wait, so the socket never fills.
+                    self.entries[*i].seen = true;
+                    return true;
+                }
+            }
+            turns = turns.wrapping_add(1);
+            if turns.is_multiple_of(1024) && (t0.elapsed() >= timeout || terminate.load(std::sync::atomic::Ordering::Acquire)) {
+                return false;
+            }
+            std::hint::spin_loop();
+        }
+    }
 }
 
 /// Waits are cut into slices this long so that a termination request is seen promptly.
@@ -66,7 +178,7 @@ impl IpcContext {
         let terminate = crate::termination_flag();
         let node =
             NodeBuilder::new().name(&name).config(&cfg).signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().map_err(ipc_err("node"))?;
-        Ok(Self { node, listeners: RefCell::new(Vec::new()), terminate })
+        Ok(Self { node, waits: RefCell::new(Waits::new()?), spin: Cell::new(false), terminate })
     }
 
     fn pubsub<T: Message>(&self, topic: Topic<T>) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f32], T>> {
@@ -124,8 +236,10 @@ impl IpcContext {
             .buffer_size(queue.unwrap_or(buffer_of(topic.qos)).clamp(1, MAX_QUEUE))
             .create()
             .map_err(port_err(topic.name, "iceoryx2 subscriber"))?;
+        let subscriber = Rc::new(subscriber);
         let listener = Rc::new(self.event(topic)?.listener_builder().create().map_err(port_err(topic.name, "iceoryx2 listener"))?);
-        self.listeners.borrow_mut().push(listener.clone());
+        let queue: Rc<dyn Queued> = subscriber.clone();
+        self.waits.borrow_mut().add(&listener, Rc::downgrade(&queue))?;
         Ok(IpcSubscriber { subscriber, listener, topic: topic.name })
     }
 
@@ -137,45 +251,34 @@ impl IpcContext {
         }
     }
 
+    /// Busy-polls instead of sleeping in epoll (`Context::set_spin`).
+    pub fn set_spin(&self, on: bool) {
+        self.spin.set(on);
+    }
+
     pub fn wait(&self, timeout: Duration) -> Result<bool> {
-        let listeners = self.listeners.borrow();
-        if listeners.is_empty() {
+        self.check_terminate()?;
+        let mut waits = self.waits.borrow_mut();
+        if waits.settle() {
+            return Ok(true);
+        }
+        if waits.entries.is_empty() {
+            drop(waits);
             self.sleep(timeout)?;
             return Ok(false);
         }
-        let ws = WaitSetBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().map_err(ipc_err("waitset"))?;
-        let mut guards = Vec::with_capacity(listeners.len());
-        for l in listeners.iter() {
-            guards.push(ws.attach_notification(l.as_ref()).map_err(ipc_err("waitset attach"))?);
-        }
-        let deadline = std::time::Instant::now() + timeout;
-        let mut woke = false;
+        let deadline = Instant::now() + timeout;
         loop {
             self.check_terminate()?;
-            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
-                break;
+                return Ok(false);
             }
-            let r = ws
-                .wait_and_process_once_with_timeout(
-                    |_| {
-                        woke = true;
-                        CallbackProgression::Continue
-                    },
-                    left.min(SLICE),
-                )
-                .map_err(ipc_err("waitset wait"))?;
-            if woke || matches!(r, WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) {
-                break;
+            let woke = if self.spin.get() { waits.spin(left.min(SLICE), &self.terminate) } else { waits.poll(left.min(SLICE))? };
+            if woke {
+                return Ok(true);
             }
         }
-        drop(guards);
-        // Consume the notifications so the next wait blocks again.
-        for l in listeners.iter() {
-            let _ = l.try_wait(|_| {});
-        }
-        self.check_terminate()?;
-        Ok(woke)
     }
 
     pub fn sleep(&self, d: Duration) -> Result<()> {
@@ -202,10 +305,10 @@ impl<T: Message> IpcPublisher<T> {
         let topic = self.topic;
         let mut sample = self.publisher.loan_slice_uninit(len).map_err(port_err(topic, "loan"))?;
         *sample.user_header_mut() = *header;
-        for x in sample.payload_mut() {
-            x.write(0.0);
-        }
-        // SAFETY: every element was initialised just above.
+        // SAFETY: the chunk is POSIX shared memory, which the kernel zero-fills when the
+        // segment is made and which afterwards only holds floats written through this type,
+        // so its bytes are initialised, and every bit pattern is a valid f32. Not zeroing it
+        // again spares a write of the whole frame per message.
         let mut sample = unsafe { sample.assume_init() };
         fill(sample.payload_mut());
         let n = sample.send().map_err(port_err(topic, "send"))?;
@@ -215,7 +318,7 @@ impl<T: Message> IpcPublisher<T> {
 }
 
 pub(crate) struct IpcSubscriber<T: Message> {
-    subscriber: Subscriber<ipc::Service, [f32], T>,
+    subscriber: Rc<Subscriber<ipc::Service, [f32], T>>,
     listener: Rc<Listener<ipc::Service>>,
     topic: &'static str,
 }

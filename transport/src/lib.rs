@@ -4,8 +4,8 @@
 //!   is the message header and whose payload is an `f32` slice (depth pixels, embedding
 //!   floats, empty for small messages). Publishers loan the slice in shared memory and write
 //!   it in place, so a frame is never copied between processes. Each topic is paired with an
-//!   event service of the same name: publishers notify after sending and subscribers block
-//!   in a WaitSet instead of polling.
+//!   event service of the same name: publishers notify after sending and a context blocks in
+//!   epoll over its listeners instead of polling (or busy-polls the queues, `set_spin`).
 //! * **zenoh** (across hosts): the same API over a zenoh session; messages travel in the
 //!   `messages::codec` wire format under the key `vnt/<stack>/<topic>`.
 //!
@@ -166,6 +166,15 @@ impl Context {
         })
     }
 
+    /// iceoryx2 only: `wait` busy-polls the subscribers' queues in shared memory instead of
+    /// sleeping, for a node whose latency matters more than a core (the hop drops from a
+    /// kernel wake-up to a cache miss). No effect on zenoh, whose samples arrive on its threads.
+    pub fn set_spin(&self, on: bool) {
+        if let Inner::Ipc(c) = &self.inner {
+            c.set_spin(on);
+        }
+    }
+
     /// Blocks until any subscriber of this context may have data, `timeout` passes, or the
     /// process is asked to terminate (SIGINT / SIGTERM): `Err(Terminated)`. Returns `true`
     /// when woken by data. Spurious wake-ups are possible; drain with `try_recv`.
@@ -256,8 +265,9 @@ impl<T: Message> Publisher<T> {
         &self.topic
     }
 
-    /// Loans `len` floats (in shared memory on iceoryx2, zero-filled), lets `fill` write them
-    /// in place, and sends them behind `header`. Returns the number of local subscribers
+    /// Loans `len` floats (in shared memory on iceoryx2), lets `fill` write them in place, and
+    /// sends them behind `header`. The slice is not cleared first: on iceoryx2 it holds an
+    /// earlier message's floats (zeros on zenoh), so `fill` writes every element it sends. Returns the number of local subscribers
     /// reached (iceoryx2) or 1 (zenoh, which does not count).
     pub fn publish_with(&mut self, header: &T, len: usize, fill: impl FnOnce(&mut [f32])) -> Result<usize> {
         if len > self.max_payload {

@@ -301,7 +301,7 @@ impl ZenohContext {
             Qos::Stream => None,
             Qos::Command => Some(self.command_recovery(topic.name)?),
         };
-        Ok(ZenohPublisher { publisher, buf: Vec::new(), scratch: Vec::new(), recovery, _t: PhantomData })
+        Ok(ZenohPublisher { publisher, last_len: 0, scratch: Vec::new(), recovery, _t: PhantomData })
     }
 
     /// What a new command publisher needs to be recovered from (see [`crate::recovery`]): its
@@ -491,7 +491,8 @@ impl ZenohContext {
 
 pub(crate) struct ZenohPublisher<T: Message> {
     publisher: zenoh::pubsub::Publisher<'static>,
-    buf: Vec<u8>,
+    /// The last encoded message's length: the next buffer's capacity.
+    last_len: usize,
     scratch: Vec<f32>,
     /// Command topics only.
     recovery: Option<PublisherRecovery>,
@@ -631,17 +632,21 @@ impl<T: Message> ZenohPublisher<T> {
         self.scratch.clear();
         self.scratch.resize(len, 0.0);
         fill(&mut self.scratch);
-        self.buf.clear();
-        header.write(&self.scratch, &mut self.buf);
-        let bytes = ZBytes::from(self.buf.clone());
+        // The encoded message moves into zenoh; the next one is written into a new buffer.
+        let mut buf = Vec::with_capacity(self.last_len);
+        header.write(&self.scratch, &mut buf);
+        let tag = self.recovery.as_ref().map(|r| Tag { source: r.source, seq: r.next_seq });
+        let seal = Seal::of(tag, self.publisher.key_expr().as_str(), &buf);
+        let len = buf.len();
+        self.last_len = len;
+        let bytes = ZBytes::from(buf);
         let put = match &mut self.recovery {
-            None => self.publisher.put(bytes).attachment(Seal::of(None, self.publisher.key_expr().as_str(), &self.buf).encode()),
+            None => self.publisher.put(bytes).attachment(seal.encode()),
             Some(r) => {
-                let seal = Seal::of(Some(Tag { source: r.source, seq: r.next_seq }), self.publisher.key_expr().as_str(), &self.buf);
                 r.next_seq += 1;
                 // Kept before it is sent, so a subscriber that sees the next one can always ask.
                 if let Ok(mut h) = r.history.lock() {
-                    h.push(r.next_seq - 1, (bytes.clone(), seal), self.buf.len());
+                    h.push(r.next_seq - 1, (bytes.clone(), seal), len);
                 }
                 self.publisher.put(bytes).attachment(seal.encode())
             }

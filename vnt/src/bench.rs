@@ -51,14 +51,14 @@ pub enum BenchCmd {
         #[arg(long, default_value = "vnt")]
         arch: String,
     },
-    /// One-way latency (p50, p99) of 174 KB / 600 KB / 4 MB depth frames over iceoryx2,
-    /// zenoh on loopback and a Unix-domain-socket copy.
-    Ipc {
-        #[arg(long, default_value_t = 300)]
-        messages: usize,
-        #[arg(long, default_value_t = 100.0)]
-        rate_hz: f64,
-    },
+    /// A frame's trip between two processes in parts (payload write, publish call, hop to
+    /// the subscriber's hand, read), p50 / p99 / max, over iceoryx2 (event-driven and
+    /// polling), zenoh on loopback and a Unix-socket copy, 24 B to 16 MB at 30 Hz, 100 Hz and
+    /// flat out, beside the floor of a futex and a spinning hand-over between two processes.
+    Ipc(crate::bench_ipc::IpcArgs),
+    /// The subscribing process of `bench ipc` (started by it).
+    #[command(hide = true)]
+    IpcPeer(crate::bench_ipc::PeerArgs),
     /// This machine's fp32 matmul throughput: a 1024-square product (the peak) and the
     /// planner's own products, through `gemm` and through Burn flex, on 1 and all threads.
     Matmul {
@@ -107,7 +107,8 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
         BenchCmd::Matmul { repeats } => crate::bench_matmul::bench_matmul(repeats)?,
         BenchCmd::Batches { samples, features, contexts, max_keyframes, batches } => bench_batches(&samples, &features, contexts, max_keyframes, batches)?,
         BenchCmd::Stack(a) => crate::cmd_stack::bench_stack(a)?,
-        BenchCmd::Ipc { messages, rate_hz } => crate::bench_ipc::bench_ipc(messages, rate_hz)?,
+        BenchCmd::Ipc(a) => crate::bench_ipc::bench_ipc(a)?,
+        BenchCmd::IpcPeer(a) => crate::bench_ipc::peer_main(a)?,
         BenchCmd::Sim { frames, runs } => {
             let world = generate(Split::Val, 0, &ProcgenConfig::default());
             let nav = world.nav_grid(ROBOT_RADIUS_M);

@@ -1,0 +1,119 @@
+//! How an iceoryx2 context waits: one epoll set over its listeners, a wake-up's notifications
+//! consumed at the start of the next wait, and the busy-polling mode (`set_spin`).
+
+use messages::{topics, Goal, Header};
+use std::time::{Duration, Instant};
+use transport::{Backend, Context, PublisherOptions};
+
+static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+fn unique_stack(tag: &str) -> String {
+    format!("w{}-{}-{}", std::process::id() % 100_000, tag, NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed))
+}
+
+fn contexts(tag: &str) -> (Context, Context) {
+    let stack = unique_stack(tag);
+    (Context::new(&Backend::Iceoryx2, &stack, "pub").expect("pub ctx"), Context::new(&Backend::Iceoryx2, &stack, "sub").expect("sub ctx"))
+}
+
+fn goal(id: u64) -> Goal {
+    Goal { header: Header { seq: id, ..Default::default() }, goal_id: id, position_m: [id as f64, 0.0] }
+}
+
+#[test]
+fn a_sample_sent_after_the_callers_drain_wakes_the_next_wait() {
+    let (a, b) = contexts("late");
+    let mut p = a.publisher(topics::GOAL, PublisherOptions::default()).expect("publisher");
+    let s = b.subscriber(topics::GOAL).expect("subscriber");
+    p.publish(&goal(1), &[]).expect("publish");
+    assert!(b.wait(Duration::from_secs(2)).expect("wait"));
+    assert_eq!(s.try_recv().expect("recv").expect("goal 1").header().goal_id, 1);
+    assert!(s.try_recv().expect("recv").is_none());
+    // Goal 2 lands after the drain; its notification is consumed with goal 1's at the start
+    // of the next wait, which must still report it instead of sleeping to the timeout.
+    p.publish(&goal(2), &[]).expect("publish");
+    let t0 = Instant::now();
+    assert!(b.wait(Duration::from_secs(5)).expect("wait"), "the wait slept through a queued sample");
+    assert!(t0.elapsed() < Duration::from_secs(4));
+    assert_eq!(s.try_recv().expect("recv").expect("goal 2").header().goal_id, 2);
+}
+
+#[test]
+fn an_undrained_subscriber_wakes_one_wait_not_every_wait() {
+    let (a, b) = contexts("undrained");
+    let mut p = a.publisher(topics::GOAL, PublisherOptions::default()).expect("publisher");
+    let s = b.subscriber(topics::GOAL).expect("subscriber");
+    p.publish(&goal(1), &[]).expect("publish");
+    assert!(b.wait(Duration::from_secs(2)).expect("wait"));
+    // Not drained: the next wait reports the queued sample once, then sleeps until there is
+    // news, so a node that reads a topic only now and then does not spin.
+    assert!(b.wait(Duration::from_millis(100)).expect("wait"));
+    assert!(!b.wait(Duration::from_millis(100)).expect("wait"));
+    p.publish(&goal(2), &[]).expect("publish");
+    assert!(b.wait(Duration::from_secs(2)).expect("wait"));
+    let ids: Vec<u64> = std::iter::from_fn(|| s.try_recv().expect("recv").map(|m| m.header().goal_id)).collect();
+    assert_eq!(ids, vec![1, 2]);
+}
+
+#[test]
+fn a_wait_over_several_topics_wakes_on_each() {
+    let (a, b) = contexts("several");
+    let mut goals = a.publisher(topics::GOAL, PublisherOptions::default()).expect("publisher");
+    let mut poses = a.publisher(topics::ROBOT_POSE, PublisherOptions::default()).expect("publisher");
+    let sg = b.subscriber(topics::GOAL).expect("subscriber");
+    let sp = b.subscriber(topics::ROBOT_POSE).expect("subscriber");
+    for round in 1..=3u64 {
+        poses.publish(&messages::RobotPose { header: Header { seq: round, ..Default::default() }, ..Default::default() }, &[]).expect("pose");
+        assert!(b.wait(Duration::from_secs(2)).expect("wait"), "round {round}: no wake-up for the pose");
+        assert_eq!(sp.try_recv().expect("recv").expect("pose").header().header.seq, round);
+        assert!(sg.try_recv().expect("recv").is_none());
+        goals.publish(&goal(round), &[]).expect("goal");
+        assert!(b.wait(Duration::from_secs(2)).expect("wait"), "round {round}: no wake-up for the goal");
+        assert_eq!(sg.try_recv().expect("recv").expect("goal").header().goal_id, round);
+    }
+}
+
+#[test]
+fn a_spinning_wait_returns_on_a_sample_and_times_out_without_one() {
+    let stack = unique_stack("spin");
+    let b = Context::new(&Backend::Iceoryx2, &stack, "sub").expect("sub ctx");
+    b.set_spin(true);
+    let s = b.subscriber(topics::GOAL).expect("subscriber");
+    let t0 = Instant::now();
+    assert!(!b.wait(Duration::from_millis(50)).expect("wait"));
+    assert!(t0.elapsed() >= Duration::from_millis(50));
+    let publisher = std::thread::spawn(move || {
+        let a = Context::new(&Backend::Iceoryx2, &stack, "pub").expect("pub ctx");
+        let mut p = a.publisher(topics::GOAL, PublisherOptions::default()).expect("publisher");
+        std::thread::sleep(Duration::from_millis(30));
+        for id in 1..=200 {
+            p.publish(&goal(id), &[]).expect("publish");
+        }
+    });
+    // 200 notifications with the spinning side never sleeping on them: the socket is drained
+    // by the waits, so the publisher never finds it full.
+    let mut got = vec![];
+    let t0 = Instant::now();
+    while got.len() < 200 && t0.elapsed() < Duration::from_secs(10) {
+        if b.wait(Duration::from_secs(1)).expect("wait") {
+            got.extend(std::iter::from_fn(|| s.try_recv().expect("recv").map(|m| m.header().goal_id)));
+        }
+    }
+    publisher.join().expect("publisher thread");
+    assert_eq!(got, (1..=200).collect::<Vec<_>>());
+}
+
+#[test]
+fn a_dropped_subscriber_leaves_the_wait_working() {
+    let (a, b) = contexts("dropped");
+    let mut p = a.publisher(topics::GOAL, PublisherOptions::default()).expect("publisher");
+    let gone = b.subscriber(topics::GOAL).expect("subscriber");
+    p.publish(&goal(1), &[]).expect("publish");
+    assert!(b.wait(Duration::from_secs(2)).expect("wait"));
+    drop(gone);
+    assert!(!b.wait(Duration::from_millis(50)).expect("wait with no subscriber left"));
+    let s = b.subscriber(topics::GOAL).expect("subscriber");
+    p.publish(&goal(2), &[]).expect("publish");
+    assert!(b.wait(Duration::from_secs(2)).expect("wait"));
+    assert_eq!(s.latest().expect("recv").expect("goal").header().goal_id, 2);
+}
