@@ -84,6 +84,10 @@ pub struct Common {
     /// `[stack] clock`).
     #[arg(long, env = "VNT_CLOCK", default_value = "wall", value_parser = ["wall", "sim"])]
     pub clock: String,
+    /// iceoryx2: busy-poll the inputs instead of sleeping until notified, for a node whose
+    /// latency is worth a core (a hop of about a microsecond instead of a kernel wake-up).
+    #[arg(long, env = "VNT_SPIN")]
+    pub spin: bool,
 }
 
 impl Common {
@@ -107,7 +111,9 @@ impl Common {
 
     pub fn context(&self, role: &str) -> anyhow::Result<Context> {
         let name = self.name.clone().unwrap_or_else(|| role.to_string());
-        Context::new(&self.backend()?, &self.stack, &name).with_context(|| format!("node {name} joining stack {}", self.stack))
+        let ctx = Context::new(&self.backend()?, &self.stack, &name).with_context(|| format!("node {name} joining stack {}", self.stack))?;
+        ctx.set_spin(self.spin);
+        Ok(ctx)
     }
 
     /// `topic`, renamed when a `--remap` names it.
