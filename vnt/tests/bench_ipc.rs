@@ -33,6 +33,9 @@ fn bench_ipc_reports_each_part_of_every_transports_trip_to_another_process() {
         let payload = !name.starts_with("floor");
         assert_eq!(r["write_us"]["p50"].is_f64(), payload, "{name}: {r}");
         assert_eq!(r["read_us"]["p50"].is_f64(), payload, "{name}: {r}");
+        // Event-driven transports carry a futex floor of their own between the same processes.
+        let paired = matches!(name, "iceoryx2-event" | "zenoh-tcp" | "uds-copy");
+        assert_eq!(r["paired_floor_hop_us"]["p50"].is_f64(), paired, "{name}: {r}");
         assert_eq!(
             r["bytes"].as_u64(),
             Some(if !payload {
@@ -49,6 +52,7 @@ fn bench_ipc_reports_each_part_of_every_transports_trip_to_another_process() {
     assert_eq!(ratios.len(), 2);
     for q in ratios {
         assert!(q["event_hop_over_futex_floor"].as_f64().expect("event / floor") > 0.0, "{q}");
+        assert!(q["event_hop_over_paired_floor"].as_f64().expect("event / paired floor") > 0.0, "{q}");
         assert!(q["uds_hop_over_event_hop"].as_f64().expect("uds / event") > 0.0, "{q}");
     }
 }

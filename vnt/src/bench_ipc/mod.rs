@@ -3,7 +3,8 @@
 //! the transport, and times the publish call; the subscriber (a `vnt bench ipc-peer` child)
 //! takes the time when the sample is in its hand, before touching the payload (the hop), and
 //! then times a read of every float. Each transport runs at every size and rate in one run,
-//! beside the floor: a futex and a spinning hand-over of one stamp through a shared page.
+//! beside the floor: a futex and a spinning hand-over of one stamp through a shared page, and
+//! an event-driven transport also beside a futex floor between its own two processes.
 
 mod floor;
 mod peer;
@@ -123,7 +124,7 @@ struct Peer {
 }
 
 impl Peer {
-    fn spawn(t: Transport, floats: usize, stack: &str, endpoint: &str, path: &Path, cpu: Option<usize>) -> anyhow::Result<Self> {
+    fn spawn(t: Transport, floats: usize, stack: &str, endpoint: &str, path: &Path, pair: Option<&Path>, cpu: Option<usize>) -> anyhow::Result<Self> {
         let exe = std::env::current_exe()?;
         let mut cmd = Command::new(exe);
         cmd.args(["bench", "ipc-peer", "--transport", t.name(), "--floats", &floats.to_string(), "--stack", stack, "--endpoint", endpoint])
@@ -131,6 +132,9 @@ impl Peer {
             .arg(path);
         if let Some(c) = cpu {
             cmd.args(["--cpu", &c.to_string()]);
+        }
+        if let Some(p) = pair {
+            cmd.arg("--pair-path").arg(p);
         }
         let mut child = cmd.stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::inherit()).spawn()?;
         let stdin = child.stdin.take();
@@ -185,14 +189,28 @@ fn run_one(r: &Run, k: usize, sub_cpu: Option<usize>) -> anyhow::Result<serde_js
         Transport::FloorFutex | Transport::FloorSpin => Some(Shared::create(&path)?),
         _ => None,
     };
-    let peer = Peer::spawn(r.transport, floats, &stack, &endpoint, &path, sub_cpu)?;
-    let result = measure(r, floats, &stack, &endpoint, &path, page, peer);
+    let pair_path = PathBuf::from(format!("/dev/shm/vnt-bench-{stack}-pair"));
+    let pair = if r.transport.paired_floor() && r.rate_hz > 0.0 { Some(Shared::create(&pair_path)?) } else { None };
+    let peer = Peer::spawn(r.transport, floats, &stack, &endpoint, &path, pair.as_ref().map(|_| pair_path.as_path()), sub_cpu)?;
+    let result = measure(r, floats, &stack, &endpoint, &path, page, pair, peer);
     let _ = std::fs::remove_file(&path);
+    let _ = std::fs::remove_file(&pair_path);
     let _ = transport::remove_stack_leftovers(&stack);
     result
 }
 
-fn measure(r: &Run, floats: usize, stack: &str, endpoint: &str, path: &Path, page: Option<Shared>, mut peer: Peer) -> anyhow::Result<serde_json::Value> {
+// The run's whole setting, passed once.
+#[allow(clippy::too_many_arguments)]
+fn measure(
+    r: &Run,
+    floats: usize,
+    stack: &str,
+    endpoint: &str,
+    path: &Path,
+    page: Option<Shared>,
+    pair: Option<Shared>,
+    mut peer: Peer,
+) -> anyhow::Result<serde_json::Value> {
     anyhow::ensure!(peer.expect("up", Duration::from_secs(20))? == "up", "peer: expected `up`");
     let mut tx = match (r.transport, page) {
         (Transport::FloorFutex | Transport::FloorSpin, Some(page)) => Sender::Floor { page, wake: r.transport == Transport::FloorFutex },
@@ -213,6 +231,9 @@ fn measure(r: &Run, floats: usize, stack: &str, endpoint: &str, path: &Path, pag
     let t0 = Instant::now();
     loop {
         tx.send(0)?;
+        if let Some(p) = &pair {
+            p.send(0, true);
+        }
         match peer.lines.recv_timeout(Duration::from_millis(20)) {
             Ok(l) if l == "ready" => break,
             Ok(l) => anyhow::bail!("peer: expected `ready`, got {l:?}"),
@@ -224,15 +245,22 @@ fn measure(r: &Run, floats: usize, stack: &str, endpoint: &str, path: &Path, pag
     let (mut write, mut publish) = (vec![], vec![]);
     let period = (r.rate_hz > 0.0).then(|| Duration::from_secs_f64(1.0 / r.rate_hz));
     let mut next = Instant::now();
+    let sleep_until = |t: Instant| {
+        if let Some(d) = t.checked_duration_since(Instant::now()) {
+            std::thread::sleep(d);
+        }
+    };
     for seq in 1..=r.messages as u64 {
+        if let (Some(pg), Some(p)) = (&pair, period) {
+            pg.send(mono_ns(), true);
+            sleep_until(next + p / 2);
+        }
         let s = tx.send(seq)?;
         write.push(s.write_ns);
         publish.push(s.publish_ns);
         if let Some(p) = period {
             next += p;
-            if let Some(d) = next.checked_duration_since(Instant::now()) {
-                std::thread::sleep(d);
-            }
+            sleep_until(next);
         }
     }
     drop(peer.stdin.take());
@@ -241,7 +269,7 @@ fn measure(r: &Run, floats: usize, stack: &str, endpoint: &str, path: &Path, pag
     let line = peer.expect("result", Duration::from_secs(30))?;
     let v: serde_json::Value = serde_json::from_str(&line).map_err(|e| anyhow::anyhow!("peer result {line:?}: {e}"))?;
     let ns = |k: &str| -> Vec<u64> { v[k].as_array().map(|a| a.iter().filter_map(|x| x.as_u64()).collect()).unwrap_or_default() };
-    let (hop, read) = (ns("hop_ns"), ns("read_ns"));
+    let (hop, read, pair_hop) = (ns("hop_ns"), ns("read_ns"), ns("pair_hop_ns"));
     let corrupt = v["corrupt"].as_u64().unwrap_or(0);
     anyhow::ensure!(!hop.is_empty(), "{} {}: nothing received", r.transport.name(), r.label);
     anyhow::ensure!(corrupt == 0, "{} {}: {corrupt} frames arrived with other contents than were sent", r.transport.name(), r.label);
@@ -257,6 +285,7 @@ fn measure(r: &Run, floats: usize, stack: &str, endpoint: &str, path: &Path, pag
         "write_us": if has { stats_us(&write) } else { serde_json::Value::Null },
         "publish_call_us": stats_us(&publish),
         "read_us": if has { stats_us(&read) } else { serde_json::Value::Null },
+        "paired_floor_hop_us": stats_us(&pair_hop),
     }))
 }
 
@@ -279,6 +308,7 @@ fn ratios(rows: &[serde_json::Value]) -> serde_json::Value {
         let poll = find("iceoryx2-polling", frame, rate);
         out.push(serde_json::json!({
             "frame": frame, "rate_hz": rate,
+            "event_hop_over_paired_floor": hop.zip(r["paired_floor_hop_us"]["p50"].as_f64()).map(|(a, b)| a / b),
             "event_hop_over_futex_floor": hop.zip(floor).map(|(a, b)| a / b),
             "uds_hop_over_event_hop": uds.zip(hop).map(|(a, b)| a / b),
             "polling_hop_p50_us": poll,
@@ -314,12 +344,15 @@ pub fn bench_ipc(a: IpcArgs) -> anyhow::Result<()> {
     let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let sub_cpu = (a.pin && cpus >= 2 && floor::pin_to_cpu(0)).then_some(1);
     let mut rows = vec![];
-    eprintln!("{:>17} {:>6} {:>5} {:>9} | hop p50 / p99 / max (us) | write p50 | read p50 | publish call p50", "transport", "frame", "Hz", "received");
+    eprintln!(
+        "{:>17} {:>6} {:>5} {:>9} | hop p50 / p99 / max (us) | write p50 | read p50 | publish call p50 | paired floor p50",
+        "transport", "frame", "Hz", "received"
+    );
     for (k, r) in runs.iter().enumerate() {
         let row = run_one(r, k, sub_cpu).map_err(|e| e.context(format!("{} {} at {} Hz", r.transport.name(), r.label, r.rate_hz)))?;
         let f = |k: &str, q: &str| row[k][q].as_f64().map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
         eprintln!(
-            "{:>17} {:>6} {:>5} {:>4}/{:<4} | {:>8} / {:>8} / {:>8} | {:>9} | {:>8} | {:>8}",
+            "{:>17} {:>6} {:>5} {:>4}/{:<4} | {:>8} / {:>8} / {:>8} | {:>9} | {:>8} | {:>8} | {:>8}",
             r.transport.name(),
             row["frame"].as_str().unwrap_or(""),
             r.rate_hz,
@@ -330,7 +363,8 @@ pub fn bench_ipc(a: IpcArgs) -> anyhow::Result<()> {
             f("hop_us", "max"),
             f("write_us", "p50"),
             f("read_us", "p50"),
-            f("publish_call_us", "p50")
+            f("publish_call_us", "p50"),
+            f("paired_floor_hop_us", "p50")
         );
         rows.push(row);
     }

@@ -27,6 +27,10 @@ pub struct PeerArgs {
     pub endpoint: String,
     #[arg(long, default_value = "")]
     pub path: PathBuf,
+    /// A shared page on which the publisher also hands over bare stamps (the paired floor),
+    /// received by a thread of its own asleep on the futex.
+    #[arg(long)]
+    pub pair_path: Option<PathBuf>,
     /// The CPU to run on (none: wherever the kernel puts it).
     #[arg(long)]
     pub cpu: Option<usize>,
@@ -118,6 +122,13 @@ pub fn peer_main(a: PeerArgs) -> anyhow::Result<()> {
         let _ = std::io::stdin().lock().read_line(&mut sink);
         d2.store(true, Ordering::Release);
     });
+    let pair = match &a.pair_path {
+        Some(path) => {
+            let (path, done) = (path.clone(), done.clone());
+            Some(std::thread::spawn(move || paired_floor(&path, &done)))
+        }
+        None => None,
+    };
     let mut rx = match a.transport {
         Transport::FloorFutex | Transport::FloorSpin => Receiver::Floor { page: Shared::open(&a.path)?, spin: a.transport == Transport::FloorSpin, last: 0 },
         Transport::Iceoryx2Event | Transport::Iceoryx2Polling => {
@@ -167,7 +178,30 @@ pub fn peer_main(a: PeerArgs) -> anyhow::Result<()> {
     let hop: Vec<u64> = got.iter().map(|s| s.hop_ns).collect();
     let read: Vec<u64> = got.iter().map(|s| s.read_ns).collect();
     let corrupt = got.iter().filter(|s| !s.intact).count();
-    say(&serde_json::json!({"hop_ns": hop, "read_ns": read, "corrupt": corrupt}).to_string())
+    let pair_hop = match pair {
+        Some(t) => t.join().map_err(|_| anyhow::anyhow!("paired floor thread panicked"))??,
+        None => vec![],
+    };
+    say(&serde_json::json!({"hop_ns": hop, "read_ns": read, "corrupt": corrupt, "pair_hop_ns": pair_hop}).to_string())
+}
+
+/// The paired floor's receiving side: every measured stamp's hop, until the publisher is done
+/// and the page has been quiet for a while.
+fn paired_floor(path: &std::path::Path, done: &AtomicBool) -> anyhow::Result<Vec<u64>> {
+    let page = Shared::open(path)?;
+    let (mut last, mut hops, mut last_msg) = (0, vec![], mono_ns());
+    loop {
+        if let Some((s, stamp, seen)) = page.recv(last, false, WAIT) {
+            last = s;
+            last_msg = mono_ns();
+            if stamp != 0 {
+                hops.push(seen.saturating_sub(stamp));
+            }
+        }
+        if done.load(Ordering::Acquire) && mono_ns() - last_msg > QUIET_NS {
+            return Ok(hops);
+        }
+    }
 }
 
 fn say(line: &str) -> anyhow::Result<()> {

@@ -34,6 +34,13 @@ impl Transport {
         }
     }
 
+    /// Event-driven transports run beside a futex floor of their own: the same two processes
+    /// hand a stamp through a shared page half a period before each frame, so the ratio of
+    /// the two compares like with like (placement and idle depth change from run to run).
+    pub(super) fn paired_floor(self) -> bool {
+        matches!(self, Transport::Iceoryx2Event | Transport::ZenohTcp | Transport::UdsCopy)
+    }
+
     /// Floors carry a stamp, no payload: they run once per rate.
     pub(super) fn has_payload(self) -> bool {
         !matches!(self, Transport::FloorFutex | Transport::FloorSpin)
