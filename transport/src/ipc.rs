@@ -1,10 +1,9 @@
-//! The iceoryx2 backend: shared-memory publish-subscribe plus a paired event service per
-//! topic for blocking waits, whose listeners' sockets a context waits on in one epoll set.
+//! The iceoryx2 backend: shared-memory publish-subscribe, and a doorbell per topic
+//! (`bell`) that publishers ring and contexts sleep on.
 
+use crate::bell::{sleep_on, Bell};
 use crate::{ipc_err, port_err, Message, Received, RecvInner, Result, TransportError};
 use iceoryx2::node::NodeView;
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -12,7 +11,6 @@ use iceoryx2::sample::Sample;
 use iceoryx2_bb_system_types::file_name::FileName;
 use messages::{Qos, Topic};
 use std::cell::{Cell, RefCell};
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::rc::{Rc, Weak};
 use std::time::{Duration, Instant};
 
@@ -46,120 +44,18 @@ pub(crate) fn config_for(stack: &str) -> Result<Config> {
 
 pub(crate) struct IpcContext {
     node: Node<ipc::Service>,
-    waits: RefCell<Waits>,
+    stack: String,
+    waits: RefCell<Vec<WaitEntry>>,
     spin: Cell<bool>,
     terminate: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
-/// A subscriber as the context's wait sees it: whether samples are queued.
-trait Queued {
-    fn has_samples(&self) -> bool;
-}
-
-impl<T: Message> Queued for Subscriber<ipc::Service, [f32], T> {
-    fn has_samples(&self) -> bool {
-        // A broken connection counts as data: the caller's `try_recv` then reports it.
-        Subscriber::has_samples(self).unwrap_or(true)
-    }
-}
-
-/// The subscribers of a context and one epoll set over their listeners' sockets, made once,
-/// so a wait is one `epoll_wait` and the wake-up reaches the caller without further calls.
-struct Waits {
-    epoll: OwnedFd,
-    entries: Vec<WaitEntry>,
-    next_id: u64,
-}
-
+/// A subscriber as its context's wait sees it: its topic's doorbell, and the ring count the
+/// last wait left it at. A count that moved since means samples may be queued, so a sample
+/// sent after the caller drained its subscribers still ends the next wait at once.
 struct WaitEntry {
-    id: u64,
-    listener: Weak<Listener<ipc::Service>>,
-    queue: Weak<dyn Queued>,
-    /// Its socket was readable when the last wait returned: the notifications are consumed
-    /// at the start of the next wait, off the path from the publisher to the caller.
-    seen: bool,
-}
-
-impl Waits {
-    fn new() -> Result<Self> {
-        // SAFETY: epoll_create1 takes no pointers; a non-negative result is a new descriptor we own.
-        let fd = unsafe { libc::epoll_create1(libc::EPOLL_CLOEXEC) };
-        if fd < 0 {
-            return Err(TransportError::Ipc { what: "epoll_create1", source: std::io::Error::last_os_error().into() });
-        }
-        // SAFETY: `fd` is a fresh descriptor nothing else owns.
-        Ok(Self { epoll: unsafe { OwnedFd::from_raw_fd(fd) }, entries: Vec::new(), next_id: 0 })
-    }
-
-    fn add(&mut self, listener: &Rc<Listener<ipc::Service>>, queue: Weak<dyn Queued>) -> Result<()> {
-        let id = self.next_id;
-        self.next_id += 1;
-        let mut ev = libc::epoll_event { events: libc::EPOLLIN as u32, u64: id };
-        // SAFETY: the listener's descriptor stays open while the listener lives, and closing it
-        // removes it from the set; `ev` outlives the call.
-        let rc = unsafe { libc::epoll_ctl(self.epoll.as_raw_fd(), libc::EPOLL_CTL_ADD, listener.file_descriptor().native_handle(), &mut ev) };
-        if rc < 0 {
-            return Err(TransportError::Ipc { what: "epoll_ctl", source: std::io::Error::last_os_error().into() });
-        }
-        self.entries.push(WaitEntry { id, listener: Rc::downgrade(listener), queue, seen: false });
-        Ok(())
-    }
-
-    /// Consumes the notifications the last wait reported, drops the entries of dropped
-    /// subscribers, and says whether one of the drained subscribers still holds samples (its
-    /// notification is gone, so only this check can report them).
-    fn settle(&mut self) -> bool {
-        self.entries.retain(|e| e.listener.strong_count() > 0 && e.queue.strong_count() > 0);
-        let mut queued = false;
-        for e in self.entries.iter_mut().filter(|e| e.seen) {
-            e.seen = false;
-            if let Some(l) = e.listener.upgrade() {
-                let _ = l.try_wait(|_| {});
-            }
-            queued |= e.queue.upgrade().is_some_and(|q| q.has_samples());
-        }
-        queued
-    }
-
-    /// Blocks in epoll for at most `timeout`; true when a listener's socket became readable.
-    fn poll(&mut self, timeout: Duration) -> Result<bool> {
-        let mut evs = [libc::epoll_event { events: 0, u64: 0 }; 8];
-        let ms = timeout.as_micros().div_ceil(1000).min(i32::MAX as u128) as i32;
-        // SAFETY: `evs` is valid for `evs.len()` events for the duration of the call.
-        let n = unsafe { libc::epoll_wait(self.epoll.as_raw_fd(), evs.as_mut_ptr(), evs.len() as i32, ms) };
-        if n < 0 {
-            let e = std::io::Error::last_os_error();
-            return if e.kind() == std::io::ErrorKind::Interrupted { Ok(false) } else { Err(TransportError::Ipc { what: "epoll_wait", source: e.into() }) };
-        }
-        for ev in &evs[..n as usize] {
-            let id = ev.u64;
-            if let Some(e) = self.entries.iter_mut().find(|e| e.id == id) {
-                e.seen = true;
-            }
-        }
-        Ok(n > 0)
-    }
-
-    /// Busy-polls the queues (shared memory, no system call) for at most `timeout`.
-    fn spin(&mut self, timeout: Duration, terminate: &std::sync::atomic::AtomicBool) -> bool {
-        let queues: Vec<(usize, Rc<dyn Queued>)> = self.entries.iter().enumerate().filter_map(|(i, e)| e.queue.upgrade().map(|q| (i, q))).collect();
-        let t0 = Instant::now();
-        let mut turns = 0u32;
-        loop {
-            for (i, q) in &queues {
-                if q.has_samples() {
-                    // Its notifications are consumed by the next wait, so the socket never fills.
-                    self.entries[*i].seen = true;
-                    return true;
-                }
-            }
-            turns = turns.wrapping_add(1);
-            if turns.is_multiple_of(1024) && (t0.elapsed() >= timeout || terminate.load(std::sync::atomic::Ordering::Acquire)) {
-                return false;
-            }
-            std::hint::spin_loop();
-        }
-    }
+    bell: Weak<Bell>,
+    seen: u32,
 }
 
 /// Waits are cut into slices this long so that a termination request is seen promptly.
@@ -178,7 +74,7 @@ impl IpcContext {
         let terminate = crate::termination_flag();
         let node =
             NodeBuilder::new().name(&name).config(&cfg).signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().map_err(ipc_err("node"))?;
-        Ok(Self { node, waits: RefCell::new(Waits::new()?), spin: Cell::new(false), terminate })
+        Ok(Self { node, stack: stack.to_string(), waits: RefCell::new(Vec::new()), spin: Cell::new(false), terminate })
     }
 
     fn pubsub<T: Message>(&self, topic: Topic<T>) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f32], T>> {
@@ -203,18 +99,6 @@ impl IpcContext {
             .map_err(port_err(topic.name, "iceoryx2 service"))
     }
 
-    fn event<T: Message>(&self, topic: Topic<T>) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>> {
-        let name = service_name(topic.name)?;
-        self.node
-            .service_builder(&name)
-            .event()
-            .max_notifiers(MAX_PUBLISHERS)
-            .max_listeners(MAX_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-            .map_err(port_err(topic.name, "iceoryx2 event service"))
-    }
-
     pub fn publisher<T: Message>(&self, topic: Topic<T>, opts: crate::PublisherOptions) -> Result<IpcPublisher<T>> {
         let svc = self.pubsub(topic)?;
         let publisher = svc
@@ -225,8 +109,7 @@ impl IpcContext {
             .max_loaned_samples(2)
             .create()
             .map_err(port_err(topic.name, "iceoryx2 publisher"))?;
-        let notifier = self.event(topic)?.notifier_builder().create().map_err(port_err(topic.name, "iceoryx2 notifier"))?;
-        Ok(IpcPublisher { publisher, notifier, topic: topic.name })
+        Ok(IpcPublisher { publisher, bell: Bell::open(&self.stack, topic.name)?, topic: topic.name })
     }
 
     pub fn subscriber<T: Message>(&self, topic: Topic<T>, queue: Option<usize>) -> Result<IpcSubscriber<T>> {
@@ -236,11 +119,10 @@ impl IpcContext {
             .buffer_size(queue.unwrap_or(buffer_of(topic.qos)).clamp(1, MAX_QUEUE))
             .create()
             .map_err(port_err(topic.name, "iceoryx2 subscriber"))?;
-        let subscriber = Rc::new(subscriber);
-        let listener = Rc::new(self.event(topic)?.listener_builder().create().map_err(port_err(topic.name, "iceoryx2 listener"))?);
-        let queue: Rc<dyn Queued> = subscriber.clone();
-        self.waits.borrow_mut().add(&listener, Rc::downgrade(&queue))?;
-        Ok(IpcSubscriber { subscriber, listener, topic: topic.name })
+        let bell = Rc::new(Bell::open(&self.stack, topic.name)?);
+        let seen = bell.rings();
+        self.waits.borrow_mut().push(WaitEntry { bell: Rc::downgrade(&bell), seen });
+        Ok(IpcSubscriber { subscriber, bell, seen: Cell::new(seen), topic: topic.name })
     }
 
     fn check_terminate(&self) -> Result<()> {
@@ -251,33 +133,49 @@ impl IpcContext {
         }
     }
 
-    /// Busy-polls instead of sleeping in epoll (`Context::set_spin`).
+    /// Busy-polls the doorbells instead of sleeping on them (`Context::set_spin`).
     pub fn set_spin(&self, on: bool) {
         self.spin.set(on);
     }
 
     pub fn wait(&self, timeout: Duration) -> Result<bool> {
         self.check_terminate()?;
-        let mut waits = self.waits.borrow_mut();
-        if waits.settle() {
-            return Ok(true);
-        }
-        if waits.entries.is_empty() {
-            drop(waits);
+        let mut entries = self.waits.borrow_mut();
+        entries.retain(|e| e.bell.strong_count() > 0);
+        if entries.is_empty() {
+            drop(entries);
             self.sleep(timeout)?;
             return Ok(false);
         }
+        let bells: Vec<Rc<Bell>> = entries.iter().filter_map(|e| e.bell.upgrade()).collect();
         let deadline = Instant::now() + timeout;
+        let mut turns = 0u32;
         loop {
+            let now: Vec<u32> = bells.iter().map(|b| b.rings()).collect();
+            if entries.iter().zip(&now).any(|(e, n)| e.seen != *n) {
+                for (e, n) in entries.iter_mut().zip(&now) {
+                    e.seen = *n;
+                }
+                return Ok(true);
+            }
+            if self.spin.get() {
+                turns = turns.wrapping_add(1);
+                if turns.is_multiple_of(1024) {
+                    self.check_terminate()?;
+                    if Instant::now() >= deadline {
+                        return Ok(false);
+                    }
+                }
+                std::hint::spin_loop();
+                continue;
+            }
             self.check_terminate()?;
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
                 return Ok(false);
             }
-            let woke = if self.spin.get() { waits.spin(left.min(SLICE), &self.terminate) } else { waits.poll(left.min(SLICE))? };
-            if woke {
-                return Ok(true);
-            }
+            let pairs: Vec<(&Bell, u32)> = bells.iter().map(|b| b.as_ref()).zip(now).collect();
+            sleep_on(&pairs, left.min(SLICE))?;
         }
     }
 
@@ -296,7 +194,7 @@ impl IpcContext {
 
 pub(crate) struct IpcPublisher<T: Message> {
     publisher: Publisher<ipc::Service, [f32], T>,
-    notifier: Notifier<ipc::Service>,
+    bell: Bell,
     topic: &'static str,
 }
 
@@ -312,14 +210,17 @@ impl<T: Message> IpcPublisher<T> {
         let mut sample = unsafe { sample.assume_init() };
         fill(sample.payload_mut());
         let n = sample.send().map_err(port_err(topic, "send"))?;
-        self.notifier.notify().map_err(port_err(topic, "notify"))?;
+        // After the send, so a waiter that sees the new count finds the sample queued.
+        self.bell.ring();
         Ok(n)
     }
 }
 
 pub(crate) struct IpcSubscriber<T: Message> {
-    subscriber: Rc<Subscriber<ipc::Service, [f32], T>>,
-    listener: Rc<Listener<ipc::Service>>,
+    subscriber: Subscriber<ipc::Service, [f32], T>,
+    bell: Rc<Bell>,
+    /// The ring count this subscriber's own waits left it at (`recv_timeout`).
+    seen: Cell<u32>,
     topic: &'static str,
 }
 
@@ -330,7 +231,12 @@ impl<T: Message> IpcSubscriber<T> {
     }
 
     pub fn wait(&self, timeout: Duration) -> Result<()> {
-        self.listener.timed_wait(|_| {}, timeout).map(|_| ()).map_err(port_err(self.topic, "wait"))
+        let now = self.bell.rings();
+        if now == self.seen.get() {
+            sleep_on(&[(&self.bell, now)], timeout)?;
+        }
+        self.seen.set(self.bell.rings());
+        Ok(())
     }
 }
 

@@ -3,9 +3,9 @@
 //! * **iceoryx2** (one host): every topic is a publish-subscribe service whose user header
 //!   is the message header and whose payload is an `f32` slice (depth pixels, embedding
 //!   floats, empty for small messages). Publishers loan the slice in shared memory and write
-//!   it in place, so a frame is never copied between processes. Each topic is paired with an
-//!   event service of the same name: publishers notify after sending and a context blocks in
-//!   epoll over its listeners instead of polling (or busy-polls the queues, `set_spin`).
+//!   it in place, so a frame is never copied between processes. Each topic has a doorbell in
+//!   shared memory: publishers ring it after sending, and a context sleeps on the bells of all
+//!   its topics with one `futex_waitv` (or busy-polls them, `set_spin`).
 //! * **zenoh** (across hosts): the same API over a zenoh session; messages travel in the
 //!   `messages::codec` wire format under the key `vnt/<stack>/<topic>`.
 //!
@@ -13,6 +13,7 @@
 //! zenoh as a key prefix, so two stacks (or two test runs) on one machine never see each
 //! other. A conformance suite in `tests/` runs the same tests on both.
 
+mod bell;
 mod clock;
 mod history;
 mod integrity;
@@ -166,7 +167,7 @@ impl Context {
         })
     }
 
-    /// iceoryx2 only: `wait` busy-polls the subscribers' queues in shared memory instead of
+    /// iceoryx2 only: `wait` busy-polls the topics' doorbells in shared memory instead of
     /// sleeping, for a node whose latency matters more than a core (the hop drops from a
     /// kernel wake-up to a cache miss). No effect on zenoh, whose samples arrive on its threads.
     pub fn set_spin(&self, on: bool) {
@@ -410,7 +411,8 @@ pub fn cleanup_dead_nodes(stack: &str) -> Result<usize> {
 }
 
 /// Removes what iceoryx2 leaves of a stack in `/dev/shm` once none of its nodes is alive (a
-/// small, world-writable management file per stack name otherwise accumulates). Does
+/// small, world-writable management file per stack name otherwise accumulates), and the
+/// topics' doorbells. Does
 /// nothing while any node of the stack lives. Returns how many files went.
 pub fn remove_stack_leftovers(stack: &str) -> Result<usize> {
     validate_stack_name(stack)?;
@@ -418,9 +420,14 @@ pub fn remove_stack_leftovers(stack: &str) -> Result<usize> {
         return Ok(0);
     }
     let prefix = format!("vnt_{stack}_");
+    let bells = bell::bell_prefix(stack);
     let mut n = 0;
     for e in std::fs::read_dir("/dev/shm").into_iter().flatten().flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
+        if name.starts_with(&bells) && std::fs::remove_file(e.path()).is_ok() {
+            n += 1;
+            continue;
+        }
         // `vnt_<stack>_<40 hex>_node...global_mgmt`: the hash right after the prefix keeps
         // stack `a` from matching stack `a_b`.
         let Some(rest) = name.strip_prefix(&prefix) else { continue };

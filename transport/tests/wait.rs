@@ -1,5 +1,5 @@
-//! How an iceoryx2 context waits: one epoll set over its listeners, a wake-up's notifications
-//! consumed at the start of the next wait, and the busy-polling mode (`set_spin`).
+//! How an iceoryx2 context waits: on its topics' doorbells, a ring after the caller's last
+//! look ending the next wait at once, and the busy-polling mode (`set_spin`).
 
 use messages::{topics, Goal, Header};
 use std::time::{Duration, Instant};
@@ -29,8 +29,8 @@ fn a_sample_sent_after_the_callers_drain_wakes_the_next_wait() {
     assert!(b.wait(Duration::from_secs(2)).expect("wait"));
     assert_eq!(s.try_recv().expect("recv").expect("goal 1").header().goal_id, 1);
     assert!(s.try_recv().expect("recv").is_none());
-    // Goal 2 lands after the drain; its notification is consumed with goal 1's at the start
-    // of the next wait, which must still report it instead of sleeping to the timeout.
+    // Goal 2 lands after the drain and before the next wait, which must report it at once
+    // instead of sleeping to the timeout.
     p.publish(&goal(2), &[]).expect("publish");
     let t0 = Instant::now();
     assert!(b.wait(Duration::from_secs(5)).expect("wait"), "the wait slept through a queued sample");
@@ -39,15 +39,14 @@ fn a_sample_sent_after_the_callers_drain_wakes_the_next_wait() {
 }
 
 #[test]
-fn an_undrained_subscriber_wakes_one_wait_not_every_wait() {
+fn an_undrained_subscriber_does_not_wake_later_waits() {
     let (a, b) = contexts("undrained");
     let mut p = a.publisher(topics::GOAL, PublisherOptions::default()).expect("publisher");
     let s = b.subscriber(topics::GOAL).expect("subscriber");
     p.publish(&goal(1), &[]).expect("publish");
     assert!(b.wait(Duration::from_secs(2)).expect("wait"));
-    // Not drained: the next wait reports the queued sample once, then sleeps until there is
-    // news, so a node that reads a topic only now and then does not spin.
-    assert!(b.wait(Duration::from_millis(100)).expect("wait"));
+    // Not drained: later waits sleep until there is news, so a node that reads a topic only
+    // now and then does not spin.
     assert!(!b.wait(Duration::from_millis(100)).expect("wait"));
     p.publish(&goal(2), &[]).expect("publish");
     assert!(b.wait(Duration::from_secs(2)).expect("wait"));
@@ -90,8 +89,6 @@ fn a_spinning_wait_returns_on_a_sample_and_times_out_without_one() {
             p.publish(&goal(id), &[]).expect("publish");
         }
     });
-    // 200 notifications with the spinning side never sleeping on them: the socket is drained
-    // by the waits, so the publisher never finds it full.
     let mut got = vec![];
     let t0 = Instant::now();
     while got.len() < 200 && t0.elapsed() < Duration::from_secs(10) {
