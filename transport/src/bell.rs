@@ -56,7 +56,7 @@ impl Bell {
         unsafe { &*self.page }
     }
 
-    /// The ring count, read before checking the queues and then waited on.
+    /// The ring count: a waiter compares it with the count it last saw, then sleeps on it.
     pub fn rings(&self) -> u32 {
         self.page().rings.load(Ordering::SeqCst)
     }

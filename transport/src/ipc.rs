@@ -151,10 +151,10 @@ impl IpcContext {
         let deadline = Instant::now() + timeout;
         let mut turns = 0u32;
         loop {
-            let now: Vec<u32> = bells.iter().map(|b| b.rings()).collect();
-            if entries.iter().zip(&now).any(|(e, n)| e.seen != *n) {
-                for (e, n) in entries.iter_mut().zip(&now) {
-                    e.seen = *n;
+            if entries.iter().zip(&bells).any(|(e, b)| e.seen != b.rings()) {
+                // Counts read now or later are covered: the caller drains after this returns.
+                for (e, b) in entries.iter_mut().zip(&bells) {
+                    e.seen = b.rings();
                 }
                 return Ok(true);
             }
@@ -174,7 +174,8 @@ impl IpcContext {
             if left.is_zero() {
                 return Ok(false);
             }
-            let pairs: Vec<(&Bell, u32)> = bells.iter().map(|b| b.as_ref()).zip(now).collect();
+            // Every count equals `seen` just above; one that moved since makes the sleep return.
+            let pairs: Vec<(&Bell, u32)> = bells.iter().map(|b| b.as_ref()).zip(entries.iter().map(|e| e.seen)).collect();
             sleep_on(&pairs, left.min(SLICE))?;
         }
     }
