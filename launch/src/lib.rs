@@ -34,7 +34,7 @@ pub mod manifest;
 pub mod rundir;
 mod sentinel;
 
-pub use manifest::{load, parse, ManifestError, OnExit, Plan, PlanEditError, PlannedNode, Restart, EXIT_PERMANENT};
+pub use manifest::{load, parse, ManifestError, OnExit, Plan, PlanEditError, PlannedNode, Restart, Scheduling, EXIT_PERMANENT};
 pub use rundir::RunDir;
 use sentinel::Sentinel;
 
@@ -213,9 +213,18 @@ fn spawn(
         .stderr(Stdio::piped())
         .process_group(0);
     let launcher = std::process::id() as libc::pid_t;
-    // SAFETY: prctl and getppid are async-signal-safe; nothing else runs in the child.
+    let (nice, idle) = (spec.nice, spec.scheduling == manifest::Scheduling::Idle);
+    // SAFETY: prctl, getppid, setpriority and sched_setscheduler are async-signal-safe; nothing else runs in the child.
     unsafe {
         cmd.pre_exec(move || {
+            // Before exec, so every thread the node starts inherits it.
+            if nice != 0 && libc::setpriority(libc::PRIO_PROCESS, 0, nice) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            let p = libc::sched_param { sched_priority: 0 };
+            if idle && libc::sched_setscheduler(0, libc::SCHED_IDLE, &p) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
             // The node gets SIGTERM when the launcher's thread that started it dies, even
             // if the sentinel is killed with it; if the launcher is already gone, stop here.
             libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong, 0, 0, 0);

@@ -114,6 +114,26 @@ pub struct NodeSpec {
     /// weights file): the node is not restarted. Default: 2 (usage) and 78 (configuration).
     #[serde(default = "default_permanent")]
     pub permanent_exit_codes: Vec<i32>,
+    /// CPU priority, as `nice(1)` takes it: 0 (the default) to 19 (yields to every other
+    /// node). For nodes off the sensor-to-action path (a logger, a bridge), so that on a
+    /// busy machine they wait for a core instead of the control loop.
+    #[serde(default)]
+    pub nice: i32,
+    /// `idle`: the node runs only on a core nothing else wants (Linux `SCHED_IDLE`), and any
+    /// other node that wakes takes the core from it at once; `nice` cannot promise that.
+    #[serde(default)]
+    pub scheduling: Scheduling,
+}
+
+/// A node's CPU scheduling policy; neither needs privileges.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Scheduling {
+    /// The kernel's default (`SCHED_OTHER`), weighted by `nice`.
+    #[default]
+    Normal,
+    /// `SCHED_IDLE`.
+    Idle,
 }
 
 fn default_critical() -> bool {
@@ -168,6 +188,8 @@ pub struct PlannedNode {
     pub critical: bool,
     pub restart_window_s: f64,
     pub permanent_exit_codes: Vec<i32>,
+    pub nice: i32,
+    pub scheduling: Scheduling,
 }
 
 impl PlannedNode {
@@ -401,6 +423,11 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
         if !(n.restart_window_s.is_finite() && n.restart_window_s > 0.0) {
             return Err(cx.err(&n.name, format!("node {:?}: field `restart_window_s` must be a number of seconds > 0", n.name.get_ref())));
         }
+        if !(0..=19).contains(&n.nice) {
+            return Err(
+                cx.err(&n.name, format!("node {:?}: field `nice` is 0-19 (a node can only be given a lower priority), got {}", n.name.get_ref(), n.nice))
+            );
+        }
         if n.permanent_exit_codes.iter().any(|&c| !(1..=255).contains(&c)) {
             return Err(cx.err(&n.name, format!("node {:?}: field `permanent_exit_codes`: exit codes are 1-255", n.name.get_ref())));
         }
@@ -521,6 +548,8 @@ pub fn parse(text: &str, file: &str, dir: &Path, resolve: &dyn Fn(&str, &Path) -
             critical: n.critical,
             restart_window_s: n.restart_window_s,
             permanent_exit_codes: n.permanent_exit_codes.clone(),
+            nice: n.nice,
+            scheduling: n.scheduling,
         });
     }
     let run_dir = m.stack.run_dir.as_ref().map(|d| crate::rundir::RunDir::Under(PathBuf::from(d.get_ref())));

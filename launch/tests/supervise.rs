@@ -359,3 +359,30 @@ fn a_panic_in_the_launcher_stops_every_node_it_started() {
     assert!(!launch::lock::path_of("sup-panic", "plain").exists(), "the lock went with the stack");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn nodes_run_at_their_manifests_priority_and_bad_values_are_refused() {
+    let dir = std::env::temp_dir().join(format!("vnt-prio-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    // Fields 19 and 41 of /proc/self/stat: the nice value and the policy (5: SCHED_IDLE).
+    let node = |name: &str, extra: &str| {
+        let out = dir.join(name);
+        format!(
+            "[[node]]\nname = \"{name}\"\ncmd = \"sh\"\nargs = [\"-c\", \"cut -d' ' -f19,41 /proc/self/stat > {}\"]\nrestart = \"never\"\n{extra}\n",
+            out.display()
+        )
+    };
+    let r =
+        run(&format!("[stack]\nname = \"sup-prio\"\ngrace_period_s = 1.0\n\n{}{}", node("plain", ""), node("background", "nice = 7\nscheduling = \"idle\"")));
+    let read = |name: &str| std::fs::read_to_string(dir.join(name)).unwrap_or_else(|e| panic!("{name}: {e} ({:?})", r.log));
+    assert_eq!(read("plain").trim(), "0 0");
+    assert_eq!(read("background").trim(), "7 5");
+    let _ = std::fs::remove_dir_all(&dir);
+    for (field, why) in
+        [("nice = -5", "nice"), ("nice = 20", "nice"), ("scheduling = \"realtime\"", "bad.toml:7: unknown variant `realtime`, expected `normal` or `idle`")]
+    {
+        let bad = format!("[stack]\nname = \"s\"\n\n[[node]]\nname = \"n\"\ncmd = \"sh\"\n{field}\n");
+        let e = parse(&bad, "bad.toml", Path::new("."), &resolve_program).expect_err(field);
+        assert!(e.to_string().contains("bad.toml") && e.to_string().contains(why), "{field}: {e}");
+    }
+}

@@ -129,6 +129,8 @@ pub trait WireMessage: Sized {
     /// The largest wire frame of this type a receiver accepts from a network: anything
     /// larger is dropped before it is copied or decoded. Header-only types fit in 4 KiB.
     const MAX_WIRE_BYTES: usize = 4096;
+    /// The header every message type starts with (its sequence number and stamp).
+    fn header(&self) -> &Header;
     fn write(&self, payload: &[f32], w: &mut Vec<u8>);
     fn read(bytes: &[u8]) -> Result<(Self, Vec<f32>), WireError>;
 }
@@ -185,6 +187,9 @@ impl WireMessage for DepthFrameHeader {
     const MAX_WIRE_BYTES: usize = 4096 + MAX_DEPTH_PIXELS * 4;
     const TAG: u8 = 1;
     const NAME: &'static str = "DepthFrame";
+    fn header(&self) -> &Header {
+        &self.header
+    }
     fn write(&self, payload: &[f32], out: &mut Vec<u8>) {
         let mut w = begin(Self::TAG);
         w.header(&self.header);
@@ -211,6 +216,9 @@ impl WireMessage for DepthFrameHeader {
 impl WireMessage for RobotPose {
     const TAG: u8 = 2;
     const NAME: &'static str = "RobotPose";
+    fn header(&self) -> &Header {
+        &self.header
+    }
     fn write(&self, _: &[f32], out: &mut Vec<u8>) {
         let mut w = begin(Self::TAG);
         w.header(&self.header);
@@ -230,6 +238,9 @@ impl WireMessage for RobotPose {
 impl WireMessage for Goal {
     const TAG: u8 = 3;
     const NAME: &'static str = "Goal";
+    fn header(&self) -> &Header {
+        &self.header
+    }
     fn write(&self, _: &[f32], out: &mut Vec<u8>) {
         let mut w = begin(Self::TAG);
         w.header(&self.header);
@@ -250,6 +261,9 @@ impl WireMessage for Goal {
 impl WireMessage for ActionChunk {
     const TAG: u8 = 4;
     const NAME: &'static str = "ActionChunk";
+    fn header(&self) -> &Header {
+        &self.header
+    }
     fn write(&self, _: &[f32], out: &mut Vec<u8>) {
         let mut w = begin(Self::TAG);
         w.header(&self.header);
@@ -278,6 +292,9 @@ impl WireMessage for KeyframeEmbeddingHeader {
     const MAX_WIRE_BYTES: usize = 4096 + MAX_EMBEDDING_FLOATS * 4;
     const TAG: u8 = 5;
     const NAME: &'static str = "KeyframeEmbedding";
+    fn header(&self) -> &Header {
+        &self.header
+    }
     fn write(&self, payload: &[f32], out: &mut Vec<u8>) {
         let mut w = begin(Self::TAG);
         w.header(&self.header);
@@ -308,6 +325,9 @@ impl WireMessage for KeyframeEmbeddingHeader {
 impl WireMessage for LogLine {
     const TAG: u8 = 7;
     const NAME: &'static str = "LogLine";
+    fn header(&self) -> &Header {
+        &self.header
+    }
     fn write(&self, _: &[f32], out: &mut Vec<u8>) {
         let mut w = begin(Self::TAG);
         w.header(&self.header);
@@ -340,6 +360,9 @@ impl WireMessage for LogLine {
 impl WireMessage for EpisodeEvent {
     const TAG: u8 = 6;
     const NAME: &'static str = "EpisodeEvent";
+    fn header(&self) -> &Header {
+        &self.header
+    }
     fn write(&self, _: &[f32], out: &mut Vec<u8>) {
         let mut w = begin(Self::TAG);
         w.header(&self.header);

@@ -46,7 +46,8 @@ pub(crate) struct IpcContext {
     node: Node<ipc::Service>,
     stack: String,
     waits: RefCell<Vec<WaitEntry>>,
-    spin: Cell<bool>,
+    /// Shared with the subscribers, whose own waits (`recv_timeout`) spin with the context's.
+    spin: Rc<Cell<bool>>,
     terminate: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
@@ -74,7 +75,7 @@ impl IpcContext {
         let terminate = crate::termination_flag();
         let node =
             NodeBuilder::new().name(&name).config(&cfg).signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().map_err(ipc_err("node"))?;
-        Ok(Self { node, stack: stack.to_string(), waits: RefCell::new(Vec::new()), spin: Cell::new(false), terminate })
+        Ok(Self { node, stack: stack.to_string(), waits: RefCell::new(Vec::new()), spin: Rc::new(Cell::new(false)), terminate })
     }
 
     fn pubsub<T: Message>(&self, topic: Topic<T>) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f32], T>> {
@@ -122,7 +123,7 @@ impl IpcContext {
         let bell = Rc::new(Bell::open(&self.stack, topic.name)?);
         let seen = bell.rings();
         self.waits.borrow_mut().push(WaitEntry { bell: Rc::downgrade(&bell), seen });
-        Ok(IpcSubscriber { subscriber, bell, seen: Cell::new(seen), topic: topic.name })
+        Ok(IpcSubscriber { subscriber, bell, seen: Cell::new(seen), spin: self.spin.clone(), topic: topic.name })
     }
 
     fn check_terminate(&self) -> Result<()> {
@@ -222,6 +223,7 @@ pub(crate) struct IpcSubscriber<T: Message> {
     bell: Rc<Bell>,
     /// The ring count this subscriber's own waits left it at (`recv_timeout`).
     seen: Cell<u32>,
+    spin: Rc<Cell<bool>>,
     topic: &'static str,
 }
 
@@ -234,7 +236,19 @@ impl<T: Message> IpcSubscriber<T> {
     pub fn wait(&self, timeout: Duration) -> Result<()> {
         let now = self.bell.rings();
         if now == self.seen.get() {
-            sleep_on(&[(&self.bell, now)], timeout)?;
+            if self.spin.get() {
+                let deadline = Instant::now() + timeout;
+                let mut turns = 0u32;
+                while self.bell.rings() == now {
+                    turns = turns.wrapping_add(1);
+                    if turns.is_multiple_of(1024) && Instant::now() >= deadline {
+                        break;
+                    }
+                    std::hint::spin_loop();
+                }
+            } else {
+                sleep_on(&[(&self.bell, now)], timeout)?;
+            }
         }
         self.seen.set(self.bell.rings());
         Ok(())

@@ -26,6 +26,7 @@ pub mod fuzzing {
     pub use crate::recovery::fuzz_script as recovery_script;
 }
 mod remote;
+pub mod trace;
 pub mod watchdog;
 
 pub use clock::Clock;
@@ -115,6 +116,7 @@ pub struct Context {
     stack: String,
     node: String,
     inner: Inner,
+    tracer: trace::Tracer,
 }
 
 enum Inner {
@@ -130,7 +132,7 @@ impl Context {
             Backend::Iceoryx2 => Inner::Ipc(ipc::IpcContext::new(stack, node)?),
             Backend::Zenoh(cfg) => Inner::Zenoh(remote::ZenohContext::new(cfg, stack, node)?),
         };
-        Ok(Self { stack: stack.to_string(), node: node.to_string(), inner })
+        Ok(Self { stack: stack.to_string(), node: node.to_string(), inner, tracer: trace::Tracer::from_env(node) })
     }
 
     pub fn stack(&self) -> &str {
@@ -143,6 +145,8 @@ impl Context {
     pub fn publisher<T: Message>(&self, topic: Topic<T>, opts: PublisherOptions) -> Result<Publisher<T>> {
         Ok(Publisher {
             topic: topic.name.to_string(),
+            name: topic.name,
+            tracer: self.tracer.clone(),
             max_payload: opts.max_payload,
             inner: match &self.inner {
                 Inner::Ipc(c) => PubInner::Ipc(c.publisher(topic, opts)?),
@@ -160,6 +164,8 @@ impl Context {
     pub fn subscriber_with_queue<T: Message>(&self, topic: Topic<T>, queue: Option<usize>) -> Result<Subscriber<T>> {
         Ok(Subscriber {
             topic: topic.name.to_string(),
+            name: topic.name,
+            tracer: self.tracer.clone(),
             inner: match &self.inner {
                 Inner::Ipc(c) => SubInner::Ipc(c.subscriber(topic, queue)?),
                 Inner::Zenoh(c) => SubInner::Zenoh(c.subscriber(topic, queue)?),
@@ -250,6 +256,8 @@ pub struct Presence(#[allow(dead_code)] zenoh::liveliness::LivelinessToken);
 
 pub struct Publisher<T: Message> {
     topic: String,
+    name: &'static str,
+    tracer: trace::Tracer,
     max_payload: usize,
     inner: PubInner<T>,
 }
@@ -274,10 +282,24 @@ impl<T: Message> Publisher<T> {
         if len > self.max_payload {
             return Err(TransportError::PayloadTooLarge { topic: self.topic.clone(), len, max: self.max_payload });
         }
-        match &mut self.inner {
+        if !self.tracer.on() {
+            return match &mut self.inner {
+                PubInner::Ipc(p) => p.publish_with(header, len, fill),
+                PubInner::Zenoh(p) => p.publish_with(header, len, fill),
+            };
+        }
+        let start = trace::mono_ns();
+        let mut sent = 0;
+        let fill = |d: &mut [f32]| {
+            fill(d);
+            sent = trace::mono_ns();
+        };
+        let n = match &mut self.inner {
             PubInner::Ipc(p) => p.publish_with(header, len, fill),
             PubInner::Zenoh(p) => p.publish_with(header, len, fill),
-        }
+        }?;
+        self.tracer.record(true, self.name, header.header(), sent, start);
+        Ok(n)
     }
 
     /// Sends `header` and a copy of `payload`.
@@ -288,6 +310,8 @@ impl<T: Message> Publisher<T> {
 
 pub struct Subscriber<T: Message> {
     topic: String,
+    name: &'static str,
+    tracer: trace::Tracer,
     inner: SubInner<T>,
 }
 
@@ -333,10 +357,14 @@ impl<T: Message> Subscriber<T> {
 
     /// The next queued message, if any; never blocks.
     pub fn try_recv(&self) -> Result<Option<Received<T>>> {
-        match &self.inner {
+        let m = match &self.inner {
             SubInner::Ipc(s) => s.try_recv(),
             SubInner::Zenoh(s) => s.try_recv(),
+        }?;
+        if let (true, Some(m)) = (self.tracer.on(), &m) {
+            self.tracer.record(false, self.name, m.header().header(), trace::mono_ns(), 0);
         }
+        Ok(m)
     }
 
     /// The next message, waiting up to `timeout` for one.

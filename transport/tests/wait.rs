@@ -81,6 +81,9 @@ fn a_spinning_wait_returns_on_a_sample_and_times_out_without_one() {
     let t0 = Instant::now();
     assert!(!b.wait(Duration::from_millis(50)).expect("wait"));
     assert!(t0.elapsed() >= Duration::from_millis(50));
+    // The publisher lives until everything is read: iceoryx2 drops the queued samples of a
+    // publisher that is gone.
+    let (done, read) = std::sync::mpsc::channel::<()>();
     let publisher = std::thread::spawn(move || {
         let a = Context::new(&Backend::Iceoryx2, &stack, "pub").expect("pub ctx");
         let mut p = a.publisher(topics::GOAL, PublisherOptions::default()).expect("publisher");
@@ -88,6 +91,7 @@ fn a_spinning_wait_returns_on_a_sample_and_times_out_without_one() {
         for id in 1..=200 {
             p.publish(&goal(id), &[]).expect("publish");
         }
+        let _ = read.recv_timeout(Duration::from_secs(10));
     });
     let mut got = vec![];
     let t0 = Instant::now();
@@ -96,6 +100,7 @@ fn a_spinning_wait_returns_on_a_sample_and_times_out_without_one() {
             got.extend(std::iter::from_fn(|| s.try_recv().expect("recv").map(|m| m.header().goal_id)));
         }
     }
+    let _ = done.send(());
     publisher.join().expect("publisher thread");
     assert_eq!(got, (1..=200).collect::<Vec<_>>());
 }
@@ -113,4 +118,31 @@ fn a_dropped_subscriber_leaves_the_wait_working() {
     p.publish(&goal(2), &[]).expect("publish");
     assert!(b.wait(Duration::from_secs(2)).expect("wait"));
     assert_eq!(s.latest().expect("recv").expect("goal").header().goal_id, 2);
+}
+
+fn thread_cpu() -> Duration {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid timespec for the call to write.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+}
+
+#[test]
+fn a_subscribers_own_wait_spins_with_its_context() {
+    let (a, b) = contexts("subspin");
+    let mut p = a.publisher(topics::GOAL, PublisherOptions::default()).expect("publisher");
+    let s = b.subscriber(topics::GOAL).expect("subscriber");
+    let idle = |ctx: &Context, spin: bool| {
+        ctx.set_spin(spin);
+        let (cpu, t0) = (thread_cpu(), Instant::now());
+        assert!(s.recv_timeout(Duration::from_millis(200)).expect("recv").is_none());
+        (thread_cpu() - cpu, t0.elapsed())
+    };
+    let (cpu, wall) = idle(&b, false);
+    assert!(wall >= Duration::from_millis(200) && cpu < Duration::from_millis(20), "a sleeping wait used {cpu:?} of CPU in {wall:?}");
+    let (cpu, wall) = idle(&b, true);
+    assert!(wall >= Duration::from_millis(200) && cpu >= wall / 4, "a spinning wait used only {cpu:?} of CPU in {wall:?}");
+    // And it still hands over what arrives.
+    p.publish(&goal(3), &[]).expect("publish");
+    assert_eq!(s.recv_timeout(Duration::from_secs(2)).expect("recv").expect("goal 3").header().goal_id, 3);
 }

@@ -66,7 +66,7 @@ pub enum BenchCmd {
         repeats: usize,
     },
     /// Latency of every hop and end to end inside the running demo stack.
-    Stack(crate::cmd_stack::BenchStackArgs),
+    Stack(crate::bench_stack::BenchStackArgs),
     /// What a training batch pads to on a real sample set, with and without length buckets
     /// (`vnt train --length-buckets`): keyframes padded and real, and the map encoder's
     /// attention size (sum of n^2), per batch.
@@ -106,7 +106,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
         }
         BenchCmd::Matmul { repeats } => crate::bench_matmul::bench_matmul(repeats)?,
         BenchCmd::Batches { samples, features, contexts, max_keyframes, batches } => bench_batches(&samples, &features, contexts, max_keyframes, batches)?,
-        BenchCmd::Stack(a) => crate::cmd_stack::bench_stack(a)?,
+        BenchCmd::Stack(a) => crate::bench_stack::bench_stack(a)?,
         BenchCmd::Ipc(a) => crate::bench_ipc::bench_ipc(a)?,
         BenchCmd::IpcPeer(a) => crate::bench_ipc::peer_main(a)?,
         BenchCmd::Sim { frames, runs } => {

@@ -4,6 +4,7 @@ mod alloc;
 mod bench;
 mod bench_ipc;
 mod bench_matmul;
+mod bench_stack;
 mod cmd_data;
 mod cmd_demo;
 mod cmd_eval;

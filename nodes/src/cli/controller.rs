@@ -178,6 +178,9 @@ fn run(a: Args) -> anyhow::Result<()> {
     for (k, ep) in episodes.iter().enumerate().skip(results.len()) {
         let goal_id = k as u64 + 1;
         let h = crate::header_after(goal_id, &clock, pose_ns, "map");
+        // The scoring's geodesic field, made before the robot is placed: the first pose of the
+        // episode is then answered at once, as every later one is.
+        let mut tracker = EpisodeTracker::new(&nav, ep);
         reset_pub.publish(&RobotPose { header: h, world_from_base: pose3(ep.start, 0.0), ..Default::default() }, &[])?;
         // The first pose after the reset is the start.
         let mut pose = loop {
@@ -190,7 +193,6 @@ fn run(a: Args) -> anyhow::Result<()> {
             }
         };
         ev_pub.publish(&EpisodeEvent { header: h, goal_id, kind: EpisodeEventKind::Started, geodesic_m: ep.geodesic_m, ..Default::default() }, &[])?;
-        let mut tracker = EpisodeTracker::new(&nav, ep);
         let mut called_stop = false;
         let mut aborted = false;
         'episode: while !tracker.out_of_steps() {

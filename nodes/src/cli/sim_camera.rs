@@ -116,12 +116,15 @@ fn run(a: Args) -> anyhow::Result<()> {
             clock.advance_ns(frame_ns);
         }
         let o = cam.observe(&clock);
-        depth_pub.publish(&o.depth, &o.pixels_m)?;
-        pose_pub.publish(&o.pose, &[])?;
+        // On disk before anyone sees the pose: a controller may act on it at once, and a
+        // camera restarted then must not run the command that produced it a second time.
         if let Some(f) = state_file.as_mut().filter(|_| save) {
             let state = RobotState { sim_time_ns: if clock.is_sim() { clock.now_ns() } else { 0 }, ..RobotState::of(cam, n_playback) };
             f.write(&serde_json::to_vec(&state)?);
         }
+        // The pose first: the controller waits for it, and the frame wakes three subscribers.
+        pose_pub.publish(&o.pose, &[])?;
+        depth_pub.publish(&o.depth, &o.pixels_m)?;
         Ok(())
     };
     // Give subscribers a moment to connect before the playback starts.

@@ -1,20 +1,13 @@
 //! The floor of a local hop: two processes sharing one page, the receiver either asleep on
 //! a futex (what any event-driven hand-over pays) or spinning on the counter (what polling
-//! pays). Also the clock both sides stamp with.
+//! pays).
 
 use std::fs::File;
 use std::path::Path;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::time::Duration;
 
-/// CLOCK_MONOTONIC in nanoseconds: one clock for every process on the host, unlike
-/// `Instant`, whose values cannot leave their process.
-pub fn mono_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `ts` is a valid timespec for the call to write.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
+pub use transport::trace::mono_ns;
 
 /// Pins the calling thread (and the threads it starts later) to one CPU, so that publisher
 /// and subscriber sit on two cores in every run and the floor and the transports are timed

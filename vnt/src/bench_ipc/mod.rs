@@ -379,3 +379,9 @@ pub fn bench_ipc(a: IpcArgs) -> anyhow::Result<()> {
     )?;
     Ok(())
 }
+
+/// One futex hand-over run between two processes (the floor of any event-driven hop) at
+/// `rate_hz`, as `vnt bench ipc` reports its row; `tag` keeps runs of one process apart.
+pub fn futex_floor(messages: usize, rate_hz: f64, tag: usize) -> anyhow::Result<serde_json::Value> {
+    run_one(&Run { transport: Transport::FloorFutex, label: "stamp", w: 1, h: 3, rate_hz, messages }, tag, None)
+}
