@@ -88,6 +88,10 @@ pub struct Common {
     /// latency is worth a core (a hop of about a microsecond instead of a kernel wake-up).
     #[arg(long, env = "VNT_SPIN")]
     pub spin: bool,
+    /// zenoh: send everything through the link, even to a peer on this host, instead of
+    /// putting large payloads in shared memory (for a network emulated on one machine).
+    #[arg(long, env = "VNT_NO_ZENOH_SHM")]
+    pub no_zenoh_shm: bool,
 }
 
 impl Common {
@@ -104,6 +108,7 @@ impl Common {
                 connect: self.zenoh_connect.clone(),
                 tls: self.tls.config(),
                 accept_puts: None,
+                shared_memory: !self.no_zenoh_shm,
             })),
             other => anyhow::bail!("--transport {other}: expected iceoryx2 or zenoh"),
         }

@@ -33,7 +33,15 @@ pub struct ZenohConfig {
     /// these key expressions (see [`acl_put_keys`]); every other kind of message is
     /// allowed. `None`: no access control.
     pub accept_puts: Option<Vec<String>>,
+    /// Between two sessions on one host, payloads of 3 KB and more go through a shared-memory
+    /// pool instead of the socket (zenoh's implicit SHM; it falls back to the link on its own
+    /// when the peers share no memory). `false`: everything goes through the link.
+    pub shared_memory: bool,
 }
+
+/// The pool each session puts large payloads into: room for a few 16 MB frames in flight. A
+/// payload that finds no room goes through the link.
+const SHM_POOL_BYTES: usize = 64 << 20;
 
 /// The keys a session must accept puts on to receive `topics` of `stack` from the
 /// network: the topics themselves and their recovery heartbeats.
@@ -61,10 +69,18 @@ impl ZenohConfig {
             connect: connect.iter().map(|s| s.to_string()).collect(),
             tls: None,
             accept_puts: None,
+            shared_memory: true,
         }
     }
     pub fn client(connect: &[&str]) -> Self {
-        Self { mode: "client".into(), listen: vec![], connect: connect.iter().map(|s| s.to_string()).collect(), tls: None, accept_puts: None }
+        Self {
+            mode: "client".into(),
+            listen: vec![],
+            connect: connect.iter().map(|s| s.to_string()).collect(),
+            tls: None,
+            accept_puts: None,
+            shared_memory: true,
+        }
     }
 
     pub fn to_zenoh(&self) -> Result<zenoh::Config> {
@@ -83,6 +99,8 @@ impl ZenohConfig {
         // that the old one's teardown leaves dead: up, keep-alives flowing, no data, never
         // reconnected (zenoh 1.10, a congested link cut and back). 200 ms closes first.
         cfg.insert_json5("transport/link/tx/keep_alive", &KEEP_ALIVES_PER_LEASE.to_string()).map_err(zenoh_err("config"))?;
+        cfg.insert_json5("transport/shared_memory/enabled", &self.shared_memory.to_string()).map_err(zenoh_err("config"))?;
+        cfg.insert_json5("transport/shared_memory/transport_optimization/pool_size", &SHM_POOL_BYTES.to_string()).map_err(zenoh_err("config"))?;
         if let Some(keys) = &self.accept_puts {
             // Deny by default, and deny wins over allow in zenoh: so the rules allow
             // everything but puts and deletes from the network, puts on `keys`, and all egress.

@@ -4,87 +4,13 @@
 //! nothing is published after it (the publisher's heartbeat does).
 
 use messages::{topics, Goal, Header};
-use std::io::Read;
-use std::net::{Shutdown, TcpListener, TcpStream};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use transport::{Backend, Context, PublisherOptions, ZenohConfig};
 
-/// Bytes to look for in what the publisher sends; the first chunk read that holds them has
-/// one bit flipped, once.
-type Flip = Arc<Mutex<Option<Vec<u8>>>>;
-
-/// Forwards every connection made to `port` to `upstream` until [`Proxy::cut`].
-struct Proxy {
-    port: u16,
-    open: Arc<Mutex<Vec<TcpStream>>>,
-}
-
-impl Proxy {
-    fn start(upstream: u16) -> Self {
-        Self::throttled(upstream, None)
-    }
-
-    /// A proxy carrying at most `bytes_per_s` each way, where given.
-    fn throttled(upstream: u16, bytes_per_s: Option<f64>) -> Self {
-        Self::with(upstream, bytes_per_s, Flip::default())
-    }
-
-    fn with(upstream: u16, bytes_per_s: Option<f64>, flip: Flip) -> Self {
-        let listener = TcpListener::bind("127.0.0.1:0").expect("proxy listener");
-        let port = listener.local_addr().expect("proxy port").port();
-        let open: Arc<Mutex<Vec<TcpStream>>> = Arc::default();
-        let keep = open.clone();
-        std::thread::spawn(move || {
-            for down in listener.incoming() {
-                let Ok(down) = down else { continue };
-                let Ok(up) = TcpStream::connect(("127.0.0.1", upstream)) else { continue };
-                let (Ok(d2), Ok(u2), Ok(d3), Ok(u3)) = (down.try_clone(), up.try_clone(), down.try_clone(), up.try_clone()) else { continue };
-                keep.lock().expect("proxy list").extend([d3, u3]);
-                pipe(down, up, bytes_per_s, Flip::default());
-                pipe(u2, d2, bytes_per_s, flip.clone());
-            }
-        });
-        Self { port, open }
-    }
-
-    /// Breaks every connection made so far (both directions); later ones are forwarded again.
-    fn cut(&self) -> usize {
-        let mut open = self.open.lock().expect("proxy list");
-        for s in open.iter() {
-            let _ = s.shutdown(Shutdown::Both);
-        }
-        let n = open.len();
-        open.clear();
-        n
-    }
-}
-
-fn pipe(mut from: TcpStream, mut to: TcpStream, bytes_per_s: Option<f64>, flip: Flip) {
-    std::thread::spawn(move || {
-        let mut buf = [0u8; 4 * 1024];
-        let (t0, mut sent) = (Instant::now(), 0usize);
-        while let Ok(n) = from.read(&mut buf) {
-            if let Ok(mut f) = flip.lock() {
-                if let Some(at) = f.as_ref().and_then(|pat| buf[..n].windows(pat.len()).position(|w| w == pat.as_slice())) {
-                    buf[at + 1] ^= 0x01;
-                    *f = None;
-                }
-            }
-            if n == 0 || std::io::Write::write_all(&mut to, &buf[..n]).is_err() {
-                break;
-            }
-            sent += n;
-            if let Some(rate) = bytes_per_s {
-                let due = Duration::from_secs_f64(sent as f64 / rate);
-                if let Some(wait) = due.checked_sub(t0.elapsed()) {
-                    std::thread::sleep(wait);
-                }
-            }
-        }
-        let _ = to.shutdown(Shutdown::Both);
-    });
-}
+#[path = "common/proxy.rs"]
+mod proxy;
+use proxy::{Flip, Proxy};
 
 mod common;
 use common::free_port;
@@ -102,13 +28,18 @@ fn embedding(seq: u64) -> messages::KeyframeEmbeddingHeader {
 }
 
 /// An embeddings publisher listening on `port` and a subscriber reaching it through `proxy`.
+/// Both ends on this host would share memory and bypass the proxy standing in for the network.
+fn link_only(cfg: ZenohConfig) -> ZenohConfig {
+    ZenohConfig { shared_memory: false, ..cfg }
+}
+
 fn embeddings_through(
     stack: &str,
     port: u16,
     proxy: &Proxy,
 ) -> (Context, Context, transport::Publisher<messages::KeyframeEmbeddingHeader>, transport::Subscriber<messages::KeyframeEmbeddingHeader>) {
-    let a = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[&format!("tcp/127.0.0.1:{port}")], &[])), stack, "pub").expect("pub ctx");
-    let b = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[], &[&format!("tcp/127.0.0.1:{}", proxy.port)])), stack, "sub").expect("sub ctx");
+    let a = Context::new(&Backend::Zenoh(link_only(ZenohConfig::peer(&[&format!("tcp/127.0.0.1:{port}")], &[]))), stack, "pub").expect("pub ctx");
+    let b = Context::new(&Backend::Zenoh(link_only(ZenohConfig::peer(&[], &[&format!("tcp/127.0.0.1:{}", proxy.port)]))), stack, "sub").expect("sub ctx");
     let p = a.publisher(topics::EMBEDDINGS, PublisherOptions { max_payload: 1 << 22 }).expect("publisher");
     let s = b.subscriber(topics::EMBEDDINGS).expect("subscriber");
     (a, b, p, s)
@@ -141,7 +72,7 @@ impl Link {
         let proxy = Proxy::start(port);
         let listen = format!("tcp/127.0.0.1:{port}");
         let via_proxy = format!("tcp/127.0.0.1:{}", proxy.port);
-        let (mut pub_cfg, mut sub_cfg) = (ZenohConfig::peer(&[&listen], &[]), ZenohConfig::peer(&[], &[&via_proxy]));
+        let (mut pub_cfg, mut sub_cfg) = (link_only(ZenohConfig::peer(&[&listen], &[])), link_only(ZenohConfig::peer(&[], &[&via_proxy])));
         if acl {
             pub_cfg.accept_puts = Some(vec![]);
             sub_cfg.accept_puts = Some(transport::acl_put_keys(&stack, &[topics::GOAL.name]));

@@ -182,7 +182,7 @@ fn over_a_lossy_delayed_link_commands_arrive_complete_in_order_and_a_cut_recover
 [[node]]
 name = "bridge"
 cmd = "{VNT}"
-args = ["node", "bridge", "--listen", "tcp/10.77.0.1:7447", "--out", "robot/pose", "--allow-in", "planner/goal"]
+args = ["node", "bridge", "--no-zenoh-shm", "--listen", "tcp/10.77.0.1:7447", "--out", "robot/pose", "--allow-in", "planner/goal"]
 subscribes = ["robot/pose"]
 "#
         );
@@ -317,7 +317,7 @@ after = ["bridge"]
 [[node]]
 name = "bridge"
 cmd = "{VNT}"
-args = ["node", "bridge", "--listen", "tcp/10.77.0.2:7447", "--out", "perception/embeddings", "--preview-hz", "0"]
+args = ["node", "bridge", "--no-zenoh-shm", "--listen", "tcp/10.77.0.2:7447", "--out", "perception/embeddings", "--preview-hz", "0"]
 subscribes = ["perception/embeddings"]
 "#
     );
@@ -343,7 +343,7 @@ name = "{sa}"
 [[node]]
 name = "bridge"
 cmd = "{VNT}"
-args = ["node", "bridge", "--connect", "tcp/10.77.0.1:7001", "--import", "{sb}:perception/embeddings=perception/shared_embeddings", "--preview-hz", "0"]
+args = ["node", "bridge", "--no-zenoh-shm", "--connect", "tcp/10.77.0.1:7001", "--import", "{sb}:perception/embeddings=perception/shared_embeddings", "--preview-hz", "0"]
 publishes = ["perception/shared_embeddings"]
 "#
     );

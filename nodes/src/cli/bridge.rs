@@ -121,6 +121,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         connect: a.connect.clone(),
         tls: a.common.tls.config(),
         accept_puts: Some(transport::acl_put_keys(&a.common.stack, &in_names)),
+        shared_memory: !a.common.no_zenoh_shm,
     };
     let remote = Context::new(&Backend::Zenoh(z.clone()), &a.common.stack, "bridge")?;
     let mut pumps = vec![];

@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
-use transport::{Backend, Context, PublisherOptions, ZenohConfig};
+use transport::{Backend, Context, PublisherOptions};
 
 /// (label, width, height) of the frames: 24 B to 16.8 MB.
 const SIZES: &[(&str, u32, u32)] = &[("24B", 6, 1), ("174KB", 272, 160), ("600KB", 480, 320), ("4MB", 1024, 1024), ("16MB", 2048, 2048)];
@@ -42,7 +42,7 @@ pub struct IpcArgs {
     /// the stack's nodes, and as the floor in NOTES.md was measured).
     #[arg(long)]
     pub pin: bool,
-    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [Transport::FloorFutex, Transport::FloorSpin, Transport::Iceoryx2Event, Transport::Iceoryx2Polling, Transport::ZenohTcp, Transport::UdsCopy])]
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [Transport::FloorFutex, Transport::FloorSpin, Transport::Iceoryx2Event, Transport::Iceoryx2Polling, Transport::ZenohTcp, Transport::ZenohShm, Transport::UdsCopy])]
     pub transports: Vec<Transport>,
 }
 
@@ -219,8 +219,9 @@ fn measure(
             let publ = ctx.publisher(TOPIC, PublisherOptions { max_payload: floats })?;
             Sender::Bus { _ctx: ctx, publ, w: r.w, h: r.h }
         }
-        (Transport::ZenohTcp, _) => {
-            let ctx = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[endpoint], &[])), stack, "bench_pub")?;
+        (Transport::ZenohTcp | Transport::ZenohShm, _) => {
+            let cfg = r.transport.zenoh(&[endpoint], &[]).ok_or_else(|| anyhow::anyhow!("not zenoh"))?;
+            let ctx = Context::new(&Backend::Zenoh(cfg), stack, "bench_pub")?;
             let publ = ctx.publisher(TOPIC, PublisherOptions { max_payload: floats })?;
             Sender::Bus { _ctx: ctx, publ, w: r.w, h: r.h }
         }
@@ -341,6 +342,9 @@ pub fn bench_ipc(a: IpcArgs) -> anyhow::Result<()> {
             }
         }
     }
+    // zenoh's shared memory, once on in a process, stays on for its later sessions: the
+    // runs that use it come last, so that no link-only run follows one.
+    runs.sort_by_key(|r| r.transport == Transport::ZenohShm);
     let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let sub_cpu = (a.pin && cpus >= 2 && floor::pin_to_cpu(0)).then_some(1);
     let mut rows = vec![];

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
-use transport::{Backend, Context, ZenohConfig};
+use transport::{Backend, Context};
 
 #[derive(clap::Args)]
 pub struct PeerArgs {
@@ -137,8 +137,9 @@ pub fn peer_main(a: PeerArgs) -> anyhow::Result<()> {
             let sub = ctx.subscriber(TOPIC)?;
             Receiver::Bus { ctx, sub }
         }
-        Transport::ZenohTcp => {
-            let ctx = Context::new(&Backend::Zenoh(ZenohConfig::peer(&[], &[&a.endpoint])), &a.stack, "bench_sub")?;
+        Transport::ZenohTcp | Transport::ZenohShm => {
+            let cfg = a.transport.zenoh(&[], &[&a.endpoint]).ok_or_else(|| anyhow::anyhow!("not zenoh"))?;
+            let ctx = Context::new(&Backend::Zenoh(cfg), &a.stack, "bench_sub")?;
             let sub = ctx.subscriber(TOPIC)?;
             Receiver::Bus { ctx, sub }
         }

@@ -16,8 +16,10 @@ pub enum Transport {
     Iceoryx2Event,
     /// iceoryx2 with `Context::set_spin`: the subscriber busy-polls its queue.
     Iceoryx2Polling,
-    /// The stack's zenoh transport, two peers over loopback TCP.
+    /// The stack's zenoh transport, two peers over loopback TCP, shared memory off.
     ZenohTcp,
+    /// The same two peers with zenoh's shared-memory transport (payloads of 3 KB and more).
+    ZenohShm,
     /// A Unix-domain stream socket: the frame copied through the kernel.
     UdsCopy,
 }
@@ -30,6 +32,7 @@ impl Transport {
             Transport::Iceoryx2Event => "iceoryx2-event",
             Transport::Iceoryx2Polling => "iceoryx2-polling",
             Transport::ZenohTcp => "zenoh-tcp",
+            Transport::ZenohShm => "zenoh-shm",
             Transport::UdsCopy => "uds-copy",
         }
     }
@@ -38,7 +41,17 @@ impl Transport {
     /// hand a stamp through a shared page half a period before each frame, so the ratio of
     /// the two compares like with like (placement and idle depth change from run to run).
     pub(super) fn paired_floor(self) -> bool {
-        matches!(self, Transport::Iceoryx2Event | Transport::ZenohTcp | Transport::UdsCopy)
+        matches!(self, Transport::Iceoryx2Event | Transport::ZenohTcp | Transport::ZenohShm | Transport::UdsCopy)
+    }
+
+    /// The zenoh configuration of both peers (`None`: not zenoh).
+    pub(super) fn zenoh(self, listen: &[&str], connect: &[&str]) -> Option<transport::ZenohConfig> {
+        let shared_memory = match self {
+            Transport::ZenohTcp => false,
+            Transport::ZenohShm => true,
+            _ => return None,
+        };
+        Some(transport::ZenohConfig { shared_memory, ..transport::ZenohConfig::peer(listen, connect) })
     }
 
     /// Floors carry a stamp, no payload: they run once per rate.
