@@ -13,19 +13,7 @@ mod proxy;
 use proxy::{Flip, Proxy};
 
 mod common;
-use common::free_port;
-
-/// A keyframe embedding's header as the patch encoder makes them (256 tokens of 32).
-fn embedding(seq: u64) -> messages::KeyframeEmbeddingHeader {
-    messages::KeyframeEmbeddingHeader {
-        header: Header { seq, ..Default::default() },
-        frame_seq: seq,
-        tokens: 256,
-        dim: 32,
-        encoder: messages::Name32::new("patch-cnn-v1"),
-        ..Default::default()
-    }
-}
+use common::{embedding, free_port};
 
 /// An embeddings publisher listening on `port` and a subscriber reaching it through `proxy`.
 /// Both ends on this host would share memory and bypass the proxy standing in for the network.

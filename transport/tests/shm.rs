@@ -7,22 +7,11 @@ mod common;
 #[path = "common/proxy.rs"]
 mod proxy;
 
-use common::free_port;
-use messages::{topics, Header, KeyframeEmbeddingHeader};
+use common::{embedding, free_port};
+use messages::topics;
 use proxy::Proxy;
 use std::time::{Duration, Instant};
 use transport::{Backend, Context, PublisherOptions, ZenohConfig};
-
-fn embedding(seq: u64) -> KeyframeEmbeddingHeader {
-    KeyframeEmbeddingHeader {
-        header: Header { seq, ..Default::default() },
-        frame_seq: seq,
-        tokens: 256,
-        dim: 32,
-        encoder: messages::Name32::new("patch-cnn-v1"),
-        ..Default::default()
-    }
-}
 
 /// How many of 40 keyframes of 32 KB cross a 48 KB/s link within 8 s (through the link
 /// alone they need 27 s); each arrives intact.
