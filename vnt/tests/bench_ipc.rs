@@ -10,15 +10,15 @@ const VNT: &str = env!("CARGO_BIN_EXE_vnt");
 fn bench_ipc_reports_each_part_of_every_transports_trip_to_another_process() {
     let out = Command::new(VNT)
         .args(["bench", "ipc", "--messages", "30", "--rates", "100", "--sizes", "24B,174KB"])
-        .args(["--transports", "floor-futex,floor-spin,iceoryx2-event,iceoryx2-polling,zenoh-tcp,uds-copy"])
+        .args(["--transports", "floor-futex,floor-spin,iceoryx2-event,iceoryx2-polling,zenoh-tcp,zenoh-shm,uds-copy"])
         .output()
         .expect("run vnt");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
     let rows = v["results"].as_array().expect("results");
-    // Two floors once each, four transports at two sizes.
-    assert_eq!(rows.len(), 2 + 4 * 2, "{rows:?}");
+    // Two floors once each, five transports at two sizes.
+    assert_eq!(rows.len(), 2 + 5 * 2, "{rows:?}");
     for r in rows {
         let name = r["transport"].as_str().expect("transport");
         let (sent, got) = (r["sent"].as_u64().expect("sent"), r["received"].as_u64().expect("received"));
@@ -34,7 +34,7 @@ fn bench_ipc_reports_each_part_of_every_transports_trip_to_another_process() {
         assert_eq!(r["write_us"]["p50"].is_f64(), payload, "{name}: {r}");
         assert_eq!(r["read_us"]["p50"].is_f64(), payload, "{name}: {r}");
         // Event-driven transports carry a futex floor of their own between the same processes.
-        let paired = matches!(name, "iceoryx2-event" | "zenoh-tcp" | "uds-copy");
+        let paired = matches!(name, "iceoryx2-event" | "zenoh-tcp" | "zenoh-shm" | "uds-copy");
         assert_eq!(r["paired_floor_hop_us"]["p50"].is_f64(), paired, "{name}: {r}");
         assert_eq!(
             r["bytes"].as_u64(),
