@@ -319,8 +319,36 @@ pub fn bench_stack(a: BenchStackArgs) -> anyhow::Result<()> {
     report["niced_nodes"] = a.nice.iter().map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>().into();
     report["traced_nodes"] = traces.iter().map(|t| t.node.clone()).collect::<Vec<_>>().into();
     report["floor"] = serde_json::json!({"futex_hop_p50_us_mean": floor, "before": floor_before, "after": floor_after});
+    eprint!("{}", table(&report));
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
+}
+
+/// The path and the loops as a table for people (stderr); the JSON has the rest.
+fn table(report: &serde_json::Value) -> String {
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
+    let mut out = format!("{:<80} {:>6} {:>9} {:>9} {:>9} {:>7}\n", "sensor-to-action path (us)", "n", "p50", "p99", "max", "/floor");
+    let mut rows: Vec<(String, &serde_json::Value)> = report["path"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|s| (s.get("hop").or(s.get("stage")).and_then(|n| n.as_str()).unwrap_or("?").to_string(), &s["us"]))
+        .collect();
+    for k in ["pose published -> the action it causes, in the camera's hand", "the same, planner compute excluded"] {
+        rows.push((k.to_string(), &report["sensor_to_action"][k]));
+    }
+    for (name, us) in rows {
+        out += &format!(
+            "{:<80} {:>6} {:>9} {:>9} {:>9} {:>7}\n",
+            name,
+            us["n"].as_u64().map(|n| n.to_string()).unwrap_or_else(|| "-".into()),
+            f(us, "p50_us"),
+            f(us, "p99_us"),
+            f(us, "max_us"),
+            us["p50_over_floor"].as_f64().map(|x| format!("{x:.2}x")).unwrap_or_default()
+        );
+    }
+    out + &format!("floor (futex hand-over between two processes, p50): {} us\n", f(&report["floor"], "futex_hop_p50_us_mean"))
 }
 
 #[cfg(test)]
