@@ -161,6 +161,16 @@ impl Peer {
 
 impl Drop for Peer {
     fn drop(&mut self) {
+        // A peer that has reported exits on its own and takes its iceoryx2 node with it; one
+        // killed leaves the node's files behind in /dev/shm.
+        drop(self.stdin.take());
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(2) {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
@@ -195,6 +205,8 @@ fn run_one(r: &Run, k: usize, sub_cpu: Option<usize>) -> anyhow::Result<serde_js
     let result = measure(r, floats, &stack, &endpoint, &path, page, pair, peer);
     let _ = std::fs::remove_file(&path);
     let _ = std::fs::remove_file(&pair_path);
+    // What a peer killed after a failure left, then what every stack leaves.
+    let _ = transport::cleanup_dead_nodes(&stack);
     let _ = transport::remove_stack_leftovers(&stack);
     result
 }
