@@ -99,6 +99,23 @@ struct FutexWaitv {
 
 const FUTEX2_SIZE_U32: u32 = 0x02;
 
+/// Busy-polls until one of `bells` rings past the count given with it (true), or `timeout`
+/// passes (false): `sleep_on` for a waiter whose latency is worth a core.
+pub(crate) fn spin_on(bells: &[(&Bell, u32)], timeout: Duration) -> bool {
+    let deadline = std::time::Instant::now() + timeout;
+    let mut turns = 0u32;
+    loop {
+        if bells.iter().any(|(b, seen)| b.rings() != *seen) {
+            return true;
+        }
+        turns = turns.wrapping_add(1);
+        if turns.is_multiple_of(1024) && std::time::Instant::now() >= deadline {
+            return false;
+        }
+        std::hint::spin_loop();
+    }
+}
+
 /// Sleeps until one of `bells` rings past the count given with it, or `timeout` passes.
 /// True when woken or when a count had already moved (the caller then looks at its queues).
 pub(crate) fn sleep_on(bells: &[(&Bell, u32)], timeout: Duration) -> Result<bool> {

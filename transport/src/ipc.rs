@@ -1,7 +1,7 @@
 //! The iceoryx2 backend: shared-memory publish-subscribe, and a doorbell per topic
 //! (`bell`) that publishers ring and contexts sleep on.
 
-use crate::bell::{sleep_on, Bell};
+use crate::bell::{sleep_on, spin_on, Bell};
 use crate::{ipc_err, port_err, Message, Received, RecvInner, Result, TransportError};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::publisher::Publisher;
@@ -61,6 +61,8 @@ struct WaitEntry {
 
 /// Waits are cut into slices this long so that a termination request is seen promptly.
 const SLICE: Duration = Duration::from_millis(100);
+/// A spinning wait looks up from its bells this often, to see a termination request at once.
+const SPIN_SLICE: Duration = Duration::from_millis(1);
 
 fn service_name(topic: &str) -> Result<ServiceName> {
     ServiceName::new(topic).map_err(|e| TransportError::Topic { topic: topic.to_string(), msg: format!("not a valid service name: {e:?}") })
@@ -150,7 +152,6 @@ impl IpcContext {
         }
         let bells: Vec<Rc<Bell>> = entries.iter().filter_map(|e| e.bell.upgrade()).collect();
         let deadline = Instant::now() + timeout;
-        let mut turns = 0u32;
         loop {
             if entries.iter().zip(&bells).any(|(e, b)| e.seen != b.rings()) {
                 // Counts read now or later are covered: the caller drains after this returns.
@@ -159,25 +160,18 @@ impl IpcContext {
                 }
                 return Ok(true);
             }
-            if self.spin.get() {
-                turns = turns.wrapping_add(1);
-                if turns.is_multiple_of(1024) {
-                    self.check_terminate()?;
-                    if Instant::now() >= deadline {
-                        return Ok(false);
-                    }
-                }
-                std::hint::spin_loop();
-                continue;
-            }
             self.check_terminate()?;
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
                 return Ok(false);
             }
-            // Every count equals `seen` just above; one that moved since makes the sleep return.
+            // Every count equals `seen` just above; one that moved since ends the slice.
             let pairs: Vec<(&Bell, u32)> = bells.iter().map(|b| b.as_ref()).zip(entries.iter().map(|e| e.seen)).collect();
-            sleep_on(&pairs, left.min(SLICE))?;
+            if self.spin.get() {
+                spin_on(&pairs, left.min(SPIN_SLICE));
+            } else {
+                sleep_on(&pairs, left.min(SLICE))?;
+            }
         }
     }
 
@@ -237,15 +231,7 @@ impl<T: Message> IpcSubscriber<T> {
         let now = self.bell.rings();
         if now == self.seen.get() {
             if self.spin.get() {
-                let deadline = Instant::now() + timeout;
-                let mut turns = 0u32;
-                while self.bell.rings() == now {
-                    turns = turns.wrapping_add(1);
-                    if turns.is_multiple_of(1024) && Instant::now() >= deadline {
-                        break;
-                    }
-                    std::hint::spin_loop();
-                }
+                spin_on(&[(&self.bell, now)], timeout);
             } else {
                 sleep_on(&[(&self.bell, now)], timeout)?;
             }
