@@ -75,11 +75,17 @@ fn stats_us(v: &mut [f64]) -> serde_json::Value {
 
 type Key<'a> = (&'a str, u64, u64);
 
-/// A received message matched to its publication: who sent it, when it went to the
-/// transport, and when the receiver had it.
+fn key(r: &HopRecord) -> Key<'_> {
+    (r.topic.as_str(), r.seq, r.stamp_ns)
+}
+
+/// A received message matched to its publication: who sent it (trace and record), when it
+/// went to the transport, and when the receiver had it.
 #[derive(Clone, Copy, Debug)]
 struct Hop<'a> {
     from: &'a str,
+    from_trace: usize,
+    from_record: usize,
     sent_ns: u64,
     received_ns: u64,
 }
@@ -95,13 +101,13 @@ struct Joined<'a> {
 }
 
 fn join(traces: &[NodeTrace]) -> Joined<'_> {
-    let key = |r: &'_ HopRecord| -> (String, u64, u64) { (r.topic.clone(), r.seq, r.stamp_ns) };
-    let received: std::collections::HashSet<(&str, (String, u64, u64))> =
+    let received: std::collections::HashSet<(&str, Key)> =
         traces.iter().flat_map(|t| t.records.iter().filter(|r| r.event == Event::Receive).map(move |r| (t.node.as_str(), key(r)))).collect();
-    let mut pubs: HashMap<Key, Vec<(u64, &str)>> = HashMap::new();
-    for t in traces {
-        for r in t.records.iter().filter(|r| r.event == Event::Publish && !received.contains(&(t.node.as_str(), key(r)))) {
-            pubs.entry((r.topic.as_str(), r.seq, r.stamp_ns)).or_default().push((r.at_ns, t.node.as_str()));
+    // (sent, trace, record) of each message's publications by its origins.
+    let mut pubs: HashMap<Key, Vec<(u64, usize, usize)>> = HashMap::new();
+    for (n, t) in traces.iter().enumerate() {
+        for (i, r) in t.records.iter().enumerate().filter(|(_, r)| r.event == Event::Publish && !received.contains(&(t.node.as_str(), key(r)))) {
+            pubs.entry(key(r)).or_default().push((r.at_ns, n, i));
         }
     }
     for v in pubs.values_mut() {
@@ -111,10 +117,10 @@ fn join(traces: &[NodeTrace]) -> Joined<'_> {
     let mut unmatched = 0;
     for (n, t) in traces.iter().enumerate() {
         for (i, r) in t.records.iter().enumerate().filter(|(_, r)| r.event == Event::Receive) {
-            let found = pubs.get(&(r.topic.as_str(), r.seq, r.stamp_ns)).and_then(|v| v.iter().rev().find(|(at, _)| *at <= r.at_ns));
+            let found = pubs.get(&key(r)).and_then(|v| v.iter().rev().find(|(at, ..)| *at <= r.at_ns));
             match found {
-                Some(&(sent_ns, from)) => {
-                    hops.insert((n, i), Hop { from, sent_ns, received_ns: r.at_ns });
+                Some(&(sent_ns, from_trace, from_record)) => {
+                    hops.insert((n, i), Hop { from: traces[from_trace].node.as_str(), from_trace, from_record, sent_ns, received_ns: r.at_ns });
                 }
                 None => unmatched += 1,
             }
@@ -135,9 +141,9 @@ enum Cause {
     LatestBefore,
 }
 
-/// A node's stage: from the input in its hand to the start of the publish call of what
-/// it caused (first publication only, so a re-sent command does not count again).
-fn stage(t: &NodeTrace, inputs: &[&str], output: &str, cause: Cause) -> Vec<(u64, u64)> {
+/// A node's stage: each input in its hand with the start of the publish call of what it
+/// caused (first publication only, so a re-sent command does not count again).
+fn stage<'a>(t: &'a NodeTrace, inputs: &[&str], output: &str, cause: Cause) -> Vec<(&'a HopRecord, u64)> {
     let inputs: Vec<&HopRecord> = t.records.iter().filter(|r| r.event == Event::Receive && inputs.contains(&r.topic.as_str())).collect();
     let mut seen = std::collections::HashSet::new();
     let mut out = vec![];
@@ -152,14 +158,14 @@ fn stage(t: &NodeTrace, inputs: &[&str], output: &str, cause: Cause) -> Vec<(u64
             Cause::LatestBefore => before.max_by_key(|i| i.at_ns),
         };
         if let Some(i) = found {
-            out.push((i.at_ns, o.start_ns));
+            out.push((*i, o.start_ns));
         }
     }
     out
 }
 
-fn us(pairs: &[(u64, u64)]) -> Vec<f64> {
-    pairs.iter().map(|(a, b)| b.saturating_sub(*a) as f64 / 1e3).collect()
+fn us(pairs: &[(&HopRecord, u64)]) -> Vec<f64> {
+    pairs.iter().map(|(i, b)| b.saturating_sub(i.at_ns) as f64 / 1e3).collect()
 }
 
 /// The report of one traced stack run; `floor_p50_us` is the futex floor hops are compared to.
@@ -187,6 +193,7 @@ pub fn analyse(traces: &[NodeTrace], floor_p50_us: Option<f64>) -> serde_json::V
         }
     };
     let (cam, filt, enc, plan, ctl) = ("sim_camera", "keyframe_filter", "encoder", "planner", "controller");
+    let planner = node(plan).map(|p| stage(&traces[p], &[topics::GOAL.name], topics::ACTIONS.name, Cause::SameSeq)).unwrap_or_default();
     let path = serde_json::json!([
         {"hop": format!("{} {cam} -> {filt}", topics::DEPTH.name), "us": hop_stats(topics::DEPTH.name, cam, filt)},
         {"stage": format!("{filt}: frame in hand -> keyframe published"), "us": stage_stats(filt, &[topics::DEPTH.name], topics::KEYFRAMES.name, Cause::SameStamp)},
@@ -196,7 +203,7 @@ pub fn analyse(traces: &[NodeTrace], floor_p50_us: Option<f64>) -> serde_json::V
         {"hop": format!("{} {cam} -> {ctl}", topics::ROBOT_POSE.name), "us": hop_stats(topics::ROBOT_POSE.name, cam, ctl)},
         {"stage": format!("{ctl}: pose in hand -> goal request published"), "us": stage_stats(ctl, &[topics::ROBOT_POSE.name], topics::GOAL.name, Cause::LatestBefore)},
         {"hop": format!("{} {ctl} -> {plan}", topics::GOAL.name), "us": hop_stats(topics::GOAL.name, ctl, plan)},
-        {"stage": format!("{plan}: goal in hand -> chunk published (planner compute)"), "us": stage_stats(plan, &[topics::GOAL.name], topics::ACTIONS.name, Cause::SameSeq)},
+        {"stage": format!("{plan}: goal in hand -> chunk published (planner compute)"), "us": stats_us(&mut us(&planner))},
         {"hop": format!("{} {plan} -> {ctl}", topics::ACTIONS.name), "us": hop_stats(topics::ACTIONS.name, plan, ctl)},
         {"stage": format!("{ctl}: chunk or pose in hand -> action published"), "us": stage_stats(ctl, &[topics::ACTIONS.name, topics::ROBOT_POSE.name], topics::ROBOT_ACTION.name, Cause::LatestBefore)},
         {"hop": format!("{} {ctl} -> {cam}", topics::ROBOT_ACTION.name), "us": hop_stats(topics::ROBOT_ACTION.name, ctl, cam)},
@@ -206,25 +213,11 @@ pub fn analyse(traces: &[NodeTrace], floor_p50_us: Option<f64>) -> serde_json::V
     // (excluded total, its parts) of every loop, for the slowest few.
     let mut loops: Vec<(u64, serde_json::Value)> = vec![];
     if let (Some(c), Some(k)) = (node(cam), node(ctl)) {
-        let planner_compute: HashMap<u64, u64> = node(plan)
-            .map(|p| {
-                let goals: Vec<&HopRecord> = traces[p].records.iter().filter(|r| r.event == Event::Receive && r.topic == topics::GOAL.name).collect();
-                stage(&traces[p], &[topics::GOAL.name], topics::ACTIONS.name, Cause::SameSeq)
-                    .into_iter()
-                    .filter_map(|(got, sent)| goals.iter().find(|g| g.at_ns == got).map(|g| (g.seq, sent - got)))
-                    .collect()
-            })
-            .unwrap_or_default();
-        for (j, r) in traces[c].records.iter().enumerate().filter(|(_, r)| r.event == Event::Receive && r.topic == topics::ROBOT_ACTION.name) {
-            let Some(h) = joined.hops.get(&(c, j)).filter(|h| h.from == ctl) else { continue };
+        let planner_compute: HashMap<u64, u64> = planner.iter().map(|(goal, sent)| (goal.seq, sent.saturating_sub(goal.at_ns))).collect();
+        for (j, _) in traces[c].records.iter().enumerate().filter(|(_, r)| r.event == Event::Receive && r.topic == topics::ROBOT_ACTION.name) {
             // The controller's action publication, and the pose it last received before it.
-            let ctl_recs = &traces[k].records;
-            let Some(a) = ctl_recs
-                .iter()
-                .position(|x| x.event == Event::Publish && x.topic == r.topic && x.seq == r.seq && x.stamp_ns == r.stamp_ns && x.at_ns == h.sent_ns)
-            else {
-                continue;
-            };
+            let Some(h) = joined.hops.get(&(c, j)).filter(|h| h.from_trace == k) else { continue };
+            let (ctl_recs, a) = (&traces[k].records, h.from_record);
             let Some(p) = ctl_recs[..a].iter().rposition(|x| x.event == Event::Receive && x.topic == topics::ROBOT_POSE.name) else { continue };
             let Some(ph) = joined.hops.get(&(k, p)).filter(|ph| ph.from == cam) else { continue };
             let total = h.received_ns.saturating_sub(ph.sent_ns);
@@ -265,7 +258,7 @@ pub fn analyse(traces: &[NodeTrace], floor_p50_us: Option<f64>) -> serde_json::V
             "actions after a planner query": with_query,
             "slowest, planner compute excluded": slowest,
         },
-        "worst_path_hop_p50_over_floor": path_hops.iter().copied().fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x)))),
+        "worst_path_hop_p50_over_floor": path_hops.iter().copied().reduce(f64::max),
         "all_hops": all,
         "receives_without_a_traced_publisher": joined.unmatched,
     })
