@@ -88,6 +88,9 @@ pub mod topics {
     pub const SHARED_EMBEDDINGS: Topic<KeyframeEmbeddingHeader> = Topic::command("perception/shared_embeddings");
     pub const ROBOT_POSE: Topic<RobotPose> = Topic::stream("robot/pose");
     pub const GOAL: Topic<Goal> = Topic::command("planner/goal");
+    /// Goals an operator asks for (RViz's or Foxglove's goal tool, through `ros2_bridge`): a
+    /// live controller runs an episode for each.
+    pub const GOAL_REQUEST: Topic<Goal> = Topic::command("operator/goal");
     pub const ACTIONS: Topic<ActionChunk> = Topic::command("planner/actions");
     pub const EPISODE_EVENTS: Topic<EpisodeEvent> = Topic::command("controller/episodes");
     /// Discrete actions for the robot base, executed in order (`len` >= 1).
@@ -105,6 +108,7 @@ pub mod topics {
         (SHARED_EMBEDDINGS.name, "KeyframeEmbedding", Qos::Command),
         (ROBOT_POSE.name, "RobotPose", Qos::Stream),
         (GOAL.name, "Goal", Qos::Command),
+        (GOAL_REQUEST.name, "Goal", Qos::Command),
         (ACTIONS.name, "ActionChunk", Qos::Command),
         (EPISODE_EVENTS.name, "EpisodeEvent", Qos::Command),
         (ROBOT_ACTION.name, "ActionChunk", Qos::Command),

@@ -11,6 +11,7 @@
 //! | `controller`      | `planner/actions`, `robot/pose`, `controller/episodes` | `planner/goal`, `robot/action`, `robot/reset`, `controller/episodes` |
 //! | `logger`          | any                                          | an MCAP file                       |
 //! | `bridge`          | any (iceoryx2 side)                          | the same topics on zenoh           |
+//! | `ros2_bridge`     | `robot/action`, `planner/actions`, `controller/episodes`; ROS 2 image, camera info, `/tf` or pose, `/goal_pose` | `camera/depth`, `robot/pose`, `operator/goal`; ROS 2 `/cmd_vel`, plan and path, episode |
 
 pub mod bridge;
 pub mod cli;
@@ -21,6 +22,7 @@ pub mod introspect;
 pub mod keyframe_node;
 pub mod logger;
 pub mod planner_node;
+pub mod ros2;
 pub mod sim_camera;
 pub mod tum;
 

@@ -46,6 +46,13 @@ struct Args {
     /// restarted lost it); the episode is aborted after 20 s without a plan.
     #[arg(long, default_value_t = 2.0)]
     goal_retry_s: f64,
+    /// Take goals from `operator/goal` (an operator, through `ros2_bridge`) instead of an
+    /// episode file: no resets, success judged from the robot's own pose.
+    #[arg(long)]
+    live: bool,
+    /// With --live: exit after this many goals (0: run until stopped).
+    #[arg(long, default_value_t = 0)]
+    limit_live: usize,
 }
 
 /// Writes the results file; a failed write is reported and retried at the next episode.
@@ -94,7 +101,189 @@ fn command(publisher: &mut Publisher<ActionChunk>, cmd: &ActionChunk, sub: &Subs
     anyhow::bail!("no robot pose answering command {} (stamp {}) on {} within {:?}", cmd.header.seq, cmd.header.stamp_ns, sub.topic(), timeout)
 }
 
+/// What the planner answered a goal with.
+enum Plan {
+    Chunk(ActionChunk),
+    Unreachable,
+    NoPlan,
+}
+
+impl Plan {
+    fn why(&self, goal_id: u64, topic: &str) -> String {
+        match self {
+            Plan::Chunk(_) => String::new(),
+            Plan::Unreachable => format!("the planner reports goal {goal_id} unreachable"),
+            Plan::NoPlan => format!("no plan on {topic} within 20 s"),
+        }
+    }
+}
+
+/// Sends goal `g` and waits for the chunk that answers it, re-sending it every `retry_s` (a
+/// planner that restarted lost it) for 20 s.
+fn ask_plan(
+    goal_pub: &mut Publisher<Goal>,
+    g: &Goal,
+    chunks: &Subscriber<ActionChunk>,
+    events: &Subscriber<EpisodeEvent>,
+    retry_s: f64,
+) -> anyhow::Result<Plan> {
+    goal_pub.publish(g, &[])?;
+    let t0 = Instant::now();
+    let mut sent = Instant::now();
+    loop {
+        if sent.elapsed() > Duration::from_secs_f64(retry_s.max(0.1)) {
+            goal_pub.publish(g, &[])?;
+            sent = Instant::now();
+        }
+        if t0.elapsed() > Duration::from_secs(20) {
+            return Ok(Plan::NoPlan);
+        }
+        while let Some(m) = events.try_recv()? {
+            let e = *m.header();
+            if e.kind == EpisodeEventKind::GoalUnreachable && e.goal_id == g.goal_id {
+                return Ok(Plan::Unreachable);
+            }
+        }
+        if let Some(m) = chunks.recv_timeout(Duration::from_millis(200))? {
+            let ch = *m.header();
+            if ch.goal_id == g.goal_id && ch.header.seq == g.header.seq {
+                return Ok(Plan::Chunk(ch));
+            }
+        }
+    }
+}
+
+/// Waits until `embeddings` has been quiet for `settle_s` (at most 30 s): the context a live
+/// sensor has built so far is in the planner. Returns the embeddings seen.
+fn settle(embeddings: &Subscriber<messages::KeyframeEmbeddingHeader>, settle_s: f64) -> anyhow::Result<usize> {
+    let (t0, mut quiet, mut n) = (Instant::now(), Instant::now(), 0usize);
+    while quiet.elapsed() < Duration::from_secs_f64(settle_s) && t0.elapsed() < Duration::from_secs(30) {
+        if embeddings.recv_timeout(Duration::from_millis(100))?.is_some() {
+            n += 1;
+            quiet = Instant::now();
+        }
+    }
+    Ok(n)
+}
+
+/// A robot driven by an operator: an episode for every goal on `operator/goal` (RViz's or
+/// Foxglove's goal tool, through `ros2_bridge`), planned from the pose the robot reports.
+/// With no map, success is judged from that pose: STOP within `SUCCESS_RADIUS_M` of the goal;
+/// SPL is against the straight line. A new goal during an episode ends it (aborted) and starts.
+fn run_live(a: Args) -> anyhow::Result<()> {
+    let ctx = a.common.context("controller")?;
+    let c = &a.common;
+    let mut goal_pub = ctx.publisher(c.topic(topics::GOAL)?, PublisherOptions::default())?;
+    let mut act_pub = ctx.publisher(c.topic(topics::ROBOT_ACTION)?, PublisherOptions::default())?;
+    let mut ev_pub = ctx.publisher(c.topic(topics::EPISODE_EVENTS)?, PublisherOptions::default())?;
+    let requests = ctx.subscriber::<Goal>(c.topic(topics::GOAL_REQUEST)?)?;
+    let chunks = ctx.subscriber::<ActionChunk>(c.topic(topics::ACTIONS)?)?;
+    let poses = ctx.subscriber::<RobotPose>(c.topic(topics::ROBOT_POSE)?)?;
+    let events = ctx.subscriber::<EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
+    let embeddings = ctx.subscriber::<messages::KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
+    let clock = a.common.clock()?;
+    eprintln!("controller: live: an episode for each goal on {}", requests.topic());
+    let (mut goal_id, mut goal_seq, mut cmd_stamp) = (0u64, 0u64, 0u64);
+    let mut next: Option<Goal> = None;
+    let mut results = vec![];
+    loop {
+        let req = match next.take() {
+            Some(g) => g,
+            None => match requests.recv_timeout(Duration::from_millis(500))? {
+                Some(m) => *m.header(),
+                None => continue,
+            },
+        };
+        if let Err(e) = req.validate() {
+            eprintln!("controller: topic {}: goal refused: {e}", requests.topic());
+            continue;
+        }
+        let n_emb = settle(&embeddings, a.settle_s)?;
+        let mut pose = wait_pose(&poses, 0, Duration::from_secs(10))?;
+        goal_id += 1;
+        let start = pose2(&pose.world_from_base);
+        let straight_m = (start.x - req.position_m[0]).hypot(start.y - req.position_m[1]);
+        eprintln!(
+            "controller: goal {goal_id} at ({:.2}, {:.2}), {straight_m:.2} m away ({n_emb} new embeddings before it)",
+            req.position_m[0], req.position_m[1]
+        );
+        let h = crate::header_after(goal_id, &clock, pose.header.stamp_ns, "map");
+        ev_pub.publish(&EpisodeEvent { header: h, goal_id, kind: EpisodeEventKind::Started, geodesic_m: straight_m, ..Default::default() }, &[])?;
+        let (mut steps, mut path_m, mut called_stop, mut aborted) = (0usize, 0.0f64, false, false);
+        'episode: while steps < sim::episodes::MAX_EPISODE_STEPS {
+            if let Some(m) = requests.try_recv()? {
+                eprintln!("controller: goal {goal_id}: a new goal replaces it");
+                next = Some(*m.header());
+                aborted = true;
+                break;
+            }
+            goal_seq += 1;
+            let g = Goal { header: crate::header_after(goal_seq, &clock, pose.header.stamp_ns, "map"), goal_id, position_m: req.position_m };
+            let chunk = match ask_plan(&mut goal_pub, &g, &chunks, &events, a.goal_retry_s)? {
+                Plan::Chunk(ch) => ch,
+                other => {
+                    eprintln!("controller: goal {goal_id}: {}", other.why(goal_id, chunks.topic()));
+                    aborted = true;
+                    break 'episode;
+                }
+            };
+            for &act in chunk.actions().iter().take(a.execute) {
+                if act == messages::ACTION_STOP {
+                    called_stop = true;
+                    break 'episode;
+                }
+                cmd_stamp = clock.stamp_after(pose.header.stamp_ns).max(cmd_stamp + 1);
+                let cmd = ActionChunk::new(Header { seq: steps as u64, stamp_ns: cmd_stamp, ..g.header }, goal_id, pose.world_from_base, &[act])?;
+                let before = pose2(&pose.world_from_base);
+                pose = command(&mut act_pub, &cmd, &poses, Duration::from_secs(10))?;
+                let after = pose2(&pose.world_from_base);
+                path_m += (after.x - before.x).hypot(after.y - before.y);
+                steps += 1;
+                if steps >= sim::episodes::MAX_EPISODE_STEPS {
+                    break 'episode;
+                }
+            }
+        }
+        steps += called_stop as usize;
+        let end = pose2(&pose.world_from_base);
+        let final_m = (end.x - req.position_m[0]).hypot(end.y - req.position_m[1]);
+        let success = called_stop && final_m <= sim::episodes::SUCCESS_RADIUS_M;
+        let spl = if success { straight_m / path_m.max(straight_m).max(1e-9) } else { 0.0 };
+        ev_pub.publish(
+            &EpisodeEvent {
+                header: crate::header_after(goal_id, &clock, pose.header.stamp_ns, "map"),
+                goal_id,
+                kind: if aborted { EpisodeEventKind::Aborted } else { EpisodeEventKind::Finished },
+                success,
+                steps: steps as u32,
+                spl,
+                path_length_m: path_m,
+                geodesic_m: straight_m,
+            },
+            &[],
+        )?;
+        eprintln!(
+            "controller: goal {goal_id} {} in {steps} steps, {path_m:.2} m driven, {final_m:.2} m from the goal",
+            if success {
+                "SUCCESS"
+            } else if aborted {
+                "aborted"
+            } else {
+                "failure"
+            }
+        );
+        results.push(success);
+        if a.limit_live > 0 && results.len() >= a.limit_live {
+            eprintln!("controller: {} of {} goals reached", results.iter().filter(|s| **s).count(), results.len());
+            return Ok(());
+        }
+    }
+}
+
 fn run(a: Args) -> anyhow::Result<()> {
+    if a.live {
+        return run_live(a);
+    }
     let bags = sim::bags::BagSet::load(&a.bags).permanent()?;
     let eps = sim::bags::EpisodeSet::load(&a.episodes).permanent()?;
     let bag = bags.bags.get(a.bag).with_context(|| format!("{}: no bag {}", a.bags.display(), a.bag))?;
@@ -198,32 +387,12 @@ fn run(a: Args) -> anyhow::Result<()> {
         'episode: while !tracker.out_of_steps() {
             goal_seq += 1;
             let g = Goal { header: crate::header_after(goal_seq, &clock, pose_ns, "map"), goal_id, position_m: ep.goal };
-            goal_pub.publish(&g, &[])?;
-            let t0 = Instant::now();
-            let mut sent = Instant::now();
-            let chunk = loop {
-                if sent.elapsed() > Duration::from_secs_f64(a.goal_retry_s.max(0.1)) {
-                    goal_pub.publish(&g, &[])?;
-                    sent = Instant::now();
-                }
-                if t0.elapsed() > Duration::from_secs(20) {
-                    eprintln!("controller: episode {}: no plan on {} within 20 s", ep.id, chunks.topic());
+            let chunk = match ask_plan(&mut goal_pub, &g, &chunks, &events, a.goal_retry_s)? {
+                Plan::Chunk(ch) => ch,
+                other => {
+                    eprintln!("controller: episode {}: {}", ep.id, other.why(goal_id, chunks.topic()));
                     aborted = true;
                     break 'episode;
-                }
-                while let Some(m) = events.try_recv()? {
-                    let e = *m.header();
-                    if e.kind == EpisodeEventKind::GoalUnreachable && e.goal_id == goal_id {
-                        eprintln!("controller: episode {}: the planner reports goal {goal_id} unreachable", ep.id);
-                        aborted = true;
-                        break 'episode;
-                    }
-                }
-                if let Some(m) = chunks.recv_timeout(Duration::from_millis(200))? {
-                    let ch = *m.header();
-                    if ch.goal_id == goal_id && ch.header.seq == goal_seq {
-                        break ch;
-                    }
                 }
             };
             for &act in chunk.actions().iter().take(a.execute) {

@@ -9,6 +9,7 @@ pub mod keyframe_filter;
 pub mod logger;
 pub mod planner;
 pub mod play;
+pub mod ros2_bridge;
 pub mod sim_camera;
 
 /// Runs node `name` with `args` (the first is the program name).
@@ -23,9 +24,11 @@ pub fn run(name: &str, args: Vec<std::ffi::OsString>) -> anyhow::Result<()> {
         "logger" => logger::main_from(args),
         "planner" => planner::main_from(args),
         "play" => play::main_from(args),
+        "ros2_bridge" => ros2_bridge::main_from(args),
         "sim_camera" => sim_camera::main_from(args),
         other => anyhow::bail!("no node {other:?} (nodes: {})", NAMES.join(", ")),
     }
 }
 
-pub const NAMES: &[&str] = &["bridge", "controller", "depth_replay", "encoder", "foxglove", "keyframe_filter", "logger", "planner", "play", "sim_camera"];
+pub const NAMES: &[&str] =
+    &["bridge", "controller", "depth_replay", "encoder", "foxglove", "keyframe_filter", "logger", "planner", "play", "ros2_bridge", "sim_camera"];
