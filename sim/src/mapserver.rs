@@ -271,9 +271,46 @@ pub fn load_world(yaml: &Path, ceiling_m: f32) -> Result<World, MapError> {
     Ok(World { name, height_m: height, ceiling_m })
 }
 
+/// Writes `free` as a map_server map: `yaml` and a PGM beside it (white free, black
+/// occupied, row 0 the top), in the trinary thresholds map_saver uses.
+pub fn write_map(free: &Grid<bool>, yaml: &Path) -> Result<(), MapError> {
+    let pgm = yaml.with_extension("pgm");
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| MapError::Io { path, source }
+    };
+    let mut bytes = format!("P5\n{} {}\n255\n", free.width, free.height).into_bytes();
+    for r in 0..free.height {
+        bytes.extend((0..free.width).map(|c| if *free.at(c, free.height - 1 - r) { 254u8 } else { 0 }));
+    }
+    std::fs::write(&pgm, bytes).map_err(io(&pgm))?;
+    let name = pgm.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let text = format!(
+        "image: {name}\nresolution: {}\norigin: [{}, {}, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n",
+        free.resolution_m, free.origin_m[0], free.origin_m[1]
+    );
+    std::fs::write(yaml, text).map_err(io(yaml))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_written_map_reads_back_cell_for_cell() {
+        let world = crate::procgen::generate(crate::procgen::Split::Val, 0, &Default::default());
+        let nav = world.nav_grid(crate::ROBOT_RADIUS_M);
+        let dir = std::env::temp_dir().join(format!("vnt-mapwrite-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let yaml = dir.join("nav.yaml");
+        write_map(&nav.free, &yaml).expect("written");
+        let back = load_world(&yaml, 2.0).expect("reads back");
+        assert_eq!((back.height_m.width, back.height_m.height, back.height_m.origin_m), (nav.free.width, nav.free.height, nav.free.origin_m));
+        assert!((back.height_m.resolution_m - nav.free.resolution_m).abs() < 1e-12);
+        let same = back.height_m.data.iter().zip(&nav.free.data).all(|(h, f)| (*h == 0.0) == *f);
+        assert!(same, "free cells are floor, the rest wall");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     #[test]
     fn yaml_errors_name_the_field() {

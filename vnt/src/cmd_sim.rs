@@ -21,6 +21,10 @@ pub enum SimCmd {
         frames: Option<usize>,
         #[arg(long)]
         out: std::path::PathBuf,
+        /// Also write where the robot's centre may go (obstacles inflated by its radius) as a
+        /// map_server map, for a base simulated outside the stack (tests/python/ros2_robot.py).
+        #[arg(long)]
+        nav_map: Option<std::path::PathBuf>,
     },
     /// Renders one depth frame to a PNG.
     Render {
@@ -121,7 +125,7 @@ pub enum SimCmd {
 
 pub fn run(cmd: SimCmd) -> anyhow::Result<()> {
     match cmd {
-        SimCmd::Tum { bags, bag, frames, out } => {
+        SimCmd::Tum { bags, bag, frames, out, nav_map } => {
             let set = pipeline::bags::BagSet::load(&bags)?;
             let b = set.bags.get(bag).with_context(|| format!("{}: no bag {bag}", bags.display()))?;
             let world = set.world(b.world_index);
@@ -136,6 +140,14 @@ pub fn run(cmd: SimCmd) -> anyhow::Result<()> {
                 })
                 .collect();
             nodes::tum::write_sequence(&out, &seq)?;
+            // The camera's intrinsics, which the TUM layout leaves to the dataset's documentation.
+            let k = cam.intrinsics;
+            let intr = serde_json::json!({"width": k.width, "height": k.height, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy,
+                "pixel_centres": "u + 0.5", "mount_height_m": cam.mount_height_m});
+            std::fs::write(out.join("intrinsics.json"), serde_json::to_vec_pretty(&intr)?).with_context(|| format!("writing {}", out.display()))?;
+            if let Some(yaml) = &nav_map {
+                sim::mapserver::write_map(&world.nav_grid(sim::ROBOT_RADIUS_M).free, yaml)?;
+            }
             println!("{}", serde_json::json!({"out": out, "frames": n, "world": b.world}));
         }
         SimCmd::Render { world, x, y, heading, out } => {

@@ -147,7 +147,7 @@ fn fuzz_cmd(target: &str, seconds: f64, seed: u64, crashes: &std::path::Path) ->
 fn main() -> std::process::ExitCode {
     alloc::keep_freed_memory();
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()))
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn,rustdds=warn,ros2_client=error".into()))
         .with_writer(std::io::stderr)
         .init();
     // Errors a restart cannot fix exit with their own code, which the launcher does not retry.

@@ -13,7 +13,7 @@ use crate::ros2::{Rejected, Rejections};
 use crate::Common;
 use anyhow::Context as _;
 use clap::Parser;
-use messages::{topics, ActionChunk, DepthFrameHeader, EpisodeEvent, EpisodeEventKind, Goal, Header, Name32, Pose3, RobotPose};
+use messages::{topics, ActionChunk, EpisodeEvent, EpisodeEventKind, Goal, Header, Name32, Pose3, RobotPose};
 use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
 use ros2_client::dds::{Context as RosContext, ContextOptions, Node, Publisher, Subscription};
 use ros2_client::qos::{Durability, History, WhenFull};
@@ -246,6 +246,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut pending: VecDeque<Pending> = VecDeque::new();
     let (mut depth_seq, mut pose_seq, mut goal_seq) = (0u64, 0u64, 0u64);
     let mut latency_us: Vec<f64> = Vec::new();
+    let mut in_bridge_us: Vec<f64> = Vec::new();
     let mut last_twist: Option<(Twist, Instant)> = None;
     let mut last_pose_pub = Instant::now() - Duration::from_secs(1);
     let mut robot_path: Vec<Pose3> = Vec::new();
@@ -265,6 +266,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         if term.load(Ordering::Relaxed) {
             return Err(transport::TransportError::Terminated.into());
         }
+        transport::watchdog::kick();
         let timeout = if drive.busy() { Duration::from_millis(2) } else { Duration::from_millis(5) };
         match poll.poll(&mut ev, Some(timeout)) {
             Ok(()) => {}
@@ -332,36 +334,23 @@ fn run(a: Args) -> anyhow::Result<()> {
                 if k.width as usize * k.height as usize > a.max_pixels {
                     return Err(Rejected::Intrinsics(format!("{} x {} pixels is more than --max-pixels {}", k.width, k.height, a.max_pixels)));
                 }
-                let depth = convert::depth_m(&p.image, k)?;
                 let stamp = convert::stamp_ns(&p.image.header)?;
                 let world_from_optical = tf.lookup(&a.map_frame, &frame, Some(stamp), tolerance_ns)?;
-                Ok::<_, Rejected>((*k, depth, stamp, world_from_optical))
+                convert::depth_frame(&p.image, k, &world_from_optical, depth_seq + 1, &frame)
             })();
             match converted {
-                Ok((k, depth, stamp, world_from_optical)) => {
+                Ok((header, depth)) => {
                     depth_seq += 1;
-                    let header = DepthFrameHeader {
-                        header: Header { seq: depth_seq, stamp_ns: stamp, frame_id: Name32::new(&frame) },
-                        intrinsics: k,
-                        world_from_camera: crate::frames::body_from_optical_pose(&world_from_optical),
-                    };
-                    match header.validate(&depth) {
-                        Ok(_) => {
-                            depth_pub.publish(&header, &depth)?;
-                            if let Some(s) = p.source_ns {
-                                latency_us.push((now_wall_ns() - s) as f64 * 1e-3);
-                            }
-                        }
-                        Err(e) => {
-                            if let Some(line) = rej.reject(&a.depth_topic, &Rejected::Pose(e.to_string()), now) {
-                                eprintln!("ros2_bridge: {line}");
-                            }
-                        }
+                    depth_pub.publish(&header, &depth)?;
+                    let out_ns = now_wall_ns();
+                    if let Some(s) = p.source_ns {
+                        latency_us.push((out_ns - s) as f64 * 1e-3);
                     }
+                    in_bridge_us.push(p.arrived.elapsed().as_secs_f64() * 1e6);
                     pending.pop_front();
                 }
-                // The transform may still come: wait, up to --tf-wait-s.
-                Err(Rejected::Transform(_)) if now.duration_since(p.arrived).as_secs_f64() < a.tf_wait_s => break,
+                // The transform or the CameraInfo may still come: wait, up to --tf-wait-s.
+                Err(Rejected::Transform(_) | Rejected::NoCameraInfo(_)) if now.duration_since(p.arrived).as_secs_f64() < a.tf_wait_s => break,
                 Err(e) => {
                     if let Some(line) = rej.reject(&a.depth_topic, &e, now) {
                         eprintln!("ros2_bridge: {line}");
@@ -455,10 +444,14 @@ fn run(a: Args) -> anyhow::Result<()> {
     // Whatever ended the loop, the base is left standing.
     let _ = cmd_pub.publish(Twist::default());
     latency_us.sort_by(f64::total_cmp);
-    let (p50, p99) = (percentile(&latency_us, 0.5), percentile(&latency_us, 0.99));
+    in_bridge_us.sort_by(f64::total_cmp);
+    let q = |v: &[f64]| serde_json::json!({"p50": percentile(v, 0.5), "p99": percentile(v, 0.99), "max": v.last(), "n": v.len()});
     let stats = serde_json::json!({
         "frames": depth_seq,
-        "latency_us": {"p50": p50, "p99": p99, "n": latency_us.len(), "from": "DDS source timestamp of the image", "to": "camera/depth published"},
+        // From the publisher's DDS source timestamp (same host, same clock) to `camera/depth`
+        // published; and the part spent here, from the sample taken to published.
+        "image_to_depth_us": q(&latency_us),
+        "in_bridge_us": q(&in_bridge_us),
         "goals": n_goals,
         "commands": n_commands,
         "rejected": rej.totals(),

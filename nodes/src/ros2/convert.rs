@@ -6,7 +6,7 @@
 use super::msgs::{self, CameraInfo, Image};
 use super::tf::TfBuffer;
 use super::Rejected;
-use messages::{ActionChunk, CameraIntrinsics, Pose3};
+use messages::{ActionChunk, CameraIntrinsics, DepthFrameHeader, Pose3};
 
 /// The stack's intrinsics from a `CameraInfo` (its `K`, with binning and a region of interest
 /// applied as image_geometry does).
@@ -92,6 +92,20 @@ pub fn image(header: msgs::Header, k: &CameraIntrinsics, depth_m: &[f32], encodi
     };
     let bpp = if encoding == "32FC1" { 4 } else { 2 };
     Ok(Image { header, height: k.height, width: k.width, encoding: encoding.into(), is_bigendian: 0, step: k.width * bpp, data: data.into() })
+}
+
+/// The stack's depth frame from a ROS 2 depth image, its intrinsics and the pose of the
+/// image's optical frame in the world (the stack's header carries the camera's body frame,
+/// REP 103: x forward).
+pub fn depth_frame(img: &Image, k: &CameraIntrinsics, world_from_optical: &Pose3, seq: u64, frame: &str) -> Result<(DepthFrameHeader, Vec<f32>), Rejected> {
+    let depth = depth_m(img, k)?;
+    let header = DepthFrameHeader {
+        header: messages::Header { seq, stamp_ns: stamp_ns(&img.header)?, frame_id: messages::Name32::new(frame) },
+        intrinsics: *k,
+        world_from_camera: crate::frames::body_from_optical_pose(world_from_optical),
+    };
+    header.validate(&depth).map_err(|e| Rejected::Pose(e.to_string()))?;
+    Ok((header, depth))
 }
 
 pub fn pose3(p: &msgs::Pose) -> Pose3 {
@@ -216,6 +230,27 @@ mod tests {
         assert_eq!(depth_m(&neg, &k), Err(Rejected::NegativeDepth { index: 4, value: -2.0 }));
         let e = Rejected::Encoding("rgb8".into()).to_string();
         assert!(e.contains("rgb8") && e.contains("REP 118"), "{e}");
+    }
+
+    #[test]
+    fn a_frame_carries_the_camera_body_pose_of_its_optical_frame() {
+        // A camera 0.6 m up on a base at (2, 1) facing +y: its optical z looks along +y.
+        let mut tf = TfBuffer::new(4);
+        tf.insert("map", "base_link", 7_000_000_000, &Pose3::planar(2.0, 1.0, 0.0, std::f64::consts::FRAC_PI_2), false).expect("base");
+        let mount = crate::frames::optical_from_body_pose(&Pose3::planar(0.0, 0.0, 0.6, 0.0));
+        tf.insert("base_link", "cam_optical", 0, &mount, true).expect("mount");
+        let world_from_optical = tf.lookup("map", "cam_optical", Some(7_000_000_000), 0).expect("chain");
+        let optical_z = crate::frames::rotation(world_from_optical.orientation_xyzw) * nalgebra::Vector3::z();
+        assert!((optical_z - nalgebra::Vector3::y()).norm() < 1e-9, "REP 103 / 118: optical z is the camera's forward axis");
+        let k = intrinsics(&info(3, 2)).expect("valid");
+        let header = msgs::Header { stamp: msgs::Time { sec: 7, nanosec: 0 }, frame_id: "cam_optical".into() };
+        let img = image(header.clone(), &k, &[1.0; 6], "32FC1").expect("image");
+        let (h, d) = depth_frame(&img, &k, &world_from_optical, 9, "cam_optical").expect("frame");
+        assert_eq!((h.header.seq, h.header.stamp_ns, h.header.frame_id.as_str(), d.len()), (9, 7_000_000_000, "cam_optical", 6));
+        assert!((h.world_from_camera.yaw() - std::f64::consts::FRAC_PI_2).abs() < 1e-9 && (h.world_from_camera.position_m[2] - 0.6).abs() < 1e-9);
+        let mut before_epoch = img;
+        before_epoch.header.stamp.sec = -3;
+        assert_eq!(depth_frame(&before_epoch, &k, &world_from_optical, 1, "c").map(|_| ()), Err(Rejected::Stamp { sec: -3, nanosec: 0 }));
     }
 
     #[test]
