@@ -105,7 +105,7 @@ fn command(publisher: &mut Publisher<ActionChunk>, cmd: &ActionChunk, sub: &Subs
 enum Plan {
     Chunk(ActionChunk),
     Unreachable,
-    NoPlan,
+    TimedOut,
 }
 
 impl Plan {
@@ -113,7 +113,7 @@ impl Plan {
         match self {
             Plan::Chunk(_) => String::new(),
             Plan::Unreachable => format!("the planner reports goal {goal_id} unreachable"),
-            Plan::NoPlan => format!("no plan on {topic} within 20 s"),
+            Plan::TimedOut => format!("no plan on {topic} within 20 s"),
         }
     }
 }
@@ -136,7 +136,7 @@ fn ask_plan(
             sent = Instant::now();
         }
         if t0.elapsed() > Duration::from_secs(20) {
-            return Ok(Plan::NoPlan);
+            return Ok(Plan::TimedOut);
         }
         while let Some(m) = events.try_recv()? {
             let e = *m.header();
