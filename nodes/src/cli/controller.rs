@@ -101,32 +101,15 @@ fn command(publisher: &mut Publisher<ActionChunk>, cmd: &ActionChunk, sub: &Subs
     anyhow::bail!("no robot pose answering command {} (stamp {}) on {} within {:?}", cmd.header.seq, cmd.header.stamp_ns, sub.topic(), timeout)
 }
 
-/// What the planner answered a goal with.
-enum Plan {
-    Chunk(ActionChunk),
-    Unreachable,
-    TimedOut,
-}
-
-impl Plan {
-    fn why(&self, goal_id: u64, topic: &str) -> String {
-        match self {
-            Plan::Chunk(_) => String::new(),
-            Plan::Unreachable => format!("the planner reports goal {goal_id} unreachable"),
-            Plan::TimedOut => format!("no plan on {topic} within 20 s"),
-        }
-    }
-}
-
 /// Sends goal `g` and waits for the chunk that answers it, re-sending it every `retry_s` (a
-/// planner that restarted lost it) for 20 s.
+/// planner that restarted lost it) for 20 s. `Ok(Err(why))`: no plan, and why.
 fn ask_plan(
     goal_pub: &mut Publisher<Goal>,
     g: &Goal,
     chunks: &Subscriber<ActionChunk>,
     events: &Subscriber<EpisodeEvent>,
     retry_s: f64,
-) -> anyhow::Result<Plan> {
+) -> anyhow::Result<Result<ActionChunk, String>> {
     goal_pub.publish(g, &[])?;
     let t0 = Instant::now();
     let mut sent = Instant::now();
@@ -136,28 +119,28 @@ fn ask_plan(
             sent = Instant::now();
         }
         if t0.elapsed() > Duration::from_secs(20) {
-            return Ok(Plan::TimedOut);
+            return Ok(Err(format!("no plan on {} within 20 s", chunks.topic())));
         }
         while let Some(m) = events.try_recv()? {
             let e = *m.header();
             if e.kind == EpisodeEventKind::GoalUnreachable && e.goal_id == g.goal_id {
-                return Ok(Plan::Unreachable);
+                return Ok(Err(format!("the planner reports goal {} unreachable", g.goal_id)));
             }
         }
         if let Some(m) = chunks.recv_timeout(Duration::from_millis(200))? {
             let ch = *m.header();
             if ch.goal_id == g.goal_id && ch.header.seq == g.header.seq {
-                return Ok(Plan::Chunk(ch));
+                return Ok(Ok(ch));
             }
         }
     }
 }
 
-/// Waits until `embeddings` has been quiet for `settle_s` (at most 30 s): the context a live
-/// sensor has built so far is in the planner. Returns the embeddings seen.
-fn settle(embeddings: &Subscriber<messages::KeyframeEmbeddingHeader>, settle_s: f64) -> anyhow::Result<usize> {
+/// Waits until `embeddings` has been quiet for `settle_s` (or `at_most` has passed): the
+/// context a live sensor has built so far is in the planner. Returns the embeddings seen.
+fn settle(embeddings: &Subscriber<messages::KeyframeEmbeddingHeader>, settle_s: f64, at_most: Option<Duration>) -> anyhow::Result<usize> {
     let (t0, mut quiet, mut n) = (Instant::now(), Instant::now(), 0usize);
-    while quiet.elapsed() < Duration::from_secs_f64(settle_s) && t0.elapsed() < Duration::from_secs(30) {
+    while quiet.elapsed() < Duration::from_secs_f64(settle_s) && at_most.is_none_or(|m| t0.elapsed() < m) {
         if embeddings.recv_timeout(Duration::from_millis(100))?.is_some() {
             n += 1;
             quiet = Instant::now();
@@ -198,7 +181,7 @@ fn run_live(a: Args) -> anyhow::Result<()> {
             eprintln!("controller: topic {}: goal refused: {e}", requests.topic());
             continue;
         }
-        let n_emb = settle(&embeddings, a.settle_s)?;
+        let n_emb = settle(&embeddings, a.settle_s, Some(Duration::from_secs(30)))?;
         let mut pose = wait_pose(&poses, 0, Duration::from_secs(10))?;
         goal_id += 1;
         let start = pose2(&pose.world_from_base);
@@ -220,9 +203,9 @@ fn run_live(a: Args) -> anyhow::Result<()> {
             goal_seq += 1;
             let g = Goal { header: crate::header_after(goal_seq, &clock, pose.header.stamp_ns, "map"), goal_id, position_m: req.position_m };
             let chunk = match ask_plan(&mut goal_pub, &g, &chunks, &events, a.goal_retry_s)? {
-                Plan::Chunk(ch) => ch,
-                other => {
-                    eprintln!("controller: goal {goal_id}: {}", other.why(goal_id, chunks.topic()));
+                Ok(ch) => ch,
+                Err(why) => {
+                    eprintln!("controller: goal {goal_id}: {why}");
                     aborted = true;
                     break 'episode;
                 }
@@ -340,14 +323,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     } else if !resumed {
         // No exploration to wait for (a live sensor): the context is taken as complete once
         // the embeddings stop arriving.
-        let mut quiet = Instant::now();
-        let mut n_emb = 0usize;
-        while quiet.elapsed() < Duration::from_secs_f64(a.settle_s) {
-            if embeddings.recv_timeout(Duration::from_millis(100))?.is_some() {
-                n_emb += 1;
-                quiet = Instant::now();
-            }
-        }
+        let n_emb = settle(&embeddings, a.settle_s, None)?;
         eprintln!("controller: context settled ({n_emb} embeddings seen here); running {} episodes of bag {}", episodes.len(), a.bag);
     }
     let mut last_pose_seq = 0u64;
@@ -388,9 +364,9 @@ fn run(a: Args) -> anyhow::Result<()> {
             goal_seq += 1;
             let g = Goal { header: crate::header_after(goal_seq, &clock, pose_ns, "map"), goal_id, position_m: ep.goal };
             let chunk = match ask_plan(&mut goal_pub, &g, &chunks, &events, a.goal_retry_s)? {
-                Plan::Chunk(ch) => ch,
-                other => {
-                    eprintln!("controller: episode {}: {}", ep.id, other.why(goal_id, chunks.topic()));
+                Ok(ch) => ch,
+                Err(why) => {
+                    eprintln!("controller: episode {}: {why}", ep.id);
                     aborted = true;
                     break 'episode;
                 }

@@ -151,17 +151,20 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
+/// Counts a rejection and logs it when a line is due.
+fn report(rej: &mut Rejections, topic: &str, why: &Rejected, now: Instant) {
+    if let Some(line) = rej.reject(topic, why, now) {
+        eprintln!("ros2_bridge: {line}");
+    }
+}
+
 /// Takes everything a subscription holds; a sample that does not decode is counted.
 fn drain<M: RosMessage>(sub: &Subscription<M>, topic: &str, rej: &mut Rejections, mut f: impl FnMut(M, Option<i64>, &mut Rejections)) {
     loop {
         match sub.take() {
             Ok(Some((m, info))) => f(m, info.source_timestamp().map(|t| t.to_nanos()), rej),
             Ok(None) => break,
-            Err(e) => {
-                if let Some(line) = rej.reject(topic, &Rejected::Pose(format!("undecodable sample: {e:?}")), Instant::now()) {
-                    eprintln!("ros2_bridge: {line}");
-                }
-            }
+            Err(e) => report(rej, topic, &Rejected::Undecodable(format!("{e:?}")), Instant::now()),
         }
     }
 }
@@ -248,7 +251,8 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut latency_us: Vec<f64> = Vec::new();
     let mut in_bridge_us: Vec<f64> = Vec::new();
     let mut last_twist: Option<(Twist, Instant)> = None;
-    let mut last_pose_pub = Instant::now() - Duration::from_secs(1);
+    // None: a pose is due now.
+    let mut last_pose_pub: Option<Instant> = None;
     let mut robot_path: Vec<Pose3> = Vec::new();
     let mut in_episode = false;
     let mut n_goals = 0u64;
@@ -285,9 +289,7 @@ fn run(a: Args) -> anyhow::Result<()> {
                             tf.insert(parent, child, stamp, &convert::pose3(&tr.transform), is_static).map_err(Rejected::from)
                         });
                         if let Err(e) = r {
-                            if let Some(line) = rej.reject(name, &e, now) {
-                                eprintln!("ros2_bridge: {line}");
-                            }
+                            report(rej, name, &e, now);
                         }
                     }
                 });
@@ -303,19 +305,13 @@ fn run(a: Args) -> anyhow::Result<()> {
                         .and_then(|s| tf.insert(&a.map_frame, &a.base_frame, s, &convert::pose3(&m.pose), false).map_err(Rejected::from))
                 };
                 if let Err(e) = r {
-                    if let Some(line) = rej.reject(&a.pose_topic, &e, now) {
-                        eprintln!("ros2_bridge: {line}");
-                    }
+                    report(rej, &a.pose_topic, &e, now);
                 }
             });
         }
         drain(&info_sub, &a.camera_info_topic, &mut rej, |m: CameraInfo, _, rej| match convert::intrinsics(&m) {
             Ok(k) => info = Some((m, k)),
-            Err(e) => {
-                if let Some(line) = rej.reject(&a.camera_info_topic, &e, now) {
-                    eprintln!("ros2_bridge: {line}");
-                }
-            }
+            Err(e) => report(rej, &a.camera_info_topic, &e, now),
         });
         drain(&image_sub, &a.depth_topic, &mut rej, |m: Image, source_ns, _| {
             pending.push_back(Pending { image: m, arrived: now, source_ns });
@@ -352,9 +348,7 @@ fn run(a: Args) -> anyhow::Result<()> {
                 // The transform or the CameraInfo may still come: wait, up to --tf-wait-s.
                 Err(Rejected::Transform(_) | Rejected::NoCameraInfo(_)) if now.duration_since(p.arrived).as_secs_f64() < a.tf_wait_s => break,
                 Err(e) => {
-                    if let Some(line) = rej.reject(&a.depth_topic, &e, now) {
-                        eprintln!("ros2_bridge: {line}");
-                    }
+                    report(&mut rej, &a.depth_topic, &e, now);
                     pending.pop_front();
                 }
             }
@@ -369,11 +363,7 @@ fn run(a: Args) -> anyhow::Result<()> {
                     Err(e) => eprintln!("ros2_bridge: goal {goal_seq} not published on operator/goal: {e}"),
                 }
             }
-            Err(e) => {
-                if let Some(line) = rej.reject(&a.goal_topic, &e, now) {
-                    eprintln!("ros2_bridge: {line}");
-                }
-            }
+            Err(e) => report(rej, &a.goal_topic, &e, now),
         });
 
         // The stack's side.
@@ -383,11 +373,11 @@ fn run(a: Args) -> anyhow::Result<()> {
                 eprintln!("ros2_bridge: topic {}: invalid action chunk: {e}", actions.topic());
                 continue;
             }
-            match drive.command(&chunk, now) {
+            match drive.command(&chunk) {
                 Accepted::Started => n_commands += 1,
                 Accepted::InProgress => {}
                 // Answered again with the pose after it.
-                Accepted::Repeated => last_pose_pub = now - Duration::from_secs(10),
+                Accepted::Repeated => last_pose_pub = None,
             }
         }
         while let Some(m) = chunks.try_recv()? {
@@ -422,7 +412,7 @@ fn run(a: Args) -> anyhow::Result<()> {
             Step::Idle => {}
         }
         // The base's pose: after each command (its answer), else at --pose-hz while idle.
-        let idle_due = !drive.busy() && now.duration_since(last_pose_pub).as_secs_f64() >= 1.0 / a.pose_hz;
+        let idle_due = !drive.busy() && last_pose_pub.is_none_or(|t| now.duration_since(t).as_secs_f64() >= 1.0 / a.pose_hz);
         if done.is_some() || idle_due {
             if let Ok(base) = tf.lookup(&a.map_frame, &a.base_frame, None, 0) {
                 pose_seq += 1;
@@ -433,7 +423,7 @@ fn run(a: Args) -> anyhow::Result<()> {
                     command_stamp_ns: drive.last_done().unwrap_or(0),
                 };
                 pose_pub.publish(&p, &[])?;
-                last_pose_pub = now;
+                last_pose_pub = Some(now);
                 if in_episode && done.is_some() && robot_path.len() < 100_000 {
                     robot_path.push(base);
                     let _ = path_pub.publish(convert::path(&a.map_frame, stamp, &robot_path));

@@ -139,25 +139,10 @@ pub fn goal_position(goal: &msgs::PoseStamped, map_frame: &str, tf: &TfBuffer) -
     Ok([q.x, q.y])
 }
 
-/// The poses a chunk's actions lead through from the pose it was planned from, with the
-/// simulator's step and turn (a plan for display: no collisions).
+/// The poses a chunk's actions lead through from the pose it was planned from (a plan for
+/// display: no collisions).
 pub fn plan_poses(chunk: &ActionChunk) -> Vec<Pose3> {
-    let start = &chunk.world_from_base;
-    let (mut x, mut y, z, mut yaw) = (start.position_m[0], start.position_m[1], start.position_m[2], start.yaw());
-    let mut out = vec![Pose3::planar(x, y, z, yaw)];
-    for &a in chunk.actions() {
-        match a {
-            messages::ACTION_FORWARD => {
-                x += sim::robot::FORWARD_STEP_M * yaw.cos();
-                y += sim::robot::FORWARD_STEP_M * yaw.sin();
-            }
-            messages::ACTION_TURN_LEFT => yaw += sim::robot::TURN_ANGLE_RAD,
-            messages::ACTION_TURN_RIGHT => yaw -= sim::robot::TURN_ANGLE_RAD,
-            _ => break,
-        }
-        out.push(Pose3::planar(x, y, z, yaw));
-    }
-    out
+    crate::logger::dead_reckon(&chunk.world_from_base, chunk.actions())
 }
 
 /// A `nav_msgs/Path` through `poses`, every pose stamped `stamp_ns`.

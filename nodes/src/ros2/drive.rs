@@ -62,7 +62,7 @@ impl Drive {
         Self { rates, settle, queue: VecDeque::new(), current: None, executing: None, settle_until: None, done: None }
     }
 
-    pub fn command(&mut self, chunk: &ActionChunk, now: Instant) -> Accepted {
+    pub fn command(&mut self, chunk: &ActionChunk) -> Accepted {
         let stamp = chunk.header.stamp_ns;
         if self.executing == Some(stamp) {
             return Accepted::InProgress;
@@ -74,7 +74,6 @@ impl Drive {
         self.current = None;
         self.executing = Some(stamp);
         self.settle_until = None;
-        let _ = now;
         Accepted::Started
     }
 
@@ -140,21 +139,21 @@ mod tests {
         let r = Rates { linear_m_s: 0.25, angular_rad_s: 1.0 };
         let mut d = Drive::new(r, Duration::from_millis(100));
         let t0 = Instant::now();
-        assert_eq!(d.command(&chunk(7, &[F, R]), t0), Accepted::Started);
+        assert_eq!(d.command(&chunk(7, &[F, R])), Accepted::Started);
         let fwd = segment(F, &r).expect("f").0;
         assert_eq!(d.tick(t0), Step::Drive(fwd));
         assert_eq!(d.tick(t0 + Duration::from_millis(900)), Step::Drive(fwd));
-        assert_eq!(d.command(&chunk(7, &[F, R]), t0), Accepted::InProgress, "a re-sent command does not restart");
+        assert_eq!(d.command(&chunk(7, &[F, R])), Accepted::InProgress, "a re-sent command does not restart");
         assert_eq!(d.tick(t0 + Duration::from_millis(1001)), Step::Drive(segment(R, &r).expect("r").0));
         let after = t0 + Duration::from_millis(1001 + 524);
         assert_eq!(d.tick(after), Step::Drive(Twist::default()), "a zero twist after the chunk");
         assert_eq!(d.tick(after + Duration::from_millis(50)), Step::Idle);
         assert_eq!(d.tick(after + Duration::from_millis(100)), Step::Done(7));
         assert_eq!(d.tick(after + Duration::from_millis(200)), Step::Idle);
-        assert_eq!(d.command(&chunk(7, &[F]), after), Accepted::Repeated);
+        assert_eq!(d.command(&chunk(7, &[F])), Accepted::Repeated);
         assert_eq!(d.last_done(), Some(7));
         // STOP alone: nothing to drive, the answer after the settle time.
-        assert_eq!(d.command(&chunk(8, &[messages::ACTION_STOP]), after), Accepted::Started);
+        assert_eq!(d.command(&chunk(8, &[messages::ACTION_STOP])), Accepted::Started);
         assert_eq!(d.tick(after), Step::Drive(Twist::default()));
         assert_eq!(d.tick(after + Duration::from_millis(100)), Step::Done(8));
     }

@@ -34,6 +34,8 @@ pub enum Rejected {
     Transform(#[from] tf::TfError),
     #[error("pose: {0}")]
     Pose(String),
+    #[error("sample does not decode as this topic's type: {0}")]
+    Undecodable(String),
 }
 
 /// Counts rejected messages per topic and reason, and says when a rejection is worth a log
