@@ -367,13 +367,18 @@ impl<T: Message> Subscriber<T> {
         Ok(m)
     }
 
-    /// The next message, waiting up to `timeout` for one.
+    /// The next message, waiting up to `timeout` for one; `Err(Terminated)` once the process
+    /// is asked to terminate and nothing is waiting, as `Context::wait`.
     pub fn recv_timeout(&self, timeout: Duration) -> Result<Option<Received<T>>> {
         let deadline = std::time::Instant::now() + timeout;
         watchdog::kick();
+        let terminate = termination_flag();
         loop {
             if let Some(m) = self.try_recv()? {
                 return Ok(Some(m));
+            }
+            if terminate.load(std::sync::atomic::Ordering::Acquire) {
+                return Err(TransportError::Terminated);
             }
             let left = deadline.saturating_duration_since(std::time::Instant::now());
             if left.is_zero() {
