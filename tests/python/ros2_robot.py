@@ -4,7 +4,8 @@ It plays a depth camera and a base the way ROS 2 drivers do. First the camera re
 recorded exploration (a TUM RGB-D layout sequence written by `vnt sim tum`) as
 `sensor_msgs/Image` (16UC1 millimetres) with its `CameraInfo`, and the base publishes its pose
 as `geometry_msgs/PoseStamped`. Then the base stands at an episode's start, a goal goes out on
-`/goal_pose` as RViz's goal tool sends it, and the base executes whatever arrives on `/cmd_vel`:
+`/goal_pose` as RViz's goal tool sends it (after `/vnt/exploration_done`, which announces
+the exploration as the planner's context), and the base executes whatever arrives on `/cmd_vel`:
 it integrates the twist and slides along walls as the simulator does (its navigability map,
 written by `vnt sim tum --nav-map`). Exits 0 when the episode's outcome says the goal was reached, the
 base really is there, and `nav_msgs/Path` plans arrived.
@@ -24,7 +25,7 @@ from nav_msgs.msg import Path
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy, HistoryPolicy
 from sensor_msgs.msg import CameraInfo, Image
-from std_msgs.msg import String
+from std_msgs.msg import Empty, String
 
 SUCCESS_RADIUS_M = 0.2
 
@@ -83,6 +84,7 @@ class Robot(Node):
         self.info_pub = self.create_publisher(CameraInfo, "/camera/depth/camera_info", sensor)
         self.pose_pub = self.create_publisher(PoseStamped, "/robot_pose", sensor)
         self.goal_pub = self.create_publisher(PoseStamped, "/goal_pose", 10)
+        self.done_pub = self.create_publisher(Empty, "/vnt/exploration_done", 10)
         self.create_subscription(Twist, "/cmd_vel", self.on_twist, 10)
         self.create_subscription(Path, "/vnt/plan", self.on_plan, 10)
         self.create_subscription(Path, "/vnt/robot_path", self.on_path, 10)
@@ -94,6 +96,7 @@ class Robot(Node):
         self.robot_paths = 0
         self.outcome = None
         self.started = False
+        self.context_event = None
         self.collisions = 0
         self.driven_m = 0.0
         self.pose = None  # x, y, yaw of the base
@@ -111,8 +114,11 @@ class Robot(Node):
 
     def on_episode(self, m):
         e = json.loads(m.data)
-        if e["kind"] == "Started":
+        if e["kind"] == "ContextComplete":
+            self.context_event = e
+        elif e["kind"] == "Started":
             self.started = True
+            self.context_before_start = self.context_event is not None
         elif e["kind"] in ("Finished", "Aborted", "GoalUnreachable"):
             self.outcome = e
 
@@ -235,6 +241,8 @@ def main():
         rclpy.spin_once(robot, timeout_sec=0.0)
         time.sleep(max(0.0, period - (time.monotonic() - t0)))
     print(f"ros2_robot: played {len(frames)} frames in {time.monotonic() - t_start:.1f} s", file=sys.stderr)
+    # The exploration is over: the bridge announces the frames as the planner's context.
+    robot.done_pub.publish(Empty())
 
     # The episode: the base at the start, a goal from the "goal tool", /cmd_vel executed.
     s = ep["start"]
@@ -245,16 +253,14 @@ def main():
     goal.pose.orientation.w = 1.0
     last = time.monotonic()
     reported = last
-    sent = None
+    goal.header.stamp = robot.stamp()
+    # Once, as a click on RViz's goal tool: a second goal would replace the first.
+    robot.goal_pub.publish(goal)
     while robot.outcome is None:
         now = time.monotonic()
         robot.step_base(now - last, nav)
         last = now
         robot.publish_pose(robot.stamp())
-        if not robot.started and (sent is None or now - sent > 5.0) and now - t_start > 2.0:
-            goal.header.stamp = robot.stamp()
-            robot.goal_pub.publish(goal)
-            sent = now
         rclpy.spin_once(robot, timeout_sec=0.01)
         if now - reported > 5.0:
             x, y, yaw = robot.pose
@@ -268,6 +274,7 @@ def main():
     summary = {
         "episode": ep["id"],
         "outcome": robot.outcome,
+        "context": robot.context_event,
         "base_to_goal_m": off,
         "driven_m": robot.driven_m,
         "geodesic_m": ep["geodesic_m"],
@@ -278,9 +285,14 @@ def main():
         "seconds": time.monotonic() - t_start,
     }
     print(json.dumps(summary))
-    ok = robot.outcome["kind"] == "Finished" and robot.outcome["success"] and off <= SUCCESS_RADIUS_M + 0.05 and robot.plans > 0
+    reached = robot.outcome["kind"] == "Finished" and robot.outcome["success"] and off <= SUCCESS_RADIUS_M + 0.05
+    # The goal was planned with the whole announced exploration.
+    whole_context = robot.context_event is not None and robot.context_event["success"] and getattr(robot, "context_before_start", False)
+    # The stack's account of the episode is the base's: its path length is what the base drove.
+    same_path = abs(robot.outcome["path_length_m"] - robot.driven_m) < 0.3
+    ok = reached and robot.plans > 0 and whole_context and same_path
     if not ok:
-        print("ros2_robot: the episode did not reach the goal, or no plan arrived", file=sys.stderr)
+        print(f"ros2_robot: reached {reached}, plans {robot.plans}, whole context before the goal {whole_context}, path as driven {same_path}", file=sys.stderr)
     robot.destroy_node()
     rclpy.shutdown()
     return 0 if ok else 1

@@ -149,6 +149,60 @@ fn settle(embeddings: &Subscriber<messages::KeyframeEmbeddingHeader>, settle_s: 
     Ok(n)
 }
 
+/// What a live controller knows of the planner's context: the exploration its sensor
+/// announced (`ContextReady` frames), and whether the planner said it holds it all.
+#[derive(Default)]
+struct LiveContext {
+    announced: Option<u32>,
+    complete: Option<(u32, bool)>,
+}
+
+impl LiveContext {
+    fn observe(&mut self, e: &EpisodeEvent) {
+        match e.kind {
+            // A repeat of the same announcement (latched, once a second) changes nothing.
+            EpisodeEventKind::ContextReady if self.announced != Some(e.steps) => {
+                self.announced = Some(e.steps);
+                self.complete = None;
+            }
+            EpisodeEventKind::ContextComplete if self.announced.is_some() => self.complete = Some((e.steps, e.success)),
+            _ => {}
+        }
+    }
+
+    /// Before a goal: an announced exploration is waited for until the planner holds all of
+    /// it (600 s at most); a live sensor's context, until the embeddings are quiet for
+    /// `settle_s` (30 s at most). Says what the goal is planned with.
+    fn wait(&mut self, events: &Subscriber<EpisodeEvent>, embeddings: &Subscriber<messages::KeyframeEmbeddingHeader>, settle_s: f64) -> anyhow::Result<String> {
+        while let Some(m) = events.try_recv()? {
+            self.observe(m.header());
+        }
+        let Some(frames) = self.announced else {
+            let n = settle(embeddings, settle_s, Some(Duration::from_secs(30)))?;
+            return Ok(format!("a live context; {n} new embeddings before it"));
+        };
+        let t0 = Instant::now();
+        while self.complete.is_none() {
+            anyhow::ensure!(
+                t0.elapsed() < Duration::from_secs(600),
+                "no context-complete event on {} within 600 s of the exploration's announcement",
+                events.topic()
+            );
+            if let Some(m) = events.recv_timeout(Duration::from_millis(200))? {
+                self.observe(m.header());
+            }
+        }
+        let (keyframes, whole) = self.complete.unwrap_or_default();
+        if !whole {
+            eprintln!(
+                "controller: topic {}: the keyframe filter missed frames of the exploration; planning with the {keyframes} keyframes held",
+                events.topic()
+            );
+        }
+        Ok(format!("the explored context: {keyframes} keyframes of {frames} frames"))
+    }
+}
+
 /// A robot driven by an operator: an episode for every goal on `operator/goal` (RViz's or
 /// Foxglove's goal tool, through `ros2_bridge`), planned from the pose the robot reports.
 /// With no map, success is judged from that pose: STOP within `SUCCESS_RADIUS_M` of the goal;
@@ -163,9 +217,12 @@ fn run_live(a: Args) -> anyhow::Result<()> {
     let chunks = ctx.subscriber::<ActionChunk>(c.topic(topics::ACTIONS)?)?;
     let poses = ctx.subscriber::<RobotPose>(c.topic(topics::ROBOT_POSE)?)?;
     let events = ctx.subscriber::<EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
+    // Its own reader of the events: `ask_plan` takes what it reads from the other.
+    let context_events = ctx.subscriber::<EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
     let embeddings = ctx.subscriber::<messages::KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
     let clock = a.common.clock()?;
     eprintln!("controller: live: an episode for each goal on {}", requests.topic());
+    let mut context = LiveContext::default();
     let (mut goal_id, mut goal_seq, mut cmd_stamp) = (0u64, 0u64, 0u64);
     let mut next: Option<Goal> = None;
     let mut results = vec![];
@@ -181,15 +238,16 @@ fn run_live(a: Args) -> anyhow::Result<()> {
             eprintln!("controller: topic {}: goal refused: {e}", requests.topic());
             continue;
         }
-        let n_emb = settle(&embeddings, a.settle_s, Some(Duration::from_secs(30)))?;
-        let mut pose = wait_pose(&poses, 0, Duration::from_secs(10))?;
+        let held = context.wait(&context_events, &embeddings, a.settle_s)?;
+        // The newest pose: the queue may still hold the exploration's.
+        let mut pose = match poses.latest()? {
+            Some(m) => *m.header(),
+            None => wait_pose(&poses, 0, Duration::from_secs(10))?,
+        };
         goal_id += 1;
         let start = pose2(&pose.world_from_base);
         let straight_m = (start.x - req.position_m[0]).hypot(start.y - req.position_m[1]);
-        eprintln!(
-            "controller: goal {goal_id} at ({:.2}, {:.2}), {straight_m:.2} m away ({n_emb} new embeddings before it)",
-            req.position_m[0], req.position_m[1]
-        );
+        eprintln!("controller: goal {goal_id} at ({:.2}, {:.2}), {straight_m:.2} m away ({held})", req.position_m[0], req.position_m[1]);
         let h = crate::header_after(goal_id, &clock, pose.header.stamp_ns, "map");
         ev_pub.publish(&EpisodeEvent { header: h, goal_id, kind: EpisodeEventKind::Started, geodesic_m: straight_m, ..Default::default() }, &[])?;
         let (mut steps, mut path_m, mut called_stop, mut aborted) = (0usize, 0.0f64, false, false);

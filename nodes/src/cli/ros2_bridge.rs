@@ -7,7 +7,7 @@
 
 use crate::ros2::convert;
 use crate::ros2::drive::{Accepted, Drive, Rates, Step};
-use crate::ros2::msgs::{self, CameraInfo, Image, PoseStamped, RosMessage, StringMsg, TfMessage, Twist};
+use crate::ros2::msgs::{self, CameraInfo, Empty, Image, PoseStamped, RosMessage, StringMsg, TfMessage, Twist};
 use crate::ros2::tf::TfBuffer;
 use crate::ros2::{Rejected, Rejections};
 use crate::Common;
@@ -75,7 +75,14 @@ struct Args {
     /// The robot's path in the current episode (`nav_msgs/Path`).
     #[arg(long, default_value = "/vnt/robot_path")]
     path_topic: String,
-    /// Episode start and outcome (`std_msgs/String`, one JSON object).
+    /// `std_msgs/Empty`: the exploration is over. The frames bridged so far, numbered from
+    /// one, are announced as the planner's context (`ContextReady`), and the first goal waits
+    /// until the planner holds all of their keyframes. Without it the sensor is live: a goal
+    /// is planned with what the planner holds.
+    #[arg(long, default_value = "/vnt/exploration_done")]
+    exploration_done_topic: String,
+    /// Episode start and outcome, and the context's completion (`std_msgs/String`, one JSON
+    /// object).
     #[arg(long, default_value = "/vnt/episode")]
     episode_topic: String,
     /// Linear speed of a forward step (m/s).
@@ -177,6 +184,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut depth_pub = ctx.publisher(c.topic(topics::DEPTH)?, PublisherOptions { max_payload: a.max_pixels })?;
     let mut pose_pub = ctx.publisher(c.topic(topics::ROBOT_POSE)?, PublisherOptions::default())?;
     let mut goal_pub = ctx.publisher(c.topic(topics::GOAL_REQUEST)?, PublisherOptions::default())?;
+    let mut ev_pub = ctx.publisher(c.topic(topics::EPISODE_EVENTS)?, PublisherOptions::default())?;
     let actions = ctx.subscriber::<ActionChunk>(c.topic(topics::ROBOT_ACTION)?)?;
     let chunks = ctx.subscriber::<ActionChunk>(c.topic(topics::ACTIONS)?)?;
     let events = ctx.subscriber::<EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
@@ -196,6 +204,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut image_sub = ros.subscribe::<Image>(&a.depth_topic, &sensor_qos)?;
     let mut info_sub = ros.subscribe::<CameraInfo>(&a.camera_info_topic, &sensor_qos)?;
     let mut goal_sub = ros.subscribe::<PoseStamped>(&a.goal_topic, &reliable)?;
+    let mut done_sub = ros.subscribe::<Empty>(&a.exploration_done_topic, &reliable)?;
     let mut pose_sub = if a.pose_source == "topic" { Some(ros.subscribe::<PoseStamped>(&a.pose_topic, &sensor_qos)?) } else { None };
     let (mut tf_sub, mut tf_static_sub) = if a.pose_source == "tf" {
         (
@@ -214,6 +223,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     poll.registry().register(&mut image_sub, Token(0), Interest::READABLE)?;
     poll.registry().register(&mut info_sub, Token(1), Interest::READABLE)?;
     poll.registry().register(&mut goal_sub, Token(2), Interest::READABLE)?;
+    poll.registry().register(&mut done_sub, Token(6), Interest::READABLE)?;
     if let Some(s) = pose_sub.as_mut() {
         poll.registry().register(s, Token(3), Interest::READABLE)?;
     }
@@ -255,6 +265,11 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut last_pose_pub: Option<Instant> = None;
     let mut robot_path: Vec<Pose3> = Vec::new();
     let mut in_episode = false;
+    // The exploration's end: asked for (the frames still pending go first), then announced
+    // and repeated once a second, latched for nodes that (re)start later.
+    let mut done_asked = false;
+    let mut context_complete_sent = false;
+    let mut announced: Option<(EpisodeEvent, Instant)> = None;
     let mut n_goals = 0u64;
     let mut n_commands = 0u64;
     eprintln!(
@@ -366,6 +381,24 @@ fn run(a: Args) -> anyhow::Result<()> {
             Err(e) => report(rej, &a.goal_topic, &e, now),
         });
 
+        drain(&done_sub, &a.exploration_done_topic, &mut rej, |_: Empty, _, _| done_asked = true);
+        if done_asked && pending.is_empty() {
+            done_asked = false;
+            let ev = EpisodeEvent {
+                header: crate::header(0, &clock, &a.map_frame),
+                kind: EpisodeEventKind::ContextReady,
+                steps: depth_seq as u32,
+                ..Default::default()
+            };
+            eprintln!("ros2_bridge: exploration over: frames 1..={depth_seq} announced as the context");
+            ev_pub.publish(&ev, &[])?;
+            announced = Some((ev, now));
+        }
+        if let Some((ev, at)) = announced.as_mut().filter(|(_, at)| now.duration_since(*at) >= Duration::from_secs(1)) {
+            ev_pub.publish(ev, &[])?;
+            *at = now;
+        }
+
         // The stack's side.
         while let Some(m) = actions.try_recv()? {
             let chunk = *m.header();
@@ -392,6 +425,15 @@ fn run(a: Args) -> anyhow::Result<()> {
                     robot_path.clear();
                 }
                 EpisodeEventKind::Finished | EpisodeEventKind::Aborted | EpisodeEventKind::GoalUnreachable => in_episode = false,
+                // The planner's answer to an announced exploration, repeated once a second:
+                // passed on once.
+                EpisodeEventKind::ContextComplete if !context_complete_sent => {
+                    context_complete_sent = true;
+                    if let Ok(json) = serde_json::to_string(&e) {
+                        let _ = episode_pub.publish(StringMsg { data: json });
+                    }
+                    continue;
+                }
                 _ => continue,
             }
             if let Ok(json) = serde_json::to_string(&e) {

@@ -1,6 +1,6 @@
 //! ROS 2 (Jazzy) messages as serde structs. CDR writes a struct's fields in declaration
 //! order with no names, so each struct is its `.msg` definition field for field; a field out
-//! of order is a wire incompatibility, which `tests/ros2_bridge` catches against rclpy.
+//! of order is a wire incompatibility, which the tests below catch against bytes rclpy wrote.
 
 use serde::{Deserialize, Serialize};
 
@@ -156,6 +156,13 @@ pub struct Twist {
 }
 ros_message!(Twist, "geometry_msgs", "Twist");
 
+/// `std_msgs/Empty`: ROS 2's IDL gives an empty message one placeholder byte.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Empty {
+    pub structure_needs_at_least_one_member: u8,
+}
+ros_message!(Empty, "std_msgs", "Empty");
+
 /// `std_msgs/String`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct StringMsg {
@@ -175,8 +182,9 @@ mod tests {
         assert_eq!(Time { sec: -1, nanosec: 0 }.to_ns(), None);
         assert_eq!(Time { sec: 1, nanosec: 1_000_000_000 }.to_ns(), None);
     }
+
     /// Bytes rclpy 7.1.6 (Jazzy, Fast DDS) wrote with `rclpy.serialization.serialize_message`
-    /// (tests/python/ros2_robot.py builds the same messages), after the 4-byte CDR header.
+    /// from messages with the values each test builds, after the 4-byte CDR header.
     /// Padding bytes are whatever rclpy's buffer held, so lengths and decoded values are
     /// compared, and the bytes everywhere but where this side writes padding.
     const RCLPY: &[(&str, &str)] = &[
@@ -186,6 +194,8 @@ mod tests {
         ("path", "000100000000000000000000040000006d617000020000000500000000000000040000006d61700060deffd1000000000000f83f00000000000000c0000000000000000000000000000000000000000000000000333333333333e33f9a9999999999e93f0500000000000000040000006d617000000000000000f83f00000000000000c0000000000000000000000000000000000000000000000000333333333333e33f9a9999999999e93f"),
         ("twist", "00010000000000000000d03f0000000000000000000000000000000000000000000000000000000000000000000000000000e0bf"),
         ("string", "000100000600000068656c6c6f00"),
+        ("empty", "0001000000550000"),
+        ("transform_stamped", "000100000300000000000000040000006d6170000a000000626173655f6c696e6b00616c000000000000f03f0000000000000000000000000000000000000000000000000000000000000000333333333333e33f9a9999999999e93f"),
     ];
 
     fn rclpy(name: &str) -> Vec<u8> {
@@ -195,7 +205,7 @@ mod tests {
         b[4..].to_vec()
     }
 
-    fn same_wire<M: RosMessage + PartialEq + std::fmt::Debug>(name: &str, expected: &M) {
+    fn same_wire<M: Serialize + for<'de> Deserialize<'de> + PartialEq + std::fmt::Debug>(name: &str, expected: &M) {
         use byteorder::LittleEndian;
         let theirs = rclpy(name);
         let (decoded, _) = cdr_encoding::from_bytes::<M, LittleEndian>(&theirs).expect("decodes rclpy's bytes");
@@ -251,5 +261,17 @@ mod tests {
         same_wire("path", &Path { header: header(0, 0, "map"), poses: vec![ps.clone(), ps] });
         same_wire("twist", &Twist { linear: Vector3 { x: 0.25, ..Default::default() }, angular: Vector3 { z: -0.5, ..Default::default() } });
         same_wire("string", &StringMsg { data: "hello".into() });
+        // rclpy writes the placeholder byte of an empty message as it finds it.
+        let (e, _) = cdr_encoding::from_bytes::<Empty, byteorder::LittleEndian>(&rclpy("empty")).expect("empty decodes");
+        assert_eq!(cdr_encoding::to_vec::<Empty, byteorder::LittleEndian>(&e).expect("encodes").len(), 1);
+        // One element of `tf2_msgs/TFMessage` (PyPI has no tf2_msgs wheel for rclpy to write a whole one).
+        same_wire(
+            "transform_stamped",
+            &TransformStamped {
+                header: header(3, 0, "map"),
+                child_frame_id: "base_link".into(),
+                transform: Pose { position: Vector3 { x: 1.0, y: 0.0, z: 0.0 }, orientation: Quaternion { x: 0.0, y: 0.0, z: 0.6, w: 0.8 } },
+            },
+        );
     }
 }
