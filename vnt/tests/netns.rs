@@ -2,8 +2,10 @@
 //! robot's stack (camera and bridge) runs on one; a `vnt monitor` and a peer sending goals
 //! run on the other. Each side drops 10% of the packets it receives (iptables' `statistic`
 //! match: this machine's kernel has no netem), and the peer's connections pass a relay on
-//! its host that delays every byte by 200 ms each way. Needs root, `ip` and `iptables`:
-//! `.ci/run` runs it with `cargo test -p vnt --test netns -- --ignored`.
+//! its host that delays every byte by 200 ms each way. A third test puts a ROS 2 camera and
+//! base (DDS, publishing `/tf`) and `ros2_bridge` in a namespace of their own, where DDS
+//! discovery's multicast stays. Needs root, `ip` and `iptables`: `.ci/run` runs it with
+//! `cargo test -p vnt --test netns -- --ignored`.
 
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
@@ -405,4 +407,153 @@ publishes = ["perception/shared_embeddings"]
     );
     drop(hosts);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A network namespace whose loopback carries multicast: DDS discovery stays inside it.
+struct RosNet {
+    ns: String,
+    bridge: Option<Child>,
+}
+
+impl RosNet {
+    fn new() -> Self {
+        let ns = format!("vntrt{}", std::process::id() % 100_000);
+        run(&["ip", "netns", "add", &ns]);
+        let n = RosNet { ns, bridge: None };
+        run(&["ip", "-n", &n.ns, "link", "set", "lo", "up"]);
+        run(&["ip", "-n", &n.ns, "link", "set", "lo", "multicast", "on"]);
+        run(&["ip", "-n", &n.ns, "route", "add", "224.0.0.0/4", "dev", "lo"]);
+        n
+    }
+}
+
+impl Drop for RosNet {
+    fn drop(&mut self) {
+        if let Some(c) = self.bridge.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        let _ = Command::new("ip").args(["netns", "del", &self.ns]).status();
+    }
+}
+
+#[test]
+#[ignore = "needs root and ip: .ci/run runs it with --ignored"]
+fn a_ros2_camera_and_base_on_tf_come_out_as_camera_depth_and_robot_pose() {
+    use messages::{topics, Pose3};
+    use nodes::ros2::{convert, msgs};
+    use ros2_client::dds::{Context as RosContext, ContextOptions};
+    use ros2_client::qos::{Durability, History, WhenFull};
+    use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions, QosProfile};
+    // SAFETY: geteuid(2) reads the caller's id.
+    assert_eq!(unsafe { libc::geteuid() }, 0, "network namespaces need root: run through .ci/run");
+    let mut net = RosNet::new();
+    let stack = format!("rtf{}", std::process::id() % 100_000);
+    let dir = support::fresh_dir(&stack);
+    let stats = dir.join("bridge.json");
+    let ctx = transport::Context::new(&transport::Backend::Iceoryx2, &stack, "test_subscriber").expect("ctx");
+    let depth = ctx.subscriber(topics::DEPTH).expect("depth");
+    let poses = ctx.subscriber(topics::ROBOT_POSE).expect("pose");
+    net.bridge = Some(
+        Command::new("ip")
+            .args(["netns", "exec", &net.ns, VNT, "node", "ros2_bridge", "--stack", &stack, "--ros-domain-id", "42"])
+            .arg("--stats")
+            .arg(&stats)
+            .stdout(Stdio::null())
+            .spawn()
+            .expect("bridge"),
+    );
+
+    // The robot: map -> odom (static), odom -> base_link (moving along x), base_link -> the
+    // camera's optical frame (static: 0.6 m up, looking forward), a 4 x 3 depth image.
+    let (done_tx, done_rx) = channel::<()>();
+    let ns = format!("/var/run/netns/{}", net.ns);
+    let robot = std::thread::spawn(move || {
+        let f = std::fs::File::open(&ns).expect("netns file");
+        // SAFETY: setns(2) moves this thread (and the threads it spawns) into the namespace.
+        assert_eq!(unsafe { libc::setns(std::os::fd::AsRawFd::as_raw_fd(&f), libc::CLONE_NEWNET) }, 0, "setns {ns}");
+        let context = RosContext::with_options(ContextOptions::new().domain_id(42)).expect("DDS participant");
+        let mut node = context.new_node(NodeName::new("/", "test_robot").expect("name"), NodeOptions::new().enable_rosout(false)).expect("node");
+        let reliable = QosProfile::publisher_default().reliability_reliable(WhenFull::DEFAULT).history(History::KeepLast { depth: 10 });
+        let latched = reliable.clone().durability(Durability::TransientLocal);
+        let topic = |name: &str, pkg: &str, ty: &str, qos: &QosProfile| {
+            node.create_topic(&Name::parse(name).expect("topic"), MessageTypeName::new(pkg, ty), qos).expect("topic")
+        };
+        let (t_tf, t_static, t_image, t_info) = (
+            topic("/tf", "tf2_msgs", "TFMessage", &reliable),
+            topic("/tf_static", "tf2_msgs", "TFMessage", &latched),
+            topic("/camera/depth/image_raw", "sensor_msgs", "Image", &reliable),
+            topic("/camera/depth/camera_info", "sensor_msgs", "CameraInfo", &reliable),
+        );
+        let tf = node.create_publisher::<msgs::TfMessage>(&t_tf, None).expect("tf");
+        let tf_static = node.create_publisher::<msgs::TfMessage>(&t_static, None).expect("tf_static");
+        let image = node.create_publisher::<msgs::Image>(&t_image, None).expect("image");
+        let info = node.create_publisher::<msgs::CameraInfo>(&t_info, None).expect("info");
+        let edge = |parent: &str, child: &str, stamp_ns: u64, p: &Pose3| msgs::TransformStamped {
+            header: msgs::Header { stamp: msgs::Time::from_ns(stamp_ns), frame_id: parent.into() },
+            child_frame_id: child.into(),
+            transform: convert::ros_pose(p),
+        };
+        let mount = nodes::frames::optical_from_body_pose(&Pose3::planar(0.0, 0.0, 0.6, 0.0));
+        let k = messages::CameraIntrinsics { width: 4, height: 3, fx: 2.0, fy: 2.0, cx: 2.0, cy: 1.5 };
+        let t0 = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).expect("clock").as_nanos() as u64;
+        for i in 0u64.. {
+            if done_rx.try_recv().is_ok() || i > 600 {
+                break;
+            }
+            let stamp = t0 + i * 50_000_000;
+            let _ = tf_static.publish(msgs::TfMessage {
+                transforms: vec![
+                    edge("map", "odom", 0, &Pose3::planar(10.0, 0.0, 0.0, std::f64::consts::FRAC_PI_2)),
+                    edge("base_link", "camera_depth_optical_frame", 0, &mount),
+                ],
+            });
+            let _ = tf.publish(msgs::TfMessage { transforms: vec![edge("odom", "base_link", stamp, &Pose3::planar(0.01 * i as f64, 0.0, 0.0, 0.0))] });
+            let header = msgs::Header { stamp: msgs::Time::from_ns(stamp), frame_id: "camera_depth_optical_frame".into() };
+            let _ = info.publish(convert::camera_info(header.clone(), &k));
+            let mut img = convert::image(header, &k, &[1.5; 12], "32FC1").expect("image");
+            if i == 3 {
+                img.encoding = "bgr8".into();
+            }
+            let _ = image.publish(img);
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    });
+
+    // Frames at the optical frame's pose through map -> odom -> base_link -> camera, whose
+    // body frame the stack carries: odom turned 90 degrees at (10, 0), the base x m along
+    // odom's x, so the camera stands at (10, x, 0.6) facing +y.
+    let t0 = Instant::now();
+    let mut frames = 0;
+    while frames < 20 {
+        assert!(t0.elapsed() < Duration::from_secs(60), "{frames} frames on camera/depth within 60 s");
+        if let Some(m) = depth.recv_timeout(Duration::from_millis(200)).expect("recv") {
+            let h = *m.header();
+            let p = h.world_from_camera;
+            let x = p.position_m[1];
+            assert!((p.position_m[0] - 10.0).abs() < 1e-6 && (p.position_m[2] - 0.6).abs() < 1e-6 && x >= 0.0, "{p:?}");
+            assert!((p.yaw() - std::f64::consts::FRAC_PI_2).abs() < 1e-6, "{p:?}");
+            assert_eq!((h.intrinsics.width, h.intrinsics.height, h.intrinsics.cx, h.intrinsics.cy), (4, 3, 2.0, 1.5));
+            assert!(m.payload().iter().all(|d| *d == 1.5));
+            assert_eq!(h.header.frame_id.as_str(), "camera_depth_optical_frame");
+            frames += 1;
+        }
+    }
+    let pose = loop {
+        assert!(t0.elapsed() < Duration::from_secs(60), "no robot/pose");
+        if let Some(m) = poses.recv_timeout(Duration::from_millis(200)).expect("recv") {
+            break *m.header();
+        }
+    };
+    let b = pose.world_from_base;
+    assert!((b.position_m[0] - 10.0).abs() < 1e-6 && (b.yaw() - std::f64::consts::FRAC_PI_2).abs() < 1e-6 && b.position_m[2].abs() < 1e-6, "{b:?}");
+    let _ = done_tx.send(());
+    robot.join().expect("robot thread");
+    if let Some(c) = net.bridge.as_mut() {
+        // SAFETY: kill(2) on a child this test spawned.
+        unsafe { libc::kill(c.id() as i32, libc::SIGINT) };
+        let _ = c.wait();
+    }
+    let s: serde_json::Value = serde_json::from_slice(&std::fs::read(&stats).expect("bridge stats")).expect("json");
+    assert_eq!(s["rejected"]["/camera/depth/image_raw"], 1, "the bgr8 frame is counted: {s}");
 }
