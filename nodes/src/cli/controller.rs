@@ -101,6 +101,72 @@ fn command(publisher: &mut Publisher<ActionChunk>, cmd: &ActionChunk, sub: &Subs
     anyhow::bail!("no robot pose answering command {} (stamp {}) on {} within {:?}", cmd.header.seq, cmd.header.stamp_ns, sub.topic(), timeout)
 }
 
+/// The topics an episode runs on, and the last command's stamp.
+struct Ports {
+    goal_pub: Publisher<Goal>,
+    act_pub: Publisher<ActionChunk>,
+    ev_pub: Publisher<EpisodeEvent>,
+    chunks: Subscriber<ActionChunk>,
+    poses: Subscriber<RobotPose>,
+    events: Subscriber<EpisodeEvent>,
+    embeddings: Subscriber<messages::KeyframeEmbeddingHeader>,
+    cmd_stamp: u64,
+}
+
+/// How the actions of one planner query ended.
+enum Turn {
+    Continue,
+    Stopped,
+    OutOfSteps,
+}
+
+impl Ports {
+    fn open(ctx: &transport::Context, c: &Common) -> anyhow::Result<Self> {
+        Ok(Self {
+            goal_pub: ctx.publisher(c.topic(topics::GOAL)?, PublisherOptions::default())?,
+            act_pub: ctx.publisher(c.topic(topics::ROBOT_ACTION)?, PublisherOptions::default())?,
+            ev_pub: ctx.publisher(c.topic(topics::EPISODE_EVENTS)?, PublisherOptions::default())?,
+            chunks: ctx.subscriber(c.topic(topics::ACTIONS)?)?,
+            poses: ctx.subscriber(c.topic(topics::ROBOT_POSE)?)?,
+            events: ctx.subscriber(c.topic(topics::EPISODE_EVENTS)?)?,
+            embeddings: ctx.subscriber(c.topic(topics::EMBEDDINGS)?)?,
+            cmd_stamp: 0,
+        })
+    }
+
+    /// One planner query: the plan for `g`, then its first `--execute` actions from `pose`, one
+    /// at a time, each answered by the pose that echoes it. `steps`: the episode's actions
+    /// before it (the commands are numbered on from it); `moved` hears each new pose and says
+    /// whether the episode is out of steps. `Ok(Err(why))`: no plan.
+    fn query(
+        &mut self,
+        g: &Goal,
+        pose: &mut RobotPose,
+        a: &Args,
+        clock: &transport::Clock,
+        steps: usize,
+        mut moved: impl FnMut(&RobotPose) -> bool,
+    ) -> anyhow::Result<Result<Turn, String>> {
+        let chunk = match ask_plan(&mut self.goal_pub, g, &self.chunks, &self.events, a.goal_retry_s)? {
+            Ok(ch) => ch,
+            Err(why) => return Ok(Err(why)),
+        };
+        for (i, &act) in chunk.actions().iter().take(a.execute).enumerate() {
+            if act == messages::ACTION_STOP {
+                return Ok(Ok(Turn::Stopped));
+            }
+            // Stamps are the commands' identity: one nanosecond apart at least.
+            self.cmd_stamp = clock.stamp_after(pose.header.stamp_ns).max(self.cmd_stamp + 1);
+            let cmd = ActionChunk::new(Header { seq: (steps + i) as u64, stamp_ns: self.cmd_stamp, ..g.header }, g.goal_id, pose.world_from_base, &[act])?;
+            *pose = command(&mut self.act_pub, &cmd, &self.poses, Duration::from_secs(10))?;
+            if moved(pose) {
+                return Ok(Ok(Turn::OutOfSteps));
+            }
+        }
+        Ok(Ok(Turn::Continue))
+    }
+}
+
 /// Sends goal `g` and waits for the chunk that answers it, re-sending it every `retry_s` (a
 /// planner that restarted lost it) for 20 s. `Ok(Err(why))`: no plan, and why.
 fn ask_plan(
@@ -210,20 +276,14 @@ impl LiveContext {
 fn run_live(a: Args) -> anyhow::Result<()> {
     let ctx = a.common.context("controller")?;
     let c = &a.common;
-    let mut goal_pub = ctx.publisher(c.topic(topics::GOAL)?, PublisherOptions::default())?;
-    let mut act_pub = ctx.publisher(c.topic(topics::ROBOT_ACTION)?, PublisherOptions::default())?;
-    let mut ev_pub = ctx.publisher(c.topic(topics::EPISODE_EVENTS)?, PublisherOptions::default())?;
+    let mut ports = Ports::open(&ctx, c)?;
     let requests = ctx.subscriber::<Goal>(c.topic(topics::GOAL_REQUEST)?)?;
-    let chunks = ctx.subscriber::<ActionChunk>(c.topic(topics::ACTIONS)?)?;
-    let poses = ctx.subscriber::<RobotPose>(c.topic(topics::ROBOT_POSE)?)?;
-    let events = ctx.subscriber::<EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
     // Its own reader of the events: `ask_plan` takes what it reads from the other.
     let context_events = ctx.subscriber::<EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
-    let embeddings = ctx.subscriber::<messages::KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
     let clock = a.common.clock()?;
     eprintln!("controller: live: an episode for each goal on {}", requests.topic());
     let mut context = LiveContext::default();
-    let (mut goal_id, mut goal_seq, mut cmd_stamp) = (0u64, 0u64, 0u64);
+    let (mut goal_id, mut goal_seq) = (0u64, 0u64);
     let mut next: Option<Goal> = None;
     let mut results = vec![];
     loop {
@@ -238,20 +298,20 @@ fn run_live(a: Args) -> anyhow::Result<()> {
             eprintln!("controller: topic {}: goal refused: {e}", requests.topic());
             continue;
         }
-        let held = context.wait(&context_events, &embeddings, a.settle_s)?;
+        let held = context.wait(&context_events, &ports.embeddings, a.settle_s)?;
         // The newest pose: the queue may still hold the exploration's.
-        let mut pose = match poses.latest()? {
+        let mut pose = match ports.poses.latest()? {
             Some(m) => *m.header(),
-            None => wait_pose(&poses, 0, Duration::from_secs(10))?,
+            None => wait_pose(&ports.poses, 0, Duration::from_secs(10))?,
         };
         goal_id += 1;
         let start = pose2(&pose.world_from_base);
         let straight_m = (start.x - req.position_m[0]).hypot(start.y - req.position_m[1]);
         eprintln!("controller: goal {goal_id} at ({:.2}, {:.2}), {straight_m:.2} m away ({held})", req.position_m[0], req.position_m[1]);
         let h = crate::header_after(goal_id, &clock, pose.header.stamp_ns, "map");
-        ev_pub.publish(&EpisodeEvent { header: h, goal_id, kind: EpisodeEventKind::Started, geodesic_m: straight_m, ..Default::default() }, &[])?;
+        ports.ev_pub.publish(&EpisodeEvent { header: h, goal_id, kind: EpisodeEventKind::Started, geodesic_m: straight_m, ..Default::default() }, &[])?;
         let (mut steps, mut path_m, mut called_stop, mut aborted) = (0usize, 0.0f64, false, false);
-        'episode: while steps < sim::episodes::MAX_EPISODE_STEPS {
+        while steps < sim::episodes::MAX_EPISODE_STEPS {
             if let Some(m) = requests.try_recv()? {
                 eprintln!("controller: goal {goal_id}: a new goal replaces it");
                 next = Some(*m.header());
@@ -260,28 +320,26 @@ fn run_live(a: Args) -> anyhow::Result<()> {
             }
             goal_seq += 1;
             let g = Goal { header: crate::header_after(goal_seq, &clock, pose.header.stamp_ns, "map"), goal_id, position_m: req.position_m };
-            let chunk = match ask_plan(&mut goal_pub, &g, &chunks, &events, a.goal_retry_s)? {
-                Ok(ch) => ch,
+            let s0 = steps;
+            let mut last = pose2(&pose.world_from_base);
+            let turn = ports.query(&g, &mut pose, &a, &clock, s0, |p| {
+                let now = pose2(&p.world_from_base);
+                path_m += (now.x - last.x).hypot(now.y - last.y);
+                last = now;
+                steps += 1;
+                steps >= sim::episodes::MAX_EPISODE_STEPS
+            })?;
+            match turn {
+                Ok(Turn::Continue) => {}
+                Ok(Turn::Stopped) => {
+                    called_stop = true;
+                    break;
+                }
+                Ok(Turn::OutOfSteps) => break,
                 Err(why) => {
                     eprintln!("controller: goal {goal_id}: {why}");
                     aborted = true;
-                    break 'episode;
-                }
-            };
-            for &act in chunk.actions().iter().take(a.execute) {
-                if act == messages::ACTION_STOP {
-                    called_stop = true;
-                    break 'episode;
-                }
-                cmd_stamp = clock.stamp_after(pose.header.stamp_ns).max(cmd_stamp + 1);
-                let cmd = ActionChunk::new(Header { seq: steps as u64, stamp_ns: cmd_stamp, ..g.header }, goal_id, pose.world_from_base, &[act])?;
-                let before = pose2(&pose.world_from_base);
-                pose = command(&mut act_pub, &cmd, &poses, Duration::from_secs(10))?;
-                let after = pose2(&pose.world_from_base);
-                path_m += (after.x - before.x).hypot(after.y - before.y);
-                steps += 1;
-                if steps >= sim::episodes::MAX_EPISODE_STEPS {
-                    break 'episode;
+                    break;
                 }
             }
         }
@@ -290,7 +348,7 @@ fn run_live(a: Args) -> anyhow::Result<()> {
         let final_m = (end.x - req.position_m[0]).hypot(end.y - req.position_m[1]);
         let success = called_stop && final_m <= sim::episodes::SUCCESS_RADIUS_M;
         let spl = if success { straight_m / path_m.max(straight_m).max(1e-9) } else { 0.0 };
-        ev_pub.publish(
+        ports.ev_pub.publish(
             &EpisodeEvent {
                 header: crate::header_after(goal_id, &clock, pose.header.stamp_ns, "map"),
                 goal_id,
@@ -337,14 +395,8 @@ fn run(a: Args) -> anyhow::Result<()> {
     let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
     let ctx = a.common.context("controller")?;
     let c = &a.common;
-    let mut goal_pub = ctx.publisher(c.topic(topics::GOAL)?, PublisherOptions::default())?;
-    let mut act_pub = ctx.publisher(c.topic(topics::ROBOT_ACTION)?, PublisherOptions::default())?;
+    let mut ports = Ports::open(&ctx, c)?;
     let mut reset_pub = ctx.publisher(c.topic(topics::ROBOT_RESET)?, PublisherOptions::default())?;
-    let mut ev_pub = ctx.publisher(c.topic(topics::EPISODE_EVENTS)?, PublisherOptions::default())?;
-    let chunks = ctx.subscriber::<ActionChunk>(c.topic(topics::ACTIONS)?)?;
-    let poses = ctx.subscriber::<RobotPose>(c.topic(topics::ROBOT_POSE)?)?;
-    let events = ctx.subscriber::<EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
-    let embeddings = ctx.subscriber::<messages::KeyframeEmbeddingHeader>(c.topic(topics::EMBEDDINGS)?)?;
     let clock = a.common.clock()?;
     // The last robot pose's stamp: what the controller's requests and commands answer.
     let mut pose_ns = 0u64;
@@ -365,11 +417,11 @@ fn run(a: Args) -> anyhow::Result<()> {
         // decides what context the first goal is planned with.
         let t0 = Instant::now();
         let held = loop {
-            anyhow::ensure!(t0.elapsed() < Duration::from_secs(600), "no context-complete event on {} within 600 s: the camera announces the exploration, the keyframe filter counts its keyframes, the planner says when it holds them all", events.topic());
-            if let Some(m) = events.recv_timeout(Duration::from_millis(500))? {
+            anyhow::ensure!(t0.elapsed() < Duration::from_secs(600), "no context-complete event on {} within 600 s: the camera announces the exploration, the keyframe filter counts its keyframes, the planner says when it holds them all", ports.events.topic());
+            if let Some(m) = ports.events.recv_timeout(Duration::from_millis(500))? {
                 let e = *m.header();
                 if e.kind == EpisodeEventKind::ContextComplete {
-                    anyhow::ensure!(e.success, "topic {}: the keyframe filter missed frames of the exploration, so the planner's context ({} keyframes) is not the exploration's (see the filter's log)", events.topic(), e.steps);
+                    anyhow::ensure!(e.success, "topic {}: the keyframe filter missed frames of the exploration, so the planner's context ({} keyframes) is not the exploration's (see the filter's log)", ports.events.topic(), e.steps);
                     break e.steps;
                 }
             }
@@ -381,12 +433,11 @@ fn run(a: Args) -> anyhow::Result<()> {
     } else if !resumed {
         // No exploration to wait for (a live sensor): the context is taken as complete once
         // the embeddings stop arriving.
-        let n_emb = settle(&embeddings, a.settle_s, None)?;
+        let n_emb = settle(&ports.embeddings, a.settle_s, None)?;
         eprintln!("controller: context settled ({n_emb} embeddings seen here); running {} episodes of bag {}", episodes.len(), a.bag);
     }
     let mut last_pose_seq = 0u64;
     let mut goal_seq = 0u64;
-    let mut cmd_stamp = 0u64;
     let (mut results, mut paths) = match &a.results {
         Some(p) if resumed => {
             let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
@@ -407,7 +458,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         reset_pub.publish(&RobotPose { header: h, world_from_base: pose3(ep.start, 0.0), ..Default::default() }, &[])?;
         // The first pose after the reset is the start.
         let mut pose = loop {
-            let p = wait_pose(&poses, last_pose_seq, Duration::from_secs(10))?;
+            let p = wait_pose(&ports.poses, last_pose_seq, Duration::from_secs(10))?;
             last_pose_seq = p.header.seq;
             pose_ns = p.header.stamp_ns;
             let q = pose2(&p.world_from_base);
@@ -415,40 +466,35 @@ fn run(a: Args) -> anyhow::Result<()> {
                 break p;
             }
         };
-        ev_pub.publish(&EpisodeEvent { header: h, goal_id, kind: EpisodeEventKind::Started, geodesic_m: ep.geodesic_m, ..Default::default() }, &[])?;
+        ports.ev_pub.publish(&EpisodeEvent { header: h, goal_id, kind: EpisodeEventKind::Started, geodesic_m: ep.geodesic_m, ..Default::default() }, &[])?;
         let mut called_stop = false;
         let mut aborted = false;
-        'episode: while !tracker.out_of_steps() {
+        while !tracker.out_of_steps() {
             goal_seq += 1;
             let g = Goal { header: crate::header_after(goal_seq, &clock, pose_ns, "map"), goal_id, position_m: ep.goal };
-            let chunk = match ask_plan(&mut goal_pub, &g, &chunks, &events, a.goal_retry_s)? {
-                Ok(ch) => ch,
+            let turn = ports.query(&g, &mut pose, &a, &clock, tracker.steps, |p| {
+                last_pose_seq = p.header.seq;
+                pose_ns = p.header.stamp_ns;
+                tracker.moved_to(pose2(&p.world_from_base));
+                tracker.out_of_steps()
+            })?;
+            match turn {
+                Ok(Turn::Continue) => {}
+                Ok(Turn::Stopped) => {
+                    called_stop = true;
+                    break;
+                }
+                Ok(Turn::OutOfSteps) => break,
                 Err(why) => {
                     eprintln!("controller: episode {}: {why}", ep.id);
                     aborted = true;
-                    break 'episode;
-                }
-            };
-            for &act in chunk.actions().iter().take(a.execute) {
-                if act == messages::ACTION_STOP {
-                    called_stop = true;
-                    break 'episode;
-                }
-                // Stamps are the commands' identity: one nanosecond apart at least.
-                cmd_stamp = clock.stamp_after(pose_ns).max(cmd_stamp + 1);
-                let cmd = ActionChunk::new(Header { seq: tracker.steps as u64, stamp_ns: cmd_stamp, ..g.header }, goal_id, pose.world_from_base, &[act])?;
-                pose = command(&mut act_pub, &cmd, &poses, Duration::from_secs(10))?;
-                last_pose_seq = pose.header.seq;
-                pose_ns = pose.header.stamp_ns;
-                tracker.moved_to(pose2(&pose.world_from_base));
-                if tracker.out_of_steps() {
-                    break 'episode;
+                    break;
                 }
             }
         }
         let r = tracker.finish(called_stop);
         let kind = if aborted { EpisodeEventKind::Aborted } else { EpisodeEventKind::Finished };
-        ev_pub.publish(
+        ports.ev_pub.publish(
             &EpisodeEvent {
                 header: h,
                 goal_id,
