@@ -253,8 +253,13 @@ def main():
     goal.pose.orientation.w = 1.0
     last = time.monotonic()
     reported = last
+    # The base stands at the start for a second (the bridge reports its pose at 10 Hz), then
+    # the goal goes out once, as a click on RViz's goal tool: a second would replace it.
+    while time.monotonic() - last < 1.0:
+        robot.publish_pose(robot.stamp())
+        rclpy.spin_once(robot, timeout_sec=0.01)
+    last = time.monotonic()
     goal.header.stamp = robot.stamp()
-    # Once, as a click on RViz's goal tool: a second goal would replace the first.
     robot.goal_pub.publish(goal)
     while robot.outcome is None:
         now = time.monotonic()
