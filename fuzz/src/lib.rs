@@ -63,7 +63,8 @@ fn wire(data: &[u8]) -> Result<(), String> {
     try_type!(KeyframeEmbeddingHeader);
     try_type!(EpisodeEvent);
     try_type!(LogLine);
-    if errs.len() == 7 {
+    try_type!(ActionLabel);
+    if errs.len() == 8 {
         // All failed: report the first (the kind drives novelty).
         Err(errs.swap_remove(0))
     } else {
@@ -113,6 +114,9 @@ fn seeds_wire() -> Vec<Vec<u8>> {
     v.push(encode(&KeyframeEmbeddingHeader { header: h, tokens: 2, dim: 3, encoder: Name32::new("patch-cnn-v1"), ..Default::default() }, &[1.0; 6]));
     v.push(encode(&EpisodeEvent { kind: EpisodeEventKind::Finished, success: true, spl: 0.9, ..Default::default() }, &[]));
     v.push(encode(&LogLine::new(h, "planner", LOG_WARNING, "planner: goal 3 rejected"), &[]));
+    let mut label = ActionLabel { header: h, goal_id: 3, request_seq: 5, goal_m: [3.0, -4.0], len: 2, teacher: Name32::new("geodesic"), ..Default::default() };
+    label.actions[..2].copy_from_slice(&[1, 2]);
+    v.push(encode(&label, &[]));
     v
 }
 

@@ -149,6 +149,7 @@ pub fn type_name_of(bytes: &[u8]) -> Option<&'static str> {
         (KeyframeEmbeddingHeader::TAG, KeyframeEmbeddingHeader::NAME),
         (EpisodeEvent::TAG, EpisodeEvent::NAME),
         (LogLine::TAG, LogLine::NAME),
+        (ActionLabel::TAG, ActionLabel::NAME),
     ];
     tags.iter().find(|(t, _)| *t == bytes[3]).map(|(_, n)| *n)
 }
@@ -396,6 +397,43 @@ impl WireMessage for EpisodeEvent {
     }
 }
 
+impl WireMessage for ActionLabel {
+    const TAG: u8 = 8;
+    const NAME: &'static str = "ActionLabel";
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn write(&self, _: &[f32], out: &mut Vec<u8>) {
+        let mut w = begin(Self::TAG);
+        w.header(&self.header);
+        w.u64(self.goal_id);
+        w.u64(self.request_seq);
+        w.f64(self.goal_m[0]);
+        w.f64(self.goal_m[1]);
+        w.pose(&self.world_from_base);
+        w.u32(self.len);
+        w.0.extend_from_slice(&self.actions);
+        w.0.extend_from_slice(&self.teacher.0);
+        out.extend_from_slice(&w.0);
+    }
+    fn read(bytes: &[u8]) -> Result<(Self, Vec<f32>), WireError> {
+        let mut r = open(bytes, Self::TAG, Self::NAME)?;
+        let header = r.header()?;
+        let (goal_id, request_seq) = (r.u64()?, r.u64()?);
+        let goal_m = [r.f64()?, r.f64()?];
+        let world_from_base = r.pose()?;
+        let len = r.u32()?;
+        let mut actions = [0u8; MAX_CHUNK];
+        actions.copy_from_slice(r.take(MAX_CHUNK)?);
+        let mut teacher = [0u8; 32];
+        teacher.copy_from_slice(r.take(32)?);
+        r.end()?;
+        let m = Self { header, goal_id, request_seq, goal_m, world_from_base, len, actions, teacher: Name32(teacher) };
+        m.validate()?;
+        Ok((m, vec![]))
+    }
+}
+
 /// Encodes a message and its payload.
 pub fn encode<M: WireMessage>(m: &M, payload: &[f32]) -> Vec<u8> {
     let mut out = Vec::new();
@@ -504,6 +542,35 @@ mod tests {
         assert_eq!((k2.encoder.as_str(), kp.len()), ("patch-cnn-v1", 6));
     }
 
+    #[test]
+    fn an_action_label_round_trips_and_bad_labels_name_their_field() {
+        let mut l = ActionLabel {
+            header: Header { seq: 4, stamp_ns: 99, frame_id: Name32::new("map") },
+            goal_id: 3,
+            request_seq: 17,
+            goal_m: [2.5, -1.0],
+            world_from_base: Pose3::planar(1.0, 2.0, 0.0, 0.7),
+            len: 3,
+            teacher: Name32::new("octomap-astar"),
+            ..Default::default()
+        };
+        l.actions[..3].copy_from_slice(&[2, 1, 1]);
+        let bytes = encode(&l, &[]);
+        assert_eq!(type_name_of(&bytes), Some("ActionLabel"));
+        let back = decode::<ActionLabel>(&bytes).expect("label").0;
+        assert_eq!((back, back.actions(), back.teacher.as_str()), (l, &[2u8, 1, 1][..], "octomap-astar"));
+        let bad = |f: fn(&mut ActionLabel)| {
+            let mut m = l;
+            f(&mut m);
+            decode::<ActionLabel>(&encode(&m, &[])).expect_err("bad label").to_string()
+        };
+        assert!(bad(|m| m.len = 0).contains("label of 0 actions"));
+        assert!(bad(|m| m.actions[1] = 7).contains("unknown action 7"));
+        assert!(bad(|m| m.goal_m[1] = f64::NAN).contains("goal_m: not finite"));
+        assert!(bad(|m| m.world_from_base.orientation_xyzw = [0.0; 4]).contains("quaternion norm"));
+        assert!(decode::<ActionLabel>(&bytes[..bytes.len() - 1]).expect_err("short").to_string().contains("truncated"));
+    }
+
     /// Each bad input and the error it must give.
     #[test]
     fn bad_input_table() {
@@ -569,6 +636,7 @@ mod tests {
             let _ = decode::<DepthFrameHeader>(&framed);
             let _ = decode::<ActionChunk>(&framed);
             let _ = decode::<KeyframeEmbeddingHeader>(&framed);
+            let _ = decode::<ActionLabel>(&framed);
         }
     }
 }

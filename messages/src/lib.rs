@@ -60,7 +60,7 @@ impl<T: ?Sized> std::fmt::Debug for Topic<T> {
 }
 
 /// Message type names, as `WireMessage::NAME`.
-pub const TYPE_NAMES: &[&str] = &["DepthFrame", "RobotPose", "Goal", "ActionChunk", "KeyframeEmbedding", "EpisodeEvent", "LogLine"];
+pub const TYPE_NAMES: &[&str] = &["DepthFrame", "RobotPose", "Goal", "ActionChunk", "KeyframeEmbedding", "EpisodeEvent", "LogLine", "ActionLabel"];
 
 /// The message type of topic `name`: a standard topic's own (a `declared` type must agree),
 /// or `declared` for any other topic. The error says what is wrong, for manifests and
@@ -97,6 +97,8 @@ pub mod topics {
     pub const ROBOT_ACTION: Topic<ActionChunk> = Topic::command("robot/action");
     /// Simulation only: teleport the robot (start of an episode).
     pub const ROBOT_RESET: Topic<RobotPose> = Topic::command("robot/reset");
+    /// A teacher's expert chunks for the states the robot visited (see [`ActionLabel`]).
+    pub const LABELS: Topic<ActionLabel> = Topic::command("planner/labels");
     /// Every line the stack's nodes write to their output, published by the launcher.
     pub const LOG: Topic<LogLine> = Topic::command("log");
 
@@ -114,5 +116,6 @@ pub mod topics {
         (ROBOT_ACTION.name, "ActionChunk", Qos::Command),
         (ROBOT_RESET.name, "RobotPose", Qos::Command),
         (LOG.name, "LogLine", Qos::Command),
+        (LABELS.name, "ActionLabel", Qos::Command),
     ];
 }

@@ -265,6 +265,46 @@ impl ActionChunk {
     }
 }
 
+/// A teacher's action chunk for a state the robot visited: what an expert would have done
+/// from `world_from_base` toward `goal_m`, labelling the planner's answer to the goal request
+/// `request_seq` of goal `goal_id`. A learning planner trains on these (`planner --learn`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActionLabel {
+    pub header: Header,
+    pub goal_id: u64,
+    pub request_seq: u64,
+    pub goal_m: [f64; 2],
+    /// The query pose the chunk was planned from.
+    pub world_from_base: Pose3,
+    pub len: u32,
+    pub actions: [u8; MAX_CHUNK],
+    /// Which expert labelled it (`geodesic`, `octomap-astar`).
+    pub teacher: Name32,
+}
+
+impl ActionLabel {
+    pub fn actions(&self) -> &[u8] {
+        &self.actions[..(self.len as usize).min(MAX_CHUNK)]
+    }
+
+    pub fn validate(&self) -> Result<(), MessageError> {
+        if self.len == 0 || self.len as usize > MAX_CHUNK {
+            return Err(MessageError::Actions(format!("label of {} actions, 1 to {MAX_CHUNK}", self.len)));
+        }
+        if let Some(bad) = self.actions().iter().find(|&&a| a > ACTION_TURN_RIGHT) {
+            return Err(MessageError::Actions(format!("unknown action {bad}")));
+        }
+        for v in self.goal_m {
+            if !v.is_finite() {
+                return Err(MessageError::NotFinite { field: "goal_m", value: v });
+            }
+        }
+        self.world_from_base.validate()
+    }
+}
+
 /// Header of a keyframe embedding; the payload is `tokens * dim` `f32`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]

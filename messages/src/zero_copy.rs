@@ -28,4 +28,5 @@ zero_copy! {
     KeyframeEmbeddingHeader => "vnt.KeyframeEmbeddingHeader.v1",
     EpisodeEvent => "vnt.EpisodeEvent.v2",
     LogLine => "vnt.LogLine.v1",
+    ActionLabel => "vnt.ActionLabel.v1",
 }

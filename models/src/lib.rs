@@ -11,6 +11,7 @@
 //!   pretraining) and DeFM's ViT-S/14 with its PyTorch checkpoint loader;
 //! - [`flops`]: matmul FLOP counts of the planner's stages (the benchmarks' floor);
 //! - [`average`]: weight averaging of a run's checkpoints;
+//! - [`imitation`]: a training batch on the host and its loss (Eq. 6), offline and online;
 //!
 //! Models never see transport messages: inputs are plain slices and tensors.
 
@@ -20,6 +21,7 @@ pub mod decode;
 pub mod device;
 pub mod encoder;
 pub mod flops;
+pub mod imitation;
 pub mod layers;
 pub mod params;
 pub mod planner;

@@ -7,7 +7,8 @@
 //! | `sim_camera`      | `robot/action`, `robot/reset`                | `camera/depth`, `robot/pose`, `controller/episodes` (context ready) |
 //! | `keyframe_filter` | `camera/depth`, `controller/episodes`        | `perception/keyframes`, `controller/episodes` (keyframes selected) |
 //! | `encoder`         | `perception/keyframes`                       | `perception/embeddings`            |
-//! | `planner`         | `perception/embeddings`, `robot/pose`, `planner/goal`, `controller/episodes` | `planner/actions`, `controller/episodes` (context complete, unreachable goals) |
+//! | `planner`         | `perception/embeddings`, `robot/pose`, `planner/goal`, `controller/episodes`; with `--learn` `planner/labels` | `planner/actions`, `controller/episodes` (context complete, unreachable goals) |
+//! | `teacher`         | `planner/actions`, `planner/goal`, `controller/episodes`, `perception/keyframes` | `planner/labels` |
 //! | `controller`      | `planner/actions`, `robot/pose`, `controller/episodes` | `planner/goal`, `robot/action`, `robot/reset`, `controller/episodes` |
 //! | `logger`          | any                                          | an MCAP file                       |
 //! | `bridge`          | any (iceoryx2 side)                          | the same topics on zenoh           |
@@ -20,10 +21,12 @@ pub mod encoder_node;
 pub mod frames;
 pub mod introspect;
 pub mod keyframe_node;
+pub mod learner;
 pub mod logger;
 pub mod planner_node;
 pub mod ros2;
 pub mod sim_camera;
+pub mod teacher;
 pub mod tum;
 
 use anyhow::Context as _;
@@ -393,6 +396,7 @@ macro_rules! dispatch {
             "KeyframeEmbedding" => $f::<messages::KeyframeEmbeddingHeader>($($args),*),
             "EpisodeEvent" => $f::<messages::EpisodeEvent>($($args),*),
             "LogLine" => $f::<messages::LogLine>($($args),*),
+            "ActionLabel" => $f::<messages::ActionLabel>($($args),*),
             other => anyhow::bail!("unknown message type {other}"),
         }
     };

@@ -3,18 +3,23 @@
 //! The goal-aware context is computed once per (goal, context size) and reused for every
 //! query while neither changes (paper Sec. III-D).
 
+use crate::learner::ContextSnapshot;
 use models::burn::prelude::*;
 use models::decode::beam::Decoding;
 use models::decode::{DecodeGuard, LoopGuard};
 use models::planner::{query_features, ContextInput, GoalContext, QueryInput, VntPa};
+use std::collections::VecDeque;
+use std::sync::Arc;
 
 pub struct PlannerCore {
     model: VntPa,
     dev: Device,
     tokens: usize,
     dim: usize,
-    poses: Vec<[f32; 3]>,
-    features: Vec<f32>,
+    // Shared with the learner's labelled queries (`ContextSnapshot`): a change copies them
+    // only while a snapshot still holds the old context.
+    poses: Arc<Vec<[f32; 3]>>,
+    features: Arc<Vec<f32>>,
     frame_seqs: Vec<u64>,
     /// (goal id, goal, context size, ensemble size) and the goal-aware context(s).
     cached: Option<(u64, [f64; 2], usize, usize, GoalContext)>,
@@ -35,7 +40,15 @@ pub struct PlannerCore {
     answered: Option<(Request, Vec<u8>)>,
     /// Requests answered again from `answered` (for tests and logs).
     pub repeated_requests: usize,
+    /// The context each recent request was planned in, by (goal id, request number), so that
+    /// a teacher's label of the request trains with what the planner saw.
+    asked: VecDeque<(u64, u64, ContextSnapshot)>,
+    /// Weight updates taken (`swap_model`).
+    pub weight_updates: usize,
 }
+
+/// Requests whose contexts are kept for labels that arrive later.
+const ASKED: usize = 4096;
 
 /// One goal request as the controller numbers it; a retried request repeats all of it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -72,8 +85,8 @@ impl PlannerCore {
             dev,
             tokens,
             dim,
-            poses: vec![],
-            features: vec![],
+            poses: Arc::new(vec![]),
+            features: Arc::new(vec![]),
             frame_seqs: vec![],
             cached: None,
             contexts_built: 0,
@@ -83,7 +96,32 @@ impl PlannerCore {
             loops: None,
             answered: None,
             repeated_requests: 0,
+            asked: VecDeque::new(),
+            weight_updates: 0,
         }
+    }
+
+    /// Patch tokens per keyframe.
+    pub fn tokens(&self) -> usize {
+        self.tokens
+    }
+
+    pub fn model(&self) -> &VntPa {
+        &self.model
+    }
+
+    /// Plans with `model` from the next query on. Only called between queries, so no
+    /// answer mixes two sets of weights; the goal-aware contexts of the old ones are dropped.
+    pub fn swap_model(&mut self, model: VntPa) {
+        self.model = model;
+        self.cached = None;
+        self.weight_updates += 1;
+    }
+
+    /// The context request `seq` of goal `goal_id` was planned in (`None` when it is not
+    /// one of the last few thousand this planner answered).
+    pub fn asked_in(&self, goal_id: u64, seq: u64) -> Option<ContextSnapshot> {
+        self.asked.iter().rev().find(|(g, s, _)| *g == goal_id && *s == seq).map(|(_, _, c)| c.clone())
     }
 
     pub fn context_len(&self) -> usize {
@@ -113,11 +151,11 @@ impl PlannerCore {
             return Err(PlanError::EmbeddingSize { got: tokens.len(), tokens: self.tokens, dim: self.dim });
         }
         // A restored context meets the same keyframes again when the exploration is replayed.
-        if self.frame_seqs.iter().zip(&self.poses).any(|(&s, p)| s == frame_seq && *p == pose) {
+        if self.frame_seqs.iter().zip(self.poses.iter()).any(|(&s, p)| s == frame_seq && *p == pose) {
             return Ok(());
         }
-        self.poses.push(pose);
-        self.features.extend_from_slice(tokens);
+        Arc::make_mut(&mut self.poses).push(pose);
+        Arc::make_mut(&mut self.features).extend_from_slice(tokens);
         self.frame_seqs.push(frame_seq);
         Ok(())
     }
@@ -129,8 +167,8 @@ impl PlannerCore {
         let keep: Vec<usize> = (0..self.poses.len()).filter(|&i| self.frame_seqs[i] <= last_seq || self.frame_seqs[i] & SHARED != 0).collect();
         let dropped = self.poses.len() - keep.len();
         if dropped > 0 {
-            self.poses = keep.iter().map(|&i| self.poses[i]).collect();
-            self.features = keep.iter().flat_map(|&i| self.features[i * per..(i + 1) * per].to_vec()).collect();
+            self.poses = Arc::new(keep.iter().map(|&i| self.poses[i]).collect());
+            self.features = Arc::new(keep.iter().flat_map(|&i| self.features[i * per..(i + 1) * per].to_vec()).collect());
             self.frame_seqs = keep.iter().map(|&i| self.frame_seqs[i]).collect();
             self.cached = None;
         }
@@ -166,7 +204,7 @@ impl PlannerCore {
         let bad = |msg: String| PlanError::ContextFile { path: path.display().to_string(), msg };
         let b = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
         let c = parse_context(&b, self.tokens, self.dim).map_err(bad)?;
-        (self.poses, self.features, self.frame_seqs, self.cached) = (c.poses, c.features, c.frame_seqs, None);
+        (self.poses, self.features, self.frame_seqs, self.cached) = (Arc::new(c.poses), Arc::new(c.features), c.frame_seqs, None);
         Ok(c.exploration_end)
     }
 
@@ -179,7 +217,7 @@ impl PlannerCore {
         }
         let dev = &self.dev;
         let ctx = ContextInput {
-            tokens: Tensor::from_data(TensorData::new(self.features.clone(), [n, self.tokens, self.dim]), dev),
+            tokens: Tensor::from_data(TensorData::new(self.features.to_vec(), [n, self.tokens, self.dim]), dev),
             poses: Tensor::from_data(TensorData::new(self.poses.iter().flatten().copied().collect::<Vec<f32>>(), [1, n, 3]), dev),
             order: Tensor::from_data(TensorData::new((0..n).map(|i| i as f32).collect::<Vec<f32>>(), [1, n]), dev),
             pad: Tensor::from_data(TensorData::new(vec![false; n], [1, n]), dev),
@@ -205,6 +243,10 @@ impl PlannerCore {
         }
         let chunk = self.plan(goal_id, goal, robot)?;
         self.answered = Some((req, chunk.clone()));
+        self.asked.push_back((goal_id, seq, ContextSnapshot { poses: self.poses.clone(), features: self.features.clone() }));
+        if self.asked.len() > ASKED {
+            self.asked.pop_front();
+        }
         Ok(chunk)
     }
 

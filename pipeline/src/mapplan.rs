@@ -23,14 +23,13 @@
 
 use crate::bags::{Bag, BagSet, EpisodeSet};
 use crate::eval::closed_loop::{by_world, EpisodeTrace, EvalOptions, PolicyRollout};
+pub use perception::mapplan::{astar, plan, project, Cell, MapAndNavs, Plan, ProjectedMap};
 use perception::octomap::{OccupancyConfig, VoxelMap};
 use serde::{Deserialize, Serialize};
 use sim::episodes::{EpisodeResult, MAX_EPISODE_STEPS};
-use sim::grid::Grid;
 use sim::rng::Rng;
-use sim::robot::{wrap_angle, Action};
-use sim::{CameraConfig, DepthRenderer, DistanceField, NavGrid, Pose2, World, ROBOT_RADIUS_M};
-use std::collections::BinaryHeap;
+use sim::robot::Action;
+use sim::{CameraConfig, DepthRenderer, DistanceField, Pose2, World};
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct MapPlanConfig {
@@ -62,6 +61,12 @@ fn default_noise_maps() -> usize {
     1
 }
 
+impl MapPlanConfig {
+    pub fn follower(&self) -> perception::mapplan::Follower {
+        perception::mapplan::Follower { stop_radius_m: self.stop_radius_m, turn_threshold_rad: self.turn_threshold_rad, lookahead_m: self.lookahead_m }
+    }
+}
+
 impl Default for MapPlanConfig {
     fn default() -> Self {
         Self {
@@ -77,33 +82,6 @@ impl Default for MapPlanConfig {
     }
 }
 
-/// The projected 2-D map.
-#[derive(Clone, Debug, PartialEq, Eq, Copy)]
-pub enum Cell {
-    Unknown,
-    Free,
-    Occupied,
-}
-
-pub struct ProjectedMap {
-    pub cells: Grid<Cell>,
-}
-
-impl ProjectedMap {
-    /// The navigability grid: obstacles (and unknown space unless `unknown_free`) inflated
-    /// by the robot radius.
-    pub fn nav(&self, ceiling_m: f32, unknown_free: bool) -> NavGrid {
-        let height_m = Grid {
-            width: self.cells.width,
-            height: self.cells.height,
-            resolution_m: self.cells.resolution_m,
-            origin_m: self.cells.origin_m,
-            data: self.cells.data.iter().map(|c| if *c == Cell::Occupied || (*c == Cell::Unknown && !unknown_free) { 1.0 } else { 0.0 }).collect(),
-        };
-        World { name: "octomap".into(), height_m, ceiling_m }.nav_grid(ROBOT_RADIUS_M)
-    }
-}
-
 /// Fuses depth frames into the occupancy map and projects it. `true_poses` are where the
 /// frames are rendered, `logged` where they are put.
 pub fn build_map(world: &World, renderer: &DepthRenderer, true_poses: &[Pose2], logged: &[Pose2], cfg: &MapPlanConfig) -> ProjectedMap {
@@ -112,178 +90,20 @@ pub fn build_map(world: &World, renderer: &DepthRenderer, true_poses: &[Pose2], 
     let ext = world.height_m.extent_m();
     let o = world.height_m.origin_m;
     let occ = OccupancyConfig { max_range_m: Some(cam.max_range_m), ..Default::default() };
-    let res = occ.resolution_m;
     let mut map = VoxelMap::bounded(occ, [o[0] - 1.0, o[1] - 1.0, -0.2], [o[0] + ext[0] + 1.0, o[1] + ext[1] + 1.0, world.ceiling_m as f64 + 0.2]);
-    let stride = cfg.pixel_stride.max(1) as u32;
+    let stride = cfg.pixel_stride.max(1);
     let mut points = Vec::with_capacity((k.width * k.height) as usize);
     for (t, l) in true_poses.iter().zip(logged) {
         let img = renderer.render(world, t.x, t.y, t.heading, None);
-        let (c, s) = (l.heading.cos(), l.heading.sin());
-        let origin = [l.x, l.y, cam.mount_height_m];
-        points.clear();
-        for v in (0..k.height).step_by(stride as usize) {
-            for u in (0..k.width).step_by(stride as usize) {
-                let d = img.at(u, v) as f64;
-                if d <= 0.0 {
-                    continue; // no return (REP 118): OctoMap gets no point
-                }
-                let (rx, ry) = k.ray(u as f64 + 0.5, v as f64 + 0.5);
-                // Optical frame (x right, y down, z forward) to world: forward is the
-                // heading, right is heading - 90 deg.
-                let (f, r) = (d, rx * d);
-                points.push([origin[0] + f * c + r * s, origin[1] + f * s - r * c, origin[2] - ry * d]);
-            }
-        }
-        map.insert_scan(origin, &points);
+        perception::mapplan::scan_points(&img.depth_m, k.width, stride, |u, v| k.ray(u, v), [l.x, l.y, cam.mount_height_m], l.heading, &mut points);
+        map.insert_scan([l.x, l.y, cam.mount_height_m], &points);
     }
-    let mut cells = world.height_m.like(Cell::Unknown);
-    let (z0, z1) = ((cfg.band_m.0 / res).floor() as i32, (cfg.band_m.1 / res).floor() as i32);
-    for (key, _) in map.voxels() {
-        if key[2] < z0 || key[2] > z1 {
-            continue;
-        }
-        let c = map.center(key);
-        let (i, j) = cells.cell_of(c[0], c[1]);
-        if !cells.in_bounds(i, j) {
-            continue;
-        }
-        let cell = cells.at_mut(i as usize, j as usize);
-        match (map.occupied(key), *cell) {
-            (Some(true), _) => *cell = Cell::Occupied,
-            (Some(false), Cell::Unknown) => *cell = Cell::Free,
-            _ => {}
-        }
-    }
-    ProjectedMap { cells }
-}
-
-#[derive(PartialEq)]
-struct Open(f64, usize);
-impl Eq for Open {}
-impl PartialOrd for Open {
-    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(o))
-    }
-}
-impl Ord for Open {
-    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
-        o.0.total_cmp(&self.0).then(o.1.cmp(&self.1))
-    }
-}
-
-/// A* over the free cells of `nav`, 8-connected without cutting corners; the path runs
-/// from `start` to `goal` as cell centres, or `None` when no path exists.
-pub fn astar(nav: &NavGrid, start: (i64, i64), goal: (i64, i64)) -> Option<Vec<(i64, i64)>> {
-    let g = &nav.free;
-    let free = |i: i64, j: i64| g.get(i, j).copied().unwrap_or(false);
-    if !free(start.0, start.1) || !free(goal.0, goal.1) {
-        return None;
-    }
-    let (w, h) = (g.width, g.height);
-    let id = |i: i64, j: i64| j as usize * w + i as usize;
-    let heur = |i: i64, j: i64| {
-        let (dx, dy) = ((i - goal.0).abs() as f64, (j - goal.1).abs() as f64);
-        dx.max(dy) + (std::f64::consts::SQRT_2 - 1.0) * dx.min(dy)
-    };
-    let mut cost = vec![f64::INFINITY; w * h];
-    let mut parent = vec![usize::MAX; w * h];
-    let mut closed = vec![false; w * h];
-    let mut open = BinaryHeap::new();
-    cost[id(start.0, start.1)] = 0.0;
-    open.push(Open(heur(start.0, start.1), id(start.0, start.1)));
-    while let Some(Open(_, c)) = open.pop() {
-        if closed[c] {
-            continue;
-        }
-        closed[c] = true;
-        let (i, j) = ((c % w) as i64, (c / w) as i64);
-        if (i, j) == goal {
-            let mut path = vec![(i, j)];
-            let mut p = c;
-            while parent[p] != usize::MAX {
-                p = parent[p];
-                path.push(((p % w) as i64, (p / w) as i64));
-            }
-            path.reverse();
-            return Some(path);
-        }
-        for (di, dj) in [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)] {
-            let (ni, nj) = (i + di, j + dj);
-            if !free(ni, nj) || (di != 0 && dj != 0 && (!free(i + di, j) || !free(i, j + dj))) {
-                continue;
-            }
-            let n = id(ni, nj);
-            let step = if di != 0 && dj != 0 { std::f64::consts::SQRT_2 } else { 1.0 };
-            let nc = cost[c] + step;
-            if nc < cost[n] {
-                cost[n] = nc;
-                parent[n] = c;
-                open.push(Open(nc + heur(ni, nj), n));
-            }
-        }
-    }
-    None
-}
-
-/// The free cell of `nav` nearest to `(x, y)` within `max_cells`, by ring search.
-fn nearest_free(nav: &NavGrid, x: f64, y: f64, max_cells: i64) -> Option<(i64, i64)> {
-    let (ci, cj) = nav.free.cell_of(x, y);
-    let mut best: Option<((i64, i64), i64)> = None;
-    for r in 0..=max_cells {
-        for dj in -r..=r {
-            for di in -r..=r {
-                if di.abs().max(dj.abs()) != r || !nav.free.get(ci + di, cj + dj).copied().unwrap_or(false) {
-                    continue;
-                }
-                let d2 = di * di + dj * dj;
-                if best.is_none_or(|(_, b)| d2 < b) {
-                    best = Some(((ci + di, cj + dj), d2));
-                }
-            }
-        }
-        if best.is_some() {
-            break;
-        }
-    }
-    best.map(|b| b.0)
-}
-
-/// A plan in world coordinates: the path's points, ending at the goal or, when the goal
-/// itself is blocked in the map, at the free cell nearest to it.
-pub struct Plan {
-    pub points: Vec<(f64, f64)>,
-}
-
-/// Plans on the map from `from` to `goal`, through unknown space only if it must.
-pub fn plan(map: &ProjectedMap, navs: &(NavGrid, NavGrid), from: Pose2, goal: [f64; 2]) -> Option<Plan> {
-    for nav in [&navs.0, &navs.1] {
-        let (Some(s), Some(g)) = (nearest_free(nav, from.x, from.y, 10), nearest_free(nav, goal[0], goal[1], 10)) else { continue };
-        if let Some(cells) = astar(nav, s, g) {
-            let points = cells.iter().map(|&(i, j)| map.cells.center_of(i, j)).collect();
-            return Some(Plan { points });
-        }
-    }
-    None
+    project(&map, &world.height_m, cfg.band_m)
 }
 
 /// The next action toward `plan` from the believed pose `at`.
 pub fn follow(plan: &Plan, at: Pose2, goal: [f64; 2], cfg: &MapPlanConfig) -> Action {
-    let end = plan.points[plan.points.len() - 1];
-    let near = |p: (f64, f64)| ((p.0 - at.x).powi(2) + (p.1 - at.y).powi(2)).sqrt();
-    if near((goal[0], goal[1])) < cfg.stop_radius_m || near(end) < cfg.stop_radius_m {
-        return Action::Stop;
-    }
-    // The path point nearest to the robot, then the first one beyond the look-ahead.
-    let closest = (0..plan.points.len()).min_by(|&a, &b| near(plan.points[a]).total_cmp(&near(plan.points[b]))).unwrap_or(0);
-    let target = plan.points[closest..].iter().copied().find(|&p| near(p) >= cfg.lookahead_m).unwrap_or(end);
-    let e = wrap_angle((target.1 - at.y).atan2(target.0 - at.x) - at.heading);
-    if e > cfg.turn_threshold_rad {
-        Action::TurnLeft
-    } else if e < -cfg.turn_threshold_rad {
-        Action::TurnRight
-    } else {
-        Action::Forward
-    }
+    perception::mapplan::follow(plan, at, goal, &cfg.follower())
 }
 
 fn frames_of(bag: &Bag, cfg: &MapPlanConfig) -> Vec<usize> {
@@ -293,8 +113,6 @@ fn frames_of(bag: &Bag, cfg: &MapPlanConfig) -> Vec<usize> {
         bag.keyframes.clone()
     }
 }
-
-pub type MapAndNavs = (ProjectedMap, (NavGrid, NavGrid));
 
 /// The maps one bag's queries plan on: one at the true poses, or with pose noise
 /// `cfg.noise_maps` maps, each fused at its own perturbation of every frame pose. The first
@@ -369,7 +187,9 @@ pub fn evaluate(episodes: &EpisodeSet, bags: &BagSet, cfg: &MapPlanConfig, opts:
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sim::grid::Grid;
     use sim::robot::step;
+    use sim::ROBOT_RADIUS_M;
 
     /// A 4 x 3 m room (0.05 m cells) with a wall across x = 2 m, open for y > 2.2 m.
     fn room() -> World {

@@ -280,7 +280,7 @@ type TypeName = fn() -> &'static str;
 pub(crate) fn list_topics(stack: &str) -> Result<Vec<crate::TopicInfo>> {
     use iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
     let cfg = config_for(stack)?;
-    let types: [(&str, TypeName); 7] = [
+    let types: [(&str, TypeName); 8] = [
         ("DepthFrame", type_name::<messages::DepthFrameHeader>),
         ("RobotPose", type_name::<messages::RobotPose>),
         ("Goal", type_name::<messages::Goal>),
@@ -288,6 +288,7 @@ pub(crate) fn list_topics(stack: &str) -> Result<Vec<crate::TopicInfo>> {
         ("KeyframeEmbedding", type_name::<messages::KeyframeEmbeddingHeader>),
         ("EpisodeEvent", type_name::<messages::EpisodeEvent>),
         ("LogLine", type_name::<messages::LogLine>),
+        ("ActionLabel", type_name::<messages::ActionLabel>),
     ];
     let mut topics = vec![];
     ipc::Service::list(&cfg, |s| {

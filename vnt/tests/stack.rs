@@ -339,6 +339,61 @@ fn demo_manifest(stack: &str, dir: &std::path::Path) -> String {
         .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()))
 }
 
+/// A teacher on the bus labels the planner's queries, and a learning planner trains on the
+/// labels in its own process and plans with the new weights; without `--learn` (every other
+/// stack test) the planner is the one `vnt eval` reproduces to the step.
+#[test]
+fn labels_flow_from_a_teacher_into_a_planner_that_learns_from_them() {
+    let stack = unique("l");
+    let dir = std::env::temp_dir().join(&stack);
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let run = dir.join("demo").join("latest");
+    let manifest = demo_manifest(&stack, &dir)
+        .replace(
+            "\"--context-file\", \"${run_dir}/context.bin\"]",
+            "\"--context-file\", \"${run_dir}/context.bin\", \"--learn\", \"--learn-dir\", \"${run_dir}/learn\", \"--learn-cpu-share\", \"1.0\", \"--learn-publish-every\", \"2\", \"--learn-lr\", \"1e-5\", \"--stats\", \"${run_dir}/planner-stats.json\"]",
+        )
+        .replace(
+            "subscribes = [\"perception/embeddings\", \"robot/pose\", \"planner/goal\", \"controller/episodes\"]",
+            "subscribes = [\"perception/embeddings\", \"robot/pose\", \"planner/goal\", \"controller/episodes\", \"planner/labels\"]",
+        )
+        .replace("\"robot/action\", \"robot/reset\"]\n\n[[node]]\nname = \"bridge\"", "\"robot/action\", \"robot/reset\", \"planner/labels\"]\n\n[[node]]\nname = \"bridge\"")
+        + "\n[[node]]\nname = \"teacher\"\ncmd = \"vnt\"\nargs = [\"node\", \"teacher\", \"--expert\", \"geodesic\", \"--world\", \"procgen:val:0\"]\npublishes = [\"planner/labels\"]\nsubscribes = [\"planner/actions\", \"planner/goal\", \"controller/episodes\"]\n";
+    assert!(manifest.contains("--learn-dir") && manifest.matches("\"planner/labels\"]").count() == 3, "the manifest edits did not apply:\n{manifest}");
+    let l = Launched::start(&manifest, &dir);
+    let (code, lines) = l.wait(Duration::from_secs(300));
+    assert_eq!(code, 0, "{}", lines.join("\n"));
+    assert!(lines.iter().any(|l| l.contains("teacher: 32 labels published")), "{}", lines.join("\n"));
+    let stats: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("planner-stats.json")).expect("planner stats")).expect("json");
+    eprintln!("planner stats: {stats}");
+    let learner = &stats["learner"];
+    assert!(learner["labels_seen"].as_u64().unwrap_or(0) >= 32, "{stats}");
+    assert_eq!(stats["labels_unmatched"].as_u64(), Some(0), "every label names a query the planner answered: {stats}");
+    assert!(learner["step"].as_u64().unwrap_or(0) >= 2, "{stats}");
+    assert!(stats["weight_updates"].as_u64().unwrap_or(0) >= 1, "{stats}");
+    assert_eq!(learner["rejected_steps"].as_u64(), Some(0), "{stats}");
+    // The checkpoint names a complete step directory.
+    let current = std::fs::read_to_string(run.join("learn").join("CURRENT")).expect("a checkpoint");
+    assert!(run.join("learn").join(current.trim()).join("model.bpk").exists(), "{current}");
+    // Every label on the bus is the geodesic expert's chunk from the pose the chunk was planned from.
+    let world = sim::spec::world("val:0").expect("world");
+    let nav = world.nav_grid(sim::ROBOT_RADIUS_M);
+    let mut checked = 0;
+    nodes::logger::for_each_recorded(&run.join("log.mcap"), |r| {
+        if r.topic == topics::LABELS.name {
+            let (lb, _) = messages::decode::<messages::ActionLabel>(&r.wire).expect("a recorded label decodes");
+            let field = sim::DistanceField::compute(&nav, (lb.goal_m[0], lb.goal_m[1]));
+            let p = &lb.world_from_base;
+            let want: Vec<u8> = sim::expert::rollout(&nav, &field, sim::Pose2::new(p.position_m[0], p.position_m[1], p.yaw()), 8).actions.iter().map(|&a| a as u8).collect();
+            assert_eq!(&lb.actions()[..want.len()], &want[..], "label {lb:?}");
+            checked += 1;
+        }
+        Ok(checked < 20)
+    })
+    .expect("the log reads");
+    assert!(checked >= 20, "{checked} labels in the log");
+}
+
 #[test]
 fn the_demo_stack_reproduces_the_in_process_evaluation() {
     let stack = unique("d");

@@ -11,6 +11,7 @@ pub mod planner;
 pub mod play;
 pub mod ros2_bridge;
 pub mod sim_camera;
+pub mod teacher;
 
 /// Runs node `name` with `args` (the first is the program name).
 pub fn run(name: &str, args: Vec<std::ffi::OsString>) -> anyhow::Result<()> {
@@ -26,9 +27,10 @@ pub fn run(name: &str, args: Vec<std::ffi::OsString>) -> anyhow::Result<()> {
         "play" => play::main_from(args),
         "ros2_bridge" => ros2_bridge::main_from(args),
         "sim_camera" => sim_camera::main_from(args),
+        "teacher" => teacher::main_from(args),
         other => anyhow::bail!("no node {other:?} (nodes: {})", NAMES.join(", ")),
     }
 }
 
 pub const NAMES: &[&str] =
-    &["bridge", "controller", "depth_replay", "encoder", "foxglove", "keyframe_filter", "logger", "planner", "play", "ros2_bridge", "sim_camera"];
+    &["bridge", "controller", "depth_replay", "encoder", "foxglove", "keyframe_filter", "logger", "planner", "play", "ros2_bridge", "sim_camera", "teacher"];

@@ -49,6 +49,75 @@ struct Args {
     /// `vnt eval --beam` does; 1: greedy decoding.
     #[arg(long, default_value_t = models::decode::beam::DEFAULT_WIDTH)]
     beam: usize,
+    #[command(flatten)]
+    learn: LearnArgs,
+    /// Write query latencies (and the learner's progress) here as JSON, every few seconds.
+    #[arg(long)]
+    stats: Option<std::path::PathBuf>,
+}
+
+/// Online learning from a teacher's labels (`planner/labels`); off unless `--learn`.
+#[derive(clap::Args)]
+struct LearnArgs {
+    /// Train on the labels in a background thread and plan with the new weights from the
+    /// next query on.
+    #[arg(long)]
+    learn: bool,
+    /// Checkpoints of the learner (weights, optimizer, labelled queries); resumed when the
+    /// node is restarted (`VNT_RESTART` > 0) or with `--restore`.
+    #[arg(long)]
+    learn_dir: Option<std::path::PathBuf>,
+    #[arg(long, default_value_t = 1e-4)]
+    learn_lr: f64,
+    /// Labelled queries kept (the oldest go first).
+    #[arg(long, default_value_t = 20_000)]
+    learn_buffer: usize,
+    /// Training steps in all (0: no limit).
+    #[arg(long, default_value_t = 0)]
+    learn_steps: usize,
+    /// The share of a core the learner may use (it sleeps between steps for the rest).
+    #[arg(long, default_value_t = 0.5)]
+    learn_cpu_share: f64,
+    #[arg(long, default_value_t = 1)]
+    learn_threads: usize,
+    /// Goals per step and queries per goal.
+    #[arg(long, default_value_t = 4)]
+    learn_contexts: usize,
+    #[arg(long, default_value_t = 16)]
+    learn_queries: usize,
+    /// Steps between weight hand-overs.
+    #[arg(long, default_value_t = 10)]
+    learn_publish_every: usize,
+}
+
+impl LearnArgs {
+    fn config(&self) -> crate::learner::LearnConfig {
+        crate::learner::LearnConfig {
+            lr: self.learn_lr,
+            buffer: self.learn_buffer,
+            max_steps: self.learn_steps,
+            cpu_share: self.learn_cpu_share,
+            threads: self.learn_threads,
+            contexts: self.learn_contexts,
+            queries: self.learn_queries,
+            publish_every: self.learn_publish_every,
+            ..Default::default()
+        }
+    }
+}
+
+/// Query latencies, for `--stats`.
+#[derive(Default)]
+struct Latency {
+    us: Vec<f64>,
+}
+
+impl Latency {
+    fn quantile(&self, q: f64) -> Option<f64> {
+        let mut v = self.us.clone();
+        v.sort_by(f64::total_cmp);
+        (!v.is_empty()).then(|| v[((v.len() - 1) as f64 * q).round() as usize])
+    }
 }
 
 /// A keyframe's planar pose `[x, y, heading]` as the planner stores it.
@@ -97,6 +166,16 @@ fn run(a: Args) -> anyhow::Result<()> {
     // The exploration's frames `1..=n` (known also with --robot-views, which keeps later ones).
     let mut exploration_frames: Option<u64> = exploration_end;
     let mut announced_complete = false;
+    let restored = a.restore || crate::restart_count() > 0;
+    let learner = match a.learn.learn {
+        true => Some(crate::learner::Learner::start(core.model(), a.learn.config(), a.learn.learn_dir.clone(), restored, core.tokens()).permanent()?),
+        false => None,
+    };
+    let labels = match a.learn.learn {
+        true => Some(ctx.subscriber::<messages::ActionLabel>(c.topic(topics::LABELS)?)?),
+        false => None,
+    };
+    let (mut latency, mut unmatched, mut stats_at) = (Latency::default(), 0usize, std::time::Instant::now());
     loop {
         ctx.wait(Duration::from_secs(1))?;
         // Context first, so a goal is planned with every keyframe that arrived before it.
@@ -184,6 +263,34 @@ fn run(a: Args) -> anyhow::Result<()> {
                 saved_at = std::time::Instant::now();
             }
         }
+        if let (Some(sub), Some(l)) = (&labels, &learner) {
+            while let Some(m) = sub.try_recv()? {
+                let h = *m.header();
+                if let Err(e) = h.validate() {
+                    eprintln!("planner: topic {}: label {} rejected: {e}", sub.topic(), h.header.seq);
+                    continue;
+                }
+                // The label trains with the context its query was planned in.
+                let Some(context) = core.asked_in(h.goal_id, h.request_seq) else {
+                    unmatched += 1;
+                    continue;
+                };
+                let p = &h.world_from_base;
+                let robot = [p.position_m[0] as f32, p.position_m[1] as f32, p.yaw() as f32];
+                l.add(crate::learner::LabelledQuery { context, goal: [h.goal_m[0] as f32, h.goal_m[1] as f32], robot, actions: h.actions().to_vec() });
+            }
+        }
+        if let Some(path) = a.stats.as_ref().filter(|_| stats_at.elapsed() >= Duration::from_secs(2)) {
+            stats_at = std::time::Instant::now();
+            let learned = learner.as_ref().map(|l| l.stats());
+            let json = serde_json::json!({
+                "queries": latency.us.len(), "query_us_p50": latency.quantile(0.5), "query_us_p99": latency.quantile(0.99), "query_us_max": latency.quantile(1.0),
+                "weight_updates": core.weight_updates, "labels_unmatched": unmatched, "learner": learned,
+            });
+            if let Err(e) = crate::write_atomic_unsynced(path, json.to_string().as_bytes()) {
+                eprintln!("planner: --stats {}: {e}", path.display());
+            }
+        }
         while let Some(m) = goals.try_recv()? {
             let g = *m.header();
             if let Err(e) = g.validate() {
@@ -206,7 +313,16 @@ fn run(a: Args) -> anyhow::Result<()> {
             let p = &pose.world_from_base;
             let r = [p.position_m[0], p.position_m[1], p.yaw()];
             let repeated = core.repeated_requests;
+            // A query boundary: the only place new weights come in.
+            if let Some(u) = learner.as_ref().and_then(|l| l.take_update()) {
+                core.swap_model(u.model);
+                if core.weight_updates.is_power_of_two() {
+                    eprintln!("planner: weights of learner step {} in use ({} updates)", u.step, core.weight_updates);
+                }
+            }
+            let t0 = std::time::Instant::now();
             let answer = core.answer(g.header.seq, g.goal_id, g.position_m, r);
+            latency.us.push(t0.elapsed().as_secs_f64() * 1e6);
             if core.repeated_requests > repeated {
                 eprintln!("planner: goal {}: request {} repeated; its chunk sent again", g.goal_id, g.header.seq);
             }

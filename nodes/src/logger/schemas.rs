@@ -344,6 +344,23 @@ impl Loggable for EpisodeEvent {
     }
 }
 
+impl Loggable for messages::ActionLabel {
+    const SCHEMA: &'static str = "vnt.ActionLabel";
+    fn schema() -> Value {
+        json!({"title": "vnt.ActionLabel", "type": "object", "properties": {"seq": {"type": "integer"}, "timestamp": time_schema(), "goal_id": {"type": "integer"},
+               "request_seq": {"type": "integer"}, "goal_m": {"type": "array", "items": {"type": "number"}}, "world_from_base": pose_schema(),
+               "actions": {"type": "array", "items": {"type": "string", "enum": ["STOP", "FORWARD", "TURN_LEFT", "TURN_RIGHT"]}}, "teacher": {"type": "string"}}})
+    }
+    fn to_json(&self, _: &[f32]) -> Value {
+        let names: Vec<&str> = self.actions().iter().map(|&a| ["STOP", "FORWARD", "TURN_LEFT", "TURN_RIGHT"].get(a as usize).copied().unwrap_or("?")).collect();
+        json!({"seq": self.header.seq, "timestamp": time(self.header.stamp_ns), "goal_id": self.goal_id, "request_seq": self.request_seq, "goal_m": self.goal_m,
+               "world_from_base": pose_json(&self.world_from_base), "actions": names, "teacher": self.teacher.as_str()})
+    }
+    fn header(&self) -> &messages::Header {
+        &self.header
+    }
+}
+
 impl Loggable for messages::LogLine {
     const SCHEMA: &'static str = "foxglove.Log";
     fn schema() -> Value {
