@@ -273,7 +273,7 @@ fn state(data: &[u8]) -> Result<(), String> {
         assert_eq!(o.depth.header.seq, s.seq + 1, "a resumed camera numbers its next frame after the state's");
     }
     let r = nodes::controller::parse_results(results, &["fuzz-0", "fuzz-1", "fuzz-2"]);
-    if let Ok((results, _)) = &r {
+    if let Ok(((results, _), _)) = &r {
         for g in sim::episodes::table(results) {
             assert!(g.episodes == 0 || ((0.0..=100.0).contains(&g.sr) && (0.0..=100.0).contains(&g.spl)), "{g:?} from a resumed results file");
         }

@@ -10,20 +10,25 @@ use sim::{DistanceField, Episode, EpisodeResult, NavGrid, Pose2};
 /// episode order.
 pub type Finished = (Vec<EpisodeResult>, Vec<Vec<[f64; 3]>>);
 
-/// Reads a results file (`--results`) back for a run of the episodes `ids`. The file
-/// outlives the process that wrote it, so every value that goes into the reported table is
-/// checked: a result of another run, or one no episode can have, is refused.
-pub fn parse_results(bytes: &[u8], ids: &[&str]) -> Result<Finished, String> {
+/// Reads a results file (`--results`) back for a run of the episodes `ids`, whose results are
+/// in episode order with none repeated but some possibly skipped (a time box). Returns them
+/// and the index in `ids` after the last one. The file outlives the process that wrote it, so
+/// every value that goes into the reported table is checked: a result of another run, or one
+/// no episode can have, is refused.
+pub fn parse_results(bytes: &[u8], ids: &[&str]) -> Result<(Finished, usize), String> {
     let v: serde_json::Value = serde_json::from_slice(bytes).map_err(|e| format!("not JSON: {e}"))?;
     let results: Vec<EpisodeResult> = serde_json::from_value(v["episodes"].clone()).map_err(|e| format!("field `episodes`: {e}"))?;
     let paths: Vec<Vec<[f64; 3]>> = serde_json::from_value(v["paths"].clone()).map_err(|e| format!("field `paths`: {e}"))?;
     if results.len() != paths.len() || results.len() > ids.len() {
         return Err(format!("{} results and {} paths for {} episodes", results.len(), paths.len(), ids.len()));
     }
-    for (k, (r, id)) in results.iter().zip(ids).enumerate() {
-        if r.id != *id {
-            return Err(format!("episode {} where this run expects {id}: results of another run", r.id));
+    let mut next = 0;
+    for (k, r) in results.iter().enumerate() {
+        match ids[next..].iter().position(|id| *id == r.id) {
+            Some(i) => next += i + 1,
+            None => return Err(format!("episode {} where this run expects {}: results of another run", r.id, ids.get(next).copied().unwrap_or("no more"))),
         }
+        let id = &r.id;
         let lengths = [r.path_length_m, r.final_geodesic_m, r.geodesic_m, r.kappa];
         if !(0.0..=1.0).contains(&r.spl)
             || (r.spl > 0.0 && !r.success)
@@ -36,7 +41,7 @@ pub fn parse_results(bytes: &[u8], ids: &[&str]) -> Result<Finished, String> {
             return Err(format!("field `paths[{k}]`: not finite"));
         }
     }
-    Ok((results, paths))
+    Ok(((results, paths), next))
 }
 
 pub struct EpisodeTracker<'a> {
@@ -132,8 +137,11 @@ mod tests {
             serde_json::to_vec(&serde_json::json!({"table": [], "episodes": results, "paths": paths, "bag": 0})).expect("json")
         };
         let ids = ["e0", "e1", "e2"];
-        let (back, paths) = parse_results(&file(vec![r("e0", 0.8), r("e1", 0.0)]), &ids).expect("reads back");
-        assert_eq!((back.len(), paths.len(), back[0].spl), (2, 2, 0.8));
+        let ((back, paths), next) = parse_results(&file(vec![r("e0", 0.8), r("e1", 0.0)]), &ids).expect("reads back");
+        assert_eq!((back.len(), paths.len(), back[0].spl, next), (2, 2, 0.8, 2));
+        // Skipped episodes (a time box): the run goes on after the last result.
+        assert_eq!(parse_results(&file(vec![r("e0", 0.8), r("e2", 0.0)]), &ids).expect("skipped e1").1, 3);
+        assert!(parse_results(&file(vec![r("e2", 0.8), r("e0", 0.0)]), &ids).expect_err("out of order").contains("results of another run"));
         assert!(parse_results(&file(vec![r("x9", 0.8)]), &ids).expect_err("another run").contains("results of another run"));
         assert!(parse_results(&file(vec![r("e0", 1.5)]), &ids).expect_err("spl").contains("episodes[0]"));
         let mut long = r("e0", 0.5);

@@ -34,6 +34,8 @@ pub struct LearnConfig {
     pub cpu_share: f64,
     /// Threads of the learner's own pool (Burn's kernels run there, not in the planner's).
     pub threads: usize,
+    /// Their nice value: above the planner's, so a query preempts a training step.
+    pub nice: i32,
     /// Steps between weight hand-overs to the planner.
     pub publish_every: usize,
     /// Steps between checkpoints (with a checkpoint directory).
@@ -65,6 +67,7 @@ impl Default for LearnConfig {
             max_steps: 0,
             cpu_share: 0.5,
             threads: 1,
+            nice: 10,
             publish_every: 10,
             checkpoint_every: 50,
             min_labels: 32,
@@ -160,6 +163,8 @@ enum Msg {
 
 /// The handle the planner holds; the training runs on its thread.
 pub struct Learner {
+    /// The step and the labelled queries of the checkpoint it resumed from.
+    pub resumed: Option<(usize, usize)>,
     tx: Option<Sender<Msg>>,
     slot: Arc<Mutex<Option<Update>>>,
     stats: Arc<Mutex<LearnStats>>,
@@ -186,21 +191,23 @@ impl Learner {
             (Some(d), true) => Checkpoint::read(d, &start, tokens, dim)?,
             _ => None,
         };
+        let nice = cfg.nice;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(cfg.threads)
             .thread_name(|i| format!("learner-{i}"))
-            .start_handler(|_| lower_priority())
+            .start_handler(move |_| lower_priority(nice))
             .build()
             .map_err(|e| LearnError::Thread(e.to_string()))?;
+        let resumed = restored.as_ref().map(|c| (c.stats.step, c.buffer.len() + c.holdout.len()));
         let (slot2, stats2) = (slot.clone(), stats.clone());
         let thread = std::thread::Builder::new()
             .name("learner".into())
             .spawn(move || {
-                lower_priority();
+                lower_priority(nice);
                 pool.install(|| Trainer::new(start, cfg, dir, restored, tokens, dim, slot2, stats2).run(rx))
             })
             .map_err(|e| LearnError::Thread(e.to_string()))?;
-        Ok(Self { tx: Some(tx), slot, stats, thread: Some(thread) })
+        Ok(Self { resumed, tx: Some(tx), slot, stats, thread: Some(thread) })
     }
 
     /// Adds a labelled query to the buffer (or the held-out set).
@@ -246,13 +253,13 @@ impl Drop for Learner {
     }
 }
 
-/// The learner's threads yield to the planner's: nice 10 for the calling thread (Linux
+/// The learner's threads yield to the planner's: `nice` for the calling thread (Linux
 /// applies `setpriority` to a thread id).
-fn lower_priority() {
+fn lower_priority(nice: i32) {
     // SAFETY: plain syscalls on the calling thread's own id.
     unsafe {
         let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
-        libc::setpriority(libc::PRIO_PROCESS, tid, 10);
+        libc::setpriority(libc::PRIO_PROCESS, tid, nice);
     }
 }
 
@@ -338,7 +345,13 @@ impl Trainer {
                     Msg::Label(q) => self.take(*q),
                     Msg::Pause(p) => paused = p,
                 }
+                if !ready {
+                    // Labels may now suffice: look again.
+                    self.share_stats();
+                    continue 'outer;
+                }
             }
+            self.share_stats();
             if !ready {
                 continue;
             }
@@ -797,6 +810,21 @@ mod tests {
         let e = Learner::start(&m, LearnConfig::default(), Some(dir.clone()), true, 256).err().expect("damaged").to_string();
         assert!(e.contains("labels.bin") && e.contains("truncated"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_paused_learner_takes_labels_but_trains_only_when_resumed() {
+        let m = model();
+        let ctx = context();
+        let cfg = LearnConfig { min_labels: 4, publish_every: 1, max_steps: 3, cpu_share: 1.0, holdout_every: 0, ..Default::default() };
+        let l = Learner::start(&m, cfg, None, false, 256).expect("start");
+        l.pause(true);
+        labels(&ctx, 8).into_iter().for_each(|q| l.add(q));
+        std::thread::sleep(Duration::from_millis(500));
+        let st = l.stats();
+        assert_eq!((st.labels_seen, st.step), (8, 0), "{st:?}");
+        l.pause(false);
+        assert_eq!(wait_for(&l, 3).step, 3);
     }
 
     #[test]

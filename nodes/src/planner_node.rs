@@ -467,6 +467,36 @@ mod tests {
     }
 
     #[test]
+    fn new_weights_plan_from_the_next_query_on_with_the_context_each_query_was_asked_in() {
+        let mut p = core();
+        p.decode_guard = false;
+        let tokens: Vec<f32> = (0..256 * 32).map(|i| (i % 19) as f32 * 0.02).collect();
+        p.add_keyframe(1, [0.5, 0.2, 0.3], &tokens).expect("keyframe");
+        let (goal, robot) = ([2.0, 1.0], [0.0, 0.0, 0.5]);
+        let first = p.answer(1, 1, goal, robot).expect("plan");
+        let asked = p.asked_in(1, 1).expect("the first query's context");
+        assert_eq!((asked.len(), p.asked_in(1, 2).is_none()), (1, true));
+        // Another model (other weights): the goal context is rebuilt for it and its plan is
+        // what it computes alone.
+        let dev = models::cpu_device();
+        let cfg = models::config::PlannerConfig { l_map: 1, l_read: 1, ..models::config::PlannerConfig::cpu() };
+        let other = VntPa::new(&cfg, &dev);
+        let mut alone = PlannerCore { model: other.clone(), dev: dev.clone(), ..core() };
+        alone.decode_guard = false;
+        alone.add_keyframe(1, [0.5, 0.2, 0.3], &tokens).expect("keyframe");
+        let built = p.contexts_built;
+        p.swap_model(other);
+        let next = p.answer(2, 1, goal, robot).expect("plan");
+        assert_eq!((p.contexts_built, p.weight_updates), (built + 1, 1));
+        assert_eq!(next, alone.plan(1, goal, robot).expect("plan"));
+        // The first query's context is still the one it was asked in after the context grew.
+        p.add_keyframe(2, [1.5, 0.2, 0.3], &tokens).expect("keyframe");
+        p.answer(3, 1, goal, robot).expect("plan");
+        assert_eq!((p.asked_in(1, 1).expect("kept").len(), p.asked_in(1, 3).expect("new").len()), (1, 2));
+        assert_eq!(first.len(), next.len());
+    }
+
+    #[test]
     fn goals_outside_the_explored_area_and_non_finite_inputs_are_reported() {
         let mut p = core();
         p.add_keyframe(1, [0.0, 0.0, 0.0], &vec![0.1; 256 * 32]).expect("keyframe");

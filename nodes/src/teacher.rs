@@ -7,7 +7,7 @@
 //!   has: no ground-truth map, exact poses at mapping time). Its chunk is the follower's
 //!   actions dead-reckoned on its own map.
 
-use perception::mapplan::{follow, plan, project, Follower, MapAndNavs};
+use perception::mapplan::{follow, plan, plan_within, project, Follower, MapAndNavs};
 use perception::octomap::{OccupancyConfig, VoxelMap};
 use sim::robot::Action;
 use sim::{DistanceField, NavGrid, Pose2, World};
@@ -126,12 +126,14 @@ impl MapExpert {
         self.projected.as_ref().map(|(_, m)| m)
     }
 
-    /// A* on the map from `from` to `goal`, then `h` actions of the follower along it,
+    /// A* on the map from `from` to `goal` (from a free cell within 1.5 m when the benchmark's
+    /// 0.5 m finds none), then `h` actions of the follower along it,
     /// dead-reckoned on the map (unknown space free); `None` where no path exists.
     pub fn chunk(&mut self, from: Pose2, goal: [f64; 2], h: usize) -> Option<Vec<u8>> {
         let follower = self.follower;
         let (map, navs) = self.navs()?;
-        let path = plan(map, navs, from, goal)?;
+        // The benchmark's search radius first, then a wider one for a robot stuck at a wall.
+        let path = plan(map, navs, from, goal).or_else(|| plan_within(map, navs, from, goal, 30))?;
         let (mut pose, mut actions) = (from, vec![]);
         for _ in 0..h {
             let a = follow(&path, pose, goal, &follower);

@@ -193,8 +193,14 @@ pub struct Plan {
 
 /// Plans on the map from `from` to `goal`, through unknown space only if it must.
 pub fn plan(map: &ProjectedMap, navs: &(NavGrid, NavGrid), from: Pose2, goal: [f64; 2]) -> Option<Plan> {
+    plan_within(map, navs, from, goal, 10)
+}
+
+/// [`plan`], with start and goal moved to the nearest free cell within `max_cells` (a robot
+/// pressed against an obstacle stands in its inflation).
+pub fn plan_within(map: &ProjectedMap, navs: &(NavGrid, NavGrid), from: Pose2, goal: [f64; 2], max_cells: i64) -> Option<Plan> {
     for nav in [&navs.0, &navs.1] {
-        let (Some(s), Some(g)) = (nearest_free(nav, from.x, from.y, 10), nearest_free(nav, goal[0], goal[1], 10)) else { continue };
+        let (Some(s), Some(g)) = (nearest_free(nav, from.x, from.y, max_cells), nearest_free(nav, goal[0], goal[1], max_cells)) else { continue };
         if let Some(cells) = astar(nav, s, g) {
             let points = cells.iter().map(|&(i, j)| map.cells.center_of(i, j)).collect();
             return Some(Plan { points });

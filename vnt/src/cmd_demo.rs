@@ -25,6 +25,26 @@ pub struct DemoArgs {
     pub bags: PathBuf,
     #[arg(long, default_value = "data/val_episodes_v1.json")]
     pub episode_set: PathBuf,
+    /// Adapt to one building: explore `--world`, score a block of episodes, drive training
+    /// episodes while the planner learns from the OctoMap + A* teacher, score the block again
+    /// (`launch/adapt.toml`).
+    #[arg(long)]
+    pub learn: bool,
+    /// With --learn: the building (a map_server YAML file or any world spec).
+    #[arg(long)]
+    pub world: Option<PathBuf>,
+    /// With --learn: episodes scored before and after.
+    #[arg(long, default_value_t = 20)]
+    pub eval_episodes: usize,
+    /// With --learn: training episodes drawn (driven while learning, until --train-minutes).
+    #[arg(long, default_value_t = 400)]
+    pub train_episodes: usize,
+    /// With --learn: the training block's time budget.
+    #[arg(long, default_value_t = 15.0)]
+    pub train_minutes: f64,
+    /// With --learn: more planner flags (`--learn-lr 3e-4`, ...), after `--`.
+    #[arg(last = true)]
+    pub learn_args: Vec<String>,
     /// Where the pictures (and, in-process, the table) go. Default: the stack run's own
     /// directory, or runs/demo with --in-process.
     #[arg(long)]

@@ -5,6 +5,7 @@ mod bench;
 mod bench_ipc;
 mod bench_matmul;
 mod bench_stack;
+mod cmd_adapt;
 mod cmd_data;
 mod cmd_demo;
 mod cmd_eval;
@@ -161,6 +162,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Bench { cmd } => bench::run(cmd),
         Cmd::Train(a) => cmd_train::train(a),
         Cmd::Demo(a) if a.in_process => cmd_demo::demo(a),
+        Cmd::Demo(a) if a.learn => cmd_adapt::adapt(a),
         Cmd::Demo(a) => cmd_stack::demo_stack(a),
         Cmd::Launch(a) => cmd_stack::launch(a),
         Cmd::Node { name, args } if name == "list" => {

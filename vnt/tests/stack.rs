@@ -351,16 +351,28 @@ fn labels_flow_from_a_teacher_into_a_planner_that_learns_from_them() {
     let manifest = demo_manifest(&stack, &dir)
         .replace(
             "\"--context-file\", \"${run_dir}/context.bin\"]",
-            "\"--context-file\", \"${run_dir}/context.bin\", \"--learn\", \"--learn-dir\", \"${run_dir}/learn\", \"--learn-cpu-share\", \"1.0\", \"--learn-publish-every\", \"2\", \"--learn-lr\", \"1e-5\", \"--stats\", \"${run_dir}/planner-stats.json\"]",
+            "\"--context-file\", \"${run_dir}/context.bin\", \"--learn\", \"--learn-dir\", \"${run_dir}/learn\", \"--learn-cpu-share\", \"1.0\", \"--learn-publish-every\", \"1\", \"--learn-nice\", \"0\", \"--learn-min-labels\", \"8\", \"--learn-checkpoint-every\", \"1\", \"--learn-lr\", \"1e-5\", \"--stats\", \"${run_dir}/planner-stats.json\"]",
         )
         .replace(
             "subscribes = [\"perception/embeddings\", \"robot/pose\", \"planner/goal\", \"controller/episodes\"]",
             "subscribes = [\"perception/embeddings\", \"robot/pose\", \"planner/goal\", \"controller/episodes\", \"planner/labels\"]",
         )
         .replace("\"robot/action\", \"robot/reset\"]\n\n[[node]]\nname = \"bridge\"", "\"robot/action\", \"robot/reset\", \"planner/labels\"]\n\n[[node]]\nname = \"bridge\"")
+        .replace("\"--limit\", \"3\"", "\"--limit\", \"4\", \"--repeat\", \"2\"")
         + "\n[[node]]\nname = \"teacher\"\ncmd = \"vnt\"\nargs = [\"node\", \"teacher\", \"--expert\", \"geodesic\", \"--world\", \"procgen:val:0\"]\npublishes = [\"planner/labels\"]\nsubscribes = [\"planner/actions\", \"planner/goal\", \"controller/episodes\"]\n";
     assert!(manifest.contains("--learn-dir") && manifest.matches("\"planner/labels\"]").count() == 3, "the manifest edits did not apply:\n{manifest}");
-    let l = Launched::start(&manifest, &dir);
+    let mut l = Launched::start(&manifest, &dir);
+    // Killed once it plans with learned weights (its learner checkpoints every step), the
+    // planner comes back with its learner's weights, labels and step.
+    l.expect_line("planner: weights of learner step", Duration::from_secs(240));
+    let pid = l.pid_of("started", "planner");
+    // SAFETY: kill(2) on a node process of the stack this test launched.
+    unsafe {
+        libc::kill(pid, libc::SIGKILL);
+    }
+    let resumed = l.expect_line("planner: learner resumed at step ", Duration::from_secs(30));
+    let step: usize = resumed.split("at step ").nth(1).and_then(|s| s.split(' ').next()).and_then(|n| n.parse().ok()).expect("a step");
+    assert!(step >= 1, "{resumed}");
     let (code, lines) = l.wait(Duration::from_secs(300));
     assert_eq!(code, 0, "{}", lines.join("\n"));
     assert!(lines.iter().any(|l| l.contains("teacher: 32 labels published")), "{}", lines.join("\n"));
@@ -368,9 +380,13 @@ fn labels_flow_from_a_teacher_into_a_planner_that_learns_from_them() {
     eprintln!("planner stats: {stats}");
     let learner = &stats["learner"];
     assert!(learner["labels_seen"].as_u64().unwrap_or(0) >= 32, "{stats}");
-    assert_eq!(stats["labels_unmatched"].as_u64(), Some(0), "every label names a query the planner answered: {stats}");
+    // Labels of the killed planner's last queries cannot be matched by the next one; all others are.
+    let unmatched = stats["labels_unmatched"].as_u64().unwrap_or(u64::MAX);
+    assert!(unmatched * 4 <= learner["labels_seen"].as_u64().unwrap_or(0), "{stats}");
     assert!(learner["step"].as_u64().unwrap_or(0) >= 2, "{stats}");
     assert!(stats["weight_updates"].as_u64().unwrap_or(0) >= 1, "{stats}");
+    assert!(learner["step"].as_u64().unwrap_or(0) as usize >= step, "the restarted learner went on from its checkpoint: {stats}");
+    assert!(stats["query_latency_learning"]["queries"].as_u64().unwrap_or(0) > 0, "{stats}");
     assert_eq!(learner["rejected_steps"].as_u64(), Some(0), "{stats}");
     // The checkpoint names a complete step directory.
     let current = std::fs::read_to_string(run.join("learn").join("CURRENT")).expect("a checkpoint");
@@ -384,7 +400,8 @@ fn labels_flow_from_a_teacher_into_a_planner_that_learns_from_them() {
             let (lb, _) = messages::decode::<messages::ActionLabel>(&r.wire).expect("a recorded label decodes");
             let field = sim::DistanceField::compute(&nav, (lb.goal_m[0], lb.goal_m[1]));
             let p = &lb.world_from_base;
-            let want: Vec<u8> = sim::expert::rollout(&nav, &field, sim::Pose2::new(p.position_m[0], p.position_m[1], p.yaw()), 8).actions.iter().map(|&a| a as u8).collect();
+            let want: Vec<u8> =
+                sim::expert::rollout(&nav, &field, sim::Pose2::new(p.position_m[0], p.position_m[1], p.yaw()), 8).actions.iter().map(|&a| a as u8).collect();
             assert_eq!(&lb.actions()[..want.len()], &want[..], "label {lb:?}");
             checked += 1;
         }

@@ -53,6 +53,20 @@ struct Args {
     /// With --live: exit after this many goals (0: run until stopped).
     #[arg(long, default_value_t = 0)]
     limit_live: usize,
+    /// `FIRST..=LAST:SECONDS`: the episodes whose goal ids (their positions in the run, from 1)
+    /// lie in the range are started only within SECONDS of the first of them, the rest of
+    /// the range skipped (an adaptation run's time budget for its training episodes).
+    #[arg(long, value_parser = parse_time_box)]
+    time_box: Option<((u64, u64), f64)>,
+}
+
+fn parse_time_box(s: &str) -> Result<((u64, u64), f64), String> {
+    let (range, secs) = s.rsplit_once(':').ok_or_else(|| format!("{s:?}: expected FIRST..=LAST:SECONDS"))?;
+    let secs: f64 = secs.parse().map_err(|e| format!("{secs:?}: {e}"))?;
+    if !(secs.is_finite() && secs >= 0.0) {
+        return Err(format!("{s:?}: seconds must be >= 0"));
+    }
+    Ok((crate::cli::teacher::parse_range(range)?, secs))
 }
 
 /// Writes the results file; a failed write is reported and retried at the next episode.
@@ -438,19 +452,32 @@ fn run(a: Args) -> anyhow::Result<()> {
     }
     let mut last_pose_seq = 0u64;
     let mut goal_seq = 0u64;
-    let (mut results, mut paths) = match &a.results {
+    let (finished, next) = match &a.results {
         Some(p) if resumed => {
             let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
             let ids: Vec<&str> = episodes.iter().map(|e| e.id.as_str()).collect();
             crate::controller::parse_results(&bytes, &ids).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
         }
-        _ => (vec![], vec![]),
+        _ => ((vec![], vec![]), 0),
     };
+    let (mut results, mut paths) = finished;
     if !results.is_empty() {
         eprintln!("controller: restarted; {} of {} episodes were finished before", results.len(), episodes.len());
     }
-    for (k, ep) in episodes.iter().enumerate().skip(results.len()) {
+    let mut boxed_since: Option<Instant> = None;
+    let mut skipped = 0usize;
+    for (k, ep) in episodes.iter().enumerate().skip(next) {
         let goal_id = k as u64 + 1;
+        if let Some(((lo, hi), secs)) = a.time_box.filter(|((lo, hi), _)| (*lo..=*hi).contains(&goal_id)) {
+            let since = *boxed_since.get_or_insert_with(Instant::now);
+            if since.elapsed().as_secs_f64() >= secs {
+                skipped += 1;
+                if goal_id == hi {
+                    eprintln!("controller: time box of {secs} s for goals {lo}..={hi} spent: {skipped} of its episodes skipped");
+                }
+                continue;
+            }
+        }
         let h = crate::header_after(goal_id, &clock, pose_ns, "map");
         // The scoring's geodesic field, made before the robot is placed: the first pose of the
         // episode is then answered at once, as every later one is.

@@ -80,6 +80,9 @@ struct LearnArgs {
     learn_cpu_share: f64,
     #[arg(long, default_value_t = 1)]
     learn_threads: usize,
+    /// The learner threads' nice value (the planner's is the node's own).
+    #[arg(long, default_value_t = 10)]
+    learn_nice: i32,
     /// Goals per step and queries per goal.
     #[arg(long, default_value_t = 4)]
     learn_contexts: usize,
@@ -88,6 +91,19 @@ struct LearnArgs {
     /// Steps between weight hand-overs.
     #[arg(long, default_value_t = 10)]
     learn_publish_every: usize,
+    /// Steps between checkpoints (with --learn-dir).
+    #[arg(long, default_value_t = 50)]
+    learn_checkpoint_every: usize,
+    /// Labels needed before the first step.
+    #[arg(long, default_value_t = 32)]
+    learn_min_labels: usize,
+    /// A longer context trains on an ordered random subset of this many keyframes.
+    #[arg(long, default_value_t = 256)]
+    learn_max_keyframes: usize,
+    /// Train only while the goal being planned for has an id in `FIRST..=LAST` (the
+    /// teacher's `--label-goals`): episodes outside it are scored with frozen weights.
+    #[arg(long, value_parser = crate::cli::teacher::parse_range)]
+    learn_goals: Option<(u64, u64)>,
 }
 
 impl LearnArgs {
@@ -98,9 +114,13 @@ impl LearnArgs {
             max_steps: self.learn_steps,
             cpu_share: self.learn_cpu_share,
             threads: self.learn_threads,
+            nice: self.learn_nice,
             contexts: self.learn_contexts,
             queries: self.learn_queries,
             publish_every: self.learn_publish_every,
+            min_labels: self.learn_min_labels,
+            checkpoint_every: self.learn_checkpoint_every,
+            max_keyframes: self.learn_max_keyframes,
             ..Default::default()
         }
     }
@@ -117,6 +137,18 @@ impl Latency {
         let mut v = self.us.clone();
         v.sort_by(f64::total_cmp);
         (!v.is_empty()).then(|| v[((v.len() - 1) as f64 * q).round() as usize])
+    }
+}
+
+/// `latency[0]`: queries answered while the learner was paused or absent; `[1]`: while it trained.
+fn write_stats(path: &std::path::Path, latency: &[Latency; 2], core: &PlannerCore, learner: Option<&crate::learner::Learner>, unmatched: usize) {
+    let part = |l: &Latency| serde_json::json!({"queries": l.us.len(), "p50_us": l.quantile(0.5), "p99_us": l.quantile(0.99), "max_us": l.quantile(1.0)});
+    let json = serde_json::json!({
+        "query_latency": part(&latency[0]), "query_latency_learning": part(&latency[1]),
+        "weight_updates": core.weight_updates, "labels_unmatched": unmatched, "learner": learner.map(|l| l.stats()),
+    });
+    if let Err(e) = crate::write_atomic_unsynced(path, json.to_string().as_bytes()) {
+        eprintln!("planner: --stats {}: {e}", path.display());
     }
 }
 
@@ -171,13 +203,28 @@ fn run(a: Args) -> anyhow::Result<()> {
         true => Some(crate::learner::Learner::start(core.model(), a.learn.config(), a.learn.learn_dir.clone(), restored, core.tokens()).permanent()?),
         false => None,
     };
+    if let (Some((step, labelled)), Some(dir)) = (learner.as_ref().and_then(|l| l.resumed), &a.learn.learn_dir) {
+        eprintln!("planner: learner resumed at step {step} with {labelled} labelled queries from {}", dir.display());
+    }
     let labels = match a.learn.learn {
         true => Some(ctx.subscriber::<messages::ActionLabel>(c.topic(topics::LABELS)?)?),
         false => None,
     };
-    let (mut latency, mut unmatched, mut stats_at) = (Latency::default(), 0usize, std::time::Instant::now());
+    // Query latencies while the learner trains, and while it does not (or there is none).
+    let (mut latency, mut unmatched, mut stats_at) = ([Latency::default(), Latency::default()], 0usize, std::time::Instant::now());
+    let (mut training, mut received) = (false, 0usize);
+    if let Some(l) = &learner {
+        l.pause(a.learn.learn_goals.is_some());
+        training = a.learn.learn_goals.is_none();
+    }
     loop {
-        ctx.wait(Duration::from_secs(1))?;
+        if let Err(e) = ctx.wait(Duration::from_secs(1)) {
+            // Terminated: the last figures, then the learner's last checkpoint (its drop).
+            if let Some(path) = &a.stats {
+                write_stats(path, &latency, &core, learner.as_ref(), unmatched);
+            }
+            return Err(e.into());
+        }
         // Context first, so a goal is planned with every keyframe that arrived before it.
         let before = core.context_len();
         let mut complete = false;
@@ -278,18 +325,15 @@ fn run(a: Args) -> anyhow::Result<()> {
                 let p = &h.world_from_base;
                 let robot = [p.position_m[0] as f32, p.position_m[1] as f32, p.yaw() as f32];
                 l.add(crate::learner::LabelledQuery { context, goal: [h.goal_m[0] as f32, h.goal_m[1] as f32], robot, actions: h.actions().to_vec() });
+                received += 1;
+                if received.is_power_of_two() {
+                    eprintln!("planner: {received} labels received from {}", h.teacher.as_str());
+                }
             }
         }
         if let Some(path) = a.stats.as_ref().filter(|_| stats_at.elapsed() >= Duration::from_secs(2)) {
             stats_at = std::time::Instant::now();
-            let learned = learner.as_ref().map(|l| l.stats());
-            let json = serde_json::json!({
-                "queries": latency.us.len(), "query_us_p50": latency.quantile(0.5), "query_us_p99": latency.quantile(0.99), "query_us_max": latency.quantile(1.0),
-                "weight_updates": core.weight_updates, "labels_unmatched": unmatched, "learner": learned,
-            });
-            if let Err(e) = crate::write_atomic_unsynced(path, json.to_string().as_bytes()) {
-                eprintln!("planner: --stats {}: {e}", path.display());
-            }
+            write_stats(path, &latency, &core, learner.as_ref(), unmatched);
         }
         while let Some(m) = goals.try_recv()? {
             let g = *m.header();
@@ -320,9 +364,17 @@ fn run(a: Args) -> anyhow::Result<()> {
                     eprintln!("planner: weights of learner step {} in use ({} updates)", u.step, core.weight_updates);
                 }
             }
+            if let (Some(l), Some((lo, hi))) = (&learner, a.learn.learn_goals) {
+                let train = (lo..=hi).contains(&g.goal_id);
+                if train != training {
+                    l.pause(!train);
+                    training = train;
+                    eprintln!("planner: goal {}: learning {}", g.goal_id, if train { "on" } else { "paused" });
+                }
+            }
             let t0 = std::time::Instant::now();
             let answer = core.answer(g.header.seq, g.goal_id, g.position_m, r);
-            latency.us.push(t0.elapsed().as_secs_f64() * 1e6);
+            latency[training as usize].us.push(t0.elapsed().as_secs_f64() * 1e6);
             if core.repeated_requests > repeated {
                 eprintln!("planner: goal {}: request {} repeated; its chunk sent again", g.goal_id, g.header.seq);
             }

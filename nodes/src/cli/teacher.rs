@@ -30,12 +30,14 @@ struct Args {
     /// adaptation run scores before and after, are never trained on).
     #[arg(long, value_parser = parse_range)]
     label_goals: Option<(u64, u64)>,
-    /// The map expert casts a ray from every `N`-th pixel each way.
-    #[arg(long, default_value_t = 2)]
+    /// The map expert casts a ray from every `N`-th pixel each way (4: about 40 ms a
+    /// keyframe here, so the map keeps up with an exploration played at 100 Hz).
+    #[arg(long, default_value_t = 4)]
     pixel_stride: usize,
 }
 
-fn parse_range(s: &str) -> Result<(u64, u64), String> {
+/// `FIRST..=LAST` (or `FIRST-LAST`), for goal id ranges.
+pub fn parse_range(s: &str) -> Result<(u64, u64), String> {
     let (a, b) = s.split_once("..=").or_else(|| s.split_once('-')).ok_or_else(|| format!("{s:?}: expected FIRST..=LAST"))?;
     let (a, b) = (a.trim().parse::<u64>().map_err(|e| format!("{a:?}: {e}"))?, b.trim().parse::<u64>().map_err(|e| format!("{b:?}: {e}"))?);
     if a > b {
@@ -86,6 +88,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut goal_of: BTreeMap<u64, [f64; 2]> = BTreeMap::new();
     let mut exploration_end: Option<u64> = None;
     let (mut labelled, mut unlabelled, mut seq) = (0u64, 0u64, 0u64);
+    let (t0, mut fused_reported) = (std::time::Instant::now(), false);
     loop {
         ctx.wait(Duration::from_secs(1))?;
         while let Some(m) = events.try_recv()? {
@@ -112,6 +115,10 @@ fn run(a: Args) -> anyhow::Result<()> {
                 let k = h.intrinsics;
                 let p = &h.world_from_camera;
                 x.add_frame(m.payload(), Pinhole { width: k.width, fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy }, p.position_m, p.yaw());
+            }
+            if exploration_end.is_some() && !fused_reported {
+                eprintln!("teacher: map of {} exploration keyframes fused after {:.1} s", x.frames, t0.elapsed().as_secs_f64());
+                fused_reported = true;
             }
         }
         while let Some(m) = goals.try_recv()? {
