@@ -179,7 +179,7 @@ impl Learner {
         if !(cfg.cpu_share > 0.0 && cfg.cpu_share <= 1.0) {
             return Err(LearnError::Config(format!("cpu share {} is not in (0, 1]", cfg.cpu_share)));
         }
-        if cfg.contexts == 0 || cfg.queries == 0 || cfg.buffer == 0 || cfg.threads == 0 || cfg.publish_every == 0 || !(cfg.lr > 0.0) {
+        if cfg.contexts == 0 || cfg.queries == 0 || cfg.buffer == 0 || cfg.threads == 0 || cfg.publish_every == 0 || cfg.lr.is_nan() || cfg.lr <= 0.0 {
             return Err(LearnError::Config(format!("contexts, queries, buffer, threads and publish_every must be > 0 and lr > 0: {cfg:?}")));
         }
         let (tx, rx) = std::sync::mpsc::channel();

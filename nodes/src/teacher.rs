@@ -96,10 +96,8 @@ impl MapExpert {
         let mut points = std::mem::take(&mut self.points);
         perception::mapplan::scan_points(depth_m, k.width, self.pixel_stride, |u, v| ((u - k.cx) / k.fx, (v - k.cy) / k.fy), origin, heading, &mut points);
         for p in points.iter().chain(std::iter::once(&origin)) {
-            for a in 0..2 {
-                self.lo[a] = self.lo[a].min(p[a]);
-                self.hi[a] = self.hi[a].max(p[a]);
-            }
+            self.lo = [self.lo[0].min(p[0]), self.lo[1].min(p[1])];
+            self.hi = [self.hi[0].max(p[0]), self.hi[1].max(p[1])];
         }
         self.voxels.insert_scan(origin, &points);
         self.points = points;

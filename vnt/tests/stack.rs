@@ -365,6 +365,11 @@ fn labels_flow_from_a_teacher_into_a_planner_that_learns_from_them() {
     // Killed once it plans with learned weights (its learner checkpoints every step), the
     // planner comes back with its learner's weights, labels and step.
     l.expect_line("planner: weights of learner step", Duration::from_secs(240));
+    let t0 = Instant::now();
+    while !run.join("learn").join("CURRENT").exists() {
+        assert!(t0.elapsed() < Duration::from_secs(60), "no learner checkpoint in {}", run.display());
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let pid = l.pid_of("started", "planner");
     // SAFETY: kill(2) on a node process of the stack this test launched.
     unsafe {

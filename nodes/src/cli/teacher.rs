@@ -46,9 +46,10 @@ pub fn parse_range(s: &str) -> Result<(u64, u64), String> {
     Ok((a, b))
 }
 
+// Boxed: both hold grids and maps on the heap, one of them per node.
 enum Expert {
-    Geodesic(GeodesicExpert),
-    Map(MapExpert),
+    Geodesic(Box<GeodesicExpert>),
+    Map(Box<MapExpert>),
 }
 
 impl Expert {
@@ -69,9 +70,9 @@ pub fn main_from<I: IntoIterator<Item = std::ffi::OsString>>(args: I) -> anyhow:
 fn run(a: Args) -> anyhow::Result<()> {
     anyhow::ensure!((1..=MAX_CHUNK).contains(&a.horizon), "--horizon must be 1 to {MAX_CHUNK}, got {}", a.horizon);
     let mut expert = match (a.expert.as_str(), &a.world) {
-        ("geodesic", Some(w)) => Expert::Geodesic(GeodesicExpert::new(&crate::load_world(w).permanent()?)),
+        ("geodesic", Some(w)) => Expert::Geodesic(Box::new(GeodesicExpert::new(&crate::load_world(w).permanent()?))),
         ("geodesic", None) => anyhow::bail!("--expert geodesic needs --world (the map it plans on)"),
-        ("octomap", _) => Expert::Map(MapExpert::new(sim::CameraConfig::default().max_range_m, a.pixel_stride.max(1))),
+        ("octomap", _) => Expert::Map(Box::new(MapExpert::new(sim::CameraConfig::default().max_range_m, a.pixel_stride.max(1)))),
         (other, _) => anyhow::bail!("--expert {other:?}: expected octomap or geodesic"),
     };
     let ctx = a.common.context("teacher")?;
