@@ -32,6 +32,31 @@ pub struct HostBatch {
 }
 
 impl HostBatch {
+    /// `b` contexts of `n` keyframes (`per` floats of tokens each), all padding, and `q`
+    /// queries of `h` actions each, every target and weight zero: what a batch is filled into.
+    pub fn zeros(b: usize, n: usize, q: usize, h: usize, per: usize) -> Self {
+        HostBatch {
+            b,
+            n,
+            q,
+            tokens: vec![0.0; b * n * per],
+            poses: vec![0.0; b * n * 3],
+            order: vec![0.0; b * n],
+            pad: vec![true; b * n],
+            goal: vec![0.0; b * 2],
+            robot: vec![0.0; b * q * 3],
+            features: vec![0.0; b * q * 3],
+            actions: vec![0; b * q * h],
+            horizon: h,
+            kf_geo: vec![0.0; b * n],
+            kf_w: vec![0.0; b * n],
+            q_geo: vec![0.0; b * q],
+            q_w: vec![0.0; b * q],
+            q_scan: vec![0.0; b * q * SCAN_RAYS],
+            q_scan_w: vec![0.0; b * q],
+        }
+    }
+
     /// Keyframes of context `c` (its unpadded length).
     pub fn context_len(&self, c: usize) -> usize {
         self.pad[c * self.n..(c + 1) * self.n].iter().filter(|&&p| !p).count()

@@ -461,43 +461,12 @@ pub fn batch(cfg: &LearnConfig, labels: &VecDeque<LabelledQuery>, rng: &mut sim:
     let cap = |n: usize| if cfg.max_keyframes > 0 { n.min(cfg.max_keyframes) } else { n };
     let n = picks.iter().map(|g| cap(labels[g[0]].context.len())).max().unwrap_or(1).max(1);
     let (b, q, per, h) = (picks.len(), cfg.queries, tokens * dim, horizon);
-    let rays = models::config::SCAN_RAYS;
-    let mut hb = HostBatch {
-        b,
-        n,
-        q,
-        tokens: vec![0.0; b * n * per],
-        poses: vec![0.0; b * n * 3],
-        order: vec![0.0; b * n],
-        pad: vec![true; b * n],
-        goal: vec![0.0; b * 2],
-        robot: vec![0.0; b * q * 3],
-        features: vec![0.0; b * q * 3],
-        actions: vec![0; b * q * h],
-        horizon: h,
-        kf_geo: vec![0.0; b * n],
-        kf_w: vec![0.0; b * n],
-        q_geo: vec![0.0; b * q],
-        q_w: vec![0.0; b * q],
-        q_scan: vec![0.0; b * q * rays],
-        q_scan_w: vec![0.0; b * q],
-    };
+    let mut hb = HostBatch::zeros(b, n, q, h, per);
     let noise = |rng: &mut sim::rng::Rng, a: f64| if a > 0.0 { rng.range(-a, a) } else { 0.0 };
     for (bi, g) in picks.iter().enumerate() {
         let ctx = &labels[g[0]].context;
         let count = ctx.len();
-        let kept: Vec<usize> = if cap(count) < count {
-            let mut all: Vec<usize> = (0..count).collect();
-            for i in 0..cap(count) {
-                let r = i + rng.below(count - i);
-                all.swap(i, r);
-            }
-            let mut some = all[..cap(count)].to_vec();
-            some.sort_unstable();
-            some
-        } else {
-            (0..count).collect()
-        };
+        let kept = rng.ordered_subset(count, cap(count));
         for (slot, &j) in kept.iter().enumerate() {
             let k = bi * n + slot;
             hb.tokens[k * per..(k + 1) * per].copy_from_slice(&ctx.features[j * per..(j + 1) * per]);
@@ -713,11 +682,21 @@ mod tests {
         ContextSnapshot { poses: Arc::new(poses), features: Arc::new(features) }
     }
 
-    /// Labels that always turn left, from poses around the context, for one goal.
-    fn labels(ctx: &ContextSnapshot, n: usize) -> Vec<LabelledQuery> {
+    /// Labels that always take `action`, from poses around the context, for one goal.
+    fn labels_of(ctx: &ContextSnapshot, n: usize, action: u8) -> Vec<LabelledQuery> {
         (0..n)
-            .map(|i| LabelledQuery { context: ctx.clone(), goal: [3.0, 1.0], robot: [0.1 * i as f32, 0.05 * i as f32, 0.3 * i as f32], actions: vec![2; 8] })
+            .map(|i| LabelledQuery {
+                context: ctx.clone(),
+                goal: [3.0, 1.0],
+                robot: [0.1 * i as f32, 0.05 * i as f32, 0.3 * i as f32],
+                actions: vec![action; 8],
+            })
             .collect()
+    }
+
+    /// Labels that always turn left.
+    fn labels(ctx: &ContextSnapshot, n: usize) -> Vec<LabelledQuery> {
+        labels_of(ctx, n, 2)
     }
 
     /// The network's chunk (greedy, no guard) for one labelled query.
@@ -746,8 +725,10 @@ mod tests {
     fn learning_on_labels_moves_the_network_to_them_and_hands_over_complete_weights() {
         let m = model();
         let ctx = context();
-        let qs = labels(&ctx, 40);
-        let before = chunk(&m, &qs[0]);
+        // A turn the untrained network does not start with (its weights are drawn afresh).
+        let before = chunk(&m, &labels(&ctx, 1)[0]);
+        let turn = if before[0] == 2 { 3 } else { 2 };
+        let qs = labels_of(&ctx, 40, turn);
         let cfg =
             LearnConfig { lr: 3e-3, warmup_steps: 1, min_labels: 8, publish_every: 10, max_steps: 60, cpu_share: 1.0, holdout_every: 0, ..Default::default() };
         let l = Learner::start(&m, cfg, None, false, 256).expect("start");
@@ -760,8 +741,7 @@ mod tests {
         assert!(l.take_update().is_none(), "an update is taken once");
         assert_eq!(models::params::non_finite_elements(&u.model), 0);
         let after = chunk(&u.model, &qs[0]);
-        assert!(after.iter().all(|&a| a == 2), "learned chunk {after:?} (before {before:?})");
-        assert_ne!(before, after);
+        assert!(after.iter().all(|&a| a == turn as usize), "learned chunk {after:?} (before {before:?})");
         assert!(st.loss < 0.2, "{st:?}");
         let st = l.stop().expect("stop");
         assert_eq!(st.step, 60, "the budget holds");

@@ -148,26 +148,7 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
     let picks = pick_goals(&mut rng, &lens, b, cfg.length_buckets);
     let n = picks.iter().map(|&g| cap(cache.index.bags[samples.goals[g].bag].1)).max().unwrap_or(1).max(1);
     let per = cache.index.tokens * cache.index.dim;
-    let mut hb = HostBatch {
-        b,
-        n,
-        q,
-        tokens: vec![0.0; b * n * per],
-        poses: vec![0.0; b * n * 3],
-        order: vec![0.0; b * n],
-        pad: vec![true; b * n],
-        goal: vec![0.0; b * 2],
-        robot: vec![0.0; b * q * 3],
-        features: vec![0.0; b * q * 3],
-        actions: vec![0; b * q * h],
-        horizon: h,
-        kf_geo: vec![0.0; b * n],
-        kf_w: vec![0.0; b * n],
-        q_geo: vec![0.0; b * q],
-        q_w: vec![0.0; b * q],
-        q_scan: vec![0.0; b * q * SCAN_RAYS],
-        q_scan_w: vec![0.0; b * q],
-    };
+    let mut hb = HostBatch::zeros(b, n, q, h, per);
     let noise = |rng: &mut Rng, a: f64| rng.range(-a, a);
     for (bi, &gi) in picks.iter().enumerate() {
         let gs = &samples.goals[gi];
@@ -175,18 +156,7 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
         let gamma = if cfg.rotate_world { rng.range(0.0, std::f64::consts::TAU) } else { 0.0 };
         let (cg, sg) = (gamma.cos(), gamma.sin());
         let rot = |x: f64, y: f64| (cg * x - sg * y, sg * x + cg * y);
-        let kept: Vec<usize> = if cap(count) < count {
-            let mut all: Vec<usize> = (0..count).collect();
-            for i in 0..cap(count) {
-                let r = i + rng.below(count - i);
-                all.swap(i, r);
-            }
-            let mut some = all[..cap(count)].to_vec();
-            some.sort_unstable();
-            some
-        } else {
-            (0..count).collect()
-        };
+        let kept = rng.ordered_subset(count, cap(count));
         for (slot, &j) in kept.iter().enumerate() {
             let e = first + j;
             let k = bi * n + slot;

@@ -66,6 +66,22 @@ impl Rng {
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
 
+    /// `k` of the indices `0..n` drawn without replacement, in ascending order (all of them,
+    /// drawing nothing, when `k >= n`): a long context's ordered random subset.
+    pub fn ordered_subset(&mut self, n: usize, k: usize) -> Vec<usize> {
+        if k >= n {
+            return (0..n).collect();
+        }
+        let mut all: Vec<usize> = (0..n).collect();
+        for i in 0..k {
+            let r = i + self.below(n - i);
+            all.swap(i, r);
+        }
+        let mut some = all[..k].to_vec();
+        some.sort_unstable();
+        some
+    }
+
     pub fn shuffle<T>(&mut self, v: &mut [T]) {
         for i in (1..v.len()).rev() {
             let j = self.below(i + 1);
