@@ -354,6 +354,22 @@ pub fn pose2(p: &messages::Pose3) -> sim::Pose2 {
     sim::Pose2::new(p.position_m[0], p.position_m[1], p.yaw())
 }
 
+/// `FIRST..=LAST` (or `FIRST-LAST`), for goal id ranges.
+pub fn goal_range(s: &str) -> Result<(u64, u64), String> {
+    let (a, b) = s.split_once("..=").or_else(|| s.split_once('-')).ok_or_else(|| format!("{s:?}: expected FIRST..=LAST"))?;
+    let (a, b) = (a.trim().parse::<u64>().map_err(|e| format!("{a:?}: {e}"))?, b.trim().parse::<u64>().map_err(|e| format!("{b:?}: {e}"))?);
+    if a > b {
+        return Err(format!("{s:?}: first goal after the last"));
+    }
+    Ok((a, b))
+}
+
+/// The `q` quantile of ascending `sorted` by nearest rank (`None` when empty), for the nodes'
+/// `--stats` files.
+pub fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
+    (!sorted.is_empty()).then(|| sorted[((sorted.len() - 1) as f64 * q).round() as usize])
+}
+
 /// A message header stamped by `clock`.
 pub fn header(seq: u64, clock: &transport::Clock, frame: &str) -> messages::Header {
     messages::Header { seq, stamp_ns: clock.now_ns(), frame_id: messages::Name32::new(frame) }

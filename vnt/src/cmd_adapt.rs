@@ -27,7 +27,15 @@ fn block(results: &[serde_json::Value]) -> Block {
 
 /// The exploration and the episode list `[scored block, training episodes, scored block
 /// again]` for `world`, written into `run`.
-fn prepare(world: &Path, eval: usize, train: usize, run: &Path) -> anyhow::Result<(usize, usize, usize)> {
+struct Prepared {
+    frames: usize,
+    keyframes: usize,
+    training: usize,
+    /// The scored episodes' ids (their second run's are `ID-after`).
+    scored: Vec<String>,
+}
+
+fn prepare(world: &Path, eval: usize, train: usize, run: &Path) -> anyhow::Result<Prepared> {
     let spec = world.display().to_string();
     let t0 = Instant::now();
     let mut bags = sim::bags::generate_map_bags(std::slice::from_ref(&spec), 1, 7, sim::bags::Budget::ByArea)?;
@@ -53,7 +61,8 @@ fn prepare(world: &Path, eval: usize, train: usize, run: &Path) -> anyhow::Resul
     let again = all.episodes.iter().map(|e| sim::Episode { id: format!("{}-after", e.id), ..e.clone() });
     let episodes: Vec<sim::Episode> = all.episodes.iter().cloned().chain(training.iter().cloned()).chain(again).collect();
     pipeline::bags::EpisodeSet { episodes, ..all.clone() }.save(&run.join("episodes.json"))?;
-    Ok((bag.poses.len(), bag.keyframes.len(), training.len()))
+    let scored = all.episodes.iter().map(|e| e.id.clone()).collect();
+    Ok(Prepared { frames: bag.poses.len(), keyframes: bag.keyframes.len(), training: training.len(), scored })
 }
 
 pub fn adapt(a: crate::cmd_demo::DemoArgs) -> anyhow::Result<()> {
@@ -63,7 +72,7 @@ pub fn adapt(a: crate::cmd_demo::DemoArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.train_minutes > 0.0, "--train-minutes must be > 0");
     let run = launch::rundir::fresh_under(Path::new("runs/adapt"))?;
     let t0 = Instant::now();
-    let (frames, keyframes, train) = prepare(&world, eval, train, &run)?;
+    let Prepared { frames, keyframes, training: train, scored } = prepare(&world, eval, train, &run)?;
     let prepared_s = t0.elapsed().as_secs_f64();
     let mut plan = launch::parse(ADAPT_MANIFEST, "launch/adapt.toml (embedded)", Path::new("."), &launch::manifest::resolve_program)?;
     let labelled = format!("{}..={}", eval + 1, eval + train);
@@ -96,13 +105,17 @@ pub fn adapt(a: crate::cmd_demo::DemoArgs) -> anyhow::Result<()> {
     };
     let results = read(stack_dir.join("results.json"))?;
     let eps = results["episodes"].as_array().cloned().unwrap_or_default();
-    // Scored episodes by id; the training block is whatever its time box let run.
-    let scored: Vec<String> =
-        serde_json::from_value::<pipeline::bags::EpisodeSet>(read(run.join("episodes.json"))?)?.episodes[..eval].iter().map(|e| e.id.clone()).collect();
-    let of = |ids: &[String]| -> Vec<serde_json::Value> { eps.iter().filter(|r| ids.iter().any(|i| r["id"].as_str() == Some(i))).cloned().collect() };
-    let after_ids: Vec<String> = scored.iter().map(|i| format!("{i}-after")).collect();
-    let (b, f) = (of(&scored), of(&after_ids));
-    let t: Vec<serde_json::Value> = eps.iter().filter(|r| !b.contains(r) && !f.contains(r)).cloned().collect();
+    // Each result by its id: a scored episode, its second run, or the training block (as
+    // much of it as its time box let run).
+    let (mut b, mut f, mut t) = (vec![], vec![], vec![]);
+    for r in eps {
+        let id = r["id"].as_str().unwrap_or("");
+        match id.strip_suffix("-after") {
+            Some(first) if scored.iter().any(|s| s == first) => f.push(r),
+            _ if scored.iter().any(|s| s == id) => b.push(r),
+            _ => t.push(r),
+        }
+    }
     anyhow::ensure!(
         b.len() == eval && f.len() == eval,
         "{}: {} and {} of the {eval} scored episodes finished",

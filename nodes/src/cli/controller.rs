@@ -66,7 +66,7 @@ fn parse_time_box(s: &str) -> Result<((u64, u64), f64), String> {
     if !(secs.is_finite() && secs >= 0.0) {
         return Err(format!("{s:?}: seconds must be >= 0"));
     }
-    Ok((crate::cli::teacher::parse_range(range)?, secs))
+    Ok((crate::goal_range(range)?, secs))
 }
 
 /// Writes the results file; a failed write is reported and retried at the next episode.

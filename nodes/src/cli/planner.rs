@@ -102,7 +102,7 @@ struct LearnArgs {
     learn_max_keyframes: usize,
     /// Train only while the goal being planned for has an id in `FIRST..=LAST` (the
     /// teacher's `--label-goals`): episodes outside it are scored with frozen weights.
-    #[arg(long, value_parser = crate::cli::teacher::parse_range)]
+    #[arg(long, value_parser = crate::goal_range)]
     learn_goals: Option<(u64, u64)>,
 }
 
@@ -126,25 +126,24 @@ impl LearnArgs {
     }
 }
 
-/// Query latencies, for `--stats`.
+/// Query latencies (us), for `--stats`.
 #[derive(Default)]
 struct Latency {
     us: Vec<f64>,
 }
 
 impl Latency {
-    fn quantile(&self, q: f64) -> Option<f64> {
+    fn summary(&self) -> serde_json::Value {
         let mut v = self.us.clone();
         v.sort_by(f64::total_cmp);
-        (!v.is_empty()).then(|| v[((v.len() - 1) as f64 * q).round() as usize])
+        serde_json::json!({"queries": v.len(), "p50_us": crate::percentile(&v, 0.5), "p99_us": crate::percentile(&v, 0.99), "max_us": v.last()})
     }
 }
 
 /// `latency[0]`: queries answered while the learner was paused or absent; `[1]`: while it trained.
 fn write_stats(path: &std::path::Path, latency: &[Latency; 2], core: &PlannerCore, learner: Option<&crate::learner::Learner>, unmatched: usize) {
-    let part = |l: &Latency| serde_json::json!({"queries": l.us.len(), "p50_us": l.quantile(0.5), "p99_us": l.quantile(0.99), "max_us": l.quantile(1.0)});
     let json = serde_json::json!({
-        "query_latency": part(&latency[0]), "query_latency_learning": part(&latency[1]),
+        "query_latency": latency[0].summary(), "query_latency_learning": latency[1].summary(),
         "weight_updates": core.weight_updates, "labels_unmatched": unmatched, "learner": learner.map(|l| l.stats()),
     });
     if let Err(e) = crate::write_atomic_unsynced(path, json.to_string().as_bytes()) {
@@ -180,7 +179,9 @@ fn run(a: Args) -> anyhow::Result<()> {
     let events = ctx.subscriber::<messages::EpisodeEvent>(c.topic(topics::EPISODE_EVENTS)?)?;
     let shared = if a.shared { Some(ctx.subscriber::<KeyframeEmbeddingHeader>(c.topic(topics::SHARED_EMBEDDINGS)?)?) } else { None };
     let mut exploration_end: Option<u64> = None;
-    if let Some(path) = a.context_file.as_ref().filter(|p| p.exists() && (a.restore || crate::restart_count() > 0)) {
+    // Restored on a restart, or asked for: the context and the learner's checkpoint.
+    let restored = a.restore || crate::restart_count() > 0;
+    if let Some(path) = a.context_file.as_ref().filter(|p| p.exists() && restored) {
         exploration_end = core.load(path)?;
         eprintln!("planner: restored {} keyframes from {}", core.context_len(), path.display());
     }
@@ -198,7 +199,6 @@ fn run(a: Args) -> anyhow::Result<()> {
     // The exploration's frames `1..=n` (known also with --robot-views, which keeps later ones).
     let mut exploration_frames: Option<u64> = exploration_end;
     let mut announced_complete = false;
-    let restored = a.restore || crate::restart_count() > 0;
     let learner = match a.learn.learn {
         true => Some(crate::learner::Learner::start(core.model(), a.learn.config(), a.learn.learn_dir.clone(), restored, core.tokens()).permanent()?),
         false => None,

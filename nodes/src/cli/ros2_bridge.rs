@@ -151,13 +151,6 @@ fn now_wall_ns() -> i64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
-}
-
 /// Counts a rejection and logs it when a line is due.
 fn report(rej: &mut Rejections, topic: &str, why: &Rejected, now: Instant) {
     if let Some(line) = rej.reject(topic, why, now) {
@@ -477,7 +470,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let _ = cmd_pub.publish(Twist::default());
     latency_us.sort_by(f64::total_cmp);
     in_bridge_us.sort_by(f64::total_cmp);
-    let q = |v: &[f64]| serde_json::json!({"p50": percentile(v, 0.5), "p99": percentile(v, 0.99), "max": v.last(), "n": v.len()});
+    let q = |v: &[f64]| serde_json::json!({"p50": crate::percentile(v, 0.5), "p99": crate::percentile(v, 0.99), "max": v.last(), "n": v.len()});
     let stats = serde_json::json!({
         "frames": depth_seq,
         // From the publisher's DDS source timestamp (same host, same clock) to `camera/depth`

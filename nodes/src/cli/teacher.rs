@@ -28,22 +28,12 @@ struct Args {
     horizon: usize,
     /// Only label the goals whose ids lie in `FIRST..=LAST` (the others, e.g. the episodes an
     /// adaptation run scores before and after, are never trained on).
-    #[arg(long, value_parser = parse_range)]
+    #[arg(long, value_parser = crate::goal_range)]
     label_goals: Option<(u64, u64)>,
     /// The map expert casts a ray from every `N`-th pixel each way (4: about 40 ms a
     /// keyframe here, so the map keeps up with an exploration played at 100 Hz).
     #[arg(long, default_value_t = 4)]
     pixel_stride: usize,
-}
-
-/// `FIRST..=LAST` (or `FIRST-LAST`), for goal id ranges.
-pub fn parse_range(s: &str) -> Result<(u64, u64), String> {
-    let (a, b) = s.split_once("..=").or_else(|| s.split_once('-')).ok_or_else(|| format!("{s:?}: expected FIRST..=LAST"))?;
-    let (a, b) = (a.trim().parse::<u64>().map_err(|e| format!("{a:?}: {e}"))?, b.trim().parse::<u64>().map_err(|e| format!("{b:?}: {e}"))?);
-    if a > b {
-        return Err(format!("{s:?}: first goal after the last"));
-    }
-    Ok((a, b))
 }
 
 // Boxed: both hold grids and maps on the heap, one of them per node.
