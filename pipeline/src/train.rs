@@ -62,6 +62,18 @@ pub struct TrainConfig {
     /// them. Every goal keeps its probability of being drawn ([`pick_goals`]).
     #[serde(default)]
     pub length_buckets: bool,
+    /// A diagnostic: every goal's context is the exploration half the bag list away
+    /// ([`foreign_context_bag`]), so nothing in it bears on the labels, and the loss a run
+    /// reaches is the best a planner blind to its context can do.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub foreign_context: bool,
+}
+
+/// The bag whose keyframes stand in for `bag`'s under [`TrainConfig::foreign_context`]:
+/// half of `n` bags away, another world wherever a bag set lists more than two worlds'
+/// explorations world by world (as `vnt sim explore` writes them).
+pub fn foreign_context_bag(bag: usize, n: usize) -> usize {
+    (bag + n / 2) % n.max(1)
 }
 
 fn default_aux_weight() -> f64 {
@@ -92,6 +104,7 @@ impl Default for TrainConfig {
             workers: 1,
             max_keyframes: 0,
             length_buckets: false,
+            foreign_context: false,
         }
     }
 }
@@ -140,19 +153,21 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
     let q = cfg.queries_per_context;
     let h = samples.horizon;
     let cap = |count: usize| if cfg.max_keyframes > 0 { count.min(cfg.max_keyframes) } else { count };
+    let n_bags = cache.index.bags.len();
+    let context_bag = |g: &crate::samples::GoalSample| if cfg.foreign_context { foreign_context_bag(g.bag, n_bags) } else { g.bag };
     let lens: Vec<usize> = match cfg.length_buckets {
-        true => samples.goals.iter().map(|g| cap(cache.index.bags[g.bag].1)).collect(),
+        true => samples.goals.iter().map(|g| cap(cache.index.bags[context_bag(g)].1)).collect(),
         // Only the count matters without buckets.
         false => vec![0; samples.goals.len()],
     };
     let picks = pick_goals(&mut rng, &lens, b, cfg.length_buckets);
-    let n = picks.iter().map(|&g| cap(cache.index.bags[samples.goals[g].bag].1)).max().unwrap_or(1).max(1);
+    let n = picks.iter().map(|&g| cap(cache.index.bags[context_bag(&samples.goals[g])].1)).max().unwrap_or(1).max(1);
     let per = cache.index.tokens * cache.index.dim;
     let mut hb = HostBatch::zeros(b, n, q, h, per);
     let noise = |rng: &mut Rng, a: f64| rng.range(-a, a);
     for (bi, &gi) in picks.iter().enumerate() {
         let gs = &samples.goals[gi];
-        let (first, count) = cache.index.bags[gs.bag];
+        let (first, count) = cache.index.bags[context_bag(gs)];
         let gamma = if cfg.rotate_world { rng.range(0.0, std::f64::consts::TAU) } else { 0.0 };
         let (cg, sg) = (gamma.cos(), gamma.sin());
         let rot = |x: f64, y: f64| (cg * x - sg * y, sg * x + cg * y);
@@ -168,7 +183,7 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
             hb.order[k] = j as f32;
             hb.pad[k] = false;
             // Only when the sample's keyframes are the cache's keyframes of this bag.
-            if gs.keyframe_geodesic_m.len() == count {
+            if gs.keyframe_geodesic_m.len() == count && !cfg.foreign_context {
                 let g = gs.keyframe_geodesic_m[j];
                 if g >= 0.0 {
                     hb.kf_geo[k] = g / 10.0;

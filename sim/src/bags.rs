@@ -120,6 +120,14 @@ impl BagSet {
         write_json(path, self)
     }
 
+    /// The exploration that stands in for `bag`'s in a context ablation: the first bag of
+    /// another world, searching forward from half the list away (`None` with one world).
+    pub fn foreign_bag(&self, bag: usize) -> Option<usize> {
+        let n = self.bags.len();
+        let own = self.bags.get(bag)?.world_index;
+        (0..n).map(|k| (bag + n / 2 + k) % n).find(|&b| self.bags[b].world_index != own)
+    }
+
     pub fn world(&self, world_index: u32) -> World {
         match self.map_worlds.get(world_index as usize) {
             Some(WorldSource::Loaded(w)) => w.clone(),

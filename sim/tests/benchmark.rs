@@ -158,3 +158,20 @@ fn the_test_split_is_generator_2_and_regenerates() {
         }
     }
 }
+
+#[test]
+fn every_validation_episode_has_a_foreign_exploration_to_ablate_with() {
+    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data");
+    let mut bags = sim::bags::BagSet::load(&data.join("val_bags_v1.json")).expect("validation bags");
+    for b in 0..bags.bags.len() {
+        let f = bags.foreign_bag(b).expect("many worlds");
+        assert_ne!(bags.bags[f].world_index, bags.bags[b].world_index, "bag {b} got its own world's exploration {f}");
+    }
+    // Contexts come from across the set, not from one neighbour.
+    let distinct: std::collections::BTreeSet<usize> = (0..bags.bags.len()).filter_map(|b| bags.foreign_bag(b)).collect();
+    assert!(distinct.len() * 2 > bags.bags.len(), "{} distinct stand-ins for {} bags", distinct.len(), bags.bags.len());
+    let w = bags.bags[0].world_index;
+    bags.bags.retain(|b| b.world_index == w);
+    assert_eq!(bags.foreign_bag(0), None, "one world has nothing foreign");
+    assert_eq!(bags.foreign_bag(bags.bags.len()), None, "no such bag");
+}

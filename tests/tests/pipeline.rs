@@ -296,3 +296,31 @@ fn long_contexts_train_on_an_ordered_subset_of_their_own_keyframes() {
     let full = pipeline::train::make_batch(&TrainConfig { max_keyframes: 0, ..cfg }, &samples, &cache, 3);
     assert!(full.n > cap);
 }
+
+#[test]
+fn a_foreign_context_holds_another_worlds_keyframes_and_no_map_targets() {
+    let bags = tests::small_bags(3);
+    let cache = build_cache(&bags, &encoder(), false, &|_| {}).expect("cache");
+    let samples = generate_samples(&bags, &SampleConfig { goals_per_bag: 3, ..Default::default() }, 1, &|_| {});
+    let cfg = TrainConfig { contexts_per_batch: 4, queries_per_context: 4, rotate_world: false, foreign_context: true, ..Default::default() };
+    let hb = pipeline::train::make_batch(&cfg, &samples, &cache, 5);
+    let per = cache.index.tokens * cache.index.dim;
+    let n_bags = cache.index.bags.len();
+    for bi in 0..hb.b {
+        let goal = [hb.goal[bi * 2], hb.goal[bi * 2 + 1]];
+        let own = samples.goals.iter().find(|g| g.goal == goal).expect("without world rotation the goal is the sample's").bag;
+        let foreign = pipeline::train::foreign_context_bag(own, n_bags);
+        assert_ne!(bags.bags[own].world_index, bags.bags[foreign].world_index, "context {bi} is of its own world");
+        let (first, count) = cache.index.bags[foreign];
+        let slots: Vec<usize> = (0..hb.n).map(|j| bi * hb.n + j).filter(|&k| !hb.pad[k]).collect();
+        assert_eq!(slots.len(), count, "context {bi}: all of the foreign exploration's keyframes");
+        for (j, &k) in slots.iter().enumerate() {
+            assert_eq!(cache.entry(first + j), &hb.tokens[k * per..(k + 1) * per], "context {bi}, keyframe {j}");
+            assert_eq!(hb.kf_w[k], 0.0, "a keyframe of another world has no geodesic to this goal");
+        }
+    }
+    // The same step without the ablation reads each goal's own exploration.
+    let own = pipeline::train::make_batch(&TrainConfig { foreign_context: false, ..cfg }, &samples, &cache, 5);
+    assert_eq!(own.goal, hb.goal, "the ablation changes the contexts, not the goals drawn");
+    assert_ne!(own.tokens, hb.tokens);
+}

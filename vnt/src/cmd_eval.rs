@@ -64,6 +64,10 @@ pub struct EvalArgs {
     /// is still out of reach.
     #[arg(long)]
     pub no_guard: bool,
+    /// VNT-PA, an ablation: plan every episode over another world's exploration. A planner
+    /// that reads its context fails; one that scores as before never used it.
+    #[arg(long)]
+    pub foreign_context: bool,
     /// VNT-PA: plan in this many world frames rotated about the origin and decode from the
     /// mean of their action log-probabilities (`models::decode::ensemble`); 1: no ensemble.
     #[arg(long, default_value_t = models::decode::ensemble::DEFAULT_COPIES)]
@@ -100,7 +104,14 @@ impl EvalArgs {
             None => EpisodeSource::Files { bags: self.bags.clone(), episodes: self.episodes.clone(), features: self.features.clone() },
         };
         let decoding = models::decode::beam::Decoding::new(self.rotations, self.beam)?;
-        let options = EvalOptions { pose_noise_m: self.pose_noise, heading_noise_rad: self.heading_noise, seed: 0, guard: !self.no_guard, decoding };
+        let options = EvalOptions {
+            pose_noise_m: self.pose_noise,
+            heading_noise_rad: self.heading_noise,
+            seed: 0,
+            guard: !self.no_guard,
+            decoding,
+            foreign_context: self.foreign_context,
+        };
         Ok(EvalPlan { planner, source, encoder: self.encoder.clone(), limit: self.limit, options, method: self.method.clone() })
     }
 }

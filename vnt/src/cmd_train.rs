@@ -83,6 +83,10 @@ pub struct TrainArgs {
     /// room plans does not pad to a building's exploration.
     #[arg(long)]
     pub length_buckets: bool,
+    /// A diagnostic: train every goal on another world's exploration, so the context says
+    /// nothing about the labels; the loss reached is the floor of a planner blind to it.
+    #[arg(long)]
+    pub foreign_context: bool,
 }
 
 pub fn device(name: &str) -> anyhow::Result<models::burn::tensor::Device> {
@@ -144,6 +148,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
         workers: if a.workers == 0 { rayon::current_num_threads() } else { a.workers },
         max_keyframes: a.max_keyframes,
         length_buckets: a.length_buckets,
+        foreign_context: a.foreign_context,
         ..Default::default()
     };
     let dev = device(&a.backend)?.autodiff();

@@ -28,11 +28,16 @@ pub struct EvalOptions {
     /// recorded as the `rotations` and `beam` flags.
     #[serde(flatten)]
     pub decoding: models::decode::beam::Decoding,
+    /// VNT-PA, an ablation: plan every episode over another world's exploration
+    /// ([`BagSet::foreign_bag`]). A planner that reads its context fails; one that
+    /// scores as before never used it.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub foreign_context: bool,
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0, guard: true, decoding: models::decode::beam::Decoding::default() }
+        Self { pose_noise_m: 0.0, heading_noise_rad: 0.0, seed: 0, guard: true, decoding: models::decode::beam::Decoding::default(), foreign_context: false }
     }
 }
 
@@ -142,7 +147,11 @@ pub fn evaluate_with_views(
             let mut rng = sim::rng::Rng::derive(opts.seed, i as u64);
             let field = DistanceField::compute(nav, (ep.goal[0], ep.goal[1]));
             let views = encoder.map(|encoder| Views { encoder, world, renderer: &renderer });
-            let r = policy_rollout(model, cache, ep.bag, ep.goal, nav, ep.start, opts, views, &mut rng, dev);
+            let bag = match opts.foreign_context {
+                true => bags.foreign_bag(ep.bag).unwrap_or(ep.bag),
+                false => ep.bag,
+            };
+            let r = policy_rollout(model, cache, bag, ep.goal, nav, ep.start, opts, views, &mut rng, dev);
             let end = r.final_pose();
             EpisodeTrace { result: EpisodeResult::new(ep, r.called_stop, field.at(end.x, end.y), r.length_m, r.steps), path: r.path }
         },

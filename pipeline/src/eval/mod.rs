@@ -218,6 +218,9 @@ impl EvalPlan {
         if vnt && !o.guard {
             push("--no-guard", String::new());
         }
+        if vnt && o.foreign_context {
+            push("--foreign-context", String::new());
+        }
         if vnt && o.decoding != Decoding::default() {
             let (rotations, beam) = rotations_and_beam(o.decoding);
             push("--rotations", rotations.to_string());
@@ -234,6 +237,9 @@ impl EvalPlan {
             if noise_maps == 0 {
                 return Err(PipelineError::Plan { field: "noise_maps", reason: "must be at least 1" });
             }
+        }
+        if self.options.foreign_context && !matches!(self.planner, PlannerSpec::VntPa { .. }) {
+            return Err(PipelineError::Plan { field: "foreign_context", reason: "is an ablation of VNT-PA's context only" });
         }
         if let EpisodeSource::Maps { bags_per_map: 0, .. } = self.source {
             return Err(PipelineError::Plan { field: "bags_per_map", reason: "must be at least 1" });
@@ -345,6 +351,9 @@ pub fn run(plan: &EvalPlan, dev: &Device, progress: &(dyn Fn(usize, usize) + Syn
     if let Some(n) = plan.limit {
         episodes.episodes.truncate(n);
     }
+    if plan.options.foreign_context && episodes.episodes.iter().any(|e| bags.foreign_bag(e.bag).is_none()) {
+        return Err(PipelineError::Plan { field: "foreign_context", reason: "needs explorations of two worlds or more" });
+    }
     let total = episodes.episodes.len();
     let tick = |n: usize| progress(n, total);
     let opts = &plan.options;
@@ -358,6 +367,9 @@ pub fn run(plan: &EvalPlan, dev: &Device, progress: &(dyn Fn(usize, usize) + Syn
             let mut label = model.config.method_label();
             if !opts.guard {
                 label.push_str(" (plain greedy)");
+            }
+            if opts.foreign_context {
+                label.push_str(", another world's context");
             }
             if let Decoding::Beam { width } = opts.decoding {
                 label.push_str(&format!(", beam {width}"));
@@ -443,6 +455,15 @@ mod tests {
         p.options.guard = false;
         p.options.decoding = Decoding::Beam { width: 4 };
         assert_eq!(p.flags().join(" "), "--weights w.bpk --zero-features --maps ../shared/maps --map-explore-steps 0 --no-guard --rotations 1 --beam 4");
+        let mut p = EvalPlan::new(PlannerSpec::vnt_pa("w.bpk"));
+        p.options.foreign_context = true;
+        assert_eq!(p.flags().join(" "), "--weights w.bpk --foreign-context");
+        // Results of plans without the ablation keep their bytes.
+        assert!(!serde_json::to_string(&EvalOptions::default()).unwrap().contains("foreign"));
+        let mut p = EvalPlan::new(PlannerSpec::octomap_astar(1));
+        p.options.foreign_context = true;
+        let err = p.check().expect_err("OctoMap + A* has no learned context").to_string();
+        assert!(err.contains("foreign_context"), "{err}");
     }
 
     #[test]
