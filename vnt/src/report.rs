@@ -35,6 +35,11 @@ pub struct ReportArgs {
     /// Run the evaluations that have no results yet.
     #[arg(long)]
     pub run: bool,
+    /// Evaluate the first N episodes of every Table I row again and fail unless each
+    /// episode comes out as its committed result says (a check that the numbers regenerate
+    /// from the weights); 0: no check.
+    #[arg(long, default_value_t = 0)]
+    pub verify: usize,
     /// The validation feature cache of every exploration frame (`vnt data features
     /// --all-frames`), for the context-extension rows.
     #[arg(long, default_value = "data/cache/features-val-all")]
@@ -94,6 +99,9 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     // (`vnt train --poses-only`), whose from-scratch runs join the step-budget tables as curves.
     let zeroed = PlannerSpec::VntPa { weights: a.weights.clone(), zero_features: true, current_views: false };
     t1.push(row("t1-poses-only", "VNT-PA (features zeroed at test)", EvalPlan::new(zeroed), &[&a.weights]));
+    // The paper's protocol, the network decoded greedily with nothing on top: the primary
+    // table. The rows above decode under the guard, as the planner node does.
+    let t1_alone: Vec<Row> = t1.iter().map(|r| Row { key: format!("alone-{}", r.key), plan: r.plan.clone().without_guard(), ..r.clone() }).collect();
     // Tables II and III share their episodes: with --subset, runs of their own (keys say so).
     let suffix = a.subset.map(|n| format!("-first{n}")).unwrap_or_default();
     let all_json = a.all_frames_features.with_extension("json");
@@ -167,9 +175,14 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     };
 
     let runs = a.out.join("runs");
-    let every: Vec<&Row> = t1.iter().chain(&t2).chain(&t3).chain(fig3.iter().map(|(_, r)| r)).chain(curves.iter().map(|(_, _, r)| r)).chain(&real).collect();
+    let every: Vec<&Row> =
+        t1_alone.iter().chain(&t1).chain(&t2).chain(&t3).chain(fig3.iter().map(|(_, r)| r)).chain(curves.iter().map(|(_, _, r)| r)).chain(&real).collect();
     if a.run {
         run_missing(&every, &runs)?;
+    }
+    if a.verify > 0 {
+        let rows: Vec<&Row> = t1_alone.iter().chain(&t1).collect();
+        verify(&rows, &runs, a.verify)?;
     }
     let load = |r: &Row| load_results(&runs, r);
 
@@ -182,8 +195,16 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     // Which weights the unlabelled VNT-PA rows are: the report stays on the planner its
     // tables were run with, not necessarily the shipped one.
     let _ = write!(md, "The rows labelled VNT-PA without a step count (Table I's first row and its features-zeroed row, Tables II and III, Fig. 4, the real maps) are the planner in `{w}`.\n\n");
-    md.push_str("## Table I: success rate and SPL (%)\n\n");
+    md.push_str("## Table I: success rate and SPL (%), the network alone\n\n");
+    md.push_str("As the paper runs it: each chunk decoded greedily from the network, nothing on top.\n\n");
+    table(&mut md, &t1_alone, &load);
+    md.push_str("\n## Table I with the decoding guard: the deployed planner\n\n");
+    md.push_str("The same weights decoded as `vnt eval` and the planner node do by default (`models::decode::DecodeGuard`: a query from a pose already queried from takes another first action, STOP is masked where the goal is out of reach). Not the paper's protocol.\n\n");
     table(&mut md, &t1, &load);
+    std::fs::create_dir_all(&a.out)?;
+    let json = table1_json(&[("network alone", &t1_alone), ("deployed planner (decoding guard)", &t1)], &load);
+    let p = a.out.join("table1.json");
+    std::fs::write(&p, serde_json::to_string_pretty(&json)? + "\n").with_context(|| format!("{}", p.display()))?;
     md.push_str("\nSeeds: one training seed per row (the paper reports mean ± std over 3). Where a model has more seeds, the from-scratch curves under Fig. 3 give mean ± std, and so do their tables by kappa and geodesic distance at one training budget (the first leg's 3,000 steps among them).\n\n## Table II: context extension at test time (no retraining)\n\n");
     if let Some(n) = a.subset {
         let _ = write!(md, "Every row of this table runs on the first {n} validation episodes.\n\n");
@@ -290,6 +311,51 @@ pub(crate) fn run_missing(rows: &[&Row], runs: &Path) -> anyhow::Result<()> {
         let ev = crate::cmd_eval::run(&plan).with_context(|| format!("report row {}", r.key))?;
         ev.save(&dir, 4).with_context(|| format!("report row {}", r.key))?;
     }
+    Ok(())
+}
+
+/// Runs the first `n` episodes of each row whose weights are here again and compares them
+/// with the row's committed `results.json`, episode by episode: the same outcome, steps and
+/// path (to 1e-9 m). Rows without weights are named and left out; a row with weights but
+/// no results is an error, as is any difference.
+pub(crate) fn verify(rows: &[&Row], runs: &Path, n: usize) -> anyhow::Result<()> {
+    let mut bad = vec![];
+    let mut checked = 0;
+    for r in rows {
+        if let Some(missing) = r.needs.iter().find(|p| !p.exists()) {
+            eprintln!("report: not verifying {} ({} is missing)", r.key, missing.display());
+            continue;
+        }
+        let Some(kept) = load_results(runs, r) else {
+            bad.push(format!("{}: no results under {} to verify", r.key, runs.join(&r.key).display()));
+            continue;
+        };
+        let limit = n.min(kept.episodes.len());
+        let plan = EvalPlan { limit: Some(limit), ..r.plan.clone() };
+        let ev = crate::cmd_eval::run(&plan).with_context(|| format!("verifying report row {}", r.key))?;
+        if ev.report.episodes.len() != limit {
+            bad.push(format!("{}: {} episodes ran of the {limit} asked for", r.key, ev.report.episodes.len()));
+        }
+        for (now, then) in ev.report.episodes.iter().zip(&kept.episodes) {
+            let same = now.id == then.id
+                && now.success == then.success
+                && now.steps == then.steps
+                && now.called_stop == then.called_stop
+                && (now.path_length_m - then.path_length_m).abs() < 1e-9;
+            if !same {
+                bad.push(format!(
+                    "{} episode {}: now success {} in {} steps over {:.6} m, committed {} {} in {} steps over {:.6} m",
+                    r.key, now.id, now.success, now.steps, now.path_length_m, then.id, then.success, then.steps, then.path_length_m
+                ));
+            }
+        }
+        checked += 1;
+        eprintln!("report: {} verified on its first {limit} episodes", r.key);
+    }
+    if !bad.is_empty() {
+        anyhow::bail!("{} of the report's results do not regenerate:\n{}", bad.len(), bad.join("\n"));
+    }
+    eprintln!("report: {checked} rows verified");
     Ok(())
 }
 
@@ -476,6 +542,44 @@ fn group_header(md: &mut String, extra: &[&str]) {
     md.push('\n');
 }
 
+/// Table I's rows for machines (`report/table1.json`): per table and row, the method, its
+/// weights, decoding and seeds, and each group's SR and SPL (mean, and std over seeds: null
+/// with one seed). A row not run yet has no groups.
+fn table1_json(tables: &[(&str, &[Row])], load: &dyn Fn(&Row) -> Option<Report>) -> serde_json::Value {
+    let rows: Vec<serde_json::Value> = tables
+        .iter()
+        .flat_map(|(name, rows)| {
+            rows.iter().map(move |r| {
+                let weights = match &r.plan.planner {
+                    PlannerSpec::VntPa { weights, .. } => Some(weights.display().to_string()),
+                    PlannerSpec::OctomapAstar { .. } => None,
+                };
+                let groups: Vec<serde_json::Value> = load(r)
+                    .map(|res| {
+                        res.table
+                            .iter()
+                            .map(|g| {
+                                let num = |v: f64| if v.is_finite() { serde_json::json!((v * 10.0).round() / 10.0) } else { serde_json::Value::Null };
+                                serde_json::json!({"group": g.group, "episodes": g.episodes, "sr_mean": num(g.sr), "sr_std": null, "spl_mean": num(g.spl), "spl_std": null})
+                            })
+                            .collect()
+                    })
+                    .unwrap_or_default();
+                serde_json::json!({
+                    "table": name,
+                    "method": r.label,
+                    "key": r.key,
+                    "weights": weights,
+                    "decoding": if r.plan.options.guard { "greedy under the decoding guard" } else { "greedy" },
+                    "seeds": 1,
+                    "groups": groups,
+                })
+            })
+        })
+        .collect();
+    serde_json::json!({ "episodes": "the fixed validation set (data/val_episodes_v1.json)", "rows": rows })
+}
+
 fn table(md: &mut String, rows: &[Row], load: &dyn Fn(&Row) -> Option<Report>) {
     group_header(md, &["episodes"]);
     for r in rows {
@@ -568,6 +672,22 @@ mod tests {
         let (m, sd) = mean_std(&[80.0, 82.0, 84.0]);
         assert!((m - 82.0).abs() < 1e-12 && (sd - 2.0).abs() < 1e-12, "{m} {sd}");
         assert_eq!(mean_std(&[70.0]), (70.0, 0.0));
+    }
+
+    #[test]
+    fn table1_json_keeps_the_network_alone_apart_from_the_guarded_planner() {
+        let guarded = vec![Row { key: "t1-a".into(), label: "A".into(), plan: vnt_pa("a.bpk"), needs: vec![] }];
+        let alone: Vec<Row> = guarded.iter().map(|r| Row { key: format!("alone-{}", r.key), plan: r.plan.clone().without_guard(), ..r.clone() }).collect();
+        let load = |r: &Row| (r.key == "alone-t1-a").then(|| results(53.34, 50.66));
+        let j = table1_json(&[("network alone", &alone), ("deployed planner (decoding guard)", &guarded)], &load);
+        let rows = j["rows"].as_array().expect("rows");
+        assert_eq!(rows.len(), 2);
+        assert_eq!((rows[0]["decoding"].as_str(), rows[0]["weights"].as_str()), (Some("greedy"), Some("a.bpk")));
+        assert_eq!(rows[0]["groups"][0]["sr_mean"], serde_json::json!(53.3));
+        assert_eq!(rows[0]["groups"][0]["spl_mean"], serde_json::json!(50.7));
+        assert!(rows[0]["groups"][0]["sr_std"].is_null(), "one seed has no std");
+        assert_eq!(rows[1]["decoding"].as_str(), Some("greedy under the decoding guard"));
+        assert_eq!(rows[1]["groups"].as_array().map(Vec::len), Some(0), "a row not run has no groups");
     }
 
     #[test]
