@@ -227,7 +227,8 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     md.push_str("\n\n");
     table(&mut md, &t3, &load);
     if !fig3.is_empty() {
-        md.push_str("\n## Fig. 3: closed-loop SPL of intermediate checkpoints\n\n| step | SR | SPL |\n|---|---|---|\n");
+        md.push_str("\n## Intermediate checkpoints of one lineage (`--checkpoint`)\n\n");
+        md.push_str("Late checkpoints of a lineage trained with DAgger, decoded under the guard: how its last legs moved, not how fast a model learns from scratch (that is Fig. 3 from scratch, below).\n\n| step | SR | SPL |\n|---|---|---|\n");
         let mut spl = vec![];
         for (s, r) in &fig3 {
             match load(r) {
