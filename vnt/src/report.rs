@@ -201,10 +201,6 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     md.push_str("\n## Table I with the decoding guard: the deployed planner\n\n");
     md.push_str("The same weights decoded as `vnt eval` and the planner node do by default (`models::decode::DecodeGuard`: a query from a pose already queried from takes another first action, STOP is masked where the goal is out of reach). Not the paper's protocol.\n\n");
     table(&mut md, &t1, &load);
-    std::fs::create_dir_all(&a.out)?;
-    let json = table1_json(&[("network alone", &t1_alone), ("deployed planner (decoding guard)", &t1)], &load);
-    let p = a.out.join("table1.json");
-    std::fs::write(&p, serde_json::to_string_pretty(&json)? + "\n").with_context(|| format!("{}", p.display()))?;
     md.push_str("\nSeeds: one training seed per row (the paper reports mean ± std over 3). Where a model has more seeds, the from-scratch curves under Fig. 3 give mean ± std, and so do their tables by kappa and geodesic distance at one training budget (the first leg's 3,000 steps among them).\n\n## Table II: context extension at test time (no retraining)\n\n");
     if let Some(n) = a.subset {
         let _ = write!(md, "Every row of this table runs on the first {n} validation episodes.\n\n");
@@ -289,6 +285,9 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     }
     md.push_str("```\n");
     std::fs::create_dir_all(&a.out)?;
+    let json = table1_json(&[("network alone", &t1_alone), ("deployed planner (decoding guard)", &t1)], &load);
+    let p = a.out.join("table1.json");
+    std::fs::write(&p, serde_json::to_string_pretty(&json)? + "\n").with_context(|| format!("{}", p.display()))?;
     let p = a.out.join("REPORT.md");
     std::fs::write(&p, &md).with_context(|| format!("{}", p.display()))?;
     println!("{md}");
