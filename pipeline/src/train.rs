@@ -63,17 +63,11 @@ pub struct TrainConfig {
     #[serde(default)]
     pub length_buckets: bool,
     /// A diagnostic: every goal's context is the exploration half the bag list away
-    /// ([`foreign_context_bag`]), so nothing in it bears on the labels, and the loss a run
-    /// reaches is the best a planner blind to its context can do.
+    /// ([`crate::bags::half_away`]; training knows bags, not their worlds), so nothing in it
+    /// bears on the labels, and the loss a run reaches is the best a planner blind to its
+    /// context can do.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub foreign_context: bool,
-}
-
-/// The bag whose keyframes stand in for `bag`'s under [`TrainConfig::foreign_context`]:
-/// half of `n` bags away, another world wherever a bag set lists more than two worlds'
-/// explorations world by world (as `vnt sim explore` writes them).
-pub fn foreign_context_bag(bag: usize, n: usize) -> usize {
-    (bag + n / 2) % n.max(1)
 }
 
 fn default_aux_weight() -> f64 {
@@ -154,7 +148,7 @@ pub fn make_batch(cfg: &TrainConfig, samples: &SampleSet, cache: &FeatureCache, 
     let h = samples.horizon;
     let cap = |count: usize| if cfg.max_keyframes > 0 { count.min(cfg.max_keyframes) } else { count };
     let n_bags = cache.index.bags.len();
-    let context_bag = |g: &crate::samples::GoalSample| if cfg.foreign_context { foreign_context_bag(g.bag, n_bags) } else { g.bag };
+    let context_bag = |g: &crate::samples::GoalSample| if cfg.foreign_context { crate::bags::half_away(g.bag, n_bags) } else { g.bag };
     let lens: Vec<usize> = match cfg.length_buckets {
         true => samples.goals.iter().map(|g| cap(cache.index.bags[context_bag(g)].1)).collect(),
         // Only the count matters without buckets.

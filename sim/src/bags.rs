@@ -85,6 +85,14 @@ pub struct BagSet {
     pub map_worlds: std::sync::Arc<Vec<WorldSource>>,
 }
 
+/// The bag half of `n` bags after `bag` (wrapping): where a context ablation takes its
+/// stand-in exploration. In a bag set listed world by world (as `vnt sim explore` writes
+/// them) with more than two worlds' explorations, another world's; [`BagSet::foreign_bag`]
+/// checks the world where it is known.
+pub fn half_away(bag: usize, n: usize) -> usize {
+    (bag + n / 2) % n.max(1)
+}
+
 /// A world of a spec list: map files are read once, procedural worlds made when asked for.
 #[derive(Clone, Debug)]
 pub enum WorldSource {
@@ -121,11 +129,12 @@ impl BagSet {
     }
 
     /// The exploration that stands in for `bag`'s in a context ablation: the first bag of
-    /// another world, searching forward from half the list away (`None` with one world).
+    /// another world, searching forward from [`half_away`] (`None` with one world).
     pub fn foreign_bag(&self, bag: usize) -> Option<usize> {
         let n = self.bags.len();
         let own = self.bags.get(bag)?.world_index;
-        (0..n).map(|k| (bag + n / 2 + k) % n).find(|&b| self.bags[b].world_index != own)
+        let start = half_away(bag, n);
+        (0..n).map(|k| (start + k) % n).find(|&b| self.bags[b].world_index != own)
     }
 
     pub fn world(&self, world_index: u32) -> World {

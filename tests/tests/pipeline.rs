@@ -309,7 +309,7 @@ fn a_foreign_context_holds_another_worlds_keyframes_and_no_map_targets() {
     for bi in 0..hb.b {
         let goal = [hb.goal[bi * 2], hb.goal[bi * 2 + 1]];
         let own = samples.goals.iter().find(|g| g.goal == goal).expect("without world rotation the goal is the sample's").bag;
-        let foreign = pipeline::train::foreign_context_bag(own, n_bags);
+        let foreign = pipeline::bags::half_away(own, n_bags);
         assert_ne!(bags.bags[own].world_index, bags.bags[foreign].world_index, "context {bi} is of its own world");
         let (first, count) = cache.index.bags[foreign];
         let slots: Vec<usize> = (0..hb.n).map(|j| bi * hb.n + j).filter(|&k| !hb.pad[k]).collect();
