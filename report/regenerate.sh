@@ -27,7 +27,8 @@ args+=(--checkpoint "24250=runs/rv-d4/model.bpk")
 # VNT-PF twice: session 11's linear pose features (pf) and session 14's Fourier ones (pff,
 # `--pose-encoding fourier`, the default since). Poses only (po, session 25) is VNT-PA trained with
 # `--poses-only`, as the paper trains it, apart from Table I's row that zeroes the shipped model's features.
-for m in "VNT-PA:pa" "VNT-PA (poses only):po" "VNT-TA:ta" "VNT-PF:pf" "VNT-PF (Fourier):pff" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
+# VNT-PA (keys-only RoPE) is the paper's attention (`--config cpu-scan`: no `rope_values`), session 49-50.
+for m in "VNT-PA:pa" "VNT-PA (keys-only RoPE):scan" "VNT-PA (poses only):po" "VNT-TA:ta" "VNT-PF:pf" "VNT-PF (Fourier):pff" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
   label="${m%%:*}"; run="${m##*:}"
   # Other seeds (`--seed N`, runs/fs-RUN-sN) join a step's row as mean ± std.
   for seed in 0 1 2; do
@@ -47,7 +48,7 @@ done
 # sessions 20-22, its 9,000-step weights in results/checkpoints/fs-sru-s0-9000.bpk) in runs/fs-sru-s0; VNT-TA seed 1
 # (session 24, its 9,000-step weights in results/checkpoints/fs-ta-s1-9000.bpk) in runs/fs-ta-s1; VNT-PA (poses
 # only) seed 2 (session 27, its 9,000-step weights in results/checkpoints/fs-po-s2-9000.bpk) in runs/fs-po-s2.
-for m in "VNT-PA:runs/dp-rv" "VNT-PA (poses only):runs/fs-po-s2" "VNT-TA:runs/fs-ta-s0" "VNT-TA:runs/fs-ta-s1" "VNT-PF (Fourier):runs/fs-pff-s0" "Causal Transformer:runs/fs-causal-s0" "LSTM:runs/fs-lstm-s0" "SRU:runs/fs-sru-s0"; do
+for m in "VNT-PA:runs/dp-rv" "VNT-PA (keys-only RoPE):runs/fs-scan-s0" "VNT-PA (poses only):runs/fs-po-s2" "VNT-TA:runs/fs-ta-s0" "VNT-TA:runs/fs-ta-s1" "VNT-PF (Fourier):runs/fs-pff-s0" "VNT-PF (Fourier):runs/fs-pff-s1" "Causal Transformer:runs/fs-causal-s0" "LSTM:runs/fs-lstm-s0" "SRU:runs/fs-sru-s0"; do
   label="${m%%:*}"; dir="${m##*:}"
   # 4,000 and 5,000: points inside leg 2.
   for s in 4000 5000 6500 9000; do
@@ -63,16 +64,21 @@ args+=(--model "VNT-PA, 9,000 steps=results/checkpoints/lineage-2workers-9000.bp
 # VNT-TA's seed-0 weights at 9,000 steps were not kept (session 14), so its real-map row could not
 # be run; seed 1's (session 24) gives Table I and the real maps a VNT-TA row of its own. Poses only: seed 2,
 # trained with --poses-only (session 27), beside the shipped model's features-zeroed row.
-for m in "VNT-PA (poses only):po:2" "VNT-TA:ta:0" "VNT-TA:ta:1" "VNT-PF (Fourier):pff:0" "Causal Transformer:causal:0" "SRU:sru:0" "LSTM:lstm:0"; do
-  label="${m%%:*}"; rest="${m#*:}"; run="${rest%%:*}"; seed="${rest##*:}"
-  label="$label, 9,000 steps"
-  [ "$seed" != 0 ] && label="$label, seed $seed"
-  key="t1-$(echo "$label" | tr 'A-Z' 'a-z' | sed 's/[^a-z0-9]/-/g')"
-  # The committed 9,000-step weights (results/checkpoints) first: a fresh clone has them, not runs/.
-  w="runs/fs-$run-s$seed/model-9000.bpk"
-  [ -e "results/checkpoints/fs-$run-s$seed-9000.bpk" ] && w="results/checkpoints/fs-$run-s$seed-9000.bpk"
-  if [ -e "$w" ] || [ -e "report/runs/$key/results.json" ]; then
-    args+=(--model "$label=$w")
-  fi
+# Seeds 1 and 2 of every model join its row as mean ± std (Table I groups rows by model).
+for m in "VNT-PA:pa" "VNT-PA (keys-only RoPE):scan" "VNT-PA (poses only):po" "VNT-TA:ta" "VNT-PF (Fourier):pff" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
+  for seed in 0 1 2; do
+    label="${m%%:*}"; run="${m##*:}"
+    # VNT-PA's seed 0 is the lineage's own 9,000-step checkpoint, above.
+    [ "$run:$seed" = "pa:0" ] && continue
+    label="$label, 9,000 steps"
+    [ "$seed" != 0 ] && label="$label, seed $seed"
+    key="t1-$(echo "$label" | tr 'A-Z' 'a-z' | sed 's/[^a-z0-9]/-/g')"
+    # The committed 9,000-step weights (results/checkpoints) first: a fresh clone has them, not runs/.
+    w="runs/fs-$run-s$seed/model-9000.bpk"
+    [ -e "results/checkpoints/fs-$run-s$seed-9000.bpk" ] && w="results/checkpoints/fs-$run-s$seed-9000.bpk"
+    if [ -e "$w" ] || [ -e "report/runs/$key/results.json" ]; then
+      args+=(--model "$label=$w")
+    fi
+  done
 done
 exec "$VNT" "${args[@]}" "$@"

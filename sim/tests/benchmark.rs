@@ -137,15 +137,19 @@ fn a_map_with_a_bad_field_is_named_in_the_error() {
     assert!(e.contains("bad.yaml") && e.contains("resolution"), "{e}");
 }
 
-#[test]
-fn the_test_split_is_generator_2_and_regenerates() {
+/// A committed test split of at least 50 worlds (named by `prefix` where it lists specs; room
+/// plans list none), whose first worlds regenerate as they were explored: every start, goal
+/// and pose is free, every geodesic the same.
+fn check_test_split(bags_file: &str, episodes_file: &str, prefix: Option<&str>) {
     let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data");
-    let bags = sim::bags::BagSet::load(&data.join("test_bags_v2.json")).expect("test bags");
-    let eps = sim::bags::EpisodeSet::load(&data.join("test_episodes_v2.json")).expect("test episodes");
+    let bags = sim::bags::BagSet::load(&data.join(bags_file)).expect("test bags");
+    let eps = sim::bags::EpisodeSet::load(&data.join(episodes_file)).expect("test episodes");
     assert_eq!(bags.split, Split::Test);
-    assert!(bags.maps.len() >= 50 && bags.maps.iter().all(|m| m.starts_with("buildings:test:")), "{:?}", &bags.maps[..3]);
+    match prefix {
+        Some(p) => assert!(bags.maps.len() >= 50 && bags.maps.iter().all(|m| m.starts_with(p)), "{:?}", &bags.maps[..3]),
+        None => assert!(bags.maps.is_empty() && bags.worlds >= 50, "{} worlds, specs {:?}", bags.worlds, bags.maps),
+    }
     assert!(eps.episodes.len() >= 1000, "{} episodes", eps.episodes.len());
-    // The first worlds regenerate as they were explored: every start, goal and pose is free.
     for wi in 0..3u32 {
         let world = bags.world(wi);
         let nav = world.nav_grid(ROBOT_RADIUS_M);
@@ -156,6 +160,25 @@ fn the_test_split_is_generator_2_and_regenerates() {
             let field = sim::DistanceField::compute(&nav, (e.goal[0], e.goal[1]));
             assert!((field.at(e.start.x, e.start.y) - e.geodesic_m).abs() < 1e-6, "{}: geodesic changed", e.id);
         }
+    }
+}
+
+#[test]
+fn the_test_split_is_generator_2_and_regenerates() {
+    check_test_split("test_bags_v2.json", "test_episodes_v2.json", Some("buildings:test:"));
+}
+
+#[test]
+fn the_room_plan_test_split_shares_no_world_with_validation_and_regenerates() {
+    check_test_split("test_bags_v1.json", "test_episodes_v1.json", None);
+    // Same generator, other seed stream: no test world is a validation world.
+    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data");
+    let test = sim::bags::BagSet::load(&data.join("test_bags_v1.json")).expect("test bags");
+    let val = sim::bags::BagSet::load(&data.join("val_bags_v1.json")).expect("validation bags");
+    let val_plans: Vec<Vec<f32>> = (0..5).map(|i| val.world(i).height_m.data).collect();
+    for i in 0..5 {
+        let plan = test.world(i).height_m.data;
+        assert!(val_plans.iter().all(|v| *v != plan), "test world {i} is a validation world");
     }
 }
 

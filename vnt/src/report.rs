@@ -6,7 +6,7 @@
 //! not. Training is not part of it: models come in as `--model LABEL=WEIGHTS`.
 
 use anyhow::Context;
-use pipeline::eval::{EvalPlan, PlannerSpec, Report};
+use pipeline::eval::{EpisodeSource, EvalPlan, PlannerSpec, Report};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -62,6 +62,13 @@ pub struct ReportArgs {
     pub bags: PathBuf,
     #[arg(long, default_value = "data/cache/features-val")]
     pub features: PathBuf,
+    /// The test split that Table I reports on (selection happens on `--bags`).
+    #[arg(long, default_value = pipeline::eval::TEST_BAGS)]
+    pub test_bags: PathBuf,
+    #[arg(long, default_value = pipeline::eval::TEST_EPISODES)]
+    pub test_episodes: PathBuf,
+    #[arg(long, default_value = pipeline::eval::TEST_FEATURES)]
+    pub test_features: PathBuf,
     #[arg(long, default_value = "report")]
     pub out: PathBuf,
 }
@@ -102,6 +109,17 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     // The paper's protocol, the network decoded greedily with nothing on top: the primary
     // table. The rows above decode under the guard, as the planner node does.
     let t1_alone: Vec<Row> = t1.iter().map(|r| Row { key: format!("alone-{}", r.key), plan: r.plan.clone().without_guard(), ..r.clone() }).collect();
+    // Table I reports on the test split; the validation rows above are what checkpoints,
+    // averages and decoding were chosen on.
+    let on_test = |r: &Row| -> Row {
+        let mut plan = r.plan.clone();
+        plan.source = EpisodeSource::Files { bags: a.test_bags.clone(), episodes: a.test_episodes.clone(), features: a.test_features.clone() };
+        let mut needs = r.needs.clone();
+        needs.extend([a.test_bags.clone(), a.test_features.with_extension("json")]);
+        Row { key: format!("test-{}", r.key), plan, needs, ..r.clone() }
+    };
+    let test_alone: Vec<Row> = t1_alone.iter().map(on_test).collect();
+    let test_guard: Vec<Row> = t1.iter().map(on_test).collect();
     // Tables II and III share their episodes: with --subset, runs of their own (keys say so).
     let suffix = a.subset.map(|n| format!("-first{n}")).unwrap_or_default();
     let all_json = a.all_frames_features.with_extension("json");
@@ -153,6 +171,14 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
         plan.limit = a.curve_limit;
         curves.push((label.to_string(), step, Row { key, label: format!("{label} step {step}"), plan, needs: vec![path.into()] }));
     }
+    // The same checkpoints as the network alone (the paper's Fig. 3), where their weights are
+    // still here to run or their results kept.
+    let runs = a.out.join("runs");
+    let curves_alone: Vec<(String, usize, Row)> = curves
+        .iter()
+        .map(|(l, s, r)| (l.clone(), *s, Row { key: r.key.replacen("curve-", "curve-alone-", 1), plan: r.plan.clone().without_guard(), ..r.clone() }))
+        .filter(|(_, _, r)| r.needs.iter().all(|p| p.exists()) || runs.join(&r.key).join("results.json").exists())
+        .collect();
     // Table I's rows again, each on the real maps.
     let on_maps = |mut plan: EvalPlan| {
         plan.source = pipeline::eval::EpisodeSource::maps(&a.maps);
@@ -174,20 +200,35 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
         vec![]
     };
 
-    let runs = a.out.join("runs");
-    let every: Vec<&Row> =
-        t1_alone.iter().chain(&t1).chain(&t2).chain(&t3).chain(fig3.iter().map(|(_, r)| r)).chain(curves.iter().map(|(_, _, r)| r)).chain(&real).collect();
+    let every: Vec<&Row> = test_alone
+        .iter()
+        .chain(&test_guard)
+        .chain(&t1_alone)
+        .chain(&t1)
+        .chain(&t2)
+        .chain(&t3)
+        .chain(fig3.iter().map(|(_, r)| r))
+        .chain(curves.iter().map(|(_, _, r)| r))
+        .chain(curves_alone.iter().map(|(_, _, r)| r))
+        .chain(&real)
+        .collect();
     if a.run {
         run_missing(&every, &runs)?;
     }
     if a.verify > 0 {
-        let rows: Vec<&Row> = t1_alone.iter().chain(&t1).collect();
+        let rows: Vec<&Row> = test_alone.iter().chain(&test_guard).chain(&t1_alone).chain(&t1).collect();
         verify(&rows, &runs, a.verify)?;
     }
     let load = |r: &Row| load_results(&runs, r);
 
     let mut md = String::from("# VNT-PA on the project's benchmark: the paper's Sec. IV experiments\n\n");
-    md.push_str("Written by `vnt report`. Every row is one closed-loop `vnt eval` over the fixed validation set (1,000 episodes, 50 worlds), T = 500, success radius 0.2 m. ");
+    md.push_str("Written by `vnt report`. Every row is one closed-loop `vnt eval`, T = 500, success radius 0.2 m. ");
+    let _ = write!(
+        md,
+        "Table I reports on the test split (`{}`: room plans of the validation set's generator from a seed stream of their own, never selected on); checkpoints, averages and decoding were chosen on the validation set (`{}`, 1,000 episodes, 50 worlds), whose Table I follows for reference and which every other table uses. ",
+        a.test_episodes.display(),
+        pipeline::eval::VAL_EPISODES
+    );
     md.push_str("Rows that have not been run say so; `vnt report --run` runs them.\n\n");
     // The guard's STOP radius sits inside the distance field's bias; only rows whose weights
     // are still here could be run again with it.
@@ -195,13 +236,18 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     // Which weights the unlabelled VNT-PA rows are: the report stays on the planner its
     // tables were run with, not necessarily the shipped one.
     let _ = write!(md, "The rows labelled VNT-PA without a step count (Table I's first row and its features-zeroed row, Tables II and III, Fig. 4, the real maps) are the planner in `{w}`.\n\n");
-    md.push_str("## Table I: success rate and SPL (%), the network alone\n\n");
+    md.push_str("Table I's rows are models: a model trained with several seeds (`LABEL, seed N`) is one row, mean ± std over the seeds evaluated, their number in the last column.\n\n");
+    md.push_str("## Table I: success rate and SPL (%), the network alone, test split\n\n");
     md.push_str("As the paper runs it: each chunk decoded greedily from the network, nothing on top.\n\n");
-    table(&mut md, &t1_alone, &load);
-    md.push_str("\n## Table I with the decoding guard: the deployed planner\n\n");
+    model_table(&mut md, &test_alone, &load);
+    md.push_str("\n## Table I with the decoding guard, test split: the deployed planner\n\n");
     md.push_str("The same weights decoded as `vnt eval` and the planner node do by default (`models::decode::DecodeGuard`: a query from a pose already queried from takes another first action, STOP is masked where the goal is out of reach). Not the paper's protocol.\n\n");
-    table(&mut md, &t1, &load);
-    md.push_str("\nSeeds: one training seed per row (the paper reports mean ± std over 3). Where a model has more seeds, the from-scratch curves under Fig. 3 give mean ± std, and so do their tables by kappa and geodesic distance at one training budget (the first leg's 3,000 steps among them).\n\n## Table II: context extension at test time (no retraining)\n\n");
+    model_table(&mut md, &test_guard, &load);
+    md.push_str("\n## Table I on the validation split (selection), the network alone\n\n");
+    model_table(&mut md, &t1_alone, &load);
+    md.push_str("\n## Table I on the validation split (selection), with the decoding guard\n\n");
+    model_table(&mut md, &t1, &load);
+    md.push_str("\nWhere a model has more seeds of its first leg, the from-scratch curves under Fig. 3 give mean ± std, and so do their tables by kappa and geodesic distance at one training budget (the first leg's 3,000 steps among them).\n\n## Table II: context extension at test time (no retraining)\n\n");
     if let Some(n) = a.subset {
         let _ = write!(md, "Every row of this table runs on the first {n} validation episodes.\n\n");
     }
@@ -249,7 +295,10 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
         }
     }
     if !curves.is_empty() {
-        curve_section(&mut md, &curves, &load, a.curve_limit, &a.budget, &a.out)?;
+        curve_section(&mut md, &curves, &load, a.curve_limit, &a.budget, &a.out, false)?;
+    }
+    if !curves_alone.is_empty() {
+        curve_section(&mut md, &curves_alone, &load, a.curve_limit, &a.budget, &a.out, true)?;
     }
     if a.attention > 0 {
         md.push_str("\n## Fig. 4: the summarizer's attention over patch tokens\n\n");
@@ -285,7 +334,15 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     }
     md.push_str("```\n");
     std::fs::create_dir_all(&a.out)?;
-    let json = table1_json(&[("network alone", &t1_alone), ("deployed planner (decoding guard)", &t1)], &load);
+    let json = table1_json(
+        &[
+            ("test split, network alone", &test_alone),
+            ("test split, deployed planner (decoding guard)", &test_guard),
+            ("validation split (selection), network alone", &t1_alone),
+            ("validation split (selection), deployed planner (decoding guard)", &t1),
+        ],
+        &load,
+    );
     let p = a.out.join("table1.json");
     std::fs::write(&p, serde_json::to_string_pretty(&json)? + "\n").with_context(|| format!("{}", p.display()))?;
     let p = a.out.join("REPORT.md");
@@ -399,6 +456,7 @@ fn curve_section(
     limit: Option<usize>,
     budgets: &[usize],
     out: &Path,
+    alone: bool,
 ) -> anyhow::Result<()> {
     // One colour per model, named for the legend (the PNG has no text).
     const COLOURS: [(&str, [u8; 3]); 8] = [
@@ -411,9 +469,13 @@ fn curve_section(
         ("brown", [140, 80, 20]),
         ("teal", [0, 170, 170]),
     ];
-    md.push_str("\n## Fig. 3 from scratch: closed-loop SR and SPL of kept checkpoints, per model\n\n");
+    let (title, decoding, png) = match alone {
+        false => ("", "with the decoding guard", "fig3-from-scratch.png"),
+        true => (", the network alone", "as the network alone (greedy, nothing on top: the paper's protocol)", "fig3-from-scratch-alone.png"),
+    };
+    let _ = writeln!(md, "\n## Fig. 3 from scratch{title}: closed-loop SR and SPL of kept checkpoints, per model\n");
     let episodes = limit.map_or("all validation episodes".to_string(), |n| format!("the first {n} validation episodes"));
-    let _ = writeln!(md, "Every model trained from a random init with the same command, data and seed schedule (`vnt train --keep-every`); every checkpoint evaluated on {episodes} with the decoding guard. With several seeds: mean ± std.\n");
+    let _ = writeln!(md, "Every model trained from a random init with the same command, data and seed schedule (`vnt train --keep-every`); every checkpoint evaluated on {episodes} {decoding}. With several seeds: mean ± std.\n");
     md.push_str("| model | step | SR | SPL | seeds |\n|---|---|---|---|---|\n");
     let mut labels: Vec<&str> = vec![];
     for (l, _, _) in curves {
@@ -453,13 +515,9 @@ fn curve_section(
         let lines: Vec<pipeline::plot::Series> =
             drawn.iter().enumerate().map(|(k, (_, p))| pipeline::plot::Series { points: p, rgb: COLOURS[k % COLOURS.len()].1 }).collect();
         std::fs::create_dir_all(out)?;
-        pipeline::plot::line_chart(800, 400, lo, hi, &lines, &[(0.8, [160, 160, 160])], &out.join("fig3-from-scratch.png"))?;
+        pipeline::plot::line_chart(800, 400, lo, hi, &lines, &[(0.8, [160, 160, 160])], &out.join(png))?;
         let legend: Vec<String> = drawn.iter().enumerate().map(|(k, (l, _))| format!("{l} ({})", COLOURS[k % COLOURS.len()].0)).collect();
-        let _ = writeln!(
-            md,
-            "\n![fig3-from-scratch.png](fig3-from-scratch.png)\n\nSPL (0 to 100%) against the training step, from step {lo} to {hi}: {}; dashed: 80% SPL.",
-            legend.join(", ")
-        );
+        let _ = writeln!(md, "\n![{png}]({png})\n\nSPL (0 to 100%) against the training step, from step {lo} to {hi}: {}; dashed: 80% SPL.", legend.join(", "));
     }
     // Table I's groups at the largest step every model was evaluated at: the paper's claims
     // about distance and kappa compared at one training budget.
@@ -505,24 +563,68 @@ const GROUPS: [&str; 7] = ["overall", "kappa<1.2", "kappa[1.2,1.5)", "kappa>=1.5
 /// Table I's groups for each model at one training step: mean ± std over the seeds (one
 /// checkpoint each) evaluated there, the seed count in the last column.
 fn seed_table(md: &mut String, labels: &[&str], done: &[&(String, usize, Row)], step: usize, load: &dyn Fn(&Row) -> Option<Report>) {
+    let models: Vec<(String, Vec<Report>)> = labels
+        .iter()
+        .map(|label| (label.to_string(), done.iter().filter(|c| c.0 == *label && c.1 == step).filter_map(|c| load(&c.2)).collect()))
+        .filter(|(_, res): &(String, Vec<Report>)| !res.is_empty())
+        .collect();
+    seeds_rows(md, &models);
+}
+
+/// One row per model: each group's SR and SPL as mean ± std over its seeds' results, then
+/// the episodes and the seed count; a model with no results says so.
+fn seeds_rows(md: &mut String, models: &[(String, Vec<Report>)]) {
     group_header(md, &["episodes", "seeds"]);
-    for label in labels {
-        let res: Vec<Report> = done.iter().filter(|c| c.0 == *label && c.1 == step).filter_map(|c| load(&c.2)).collect();
+    for (label, res) in models {
+        let _ = write!(md, "| {label} |");
         if res.is_empty() {
+            md.push_str(" not run |");
+            md.push_str(&" |".repeat(2 * GROUPS.len() + 1));
+            md.push('\n');
             continue;
         }
-        let _ = write!(md, "| {label} |");
         for g in GROUPS {
-            let cells: Vec<&sim::episodes::GroupScore> = res.iter().filter_map(|r| r.table.iter().find(|x| x.group == g && x.episodes > 0)).collect();
-            if cells.is_empty() {
+            let (sr, spl) = group_scores(res, g);
+            if sr.is_empty() {
                 md.push_str(" - | - |");
                 continue;
             }
-            let _ =
-                write!(md, " {} | {} |", mean_pm(&cells.iter().map(|x| x.sr).collect::<Vec<_>>()), mean_pm(&cells.iter().map(|x| x.spl).collect::<Vec<_>>()));
+            let _ = write!(md, " {} | {} |", mean_pm(&sr), mean_pm(&spl));
         }
         let _ = writeln!(md, " {} | {} |", res[0].table.first().map_or(0, |x| x.episodes), res.len());
     }
+}
+
+/// SR and SPL of group `g` in each result that has episodes there.
+fn group_scores(res: &[Report], g: &str) -> (Vec<f64>, Vec<f64>) {
+    res.iter().filter_map(|r| r.table.iter().find(|x| x.group == g && x.episodes > 0)).map(|x| (x.sr, x.spl)).unzip()
+}
+
+/// The model a Table I row belongs to: its label without a trailing ", seed N".
+fn model_of(label: &str) -> &str {
+    match label.rsplit_once(", seed ") {
+        Some((m, n)) if !n.is_empty() && n.chars().all(|c| c.is_ascii_digit()) => m,
+        _ => label,
+    }
+}
+
+/// Table I's rows grouped by model, in the order each model first appears.
+fn by_model(rows: &[Row]) -> Vec<(String, Vec<&Row>)> {
+    let mut out: Vec<(String, Vec<&Row>)> = vec![];
+    for r in rows {
+        let m = model_of(&r.label);
+        match out.iter_mut().find(|(l, _)| l == m) {
+            Some((_, v)) => v.push(r),
+            None => out.push((m.to_string(), vec![r])),
+        }
+    }
+    out
+}
+
+/// Table I: one row per model, its seeds' results as mean ± std.
+fn model_table(md: &mut String, rows: &[Row], load: &dyn Fn(&Row) -> Option<Report>) {
+    let models: Vec<(String, Vec<Report>)> = by_model(rows).into_iter().map(|(m, rs)| (m, rs.iter().filter_map(|r| load(r)).collect())).collect();
+    seeds_rows(md, &models);
 }
 
 pub(crate) fn slug(s: &str) -> String {
@@ -542,42 +644,55 @@ fn group_header(md: &mut String, extra: &[&str]) {
     md.push('\n');
 }
 
-/// Table I's rows for machines (`report/table1.json`): per table and row, the method, its
-/// weights, decoding and seeds, and each group's SR and SPL (mean, and std over seeds: null
-/// with one seed). A row not run yet has no groups.
+/// Table I for machines (`report/table1.json`): per table and model, the method, its
+/// weights, decoding and the seeds evaluated, and each group's SR and SPL (mean, and std
+/// over seeds: null with one seed). A model not run yet has no groups.
 fn table1_json(tables: &[(&str, &[Row])], load: &dyn Fn(&Row) -> Option<Report>) -> serde_json::Value {
-    let rows: Vec<serde_json::Value> = tables
-        .iter()
-        .flat_map(|(name, rows)| {
-            rows.iter().map(move |r| {
-                let weights = match &r.plan.planner {
+    let num = |v: f64| if v.is_finite() { serde_json::json!((v * 10.0).round() / 10.0) } else { serde_json::Value::Null };
+    let mut out = vec![];
+    for (name, rows) in tables {
+        for (method, rs) in by_model(rows) {
+            let ran: Vec<(&Row, Report)> = rs.iter().filter_map(|r| load(r).map(|x| (*r, x))).collect();
+            let res: Vec<Report> = ran.iter().map(|(_, x)| x.clone()).collect();
+            let weights: Vec<String> = ran
+                .iter()
+                .filter_map(|(r, _)| match &r.plan.planner {
                     PlannerSpec::VntPa { weights, .. } => Some(weights.display().to_string()),
                     PlannerSpec::OctomapAstar { .. } => None,
-                };
-                let groups: Vec<serde_json::Value> = load(r)
-                    .map(|res| {
-                        res.table
-                            .iter()
-                            .map(|g| {
-                                let num = |v: f64| if v.is_finite() { serde_json::json!((v * 10.0).round() / 10.0) } else { serde_json::Value::Null };
-                                serde_json::json!({"group": g.group, "episodes": g.episodes, "sr_mean": num(g.sr), "sr_std": null, "spl_mean": num(g.spl), "spl_std": null})
-                            })
-                            .collect()
-                    })
-                    .unwrap_or_default();
-                serde_json::json!({
-                    "table": name,
-                    "method": r.label,
-                    "key": r.key,
-                    "weights": weights,
-                    "decoding": if r.plan.options.guard { "greedy under the decoding guard" } else { "greedy" },
-                    "seeds": 1,
-                    "groups": groups,
                 })
-            })
-        })
-        .collect();
-    serde_json::json!({ "episodes": "the fixed validation set (data/val_episodes_v1.json)", "rows": rows })
+                .collect();
+            let mut groups = vec![];
+            for g in GROUPS {
+                let (sr, spl) = group_scores(&res, g);
+                if sr.is_empty() {
+                    continue;
+                }
+                let std = |v: &[f64]| if v.len() > 1 { num(mean_std(v).1) } else { serde_json::Value::Null };
+                let episodes = res.iter().find_map(|r| r.table.iter().find(|x| x.group == g).map(|x| x.episodes)).unwrap_or(0);
+                groups.push(serde_json::json!({
+                    "group": g, "episodes": episodes,
+                    "sr_mean": num(mean_std(&sr).0), "sr_std": std(&sr),
+                    "spl_mean": num(mean_std(&spl).0), "spl_std": std(&spl),
+                }));
+            }
+            let decoding = rs.first().is_none_or(|r| r.plan.options.guard);
+            let episodes = rs.first().map(|r| match &r.plan.source {
+                EpisodeSource::Files { episodes, .. } => episodes.display().to_string(),
+                EpisodeSource::Maps { dir, .. } => dir.display().to_string(),
+            });
+            out.push(serde_json::json!({
+                "table": name,
+                "method": method,
+                "episodes": episodes,
+                "keys": ran.iter().map(|(r, _)| r.key.clone()).collect::<Vec<_>>(),
+                "weights": weights,
+                "decoding": if decoding { "greedy under the decoding guard" } else { "greedy" },
+                "seeds": ran.len(),
+                "groups": groups,
+            }));
+        }
+    }
+    serde_json::json!({ "rows": out })
 }
 
 fn table(md: &mut String, rows: &[Row], load: &dyn Fn(&Row) -> Option<Report>) {
@@ -682,12 +797,47 @@ mod tests {
         let j = table1_json(&[("network alone", &alone), ("deployed planner (decoding guard)", &guarded)], &load);
         let rows = j["rows"].as_array().expect("rows");
         assert_eq!(rows.len(), 2);
-        assert_eq!((rows[0]["decoding"].as_str(), rows[0]["weights"].as_str()), (Some("greedy"), Some("a.bpk")));
+        assert_eq!((rows[0]["decoding"].as_str(), rows[0]["weights"][0].as_str()), (Some("greedy"), Some("a.bpk")));
+        assert_eq!(rows[0]["episodes"].as_str(), Some(pipeline::eval::VAL_EPISODES));
         assert_eq!(rows[0]["groups"][0]["sr_mean"], serde_json::json!(53.3));
         assert_eq!(rows[0]["groups"][0]["spl_mean"], serde_json::json!(50.7));
         assert!(rows[0]["groups"][0]["sr_std"].is_null(), "one seed has no std");
         assert_eq!(rows[1]["decoding"].as_str(), Some("greedy under the decoding guard"));
         assert_eq!(rows[1]["groups"].as_array().map(Vec::len), Some(0), "a row not run has no groups");
+        assert_eq!(rows[1]["seeds"], serde_json::json!(0));
+    }
+
+    #[test]
+    fn seeds_of_a_model_make_one_row_with_their_spread() {
+        let mk = |key: &str, label: &str| Row { key: key.into(), label: label.into(), plan: vnt_pa(&format!("{key}.bpk")), needs: vec![] };
+        let rows = vec![
+            mk("ta0", "VNT-TA, 9,000 steps"),
+            mk("pa", "VNT-PA, 9,000 steps"),
+            mk("ta1", "VNT-TA, 9,000 steps, seed 1"),
+            mk("ta2", "VNT-TA, 9,000 steps, seed 2"),
+            mk("po", "VNT-PA (poses only), seed count"),
+        ];
+        assert_eq!(model_of("VNT-TA, 9,000 steps, seed 12"), "VNT-TA, 9,000 steps");
+        assert_eq!(model_of("VNT-PA (poses only), seed count"), "VNT-PA (poses only), seed count", "not a seed number");
+        let load = |r: &Row| match r.key.as_str() {
+            "ta1" => Some(results(20.0, 12.0)),
+            "ta2" => Some(results(24.0, 14.0)),
+            "pa" => Some(results(80.0, 70.0)),
+            _ => None, // seed 0 of VNT-TA has no results here
+        };
+        let mut md = String::new();
+        model_table(&mut md, &rows, &load);
+        let lines: Vec<&str> = md.lines().skip(2).collect();
+        assert_eq!(lines.len(), 3, "{md}");
+        assert!(lines[0].starts_with("| VNT-TA, 9,000 steps | 22.0 ± 2.8 | 13.0 ± 1.4 |") && lines[0].ends_with(" 300 | 2 |"), "{md}");
+        assert!(lines[1].starts_with("| VNT-PA, 9,000 steps | 80.0 | 70.0 |") && lines[1].ends_with(" 300 | 1 |"), "{md}");
+        assert!(lines[2].starts_with("| VNT-PA (poses only), seed count | not run |"), "{md}");
+        assert_eq!(lines[2].matches('|').count(), lines[0].matches('|').count(), "a row not run has every column: {md}");
+        let j = table1_json(&[("t", &rows)], &load);
+        let ta = &j["rows"][0];
+        assert_eq!((ta["seeds"].clone(), ta["keys"].clone()), (serde_json::json!(2), serde_json::json!(["ta1", "ta2"])));
+        assert_eq!(ta["weights"], serde_json::json!(["ta1.bpk", "ta2.bpk"]));
+        assert_eq!((ta["groups"][0]["sr_mean"].clone(), ta["groups"][0]["sr_std"].clone()), (serde_json::json!(22.0), serde_json::json!(2.8)));
     }
 
     #[test]
@@ -711,7 +861,7 @@ mod tests {
         };
         let out = std::env::temp_dir().join(format!("vnt-report-test-{}", std::process::id()));
         let mut md = String::new();
-        curve_section(&mut md, &curves, &load, Some(300), &[250, 750], &out).expect("section");
+        curve_section(&mut md, &curves, &load, Some(300), &[250, 750], &out, false).expect("section");
         assert!(md.contains("| VNT-PA | 250 | 60.0 | 50.0 | 1 |"), "{md}");
         assert!(md.contains("| VNT-PA | 500 | 91.0 ± 1.4 | 81.0 ± 1.4 | 2 |"), "{md}");
         assert!(md.contains("| VNT-TA | 250 | not run | | 0 |"), "{md}");
@@ -759,7 +909,7 @@ mod tests {
         };
         let out = std::env::temp_dir().join(format!("vnt-report-test-shared-{}", std::process::id()));
         let mut md = String::new();
-        curve_section(&mut md, &curves, &load, Some(300), &[500], &out).expect("section");
+        curve_section(&mut md, &curves, &load, Some(300), &[500], &out, false).expect("section");
         assert!(md.contains("### The same budget for every model: step 500"), "{md}");
         assert_eq!(md.matches("### ").count(), 2, "a budget asked for that is already shown is not repeated: {md}");
         let second = md.split("### The largest budget two or more models reached: step 9000 (VNT-PA, VNT-TA)").nth(1).unwrap_or_else(|| panic!("{md}"));

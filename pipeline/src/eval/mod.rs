@@ -21,6 +21,11 @@ use std::path::{Path, PathBuf};
 pub const VAL_BAGS: &str = "data/val_bags_v1.json";
 pub const VAL_EPISODES: &str = "data/val_episodes_v1.json";
 pub const VAL_FEATURES: &str = "data/cache/features-val";
+/// The room-plan test split: generator 1 like validation, worlds from its own seed stream,
+/// only ever evaluated (selection happens on validation).
+pub const TEST_BAGS: &str = "data/test_bags_v1.json";
+pub const TEST_EPISODES: &str = "data/test_episodes_v1.json";
+pub const TEST_FEATURES: &str = "data/cache/features-test-v1";
 pub const SHIPPED_PLANNER: &str = "models/weights/vnt-pa-cpu.bpk";
 pub const SHIPPED_ENCODER: &str = "models/weights/encoder-patch-cnn-v1.bpk";
 
@@ -83,6 +88,11 @@ impl EpisodeSource {
     /// The committed validation set.
     pub fn validation() -> Self {
         Self::Files { bags: VAL_BAGS.into(), episodes: VAL_EPISODES.into(), features: VAL_FEATURES.into() }
+    }
+
+    /// The committed room-plan test split.
+    pub fn test() -> Self {
+        Self::Files { bags: TEST_BAGS.into(), episodes: TEST_EPISODES.into(), features: TEST_FEATURES.into() }
     }
 
     /// The maps in `dir` with `vnt eval --maps`' defaults.
