@@ -139,8 +139,8 @@ fn a_map_with_a_bad_field_is_named_in_the_error() {
 
 /// A committed test split of at least 50 worlds (named by `prefix` where it lists specs; room
 /// plans list none), whose first worlds regenerate as they were explored: every start, goal
-/// and pose is free, every geodesic the same.
-fn check_test_split(bags_file: &str, episodes_file: &str, prefix: Option<&str>) {
+/// and pose is free, every geodesic the same. Returns the bag set.
+fn check_test_split(bags_file: &str, episodes_file: &str, prefix: Option<&str>) -> sim::bags::BagSet {
     let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data");
     let bags = sim::bags::BagSet::load(&data.join(bags_file)).expect("test bags");
     let eps = sim::bags::EpisodeSet::load(&data.join(episodes_file)).expect("test episodes");
@@ -161,6 +161,7 @@ fn check_test_split(bags_file: &str, episodes_file: &str, prefix: Option<&str>) 
             assert!((field.at(e.start.x, e.start.y) - e.geodesic_m).abs() < 1e-6, "{}: geodesic changed", e.id);
         }
     }
+    bags
 }
 
 #[test]
@@ -170,10 +171,9 @@ fn the_test_split_is_generator_2_and_regenerates() {
 
 #[test]
 fn the_room_plan_test_split_shares_no_world_with_validation_and_regenerates() {
-    check_test_split("test_bags_v1.json", "test_episodes_v1.json", None);
+    let test = check_test_split("test_bags_v1.json", "test_episodes_v1.json", None);
     // Same generator, other seed stream: no test world is a validation world.
     let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data");
-    let test = sim::bags::BagSet::load(&data.join("test_bags_v1.json")).expect("test bags");
     let val = sim::bags::BagSet::load(&data.join("val_bags_v1.json")).expect("validation bags");
     let val_plans: Vec<Vec<f32>> = (0..5).map(|i| val.world(i).height_m.data).collect();
     for i in 0..5 {

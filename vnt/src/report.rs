@@ -653,7 +653,7 @@ fn table1_json(tables: &[(&str, &[Row])], load: &dyn Fn(&Row) -> Option<Report>)
     for (name, rows) in tables {
         for (method, rs) in by_model(rows) {
             let ran: Vec<(&Row, Report)> = rs.iter().filter_map(|r| load(r).map(|x| (*r, x))).collect();
-            let res: Vec<Report> = ran.iter().map(|(_, x)| x.clone()).collect();
+            let keys: Vec<String> = ran.iter().map(|(r, _)| r.key.clone()).collect();
             let weights: Vec<String> = ran
                 .iter()
                 .filter_map(|(r, _)| match &r.plan.planner {
@@ -661,6 +661,7 @@ fn table1_json(tables: &[(&str, &[Row])], load: &dyn Fn(&Row) -> Option<Report>)
                     PlannerSpec::OctomapAstar { .. } => None,
                 })
                 .collect();
+            let res: Vec<Report> = ran.into_iter().map(|(_, x)| x).collect();
             let mut groups = vec![];
             for g in GROUPS {
                 let (sr, spl) = group_scores(&res, g);
@@ -684,10 +685,10 @@ fn table1_json(tables: &[(&str, &[Row])], load: &dyn Fn(&Row) -> Option<Report>)
                 "table": name,
                 "method": method,
                 "episodes": episodes,
-                "keys": ran.iter().map(|(r, _)| r.key.clone()).collect::<Vec<_>>(),
+                "keys": keys,
                 "weights": weights,
                 "decoding": if decoding { "greedy under the decoding guard" } else { "greedy" },
-                "seeds": ran.len(),
+                "seeds": res.len(),
                 "groups": groups,
             }));
         }

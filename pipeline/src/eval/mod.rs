@@ -90,11 +90,6 @@ impl EpisodeSource {
         Self::Files { bags: VAL_BAGS.into(), episodes: VAL_EPISODES.into(), features: VAL_FEATURES.into() }
     }
 
-    /// The committed room-plan test split.
-    pub fn test() -> Self {
-        Self::Files { bags: TEST_BAGS.into(), episodes: TEST_EPISODES.into(), features: TEST_FEATURES.into() }
-    }
-
     /// The maps in `dir` with `vnt eval --maps`' defaults.
     pub fn maps(dir: impl Into<PathBuf>) -> Self {
         Self::Maps { dir: dir.into(), bags_per_map: MAP_BAGS, explore_steps: MAP_EXPLORE_STEPS, episodes_per_bag: MAP_EPISODES }
