@@ -64,7 +64,8 @@ args+=(--model "VNT-PA, 9,000 steps=results/checkpoints/lineage-2workers-9000.bp
 # VNT-TA's seed-0 weights at 9,000 steps were not kept (session 14), so its real-map row could not
 # be run; seed 1's (session 24) gives Table I and the real maps a VNT-TA row of its own. Poses only: seed 2,
 # trained with --poses-only (session 27), beside the shipped model's features-zeroed row.
-# Seeds 1 and 2 of every model join its row as mean ± std (Table I groups rows by model).
+# Seeds 1 and 2 of every model join its row as mean ± std (Table I groups rows by model);
+# report/train-seeds.sh trains the missing ones.
 for m in "VNT-PA:pa" "VNT-PA (keys-only RoPE):scan" "VNT-PA (poses only):po" "VNT-TA:ta" "VNT-PF (Fourier):pff" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
   for seed in 0 1 2; do
     label="${m%%:*}"; run="${m##*:}"
