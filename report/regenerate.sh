@@ -22,16 +22,13 @@ for s in 21500 22000 22500 23000 23500 24000; do
   args+=(--checkpoint "$s=runs/rv-d4/model-$s.bpk")
 done
 args+=(--checkpoint "24250=runs/rv-d4/model.bpk")
-# From scratch, the first-leg command with --keep-every 250 (README, Training), seed 0 (and more). A kept
-# checkpoint without results becomes a row (for --run) at every 500 steps only.
-# VNT-PF twice: session 11's linear pose features (pf) and session 14's Fourier ones (pff,
-# `--pose-encoding fourier`, the default since). Poses only (po, session 25) is VNT-PA trained with
-# `--poses-only`, as the paper trains it, apart from Table I's row that zeroes the shipped model's features.
-# VNT-PA (keys-only RoPE) is the paper's attention (`--config cpu-scan`: no `rope_values`), session 49-50.
-for m in "VNT-PA:pa" "VNT-PA (keys-only RoPE):scan" "VNT-PA (poses only):po" "VNT-TA:ta" "VNT-PF:pf" "VNT-PF (Fourier):pff" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
-  label="${m%%:*}"; run="${m##*:}"
-  # Other seeds (`--seed N`, runs/fs-RUN-sN) join a step's row as mean ± std.
-  for seed in 0 1 2; do
+. report/models.sh
+# From scratch, the first-leg command with --keep-every 250 (README, Training), every seed of Table I's
+# models (report/models.sh) and session 11's VNT-PF with linear pose features (pf), which has no Table I
+# row. A kept checkpoint without results becomes a row (for --run) at every 500 steps only.
+for m in "${table1_models[@]:0:4}" "pf|VNT-PF|" "${table1_models[@]:4}"; do
+  run="${m%%|*}"; label="${m#*|}"; label="${label%%|*}"
+  for seed in "${table1_seeds[@]}"; do
     for s in 500 750 1000 1250 1500 1750 2000 2250 2500 2750 3000; do
       w="runs/fs-$run-s$seed/model-$s.bpk"
       if { [ -e "$w" ] && [ $((s % 500)) -eq 0 ]; } || [ -e "report/runs/curve-runs-fs-$run-s$seed-model-$s-first300/results.json" ]; then
@@ -40,45 +37,39 @@ for m in "VNT-PA:pa" "VNT-PA (keys-only RoPE):scan" "VNT-PA (poses only):po" "VN
     done
   done
 done
-# The lineage's legs 2 and 3 from scratch (README, Training: --steps 6500 --lr 5e-4, then
-# --steps 9000 --lr 4e-4), session 13, two data-parallel workers: VNT-PA from its own first leg
-# in runs/dp-rv, VNT-TA continuing runs/fs-ta-s0; the Causal Transformer (sessions 16-18) in
-# runs/fs-causal-s0 (its 9,000-step weights: results/checkpoints/fs-causal-s0-9000.bpk); VNT-PF
-# (Fourier, session 19) in runs/fs-pff-s0; LSTM (from session 19) in runs/fs-lstm-s0; SRU (from
-# sessions 20-22, its 9,000-step weights in results/checkpoints/fs-sru-s0-9000.bpk) in runs/fs-sru-s0; VNT-TA seed 1
-# (session 24, its 9,000-step weights in results/checkpoints/fs-ta-s1-9000.bpk) in runs/fs-ta-s1; VNT-PA (poses
-# only) seed 2 (session 27, its 9,000-step weights in results/checkpoints/fs-po-s2-9000.bpk) in runs/fs-po-s2.
-for m in "VNT-PA:runs/dp-rv" "VNT-PA (keys-only RoPE):runs/fs-scan-s0" "VNT-PA (poses only):runs/fs-po-s2" "VNT-TA:runs/fs-ta-s0" "VNT-TA:runs/fs-ta-s1" "VNT-PF (Fourier):runs/fs-pff-s0" "VNT-PF (Fourier):runs/fs-pff-s1" "Causal Transformer:runs/fs-causal-s0" "LSTM:runs/fs-lstm-s0" "SRU:runs/fs-sru-s0"; do
-  label="${m%%:*}"; dir="${m##*:}"
-  # 4,000 and 5,000: points inside leg 2.
-  for s in 4000 5000 6500 9000; do
-    w="$dir/model-$s.bpk"
-    if [ -e "$w" ] || [ -e "report/runs/curve-${dir//\//-}-model-$s-first300/results.json" ]; then
-      args+=(--curve "$label:$s=$w")
-    fi
+# The recipe's legs 2 and 3 (--steps 6500 --lr 5e-4, then --steps 9000 --lr 4e-4) at 4,000, 5,000
+# (inside leg 2), 6,500 and 9,000 steps, every seed in runs/fs-RUN-sSEED. VNT-PA's seed 0 is the
+# lineage's legs in runs/dp-rv (session 13).
+for m in "${table1_models[@]}"; do
+  run="${m%%|*}"; label="${m#*|}"; label="${label%%|*}"
+  for seed in "${table1_seeds[@]}"; do
+    dir="runs/fs-$run-s$seed"
+    is_lineage_run "$run" "$seed" && dir="runs/dp-rv"
+    for s in 4000 5000 6500 9000; do
+      w="$dir/model-$s.bpk"
+      if [ -e "$w" ] || [ -e "report/runs/curve-${dir//\//-}-model-$s-first300/results.json" ]; then
+        args+=(--curve "$label:$s=$w")
+      fi
+    done
   done
 done
-# Table I at the baselines' step budget (the recipe's three legs, 9,000 steps, no DAgger), all
-# 1,000 episodes: VNT-PA's 9,000-step checkpoint (committed) and each baseline's.
+# Table I at the step budget of the recipe's three legs (9,000 steps, no DAgger), all 1,000 episodes.
+# VNT-TA's seed-0 weights were not kept (session 14); poses only has seed 2 (session 27) beside the shipped
+# model's features-zeroed row. Seeds 1 and 2 join their model's row as mean ± std (Table I groups rows by
+# model); report/train-seeds.sh trains the missing ones. The committed weights (results/checkpoints) come
+# first: a fresh clone has them, not runs/.
 args+=(--model "VNT-PA, 9,000 steps=results/checkpoints/lineage-2workers-9000.bpk")
-# VNT-TA's seed-0 weights at 9,000 steps were not kept (session 14), so its real-map row could not
-# be run; seed 1's (session 24) gives Table I and the real maps a VNT-TA row of its own. Poses only: seed 2,
-# trained with --poses-only (session 27), beside the shipped model's features-zeroed row.
-# Seeds 1 and 2 of every model join its row as mean ± std (Table I groups rows by model);
-# report/train-seeds.sh trains the missing ones.
-for m in "VNT-PA:pa" "VNT-PA (keys-only RoPE):scan" "VNT-PA (poses only):po" "VNT-TA:ta" "VNT-PF (Fourier):pff" "Causal Transformer:causal" "SRU:sru" "LSTM:lstm"; do
-  for seed in 0 1 2; do
-    label="${m%%:*}"; run="${m##*:}"
-    # VNT-PA's seed 0 is the lineage's own 9,000-step checkpoint, above.
-    [ "$run:$seed" = "pa:0" ] && continue
-    label="$label, 9,000 steps"
-    [ "$seed" != 0 ] && label="$label, seed $seed"
-    key="t1-$(echo "$label" | tr 'A-Z' 'a-z' | sed 's/[^a-z0-9]/-/g')"
-    # The committed 9,000-step weights (results/checkpoints) first: a fresh clone has them, not runs/.
+for m in "${table1_models[@]}"; do
+  run="${m%%|*}"; label="${m#*|}"; label="${label%%|*}"
+  for seed in "${table1_seeds[@]}"; do
+    is_lineage_run "$run" "$seed" && continue
+    row="$label, 9,000 steps"
+    [ "$seed" != 0 ] && row="$row, seed $seed"
+    key="t1-$(echo "$row" | tr 'A-Z' 'a-z' | sed 's/[^a-z0-9]/-/g')"
     w="runs/fs-$run-s$seed/model-9000.bpk"
     [ -e "results/checkpoints/fs-$run-s$seed-9000.bpk" ] && w="results/checkpoints/fs-$run-s$seed-9000.bpk"
     if [ -e "$w" ] || [ -e "report/runs/$key/results.json" ]; then
-      args+=(--model "$label=$w")
+      args+=(--model "$row=$w")
     fi
   done
 done

@@ -14,32 +14,21 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 VNT="${VNT:-${CARGO_TARGET_DIR:-$HOME/.cache/vnt-target}/debug/vnt}"
 
-# RUN and what sets the model apart from VNT-PA (cpu-rv). VNT-TA's seeds keep the linear pose features of
-# its first two (sessions 10 and 24); VNT-PA's seed 0 is results/checkpoints/lineage-2workers-9000.bpk.
-models=(
-  "pa:"
-  "scan:--config cpu-scan"
-  "po:--poses-only"
-  "ta:--positional temporal --pose-encoding linear"
-  "pff:--positional feature"
-  "causal:--arch causal"
-  "sru:--arch sru"
-  "lstm:--arch lstm"
-)
+. report/models.sh
 # The legs: steps and peak learning rate.
 legs=("3000 8e-4" "6500 5e-4" "9000 4e-4")
 
 flags_of() {
   local m
-  for m in "${models[@]}"; do
-    [ "${m%%:*}" = "$1" ] && { echo "${m#*:}"; return 0; }
+  for m in "${table1_models[@]}"; do
+    [ "${m%%|*}" = "$1" ] && { echo "${m##*|}"; return 0; }
   done
-  echo "train-seeds.sh: unknown run '$1' (one of: ${models[*]%%:*})" >&2
+  echo "train-seeds.sh: unknown run '$1' (one of: ${table1_models[*]%%|*})" >&2
   return 1
 }
 
 done_already() { # RUN SEED
-  [ "$1:$2" = "pa:0" ] && return 0
+  is_lineage_run "$1" "$2" && return 0
   [ -e "results/checkpoints/fs-$1-s$2-9000.bpk" ]
 }
 
@@ -59,9 +48,9 @@ for a in "$@"; do
   esac
 done
 if [ ${#todo[@]} -eq 0 ]; then
-  for seed in 0 1 2; do
-    for m in "${models[@]}"; do
-      run="${m%%:*}"
+  for seed in "${table1_seeds[@]}"; do
+    for m in "${table1_models[@]}"; do
+      run="${m%%|*}"
       done_already "$run" "$seed" || todo+=("$run:$seed")
     done
   done

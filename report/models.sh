@@ -1,0 +1,20 @@
+# Table I's from-scratch models, sourced by report/train-seeds.sh (what it trains) and
+# report/regenerate.sh (what it evaluates), so the two cannot name different models or seeds.
+# Each entry: RUN|LABEL|the `vnt train` flags that set the model apart from VNT-PA (cpu-rv).
+# RUN names runs/fs-RUN-sSEED and results/checkpoints/fs-RUN-sSEED-9000.bpk. VNT-TA keeps the linear
+# pose features of its first two seeds (sessions 10 and 24).
+# shellcheck disable=SC2034 # used by the scripts that source this file
+table1_models=(
+  "pa|VNT-PA|"
+  "scan|VNT-PA (keys-only RoPE)|--config cpu-scan"
+  "po|VNT-PA (poses only)|--poses-only"
+  "ta|VNT-TA|--positional temporal --pose-encoding linear"
+  "pff|VNT-PF (Fourier)|--positional feature"
+  "causal|Causal Transformer|--arch causal"
+  "sru|SRU|--arch sru"
+  "lstm|LSTM|--arch lstm"
+)
+# shellcheck disable=SC2034
+table1_seeds=(0 1 2)
+# VNT-PA's seed 0 is the lineage's own run (runs/dp-rv; results/checkpoints/lineage-2workers-9000.bpk).
+is_lineage_run() { [ "$1:$2" = "pa:0" ]; }
