@@ -449,6 +449,22 @@ fn mean_pm(v: &[f64]) -> String {
 
 /// Fig. 3 from scratch: per model and step, SR and SPL as mean ± std over the seeds that
 /// have results, the first step at 80% SPL, and one line per model in a PNG.
+/// One colour per model of Fig. 3, named for the legend (the PNG has no text); as many as Table I
+/// has models and more, so no two drawn models share one.
+const CURVE_COLOURS: [(&str, [u8; 3]); 11] = [
+    ("magenta", [200, 30, 160]),
+    ("blue", [30, 110, 200]),
+    ("orange", [230, 120, 20]),
+    ("green", [40, 160, 60]),
+    ("purple", [120, 60, 180]),
+    ("grey", [120, 120, 120]),
+    ("brown", [140, 80, 20]),
+    ("teal", [0, 170, 170]),
+    ("red", [210, 30, 30]),
+    ("black", [20, 20, 20]),
+    ("olive", [130, 130, 0]),
+];
+
 fn curve_section(
     md: &mut String,
     curves: &[(String, usize, Row)],
@@ -458,17 +474,6 @@ fn curve_section(
     out: &Path,
     alone: bool,
 ) -> anyhow::Result<()> {
-    // One colour per model, named for the legend (the PNG has no text).
-    const COLOURS: [(&str, [u8; 3]); 8] = [
-        ("magenta", [200, 30, 160]),
-        ("blue", [30, 110, 200]),
-        ("orange", [230, 120, 20]),
-        ("green", [40, 160, 60]),
-        ("purple", [120, 60, 180]),
-        ("grey", [120, 120, 120]),
-        ("brown", [140, 80, 20]),
-        ("teal", [0, 170, 170]),
-    ];
     let (title, decoding, png) = match alone {
         false => ("", "with the decoding guard", "fig3-from-scratch.png"),
         true => (", the network alone", "as the network alone (greedy, nothing on top: the paper's protocol)", "fig3-from-scratch-alone.png"),
@@ -513,10 +518,10 @@ fn curve_section(
         let lo = drawn.iter().flat_map(|(_, p)| p.iter().map(|q| q.0)).fold(f64::INFINITY, f64::min);
         let hi = drawn.iter().flat_map(|(_, p)| p.iter().map(|q| q.0)).fold(0.0, f64::max);
         let lines: Vec<pipeline::plot::Series> =
-            drawn.iter().enumerate().map(|(k, (_, p))| pipeline::plot::Series { points: p, rgb: COLOURS[k % COLOURS.len()].1 }).collect();
+            drawn.iter().enumerate().map(|(k, (_, p))| pipeline::plot::Series { points: p, rgb: CURVE_COLOURS[k % CURVE_COLOURS.len()].1 }).collect();
         std::fs::create_dir_all(out)?;
         pipeline::plot::line_chart(800, 400, lo, hi, &lines, &[(0.8, [160, 160, 160])], &out.join(png))?;
-        let legend: Vec<String> = drawn.iter().enumerate().map(|(k, (l, _))| format!("{l} ({})", COLOURS[k % COLOURS.len()].0)).collect();
+        let legend: Vec<String> = drawn.iter().enumerate().map(|(k, (l, _))| format!("{l} ({})", CURVE_COLOURS[k % CURVE_COLOURS.len()].0)).collect();
         let _ = writeln!(md, "\n![{png}]({png})\n\nSPL (0 to 100%) against the training step, from step {lo} to {hi}: {}; dashed: 80% SPL.", legend.join(", "));
     }
     // Table I's groups at the largest step every model was evaluated at: the paper's claims
@@ -884,6 +889,31 @@ mod tests {
         let asked = md.split("### Step 250 (VNT-PA)").nth(1).and_then(|t| t.split("###").next()).unwrap_or_else(|| panic!("{md}"));
         assert!(asked.contains("| VNT-PA | 60.0 | 50.0 |") && !asked.contains("| VNT-TA |"), "{md}");
         assert!(md.contains("### Step 750: no model has an evaluated checkpoint there"), "{md}");
+        let _ = std::fs::remove_dir_all(&out);
+    }
+
+    #[test]
+    fn every_drawn_model_of_table_one_gets_its_own_colour() {
+        let models = ["VNT-PA", "keys-only", "poses only", "VNT-TA", "VNT-PF", "VNT-PF (Fourier)", "Causal", "SRU", "LSTM"];
+        let curves: Vec<(String, usize, Row)> = models
+            .iter()
+            .flat_map(|m| [500, 1000].map(|s| (m.to_string(), s, Row { key: format!("{m}-{s}"), label: String::new(), plan: vnt_pa("w.bpk"), needs: vec![] })))
+            .collect();
+        let load = |_: &Row| Some(results(50.0, 40.0));
+        let out = std::env::temp_dir().join(format!("vnt-report-colours-{}", std::process::id()));
+        let mut md = String::new();
+        curve_section(&mut md, &curves, &load, Some(300), &[], &out, false).expect("section");
+        let legend = md.lines().find(|l| l.starts_with("SPL (0 to 100%) against the training step")).unwrap_or_else(|| panic!("{md}"));
+        let mut named: Vec<&str> = models
+            .iter()
+            .map(|m| {
+                let at = legend.find(&format!("{m} (")).unwrap_or_else(|| panic!("{m} not in {legend}")) + m.len() + 2;
+                legend[at..].split(')').next().unwrap_or_default()
+            })
+            .collect();
+        named.sort_unstable();
+        named.dedup();
+        assert_eq!(named.len(), models.len(), "{legend}");
         let _ = std::fs::remove_dir_all(&out);
     }
 
