@@ -18,3 +18,5 @@ table1_models=(
 table1_seeds=(0 1 2)
 # VNT-PA's seed 0 is the lineage's own run (runs/dp-rv; results/checkpoints/lineage-2workers-9000.bpk).
 is_lineage_run() { [ "$1:$2" = "pa:0" ]; }
+# Sets run, label and flags from one table1_models entry.
+read_model() { IFS='|' read -r run label flags <<< "$1"; }

@@ -27,7 +27,7 @@ args+=(--checkpoint "24250=runs/rv-d4/model.bpk")
 # models (report/models.sh) and session 11's VNT-PF with linear pose features (pf), which has no Table I
 # row. A kept checkpoint without results becomes a row (for --run) at every 500 steps only.
 for m in "${table1_models[@]:0:4}" "pf|VNT-PF|" "${table1_models[@]:4}"; do
-  run="${m%%|*}"; label="${m#*|}"; label="${label%%|*}"
+  read_model "$m"
   for seed in "${table1_seeds[@]}"; do
     for s in 500 750 1000 1250 1500 1750 2000 2250 2500 2750 3000; do
       w="runs/fs-$run-s$seed/model-$s.bpk"
@@ -41,7 +41,7 @@ done
 # (inside leg 2), 6,500 and 9,000 steps, every seed in runs/fs-RUN-sSEED. VNT-PA's seed 0 is the
 # lineage's legs in runs/dp-rv (session 13).
 for m in "${table1_models[@]}"; do
-  run="${m%%|*}"; label="${m#*|}"; label="${label%%|*}"
+  read_model "$m"
   for seed in "${table1_seeds[@]}"; do
     dir="runs/fs-$run-s$seed"
     is_lineage_run "$run" "$seed" && dir="runs/dp-rv"
@@ -60,7 +60,7 @@ done
 # first: a fresh clone has them, not runs/.
 args+=(--model "VNT-PA, 9,000 steps=results/checkpoints/lineage-2workers-9000.bpk")
 for m in "${table1_models[@]}"; do
-  run="${m%%|*}"; label="${m#*|}"; label="${label%%|*}"
+  read_model "$m"
   for seed in "${table1_seeds[@]}"; do
     is_lineage_run "$run" "$seed" && continue
     row="$label, 9,000 steps"

@@ -19,9 +19,10 @@ VNT="${VNT:-${CARGO_TARGET_DIR:-$HOME/.cache/vnt-target}/debug/vnt}"
 legs=("3000 8e-4" "6500 5e-4" "9000 4e-4")
 
 flags_of() {
-  local m
+  local m run label flags
   for m in "${table1_models[@]}"; do
-    [ "${m%%|*}" = "$1" ] && { echo "${m##*|}"; return 0; }
+    read_model "$m"
+    [ "$run" = "$1" ] && { echo "$flags"; return 0; }
   done
   echo "train-seeds.sh: unknown run '$1' (one of: ${table1_models[*]%%|*})" >&2
   return 1
@@ -50,7 +51,7 @@ done
 if [ ${#todo[@]} -eq 0 ]; then
   for seed in "${table1_seeds[@]}"; do
     for m in "${table1_models[@]}"; do
-      run="${m%%|*}"
+      read_model "$m"
       done_already "$run" "$seed" || todo+=("$run:$seed")
     done
   done
