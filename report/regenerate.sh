@@ -54,8 +54,7 @@ for m in "${table1_models[@]}"; do
   done
 done
 # Table I at the step budget of the recipe's three legs (9,000 steps, no DAgger), all 1,000 episodes.
-# VNT-TA's seed-0 weights were not kept (session 14); poses only has seed 2 (session 27) beside the shipped
-# model's features-zeroed row. Seeds 1 and 2 join their model's row as mean ± std (Table I groups rows by
+# Poses only has seed 2 (session 27) beside the shipped model's features-zeroed row. Seeds 1 and 2 join their model's row as mean ± std (Table I groups rows by
 # model); report/train-seeds.sh trains the missing ones. The committed weights (results/checkpoints) come
 # first: a fresh clone has them, not runs/.
 args+=(--model "VNT-PA, 9,000 steps=results/checkpoints/lineage-2workers-9000.bpk")
