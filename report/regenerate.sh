@@ -72,4 +72,12 @@ for m in "${table1_models[@]}"; do
     fi
   done
 done
-exec "$VNT" "${args[@]}" "$@"
+"$VNT" "${args[@]}" "$@"
+# A checkpoint under runs/ without results is a row here and not in a fresh clone, whose REPORT.md
+# (CI's --verify) would then differ: name them, so that such a REPORT.md is not committed.
+unrun="$(grep -E '^vnt eval .* --weights runs/' report/REPORT.md | grep -Ev '  # [0-9]+ s$' || true)"
+if [ -n "$unrun" ]; then
+  echo "warning: report/REPORT.md lists $(echo "$unrun" | wc -l) rows whose weights only runs/ has and that have no results;" >&2
+  echo "  a fresh clone regenerates it without them: run them (--run) before committing it. The first:" >&2
+  echo "$unrun" | head -3 | sed 's/^/  /' >&2
+fi
