@@ -20,3 +20,20 @@ table1_seeds=(0 1 2)
 is_lineage_run() { [ "$1:$2" = "pa:0" ]; }
 # Sets run, label and flags from one table1_models entry.
 read_model() { IFS='|' read -r run label flags <<< "$1"; }
+# The report/runs key of a model's Table I row at the 9,000-step budget (LABEL SEED).
+row_key() {
+  local row="$1, 9,000 steps"
+  [ "$2" != 0 ] && row="$row, seed $2"
+  echo "t1-$(echo "$row" | tr 'A-Z' 'a-z' | sed 's/[^a-z0-9]/-/g')"
+}
+# The evaluations under report/runs that name runs/fs-RUN-sSEED or its Table I row (RUN LABEL SEED):
+# an earlier run of the same directory left them where a new run's checkpoints will be evaluated.
+results_of_run() {
+  local key d
+  key="$(row_key "$2" "$3")"
+  for d in report/runs/curve-runs-fs-"$1"-s"$3"-model-* report/runs/curve-alone-runs-fs-"$1"-s"$3"-model-* \
+    report/runs/{,alone-,test-,test-alone-}"$key" report/runs/maps-"${key#t1-}"; do
+    [ -e "$d/results.json" ] && echo "$d"
+  done
+  return 0
+}

@@ -64,7 +64,7 @@ for m in "${table1_models[@]}"; do
     is_lineage_run "$run" "$seed" && continue
     row="$label, 9,000 steps"
     [ "$seed" != 0 ] && row="$row, seed $seed"
-    key="t1-$(echo "$row" | tr 'A-Z' 'a-z' | sed 's/[^a-z0-9]/-/g')"
+    key="$(row_key "$label" "$seed")"
     w="runs/fs-$run-s$seed/model-9000.bpk"
     [ -e "results/checkpoints/fs-$run-s$seed-9000.bpk" ] && w="results/checkpoints/fs-$run-s$seed-9000.bpk"
     if [ -e "$w" ] || [ -e "report/runs/$key/results.json" ]; then

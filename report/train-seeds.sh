@@ -28,6 +28,15 @@ flags_of() {
   return 1
 }
 
+label_of() {
+  local m run label flags
+  for m in "${table1_models[@]}"; do
+    read_model "$m"
+    [ "$run" = "$1" ] && { echo "$label"; return 0; }
+  done
+  return 1
+}
+
 done_already() { # RUN SEED
   is_lineage_run "$1" "$2" && return 0
   [ -e "results/checkpoints/fs-$1-s$2-9000.bpk" ]
@@ -71,6 +80,16 @@ for item in "${todo[@]}"; do
     --workers 2 --keep-every 500 --out "$out" "${extra[@]}")
   step=$(step_of "$out")
   echo "$run seed $seed: at step $step ($out)"
+  # A run from step 0 replaces any earlier run of this directory: that run's evaluations (git keeps
+  # them) would otherwise stand for this run's checkpoints in REPORT.md.
+  if [ "$step" = 0 ]; then
+    label="$(label_of "$run")"
+    mapfile -t stale < <(results_of_run "$run" "$label" "$seed")
+    if [ ${#stale[@]} -gt 0 ]; then
+      echo "  ${#stale[@]} evaluations of an earlier $out are under report/runs (${stale[0]}, ...): $( [ $list = 1 ] && echo "starting removes them" || echo "removed")"
+      [ $list = 1 ] || rm -r "${stale[@]}"
+    fi
+  fi
   for leg in "${legs[@]}"; do
     steps="${leg% *}"; lr="${leg#* }"
     [ "$step" -ge "$steps" ] && continue
