@@ -18,22 +18,13 @@ VNT="${VNT:-${CARGO_TARGET_DIR:-$HOME/.cache/vnt-target}/debug/vnt}"
 # The legs: steps and peak learning rate.
 legs=("3000 8e-4" "6500 5e-4" "9000 4e-4")
 
-flags_of() {
+model_field() { # RUN label|flags: one field of that run's table1_models entry
   local m run label flags
   for m in "${table1_models[@]}"; do
     read_model "$m"
-    [ "$run" = "$1" ] && { echo "$flags"; return 0; }
+    [ "$run" = "$1" ] && { echo "${!2}"; return 0; }
   done
   echo "train-seeds.sh: unknown run '$1' (one of: ${table1_models[*]%%|*})" >&2
-  return 1
-}
-
-label_of() {
-  local m run label flags
-  for m in "${table1_models[@]}"; do
-    read_model "$m"
-    [ "$run" = "$1" ] && { echo "$label"; return 0; }
-  done
   return 1
 }
 
@@ -53,7 +44,7 @@ todo=()
 for a in "$@"; do
   case "$a" in
     --list) list=1 ;;
-    *:*) flags_of "${a%%:*}" >/dev/null; todo+=("$a") ;;
+    *:*) model_field "${a%%:*}" flags >/dev/null; todo+=("$a") ;;
     *) echo "train-seeds.sh: expected --list or RUN:SEED, got '$a'" >&2; exit 2 ;;
   esac
 done
@@ -73,7 +64,7 @@ for item in "${todo[@]}"; do
   fi
   out="runs/fs-$run-s$seed"
   # shellcheck disable=SC2206 # the model's flags and TRAIN_FLAGS are word lists
-  extra=($(flags_of "$run") ${TRAIN_FLAGS:-})
+  extra=($(model_field "$run" flags) ${TRAIN_FLAGS:-})
   config=(--config cpu-rv)
   [[ " ${extra[*]} " == *" --config "* ]] && config=()
   common=("${config[@]}" --queries 96 --aux-weight 2 --samples data/cache/samples-train-ps.json --seed "$seed" \
@@ -83,7 +74,7 @@ for item in "${todo[@]}"; do
   # A run from step 0 replaces any earlier run of this directory: that run's evaluations (git keeps
   # them) would otherwise stand for this run's checkpoints in REPORT.md.
   if [ "$step" = 0 ]; then
-    label="$(label_of "$run")"
+    label="$(model_field "$run" label)"
     mapfile -t stale < <(results_of_run "$run" "$label" "$seed")
     if [ ${#stale[@]} -gt 0 ]; then
       echo "  ${#stale[@]} evaluations of an earlier $out are under report/runs (${stale[0]}, ...): $( [ $list = 1 ] && echo "starting removes them" || echo "removed")"
