@@ -467,6 +467,9 @@ fn a_ros2_camera_and_base_on_tf_come_out_as_camera_depth_and_robot_pose() {
     // The robot: map -> odom (static), odom -> base_link (moving along x), base_link -> the
     // camera's optical frame (static: 0.6 m up, looking forward), a 4 x 3 depth image.
     let (done_tx, done_rx) = channel::<()>();
+    // The bad frame waits for the first good one to reach the stack: sent earlier, it can go out
+    // before discovery has matched the bridge's reader and never arrive.
+    let (matched_tx, matched_rx) = channel::<()>();
     let ns = format!("/var/run/netns/{}", net.ns);
     let robot = std::thread::spawn(move || {
         let f = std::fs::File::open(&ns).expect("netns file");
@@ -497,6 +500,7 @@ fn a_ros2_camera_and_base_on_tf_come_out_as_camera_depth_and_robot_pose() {
         let mount = nodes::frames::optical_from_body_pose(&Pose3::planar(0.0, 0.0, 0.6, 0.0));
         let k = messages::CameraIntrinsics { width: 4, height: 3, fx: 2.0, fy: 2.0, cx: 2.0, cy: 1.5 };
         let t0 = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).expect("clock").as_nanos() as u64;
+        let mut bad_sent = false;
         for i in 0u64.. {
             if done_rx.try_recv().is_ok() || i > 600 {
                 break;
@@ -512,8 +516,9 @@ fn a_ros2_camera_and_base_on_tf_come_out_as_camera_depth_and_robot_pose() {
             let header = msgs::Header { stamp: msgs::Time::from_ns(stamp), frame_id: "camera_depth_optical_frame".into() };
             let _ = info.publish(convert::camera_info(header.clone(), &k));
             let mut img = convert::image(header, &k, &[1.5; 12], "32FC1").expect("image");
-            if i == 3 {
+            if !bad_sent && matched_rx.try_recv().is_ok() {
                 img.encoding = "bgr8".into();
+                bad_sent = true;
             }
             let _ = image.publish(img);
             std::thread::sleep(Duration::from_millis(50));
@@ -537,6 +542,9 @@ fn a_ros2_camera_and_base_on_tf_come_out_as_camera_depth_and_robot_pose() {
             assert!(m.payload().iter().all(|d| *d == 1.5));
             assert_eq!(h.header.frame_id.as_str(), "camera_depth_optical_frame");
             frames += 1;
+            if frames == 1 {
+                let _ = matched_tx.send(());
+            }
         }
     }
     let pose = loop {
