@@ -20,12 +20,11 @@ table1_seeds=(0 1 2)
 is_lineage_run() { [ "$1:$2" = "pa:0" ]; }
 # Sets run, label and flags from one table1_models entry.
 read_model() { IFS='|' read -r run label flags <<< "$1"; }
-# The report/runs key of a model's Table I row at the 9,000-step budget (LABEL SEED).
-row_key() {
-  local row="$1, 9,000 steps"
-  [ "$2" != 0 ] && row="$row, seed $2"
-  echo "t1-$(echo "$row" | tr 'A-Z' 'a-z' | sed 's/[^a-z0-9]/-/g')"
+# The name of a model's Table I row at the 9,000-step budget (LABEL SEED), and its report/runs key.
+row_name() {
+  if [ "$2" = 0 ]; then echo "$1, 9,000 steps"; else echo "$1, 9,000 steps, seed $2"; fi
 }
+row_key() { echo "t1-$(row_name "$1" "$2" | tr 'A-Z' 'a-z' | sed 's/[^a-z0-9]/-/g')"; }
 # The evaluations under report/runs that name runs/fs-RUN-sSEED or its Table I row (RUN LABEL SEED):
 # an earlier run of the same directory left them where a new run's checkpoints will be evaluated.
 results_of_run() {

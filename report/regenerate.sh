@@ -54,16 +54,15 @@ for m in "${table1_models[@]}"; do
   done
 done
 # Table I at the step budget of the recipe's three legs (9,000 steps, no DAgger), all 1,000 episodes.
-# Poses only has seed 2 (session 27) beside the shipped model's features-zeroed row. Seeds 1 and 2 join their model's row as mean ± std (Table I groups rows by
-# model); report/train-seeds.sh trains the missing ones. The committed weights (results/checkpoints) come
-# first: a fresh clone has them, not runs/.
+# Poses only has seed 2 (session 27) beside the shipped model's features-zeroed row. Seeds 1 and 2 join
+# their model's row as mean ± std (Table I groups rows by model); report/train-seeds.sh trains the missing
+# ones. The committed weights (results/checkpoints) come first: a fresh clone has them, not runs/.
 args+=(--model "VNT-PA, 9,000 steps=results/checkpoints/lineage-2workers-9000.bpk")
 for m in "${table1_models[@]}"; do
   read_model "$m"
   for seed in "${table1_seeds[@]}"; do
     is_lineage_run "$run" "$seed" && continue
-    row="$label, 9,000 steps"
-    [ "$seed" != 0 ] && row="$row, seed $seed"
+    row="$(row_name "$label" "$seed")"
     key="$(row_key "$label" "$seed")"
     w="runs/fs-$run-s$seed/model-9000.bpk"
     [ -e "results/checkpoints/fs-$run-s$seed-9000.bpk" ] && w="results/checkpoints/fs-$run-s$seed-9000.bpk"

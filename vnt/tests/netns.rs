@@ -500,7 +500,6 @@ fn a_ros2_camera_and_base_on_tf_come_out_as_camera_depth_and_robot_pose() {
         let mount = nodes::frames::optical_from_body_pose(&Pose3::planar(0.0, 0.0, 0.6, 0.0));
         let k = messages::CameraIntrinsics { width: 4, height: 3, fx: 2.0, fy: 2.0, cx: 2.0, cy: 1.5 };
         let t0 = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).expect("clock").as_nanos() as u64;
-        let mut bad_sent = false;
         for i in 0u64.. {
             if done_rx.try_recv().is_ok() || i > 600 {
                 break;
@@ -516,9 +515,9 @@ fn a_ros2_camera_and_base_on_tf_come_out_as_camera_depth_and_robot_pose() {
             let header = msgs::Header { stamp: msgs::Time::from_ns(stamp), frame_id: "camera_depth_optical_frame".into() };
             let _ = info.publish(convert::camera_info(header.clone(), &k));
             let mut img = convert::image(header, &k, &[1.5; 12], "32FC1").expect("image");
-            if !bad_sent && matched_rx.try_recv().is_ok() {
+            // One bgr8 frame: the test sends a single `matched`.
+            if matched_rx.try_recv().is_ok() {
                 img.encoding = "bgr8".into();
-                bad_sent = true;
             }
             let _ = image.publish(img);
             std::thread::sleep(Duration::from_millis(50));
